@@ -1,0 +1,94 @@
+"""Start last_ros nodes as their own processes, the way `ros2 run` would.
+
+Used by the CLIs and by launch_scripts/record_plain.py on machines without
+ros2cli. The executable is `<prefix of last_ros>/lib/last_ros/<node>`, found
+through the ament index exactly as `ros2 run last_ros <node>` finds it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+
+def executable(node: str) -> Path:
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = get_package_prefix("last_ros")
+    except (PackageNotFoundError, KeyError, ValueError) as exc:
+        raise RuntimeError("last_ros is not in the ament index (AMENT_PREFIX_PATH): build the workspace with "
+                           "colcon and source install/setup.bash, or use ./last run ...") from exc
+    path = Path(prefix) / "lib" / "last_ros" / node
+    if not path.is_file():
+        raise RuntimeError(f"{path} missing: rebuild with colcon")
+    return path
+
+
+def ros_value(value) -> str:
+    """A parameter value as `-p name:=value` expects it (YAML)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(ros_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    return str(value)
+
+
+class NodeProcess:
+    """One node in its own process; its output goes to a log file and, line by line, to `on_line`."""
+
+    def __init__(self, node: str, namespace: str = "", params: dict | None = None, log: Path | None = None,
+                 on_line: Callable[[str], None] | None = None, env: dict | None = None):
+        args = [str(executable(node)), "--ros-args"]
+        if namespace:
+            args += ["-r", f"__ns:={namespace}"]
+        for name, value in (params or {}).items():
+            args += ["-p", f"{name}:={ros_value(value)}"]
+        self.name = f"{namespace.strip('/') + '/' if namespace else ''}{node}"
+        self.lines: list[str] = []
+        self._log = open(log, "a") if log else None
+        self._on_line = on_line
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     bufsize=1, env={**os.environ, **(env or {})})
+        self._reader = threading.Thread(target=self._pump, daemon=True)
+        self._reader.start()
+
+    def _pump(self):
+        for line in self.proc.stdout:
+            line = line.rstrip("\n")
+            self.lines.append(line)
+            if self._log:
+                self._log.write(line + "\n")
+                self._log.flush()
+            if self._on_line:
+                self._on_line(line)
+
+    def poll(self):
+        return self.proc.poll()
+
+    def wait(self, timeout: float | None = None) -> int:
+        code = self.proc.wait(timeout)
+        self._reader.join(5)
+        if self._log:
+            self._log.close()
+            self._log = None
+        return code
+
+    def interrupt(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+
+    def stop(self, grace: float = 10.0) -> int:
+        """SIGINT, then SIGKILL if it has not exited within `grace` seconds."""
+        self.interrupt()
+        try:
+            return self.wait(grace)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.wait()

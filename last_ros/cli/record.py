@@ -1,0 +1,183 @@
+"""last-record: expert demonstrations through the real nodes into MCAP bags.
+
+For each worker, an env_bridge (driver:=expert) and a recorder run as their
+own processes in namespace /w<i>; worker i takes seeds start+i, start+i+W, ...
+of every level, so workers never share a seed and a skipped seed is replaced
+by the worker's next one. The same mechanism spreads over machines on one ROS
+graph. Ends with a summary read back from the bags themselves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
+
+DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
+RECORDED = re.compile(r"recorded (\d+)/")
+FINISHED = re.compile(r"finished: (\d+) episodes")
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="last-record", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--levels", help="comma-separated BabyAI ids (default: the training set, see --list-levels)")
+    ap.add_argument("--episodes", type=int, default=50, help="demonstrations per level (default 50)")
+    ap.add_argument("--workers", type=int, default=1, help="bridge+recorder pairs side by side (default 1)")
+    ap.add_argument("--out", type=Path, default=Path("data/demos"), help="folder for the bags (one per worker)")
+    ap.add_argument("--seed-start", type=int, default=TRAIN_SEED_START,
+                    help=f"first seed (default {TRAIN_SEED_START}; lower seeds are for evaluation)")
+    ap.add_argument("--expert-budget", type=float, default=5.0, help="bot compute seconds per episode")
+    ap.add_argument("--list-levels", action="store_true", help="print the default training set and exit")
+    ap.add_argument("--demo", action="store_true",
+                    help=f"small default: {', '.join(DEMO_LEVELS)}, 5 each, into runs/demo/bags")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    if args.demo:
+        args.levels = args.levels or ",".join(DEMO_LEVELS)
+        args.episodes = 5 if "--episodes" not in (argv or sys.argv) else args.episodes
+        args.out = Path("runs/demo/bags") if "--out" not in (argv or sys.argv) else args.out
+    return ap, args
+
+
+def list_levels() -> None:
+    print("\n".join(TRAIN_LEVELS))
+    print(f"# {len(TRAIN_LEVELS)} training levels; held out for evaluation: {', '.join(EVAL_LEVELS)}; "
+          f"excluded: " + "; ".join(f"{k} ({v})" for k, v in EXCLUDED_LEVELS.items()), file=sys.stderr)
+
+
+def main(argv=None) -> int:
+    ap, args = parse_args(argv)
+    if args.list_levels:
+        list_levels()
+        return 0
+    from ..envs.babyai import UnknownLevelError, check_level
+
+    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()] if args.levels else list(TRAIN_LEVELS)
+    try:
+        for lv in levels:
+            check_level(lv)
+        check_train_seed(args.seed_start)
+        if args.episodes < 1 or args.workers < 1:
+            raise ValueError("--episodes and --workers must be >= 1")
+    except (UnknownLevelError, ValueError) as exc:
+        ap.error(str(exc))
+    if args.out.exists() and any(args.out.iterdir()):
+        ap.error(f"--out {args.out} exists and is not empty; recorded data is never overwritten")
+    return record(levels, args.episodes, args.workers, args.out, args.seed_start, args.expert_budget,
+                  progress=not args.no_progress)
+
+
+def record(levels, episodes, workers, out: Path, seed_start, expert_budget, progress=True) -> int:
+    from tqdm import tqdm
+
+    from .procs import NodeProcess
+
+    workers = min(workers, episodes)
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
+    total = episodes * len(levels)
+    bar = tqdm(total=total, unit="ep", desc="recording", disable=not progress, file=sys.stderr)
+    done = Counter()
+    skipped: list[str] = []
+
+    def recorder_line(w):
+        def on(line):
+            m = RECORDED.search(line)
+            if m:
+                bar.update(int(m.group(1)) - done[w])
+                done[w] = int(m.group(1))
+        return on
+
+    def bridge_line(line):
+        if "skipped seed:" in line:
+            skipped.append(line.split("skipped seed: ", 1)[1])
+            bar.set_postfix(skipped=len(skipped))
+        if "[ERROR]" in line or "[FATAL]" in line:
+            tqdm.write(line, file=sys.stderr)
+
+    pairs = []
+    t0 = time.perf_counter()
+    for w in range(workers):
+        n = episodes // workers + (w < episodes % workers)
+        ns = f"/w{w}"
+        rec = NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels)},
+                          logs / f"recorder_w{w}.log", recorder_line(w), env)
+        bridge = NodeProcess("env_bridge", ns, {
+            "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
+            "seed_stride": workers, "expert_budget_s": expert_budget, "wait_for_subscribers": 1,
+        }, logs / f"env_bridge_w{w}.log", bridge_line, env)
+        pairs.append((bridge, rec))
+
+    status = 0
+    try:
+        for bridge, rec in pairs:
+            code = bridge.wait()
+            if code != 0:
+                status = 1
+                tqdm.write(f"{bridge.name} exited with status {code}; see {logs}", file=sys.stderr)
+            # Let the recorder take what the bridge finished, then close the bag.
+            m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
+            deadline = time.monotonic() + 30
+            w = pairs.index((bridge, rec))
+            while rec.poll() is None and time.monotonic() < deadline and (m is None or done[w] < int(m.group(1))):
+                time.sleep(0.05)
+            if rec.poll() is None:
+                rec.stop()
+            if rec.wait() != 0:
+                status = 1
+                tqdm.write(f"{rec.name} exited with status {rec.proc.returncode}; see {logs}", file=sys.stderr)
+    except KeyboardInterrupt:
+        status = 130
+        tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
+        for bridge, rec in pairs:
+            bridge.stop()
+        for bridge, rec in pairs:
+            rec.stop()
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    print(summary(out, wall, skipped))
+    return status
+
+
+def summary(out: Path, wall: float, skipped: list[str]) -> str:
+    from ..data import ReadStats, load_trajectories
+
+    stats = ReadStats()
+    t = time.perf_counter()
+    trajs = load_trajectories(out, stats)
+    decode = time.perf_counter() - t
+    steps = sum(len(tr) for tr in trajs)
+    per_level = Counter(tr.provenance.level for tr in trajs)
+    wins = Counter(tr.provenance.level for tr in trajs if tr.success)
+    size = sum(f.stat().st_size for f in out.rglob("*.mcap"))
+    lines = [
+        "",
+        f"{'level':<34} {'episodes':>8} {'steps':>7} {'bot success':>11}",
+    ]
+    for lv in sorted(per_level):
+        n = per_level[lv]
+        s = sum(len(tr) for tr in trajs if tr.provenance.level == lv)
+        lines.append(f"{lv:<34} {n:>8} {s:>7} {wins[lv] / n:>10.0%}")
+    n = len(trajs)
+    lines += [
+        "",
+        f"episodes   {n} complete ({stats.incomplete} unfinished dropped), {steps} steps, "
+        f"bot success {sum(wins.values()) / max(n, 1):.1%}",
+        f"speed      {steps / max(wall, 1e-9):.0f} recorded steps/s over {wall:.1f} s (start-up included)",
+        f"skipped    {len(skipped)} seed(s)" + (": " + "; ".join(skipped[:5]) + (" ..." if len(skipped) > 5 else "")
+                                                if skipped else ""),
+        f"bags       {out}/ ({stats.files} file(s), {size / 1e6:.2f} MB; read back in {decode:.2f} s)",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

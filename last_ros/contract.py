@@ -1,0 +1,38 @@
+"""The topic contract as plain data: names, message types and QoS.
+
+ROS-free so that the bag writer (which stamps the offered QoS into the bag)
+and the nodes (which turn it into rclpy profiles) share one definition.
+Topic names are relative, so namespaces and remapping work.
+"""
+
+OBSERVATION = "observation"
+ACTION = "action"
+SKILL = "skill"
+MISSION = "mission"
+
+TYPES = {
+    OBSERVATION: "last_ros_msgs/msg/Observation",
+    ACTION: "last_ros_msgs/msg/Action",
+    SKILL: "last_ros_msgs/msg/Skill",
+    MISSION: "std_msgs/msg/String",
+}
+
+# The lockstep loop is reliable and keeps all: a recorder that falls behind a
+# fast expert loses nothing (the publisher holds samples until acknowledged).
+_INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
+
+
+def qos(topic: str) -> dict:
+    """The QoS every publisher of `topic` offers, in rosbag2's metadata (v9) form."""
+    latched = topic == MISSION  # the mission is latched for late joiners
+    return {
+        "history": "keep_last" if latched else "keep_all",
+        "depth": 1 if latched else 0,
+        "reliability": "reliable",
+        "durability": "transient_local" if latched else "volatile",
+        "deadline": dict(_INFINITE),
+        "lifespan": dict(_INFINITE),
+        "liveliness": "automatic",
+        "liveliness_lease_duration": dict(_INFINITE),
+        "avoid_ros_namespace_conventions": False,
+    }

@@ -1,0 +1,60 @@
+"""What every node shares: contract QoS as rclpy profiles, and a clean main()."""
+
+from __future__ import annotations
+
+import sys
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .. import contract
+
+
+def qos_profile(topic: str) -> QoSProfile:
+    q = contract.qos(topic)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST if q["history"] == "keep_last" else HistoryPolicy.KEEP_ALL,
+        depth=q["depth"],
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if q["durability"] == "transient_local"
+        else DurabilityPolicy.VOLATILE,
+    )
+
+
+class ParameterError(ValueError):
+    """A node parameter that cannot work; reported at start-up."""
+
+
+def run(node_class, args=None) -> int:
+    """Init rclpy, build the node, spin until it is finished or interrupted, shut down.
+
+    A ParameterError (or a level/seed error) at construction is one clear line
+    and exit status 2. SIGINT and SIGTERM end the spin; `node.finish()` then
+    runs (the recorder closes its bag there).
+    """
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = node_class()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.done:
+            executor.spin_once(timeout_sec=0.1)
+        status = node.status
+    except (ParameterError, ParameterException, ValueError) as exc:
+        name = node.get_name() if node else node_class.__name__
+        print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
+        status = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.finish()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return status

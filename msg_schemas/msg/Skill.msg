@@ -1,0 +1,17 @@
+# The high-level policy's choice for one step, from skill_node.
+
+builtin_interfaces/Time stamp
+
+# The observation this choice was made on.
+uint32 episode_id
+uint32 step
+
+# The skill k_t in force for this step, and beta_t: 1 if a new skill was
+# chosen at this step (the previous one terminated).
+uint16 skill
+bool beta
+
+# The distributions the choice was drawn from: p(k_t | .) over the K skills,
+# and p(beta_t = 1 | .).
+float32[] skill_probs
+float32 beta_prob

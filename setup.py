@@ -1,0 +1,31 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "last_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(include=[package_name, f"{package_name}.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/launch", glob("launch_scripts/*.launch.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="last_ros maintainers",
+    maintainer_email="maintainers@last-ros.dev",
+    description="LAST skill learning on BabyAI as ROS 2 nodes",
+    license="MIT",
+    entry_points={
+        "console_scripts": [
+            # nodes: `ros2 run last_ros <name>`
+            "env_bridge = last_ros.nodes.env_bridge:main",
+            "recorder = last_ros.nodes.recorder:main",
+            # offline and orchestration tools
+            "last-record = last_ros.cli.record:main",
+        ],
+    },
+)

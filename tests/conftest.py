@@ -1,0 +1,72 @@
+"""Test isolation: a ROS graph of our own, and helpers that wait on conditions.
+
+Each test run gets its own ROS_DOMAIN_ID and localhost-only discovery, set
+here before anything imports rclpy, so concurrent runs never see each other.
+"""
+
+import os
+import random
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid() ^ time.time_ns()).randint(1, 101))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_LOG_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_logs_{os.getpid()}"))
+
+ROOT = Path(__file__).resolve().parents[1]
+LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PutNextLocal-v0")
+SEED = 1_000_000
+
+
+def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
+    """Poll `condition` until it is truthy; fail the test naming `what` after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def record_pair(bag: Path, levels=LEVELS, episodes=3, namespace="/t", seed=SEED, timeout=90, **bridge_params):
+    """Run env_bridge (expert) and recorder as their own processes until the bag is closed."""
+    from last_ros.cli.procs import NodeProcess
+
+    rec = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels)})
+    bridge = NodeProcess("env_bridge", namespace, {"driver": "expert", "levels": list(levels),
+                                                   "episodes": episodes, "seed": seed, **bridge_params})
+    try:
+        assert bridge.wait(timeout) == 0, "\n".join(bridge.lines)
+        assert rec.wait(timeout) == 0, "\n".join(rec.lines)
+    finally:
+        bridge.stop()
+        rec.stop()
+    return bridge, rec
+
+
+@pytest.fixture(scope="session")
+def recorded(tmp_path_factory):
+    """One real recording shared by the read-only tests: 3 episodes on each of two levels."""
+    bag = tmp_path_factory.mktemp("recorded") / "bag"
+    bridge, rec = record_pair(bag)
+    return bag, bridge, rec
+
+
+@pytest.fixture
+def bag_copy(recorded, tmp_path):
+    """A private copy of the shared recording, to damage."""
+    dst = tmp_path / "bag"
+    shutil.copytree(recorded[0], dst)
+    return dst
+
+
+def run_node(node: str, *ros_args: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    from last_ros.cli.procs import executable
+
+    return subprocess.run([str(executable(node)), "--ros-args", *ros_args], capture_output=True, text=True,
+                          timeout=timeout)

@@ -1,0 +1,88 @@
+"""End to end: env_bridge (expert) and recorder as their own processes write a
+bag that two independent readers decode to exactly the bot's in-process actions."""
+
+from collections import defaultdict
+
+import numpy as np
+import yaml
+
+from conftest import LEVELS, SEED
+from last_ros.data import load_trajectories
+from last_ros.envs import demonstrate
+
+
+def test_bag_decodes_to_the_bots_actions_with_our_reader(recorded):
+    bag, _, _ = recorded
+    trajs = load_trajectories(bag)
+    assert [(t.provenance.level, t.provenance.seed) for t in trajs] == [
+        (lv, SEED + i) for lv in LEVELS for i in range(3)]
+    for t in trajs:
+        steps, actions, subgoals = demonstrate(t.provenance.level, t.provenance.seed)
+        assert t.actions.tolist() == actions
+        assert t.subgoals == subgoals and all(subgoals)
+        assert t.source == "expert" and t.goal == steps[0].mission
+        assert np.array_equal(t.images, np.stack([s.image for s in steps[:-1]]))
+        assert t.directions.tolist() == [s.direction for s in steps[:-1]]
+        assert np.array_equal(t.final_image, steps[-1].image)
+        assert t.success and t.terminated and not t.truncated
+        assert t.rewards[-1] == np.float32(steps[-1].reward)
+
+
+def test_bag_decodes_identically_with_rosbags(recorded):
+    """rosbags: its own metadata.yaml parser, MCAP reader and CDR deserializer."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    bag, _, _ = recorded
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert {t: c.msgtype for t, c in conns.items()} == {
+            "/t/observation": "last_ros_msgs/msg/Observation", "/t/action": "last_ros_msgs/msg/Action",
+            "/t/skill": "last_ros_msgs/msg/Skill", "/t/mission": "std_msgs/msg/String"}
+        for c in conns.values():
+            if c.msgtype.startswith("last_ros_msgs"):
+                store.register(get_types_from_msg(c.msgdef.data.split("=" * 80)[0], c.msgtype))
+            assert c.ext.offered_qos_profiles[0].reliability.name == "RELIABLE"
+        actions, levels = defaultdict(dict), {}
+        for conn, _, raw in reader.messages(connections=[conns["/t/action"], conns["/t/observation"]]):
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            if conn.topic == "/t/action":
+                actions[msg.episode_id].setdefault(msg.step, msg.action)
+            else:
+                levels[msg.episode_id] = (msg.level, msg.seed)
+    assert len(actions) == 6
+    ours = {t.provenance.episode_id: t for t in load_trajectories(bag)}
+    for episode_id, by_step in actions.items():
+        assert [by_step[s] for s in sorted(by_step)] == ours[episode_id].actions.tolist()
+        assert levels[episode_id] == (ours[episode_id].provenance.level, ours[episode_id].provenance.seed)
+
+
+def test_bag_is_a_rosbag2_folder_with_full_schemas_qos_and_statistics(recorded):
+    from mcap.reader import make_reader
+
+    bag, _, _ = recorded
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "mcap" and meta["version"] == 9
+    (mcap_file,) = bag.glob("*.mcap")
+    assert meta["relative_file_paths"] == [mcap_file.name]
+    with open(mcap_file, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert all(s.encoding == "ros2msg" for s in schemas.values())
+        assert "MSG: builtin_interfaces/Time" in schemas["last_ros_msgs/msg/Observation"].data.decode()
+        for channel in summary.channels.values():
+            assert channel.message_encoding == "cdr"
+            qos = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+            assert qos[0]["reliability"] == "reliable"
+        stats = summary.statistics
+        counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+        by_topic = {summary.channels[c].topic: n for c, n in stats.channel_message_counts.items()}
+        assert {t: counts[t] for t in by_topic} == by_topic
+        assert stats.message_count == meta["message_count"] == sum(counts.values())
+    trajs = load_trajectories(bag)
+    assert counts["/t/action"] == sum(len(t) for t in trajs)
+    assert counts["/t/observation"] == sum(len(t) + 1 for t in trajs)
+    assert counts["/t/mission"] == 6
