@@ -75,6 +75,8 @@ class NodeProcess:
     def wait(self, timeout: float | None = None) -> int:
         code = self.proc.wait(timeout)
         self._reader.join(5)
+        if not self._reader.is_alive():
+            self.proc.stdout.close()
         if self._log:
             self._log.close()
             self._log = None

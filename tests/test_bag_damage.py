@@ -1,0 +1,123 @@
+"""Truncated, corrupt, crashed and foreign bags: complete episodes come back,
+a warning or error names the file, nothing already recorded is lost."""
+
+import os
+import re
+import signal
+
+import pytest
+
+from conftest import LEVELS, SEED, wait_for
+from last_ros.data import BagError, DamagedBagWarning, ForeignBagError, ReadStats, load_trajectories
+
+
+def _mcap(folder):
+    (path,) = folder.glob("*.mcap")
+    return path
+
+
+def _chunks(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def _same(a, b):
+    return a.provenance.seed == b.provenance.seed and a.provenance.level == b.provenance.level and \
+        a.actions.tolist() == b.actions.tolist()
+
+
+@pytest.mark.parametrize("keep", [0.35, 0.6, 0.9])
+def test_truncated_bag_yields_its_complete_episodes_and_warns(recorded, bag_copy, keep):
+    full = load_trajectories(recorded[0])
+    path = _mcap(bag_copy)
+    last = _chunks(path)[-1]
+    data_end = last.chunk_start_offset + last.chunk_length  # where the data section ends
+    path.write_bytes(path.read_bytes()[: int(data_end * keep)])
+    stats = ReadStats()
+    with pytest.warns(DamagedBagWarning, match=re.escape(str(path))):
+        got = load_trajectories(bag_copy, stats)
+    assert 0 < len(got) < len(full)
+    assert all(_same(g, f) for g, f in zip(got, full))  # a prefix, each episode intact
+    assert stats.damaged == [str(path)]
+
+
+def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
+    full = load_trajectories(recorded[0])
+    path = _mcap(bag_copy)
+    chunks = _chunks(path)
+    assert len(chunks) >= len(full)  # a chunk per completed episode
+    victim = chunks[2]
+    data = bytearray(path.read_bytes())
+    middle = victim.chunk_start_offset + victim.chunk_length // 2
+    data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])
+    path.write_bytes(bytes(data))
+    with pytest.warns(DamagedBagWarning, match=f"{re.escape(str(path))}.*chunk at byte {victim.chunk_start_offset}"):
+        got = load_trajectories(bag_copy)
+    assert len(got) == len(full) - 1
+    survivors = [f for f in full if any(_same(g, f) for g in got)]
+    assert len(survivors) == len(full) - 1
+
+
+def test_recorder_killed_mid_recording_keeps_completed_episodes(tmp_path):
+    from last_ros.cli.procs import NodeProcess
+
+    bag = tmp_path / "bag"
+    rec = NodeProcess("recorder", "/crash", {"bag": str(bag), "episodes": 1000})
+    bridge = NodeProcess("env_bridge", "/crash", {"driver": "expert", "levels": list(LEVELS), "episodes": 500,
+                                                  "seed": SEED})
+    try:
+        wait_for(lambda: any("recorded 4/" in line for line in rec.lines), 60, "4 recorded episodes")
+        os.kill(rec.proc.pid, signal.SIGKILL)
+        rec.wait(10)
+    finally:
+        bridge.stop()
+        rec.stop()
+    assert not (bag / "metadata.yaml").exists()  # the file was never finished
+    stats = ReadStats()
+    with pytest.warns(DamagedBagWarning, match=re.escape(str(_mcap(bag)))):
+        got = load_trajectories(bag, stats)
+    assert len(got) >= 4
+    assert [t.provenance.seed for t in got] == [SEED + i for i in range(len(got))]
+    assert all(t.success for t in got)
+
+
+def test_foreign_bag_is_a_clear_error(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    folder = tmp_path / "chatter"
+    with Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        w.write(conn, 1, store.serialize_cdr(store.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String"))
+    with pytest.raises(ForeignBagError, match=rf"{re.escape(str(folder))}.*no last_ros_msgs/msg/Observation"):
+        load_trajectories(folder)
+
+
+def test_schema_missing_a_field_is_named(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema("last_ros_msgs/msg/Observation", "ros2msg", b"uint32 episode_id\nuint32 step\n")
+        cid = w.register_channel("/observation", "cdr", sid)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"\x00\x01\x00\x00" + bytes(8))
+        w.finish()
+    with pytest.raises(ForeignBagError, match=r"lacks field\(s\) level, seed, image"):
+        load_trajectories(path)
+
+
+def test_not_an_mcap_and_missing_paths(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(os.urandom(4096))
+    with pytest.raises(BagError, match=re.escape(str(junk))):
+        load_trajectories(junk)
+    with pytest.raises(BagError, match="no such bag"):
+        load_trajectories(tmp_path / "nothing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BagError, match="no .mcap file"):
+        load_trajectories(tmp_path / "empty")

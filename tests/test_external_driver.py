@@ -1,0 +1,62 @@
+"""env_bridge driven from another process, as a policy node would drive it:
+it steps on the answer to the current (episode, step) and ignores the rest."""
+
+import re
+import threading
+
+from conftest import SEED, wait_for
+from last_ros.cli.procs import NodeProcess
+from last_ros.envs import demonstrate
+
+LEVEL = "BabyAI-GoToLocal-v0"
+
+
+def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from last_ros.nodes._common import qos_profile
+    from last_ros_msgs.msg import Action, Observation
+
+    expected = [demonstrate(LEVEL, SEED + i)[1] for i in range(2)]
+    rclpy.init()
+    node = rclpy.create_node("test_driver", namespace="/ext")
+    seen, sent = [], {"stale": 0, "duplicate": 0}
+    pub = node.create_publisher(Action, "action", qos_profile("action"))
+
+    def on_obs(msg):
+        seen.append((msg.episode_id, msg.step, msg.terminated or msg.truncated))
+        if msg.terminated or msg.truncated:
+            return
+        episode = msg.episode_id  # the bridge counts episodes from 0
+        answer = Action(episode_id=episode, step=msg.step, action=expected[episode][msg.step], source="policy")
+        if msg.step == 1 and episode == 0:
+            pub.publish(Action(episode_id=episode + 7, step=msg.step, action=0, source="policy"))
+            sent["stale"] += 1
+        pub.publish(answer)
+        if msg.step == 0:
+            pub.publish(Action(episode_id=episode, step=0, action=1, source="policy"))  # late duplicate
+            sent["duplicate"] += 1
+
+    node.create_subscription(Observation, "observation", on_obs, qos_profile("observation"))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [executor.spin_once(0.05) for _ in iter(stop.is_set, True)])
+    spinner.start()
+    bridge = NodeProcess("env_bridge", "/ext", {"driver": "external", "level": LEVEL, "episodes": 2, "seed": SEED})
+    try:
+        assert bridge.wait(60) == 0, "\n".join(bridge.lines)
+        wait_for(lambda: sum(done for *_, done in seen) == 2, 10, "both terminal observations")
+    finally:
+        bridge.stop()
+        stop.set()
+        spinner.join()
+        node.destroy_node()
+        rclpy.shutdown()
+    ignored = sent["stale"] + sent["duplicate"]
+    finished = next(line for line in bridge.lines if "finished:" in line)
+    assert re.search(rf"{ignored} stale or duplicate actions ignored", finished), finished
+    assert f"{sum(map(len, expected))} steps" in finished and "2 successes" in finished
+    # every step was answered exactly once, in order
+    assert [(e, s) for e, s, _ in seen] == [(e, s) for e in range(2) for s in range(len(expected[e]) + 1)]
