@@ -28,18 +28,20 @@ def _same(a, b):
         a.actions.tolist() == b.actions.tolist()
 
 
-@pytest.mark.parametrize("keep", [0.35, 0.6, 0.9])
-def test_truncated_bag_yields_its_complete_episodes_and_warns(recorded, bag_copy, keep):
+@pytest.mark.parametrize("cut_in_chunk", [0, 2, -1])
+def test_truncated_bag_yields_its_complete_episodes_and_warns(recorded, bag_copy, cut_in_chunk):
     full = load_trajectories(recorded[0])
     path = _mcap(bag_copy)
-    last = _chunks(path)[-1]
-    data_end = last.chunk_start_offset + last.chunk_length  # where the data section ends
-    path.write_bytes(path.read_bytes()[: int(data_end * keep)])
+    chunk = _chunks(path)[cut_in_chunk]
+    path.write_bytes(path.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])
     stats = ReadStats()
     with pytest.warns(DamagedBagWarning, match=re.escape(str(path))):
         got = load_trajectories(bag_copy, stats)
-    assert 0 < len(got) < len(full)
     assert all(_same(g, f) for g, f in zip(got, full))  # a prefix, each episode intact
+    if cut_in_chunk == 0:
+        assert got == []  # the schemas themselves were in the lost chunk
+    else:
+        assert 0 < len(got) < len(full)
     assert stats.damaged == [str(path)]
 
 

@@ -44,15 +44,19 @@ def test_bag_decodes_identically_with_rosbags(recorded):
             if c.msgtype.startswith("last_ros_msgs"):
                 store.register(get_types_from_msg(c.msgdef.data.split("=" * 80)[0], c.msgtype))
             assert c.ext.offered_qos_profiles[0].reliability.name == "RELIABLE"
-        actions, levels = defaultdict(dict), {}
-        for conn, _, raw in reader.messages(connections=[conns["/t/action"], conns["/t/observation"]]):
+        actions, levels, missions = defaultdict(dict), {}, []
+        for conn, _, raw in reader.messages(connections=[conns["/t/action"], conns["/t/observation"],
+                                                         conns["/t/mission"]]):
             msg = store.deserialize_cdr(raw, conn.msgtype)
-            if conn.topic == "/t/action":
+            if conn.topic == "/t/mission":
+                missions.append(msg.data)
+            elif conn.topic == "/t/action":
                 actions[msg.episode_id].setdefault(msg.step, msg.action)
             else:
                 levels[msg.episode_id] = (msg.level, msg.seed)
     assert len(actions) == 6
     ours = {t.provenance.episode_id: t for t in load_trajectories(bag)}
+    assert missions[-1] == ours[5].goal and set(missions) <= {t.goal for t in ours.values()}
     for episode_id, by_step in actions.items():
         assert [by_step[s] for s in sorted(by_step)] == ours[episode_id].actions.tolist()
         assert levels[episode_id] == (ours[episode_id].provenance.level, ours[episode_id].provenance.seed)
@@ -85,4 +89,5 @@ def test_bag_is_a_rosbag2_folder_with_full_schemas_qos_and_statistics(recorded):
     trajs = load_trajectories(bag)
     assert counts["/t/action"] == sum(len(t) for t in trajs)
     assert counts["/t/observation"] == sum(len(t) + 1 for t in trajs)
-    assert counts["/t/mission"] == 6
+    # The mission is latched with depth 1: a slow recorder may see only the latest of a quick run.
+    assert 1 <= counts["/t/mission"] <= 6

@@ -10,8 +10,8 @@ Parameters: level (a BabyAI-* id) or levels (a list, run in turn), episodes
 (per level; 0 runs forever), seed (the first), seed_stride (distance between
 this bridge's seeds, so bridges side by side never share one), driver
 (expert | external), expert_budget_s, max_steps (0: the level's own),
-wait_for_subscribers (observation subscribers to wait for before the first
-reset), done_ends_episode, max_skips (consecutive skipped seeds before a level
+wait_for_subscribers (subscribers each published topic must have before the
+first reset), done_ends_episode, max_skips (consecutive skipped seeds before a level
 is abandoned).
 """
 
@@ -84,7 +84,9 @@ class EnvBridge(Node):
     # -- the loop -----------------------------------------------------------
     def tick(self):
         if self.t_start is None:
-            if self.count_subscribers(self.obs_pub.topic_name) < self.wait_for:
+            # Every topic we publish must be matched, or its first messages are lost.
+            pubs = [self.obs_pub] + ([self.action_pub] if self.driver == "expert" else [])
+            if any(pub.get_subscription_count() < self.wait_for for pub in pubs):
                 return
             self.t_start = time.perf_counter()
             self.timer.cancel()
