@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -36,25 +37,28 @@ def run(node_class, args=None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
-    node = None
-    status = 0
     try:
         node = node_class()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
+    except (ParameterError, ParameterException, ValueError) as exc:
+        print(f"[FATAL] [{os.path.basename(sys.argv[0])}]: {exc}", file=sys.stderr, flush=True)
+        rclpy.shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    status = 0
+    try:
         while rclpy.ok() and not node.done:
             executor.spin_once(timeout_sec=0.1)
         status = node.status
-    except (ParameterError, ParameterException, ValueError) as exc:
-        name = node.get_name() if node else node_class.__name__
-        print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
-        status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            node.finish()
-            node.destroy_node()
+        node.finish()
+        # A node still held by an executor can spin forever in destroy_node()
+        # when a signal shut the context down mid-call.
+        executor.remove_node(node)
+        executor.shutdown()
+        node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     return status

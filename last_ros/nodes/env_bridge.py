@@ -185,8 +185,9 @@ class EnvBridge(Node):
             f"finished: {s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
             f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
             f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored")
+        # Reliable delivery of the last episode before the process (and its DDS writer) goes.
         for pub in (self.obs_pub, self.mission_pub, getattr(self, "action_pub", None)):
-            if pub is not None:
+            if pub is not None and pub.get_subscription_count() > 0:
                 pub.wait_for_all_acked(Duration(seconds=10))
         self.done = True
 
