@@ -123,3 +123,27 @@ def test_not_an_mcap_and_missing_paths(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(BagError, match="no .mcap file"):
         load_trajectories(tmp_path / "empty")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_recorder_finishes_the_file_on_sigint_and_sigterm(tmp_path, sig):
+    import warnings
+
+    from last_ros.cli.procs import NodeProcess
+
+    bag = tmp_path / "bag"
+    ns = f"/sig{int(sig)}"
+    rec = NodeProcess("recorder", ns, {"bag": str(bag), "episodes": 1000})
+    bridge = NodeProcess("env_bridge", ns, {"driver": "expert", "levels": list(LEVELS), "episodes": 500, "seed": SEED})
+    try:
+        wait_for(lambda: any("recorded 3/" in line for line in rec.lines), 60, "3 recorded episodes")
+        rec.proc.send_signal(sig)
+        assert rec.wait(20) == 0, "\n".join(rec.lines)
+    finally:
+        bridge.stop()
+        rec.stop()
+    assert (bag / "metadata.yaml").exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DamagedBagWarning)  # a finished file: no damage
+        got = load_trajectories(bag)
+    assert len(got) >= 3

@@ -46,6 +46,7 @@ class NodeProcess:
     def __init__(self, node: str, namespace: str = "", params: dict | None = None, log: Path | None = None,
                  on_line: Callable[[str], None] | None = None, env: dict | None = None):
         args = [str(executable(node)), "--ros-args"]
+        namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""  # __ns:= wants it absolute
         if namespace:
             args += ["-r", f"__ns:={namespace}"]
         for name, value in (params or {}).items():

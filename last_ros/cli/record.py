@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import subprocess
 import sys
 import time
 from collections import Counter
@@ -136,10 +137,13 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
     except KeyboardInterrupt:
         status = 130
         tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
-        for bridge, rec in pairs:
-            bridge.stop()
-        for bridge, rec in pairs:
-            rec.stop()
+        # A terminal's Ctrl-C already reached the nodes (one process group): give them
+        # time to close their bags before signalling again.
+        for proc in [p for pair in pairs for p in pair]:
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.stop()
     finally:
         bar.close()
     wall = time.perf_counter() - t0

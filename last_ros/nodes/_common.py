@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -29,14 +30,19 @@ def run(node_class, args=None) -> int:
     """Init rclpy, build the node, spin until it is finished or interrupted, shut down.
 
     A ParameterError (or a level/seed error) at construction is one clear line
-    and exit status 2. SIGINT and SIGTERM end the spin; `node.finish()` then
-    runs (the recorder closes its bag there).
+    and exit status 2. SIGINT and SIGTERM only set a flag that ends the spin,
+    so no exception lands in the middle of a callback (a bag write); then
+    `node.finish()` runs (the recorder closes its bag there).
     """
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
+    stop = []
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
     try:
         node = node_class()
     except (ParameterError, ParameterException, ValueError) as exc:
@@ -47,18 +53,17 @@ def run(node_class, args=None) -> int:
     executor.add_node(node)
     status = 0
     try:
-        while rclpy.ok() and not node.done:
+        while not stop and not node.done:
             executor.spin_once(timeout_sec=0.1)
         status = node.status
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     finally:
         node.finish()
-        # A node still held by an executor can spin forever in destroy_node()
-        # when a signal shut the context down mid-call.
         executor.remove_node(node)
         executor.shutdown()
         node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.shutdown()
+        # Finalization resets Python-function handlers to the default (kill), not SIG_IGN: a late
+        # signal while the process exits must not turn a clean exit into a kill.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
     return status

@@ -1,0 +1,57 @@
+"""Record expert demonstrations: one env_bridge (driver:=expert) and a recorder in one namespace.
+
+    ros2 launch last_ros record.launch.py levels:="['BabyAI-GoTo-v0']" episodes:=5
+
+The bridge plays `episodes` per level and exits; the recorder stops by itself
+after all of them (levels x episodes) and closes its bag, which ends the launch.
+Without ros2cli, launch_scripts/record_plain.py does the same.
+"""
+
+import yaml
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.event_handlers import OnProcessExit
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+ARGUMENTS = {
+    "namespace": ("w0", "namespace of both nodes"),
+    "levels": ("['BabyAI-GoToLocal-v0']", "BabyAI level ids, a YAML list"),
+    "episodes": ("10", "episodes per level"),
+    "seed": ("1000000", "first seed (lower seeds are kept for evaluation)"),
+    "bag": ("demos/w0", "output folder of the bag (must not exist or be empty)"),
+    "expert_budget_s": ("5.0", "bot compute seconds per episode; a seed that overruns it is skipped"),
+}
+
+
+def nodes(context):
+    def arg(name):
+        return LaunchConfiguration(name).perform(context)
+
+    levels = yaml.safe_load(arg("levels"))
+    levels = [levels] if isinstance(levels, str) else list(levels)  # levels:=BabyAI-GoTo-v0 works too
+    episodes = int(arg("episodes"))
+    namespace = arg("namespace")
+    bridge = Node(package="last_ros", executable="env_bridge", namespace=namespace, output="screen",
+                  parameters=[{"driver": "expert", "levels": levels, "episodes": episodes,
+                               "seed": int(arg("seed")), "expert_budget_s": float(arg("expert_budget_s"))}])
+    # The recorder counts episodes over all levels.
+    recorder = Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
+                    parameters=[{"bag": arg("bag"), "episodes": episodes * len(levels)}])
+    return [recorder, bridge, shutdown_if_failed(recorder), shutdown_if_failed(bridge)]
+
+
+def shutdown_if_failed(node):
+    # Each would wait forever for the other (the bridge for its subscriber, the recorder for its
+    # episodes). On success both exit by themselves, which ends the launch; a Shutdown then would
+    # SIGINT the bridge in its teardown and report it as died.
+    return RegisterEventHandler(OnProcessExit(
+        target_action=node,
+        on_exit=lambda event, _: [Shutdown(reason="a node failed")] if event.returncode else None))
+
+
+def generate_launch_description():
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text)
+         for name, (default, text) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=nodes)])
