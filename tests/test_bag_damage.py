@@ -46,20 +46,28 @@ def test_truncated_bag_yields_its_complete_episodes_and_warns(recorded, bag_copy
 
 
 def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
     full = load_trajectories(recorded[0])
     path = _mcap(bag_copy)
     chunks = _chunks(path)
     assert len(chunks) >= len(full)  # a chunk per completed episode
     victim = chunks[2]
+    with open(path, "rb") as f:  # the episodes with a message in that chunk
+        touched = {m.decoded_message.episode_id for m in make_reader(f, decoder_factories=[DecoderFactory()])
+                   .iter_decoded_messages(starting_at=victim.message_start_time, ending_at=victim.message_end_time)
+                   if hasattr(m.decoded_message, "episode_id")}
+    assert 0 < len(touched) < len(full)
     data = bytearray(path.read_bytes())
     middle = victim.chunk_start_offset + victim.chunk_length // 2
     data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])
     path.write_bytes(bytes(data))
     with pytest.warns(DamagedBagWarning, match=f"{re.escape(str(path))}.*chunk at byte {victim.chunk_start_offset}"):
         got = load_trajectories(bag_copy)
-    assert len(got) == len(full) - 1
-    survivors = [f for f in full if any(_same(g, f) for g in got)]
-    assert len(survivors) == len(full) - 1
+    assert sorted(t.provenance.episode_id for t in got) == sorted(
+        t.provenance.episode_id for t in full if t.provenance.episode_id not in touched)
+    assert all(_same(g, next(f for f in full if f.key[1] == g.key[1])) for g in got)
 
 
 def test_recorder_killed_mid_recording_keeps_completed_episodes(tmp_path):
