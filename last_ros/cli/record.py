@@ -118,22 +118,8 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
 
     status = 0
     try:
-        for bridge, rec in pairs:
-            code = bridge.wait()
-            if code != 0:
-                status = 1
-                tqdm.write(f"{bridge.name} exited with status {code}; see {logs}", file=sys.stderr)
-            # Let the recorder take what the bridge finished, then close the bag.
-            m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
-            deadline = time.monotonic() + 30
-            w = pairs.index((bridge, rec))
-            while rec.poll() is None and time.monotonic() < deadline and (m is None or done[w] < int(m.group(1))):
-                time.sleep(0.05)
-            if rec.poll() is None:
-                rec.stop()
-            if rec.wait() != 0:
-                status = 1
-                tqdm.write(f"{rec.name} exited with status {rec.proc.returncode}; see {logs}", file=sys.stderr)
+        for w, (bridge, rec) in enumerate(pairs):
+            status = max(status, finish_pair(bridge, rec, lambda: done[w], logs))
     except KeyboardInterrupt:
         status = 130
         tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
@@ -151,12 +137,45 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
     return status
 
 
+def finish_pair(bridge, rec, recorded, logs: Path) -> int:
+    """Wait for a bridge, let its recorder take what it finished, close the bag; 0 if both succeeded.
+
+    A recorder that dies first (a bad bag folder, a crash) would leave the
+    bridge waiting for a subscriber forever: the bridge is stopped then.
+    """
+    from tqdm import tqdm
+
+    while bridge.poll() is None:
+        if rec.poll() is not None:
+            bridge.stop()
+            break
+        time.sleep(0.05)
+    status = 0
+    if bridge.wait() != 0:
+        status = 1
+        tqdm.write(f"{bridge.name} exited with status {bridge.proc.returncode}; see {logs}", file=sys.stderr)
+    m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
+    deadline = time.monotonic() + 30
+    while rec.poll() is None and time.monotonic() < deadline and (m is None or recorded() < int(m.group(1))):
+        time.sleep(0.05)
+    if rec.poll() is None:
+        rec.stop()
+    if rec.wait() != 0:
+        status = 1
+        tail = "\n".join(rec.lines[-3:])
+        tqdm.write(f"{rec.name} exited with status {rec.proc.returncode}; see {logs}\n{tail}", file=sys.stderr)
+    return status
+
+
 def summary(out: Path, wall: float, skipped: list[str]) -> str:
-    from ..data import ReadStats, load_trajectories
+    from ..data import BagError, ReadStats, load_trajectories
 
     stats = ReadStats()
     t = time.perf_counter()
-    trajs = load_trajectories(out, stats)
+    try:
+        trajs = load_trajectories(out, stats)
+    except BagError as exc:
+        return f"\nnothing recorded: {exc}"
     decode = time.perf_counter() - t
     steps = sum(len(tr) for tr in trajs)
     per_level = Counter(tr.provenance.level for tr in trajs)

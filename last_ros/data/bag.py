@@ -1,0 +1,394 @@
+"""Bags: rosbag2-style folders holding one MCAP file of CDR messages. ROS-free.
+
+Writing: `BagWriter` takes serialized (CDR) messages as a ROS subscription
+delivers them and writes a folder that `ros2 bag info` and Foxglove open:
+`metadata.yaml` beside `<name>_0.mcap`, `ros2msg` schemas with every nested
+definition, the offered QoS in each channel's metadata, and statistics.
+`flush()` closes the MCAP chunk in progress and pushes it to the OS, so what
+was flushed survives a crash of the writer.
+
+Reading: `read_trajectories` opens bags, files or folders of bags and yields
+`Trajectory`s in recording order. A file that was never finished (no summary)
+is streamed until it ends; in a finished file each chunk is read on its own,
+so one corrupt chunk costs only the episodes that touch it. Either way the
+complete episodes come back and a `DamagedBagWarning` names the file.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .. import contract
+from .schemas import SEPARATOR, ros2msg_schema
+from .trajectory import Provenance, Trajectory
+
+OBSERVATION_TYPE = contract.TYPES[contract.OBSERVATION]
+ACTION_TYPE = contract.TYPES[contract.ACTION]
+# Fields the reader needs; a bag whose schemas lack them is not ours.
+REQUIRED_FIELDS = {
+    OBSERVATION_TYPE: ("episode_id", "step", "level", "seed", "image", "direction", "mission",
+                       "reward", "terminated", "truncated"),
+    ACTION_TYPE: ("episode_id", "step", "action", "source", "subgoal"),
+}
+
+
+class BagError(ValueError):
+    """A bag that cannot be read at all; the message names the file."""
+
+
+class ForeignBagError(BagError):
+    """A bag whose schemas are not last_ros's."""
+
+
+class DamagedBagWarning(UserWarning):
+    """A truncated or corrupt bag: its complete episodes were read, the rest lost."""
+
+
+# --------------------------------------------------------------------------- writing
+
+
+class BagWriter:
+    """Write a rosbag2 bag folder. `topics` maps full topic names to type names."""
+
+    def __init__(self, folder: str | Path, topics: dict[str, str], qos: dict[str, dict] | None = None,
+                 compression: str = "zstd", chunk_size: int = 1 << 20):
+        from mcap.writer import CompressionType, Writer
+
+        self.folder = Path(folder)
+        if self.folder.exists() and any(self.folder.iterdir()):
+            raise FileExistsError(f"bag folder {self.folder} exists and is not empty; never overwritten")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.path = self.folder / f"{self.folder.name}_0.mcap"
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size,
+                              compression=CompressionType[compression.upper()] if compression else CompressionType.NONE)
+        from .. import __version__
+
+        self._writer.start(profile="ros2", library=f"last_ros {__version__}")
+        self.compression = compression
+        self._topics = dict(topics)
+        self._qos = {name: (qos or {}).get(name, contract.qos(name.rsplit("/", 1)[-1])) for name in topics}
+        self._channel: dict[str, int] = {}
+        schema_ids: dict[str, int] = {}
+        for name, type_name in topics.items():
+            if type_name not in schema_ids:
+                text = ros2msg_schema(type_name)
+                schema_ids[type_name] = self._writer.register_schema(type_name, "ros2msg", text.encode())
+            self._channel[name] = self._writer.register_channel(
+                name, "cdr", schema_ids[type_name],
+                {"offered_qos_profiles": yaml.safe_dump([self._qos[name]], sort_keys=False)},
+            )
+        self.counts = {name: 0 for name in topics}
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+        self.closed = False
+
+    def write(self, topic: str, data: bytes, log_time_ns: int | None = None, publish_time_ns: int | None = None):
+        t = time.time_ns() if log_time_ns is None else log_time_ns
+        self._writer.add_message(self._channel[topic], log_time=t, data=data,
+                                 publish_time=t if publish_time_ns is None else publish_time_ns,
+                                 sequence=self.counts[topic])
+        self.counts[topic] += 1
+        self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
+        self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
+
+    def flush(self) -> None:
+        """End the chunk in progress and hand it to the OS: a crash after this loses none of it."""
+        self._writer.flush()
+
+    def close(self) -> dict:
+        """Finish the MCAP (summary, statistics) and write metadata.yaml. Idempotent."""
+        if self.closed:
+            return self.metadata
+        info = self._metadata()
+        self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(info, sort_keys=False)})
+        self._writer.finish()
+        self._file.close()
+        with open(self.folder / "metadata.yaml", "w") as f:
+            yaml.safe_dump({"rosbag2_bagfile_information": info}, f, sort_keys=False)
+        self.closed = True
+        self.metadata = info
+        return info
+
+    def _metadata(self) -> dict:
+        start = self.start_ns or 0
+        duration = (self.end_ns or 0) - start
+        total = sum(self.counts.values())
+        return {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": total,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": name,
+                        "type": type_name,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": [self._qos[name]],
+                        "type_description_hash": "",
+                    },
+                    "message_count": self.counts[name],
+                }
+                for name, type_name in self._topics.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.path.name],
+            "files": [{
+                "path": self.path.name,
+                "starting_time": {"nanoseconds_since_epoch": start},
+                "duration": {"nanoseconds": duration},
+                "message_count": total,
+            }],
+            "custom_data": {"writer": "last_ros recorder", "chunk_compression": self.compression or "none"},
+            "ros_distro": "jazzy",
+        }
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def find_bags(paths: str | Path | Iterable[str | Path]) -> list[Path]:
+    """MCAP files under `paths`: each an .mcap file, a bag folder or a folder of bags."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_file():
+            found.append(p)
+        elif p.is_dir():
+            files = sorted(p.rglob("*.mcap"))
+            if not files:
+                raise BagError(f"{p}: no .mcap file in this folder")
+            found.extend(files)
+        else:
+            raise BagError(f"{p}: no such bag, file or folder")
+    return found
+
+
+@dataclass
+class _Episode:
+    namespace: str
+    episode_id: int
+    obs: dict = field(default_factory=dict)
+    act: dict = field(default_factory=dict)
+    last: int | None = None  # step of the terminal observation
+
+    def complete(self) -> bool:
+        return (self.last is not None and len(self.obs) == self.last + 1
+                and all(s in self.act for s in range(self.last)))
+
+
+def _fields(schema_text: str) -> set[str]:
+    top = schema_text.split(SEPARATOR, 1)[0]
+    names = set()
+    for line in top.splitlines():
+        parts = line.split("#", 1)[0].split()
+        if len(parts) >= 2 and "=" not in parts[1]:
+            names.add(parts[1])
+    return names
+
+
+class _BagFile:
+    """Decodes one MCAP file into complete episodes."""
+
+    def __init__(self, path: Path):
+        from mcap_ros2.decoder import DecoderFactory
+
+        self.path = path
+        self.factory = DecoderFactory()
+        self.schemas: dict = {}
+        self.channels: dict = {}
+        self.decoders: dict = {}  # channel id -> (kind, decode)
+        self.open: dict[tuple[str, int], _Episode] = {}
+        self.damage: list[str] = []
+        self.incomplete = 0
+
+    # records -------------------------------------------------------------
+    def add_schema(self, schema) -> None:
+        self.schemas[schema.id] = schema
+
+    def add_channel(self, channel) -> None:
+        self.channels[channel.id] = channel
+        schema = self.schemas.get(channel.schema_id)
+        if schema is None or schema.name not in REQUIRED_FIELDS:
+            return
+        if schema.encoding != "ros2msg" or channel.message_encoding != "cdr":
+            raise ForeignBagError(f"{self.path}: channel {channel.topic} is {channel.message_encoding}/"
+                                  f"{schema.encoding}, expected cdr/ros2msg")
+        missing = [f for f in REQUIRED_FIELDS[schema.name] if f not in _fields(schema.data.decode())]
+        if missing:
+            raise ForeignBagError(f"{self.path}: schema {schema.name} of {channel.topic} lacks field(s) "
+                                  f"{', '.join(missing)}: not a last_ros bag, or from an incompatible version")
+        kind = "obs" if schema.name == OBSERVATION_TYPE else "act"
+        self.decoders[channel.id] = (kind, self.factory.decoder_for("cdr", schema))
+
+    def add_message(self, message) -> Trajectory | None:
+        entry = self.decoders.get(message.channel_id)
+        if entry is None:
+            return None
+        kind, decode = entry
+        msg = decode(message.data)
+        namespace = self.channels[message.channel_id].topic.rsplit("/", 1)[0]
+        key = (namespace, msg.episode_id)
+        ep = self.open.get(key)
+        if ep is None:
+            ep = self.open[key] = _Episode(namespace, msg.episode_id)
+        table = ep.obs if kind == "obs" else ep.act
+        table.setdefault(msg.step, msg)  # the bridge acts on the first answer to a step
+        if kind == "obs" and (msg.terminated or msg.truncated):
+            ep.last = msg.step
+        if ep.last is not None and ep.complete():
+            del self.open[key]
+            return self.trajectory(ep)
+        return None
+
+    def trajectory(self, ep: _Episode) -> Trajectory:
+        T = ep.last
+        obs = [ep.obs[s] for s in range(T + 1)]
+        acts = [ep.act[s] for s in range(T)]
+        image = lambda o: np.frombuffer(bytes(o.image), np.uint8).reshape(7, 7, 3)  # noqa: E731
+        first, final = obs[0], obs[T]
+        return Trajectory(
+            goal=first.mission,
+            images=np.stack([image(o) for o in obs[:T]]) if T else np.zeros((0, 7, 7, 3), np.uint8),
+            directions=np.array([o.direction for o in obs[:T]], np.uint8),
+            actions=np.array([a.action for a in acts], np.int64),
+            rewards=np.array([o.reward for o in obs[1:]], np.float32),
+            subgoals=[a.subgoal for a in acts],
+            terminated=bool(final.terminated),
+            truncated=bool(final.truncated),
+            provenance=Provenance(str(self.path), int(ep.episode_id), first.level, int(first.seed)),
+            final_image=image(final),
+            final_direction=int(final.direction),
+            source=acts[0].source if acts else "",
+        )
+
+    def check_ours(self) -> None:
+        kinds = {kind for kind, _ in self.decoders.values()}
+        if "obs" not in kinds:
+            names = sorted({s.name for s in self.schemas.values()}) or ["none"]
+            raise ForeignBagError(f"{self.path}: no {OBSERVATION_TYPE} channel (schemas: {', '.join(names)}): "
+                                  "not a last_ros demonstration bag")
+
+    # reading strategies -----------------------------------------------------
+    def read(self) -> Iterator[Trajectory]:
+        from mcap.exceptions import McapError
+        from mcap.reader import SeekingReader
+
+        with open(self.path, "rb") as f:
+            try:
+                summary = SeekingReader(f, validate_crcs=True).get_summary()
+            except (McapError, ValueError, OSError, EOFError):
+                summary = None  # unfinished or damaged at the end: stream it
+            f.seek(0)
+            if summary is not None and summary.chunk_indexes:
+                yield from self._read_chunks(f, summary)
+            else:
+                yield from self._read_stream(f)
+        self.incomplete += len(self.open)
+
+    def _handle(self, record) -> Trajectory | None:
+        from mcap.records import Channel, Message, Schema
+
+        if isinstance(record, Schema):
+            self.add_schema(record)
+        elif isinstance(record, Channel):
+            self.add_channel(record)
+        elif isinstance(record, Message):
+            if not self.decoders:
+                self.check_ours()
+            return self.add_message(record)
+        return None
+
+    def _read_stream(self, f) -> Iterator[Trajectory]:
+        from mcap.stream_reader import StreamReader
+        from mcap.writer import MCAP0_MAGIC
+
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                traj = self._handle(record)
+                if traj is not None:
+                    yield traj
+        except ForeignBagError:
+            raise
+        except Exception as exc:  # a truncated tail or a corrupt record: keep what was read
+            self.damage.append(f"unreadable from byte {f.tell()} on ({type(exc).__name__}: {exc})")
+        if not self.decoders:
+            f.seek(0)
+            if f.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
+                raise BagError(f"{self.path}: not an MCAP file ({'; '.join(self.damage) or 'empty'})")
+            if self.schemas:
+                self.check_ours()
+            # else: cut off inside its first chunk, before any schema: nothing to recover
+
+    def _read_chunks(self, f, summary) -> Iterator[Trajectory]:
+        from mcap.stream_reader import StreamReader, breakup_chunk
+
+        for schema in summary.schemas.values():
+            self.add_schema(schema)
+        for channel in summary.channels.values():
+            self.add_channel(channel)
+        self.check_ours()
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                f.seek(index.chunk_start_offset)
+                chunk = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+                records = breakup_chunk(chunk, validate_crc=True)
+            except Exception as exc:
+                self.damage.append(f"chunk at byte {index.chunk_start_offset} unreadable "
+                                   f"({type(exc).__name__}: {exc})")
+                continue
+            for record in records:
+                traj = self._handle(record)
+                if traj is not None:
+                    yield traj
+
+
+@dataclass
+class ReadStats:
+    """What reading found: complete episodes, partial ones dropped, damage seen."""
+
+    files: int = 0
+    episodes: int = 0
+    incomplete: int = 0
+    damaged: list[str] = field(default_factory=list)
+
+
+def read_trajectories(paths, stats: ReadStats | None = None) -> Iterator[Trajectory]:
+    """Yield every complete episode of the bags under `paths`, file by file.
+
+    Episodes that never ended (a seed the expert skipped, a recording cut off)
+    are dropped and counted in `stats.incomplete`. A damaged file warns with
+    `DamagedBagWarning`; a bag that is not ours raises `ForeignBagError`.
+    """
+    stats = stats if stats is not None else ReadStats()
+    for path in find_bags(paths):
+        bag = _BagFile(path)
+        for traj in bag.read():
+            stats.episodes += 1
+            yield traj
+        stats.files += 1
+        stats.incomplete += bag.incomplete
+        if bag.damage:
+            stats.damaged.append(str(path))
+            warnings.warn(DamagedBagWarning(
+                f"{path}: damaged bag, read its complete episodes only; {'; '.join(bag.damage)}; "
+                f"{bag.incomplete} partial episode(s) dropped"), stacklevel=2)
+
+
+def load_trajectories(paths, stats: ReadStats | None = None) -> list[Trajectory]:
+    return list(read_trajectories(paths, stats))
+
+
+__all__ = ["BagWriter", "BagError", "ForeignBagError", "DamagedBagWarning", "ReadStats",
+           "find_bags", "read_trajectories", "load_trajectories"]
