@@ -26,6 +26,7 @@ setup(
             "recorder = last_ros.nodes.recorder:main",
             # offline and orchestration tools
             "last-record = last_ros.cli.record:main",
+            "last-segment = last_ros.cli.segment:main",
         ],
     },
 )

@@ -364,17 +364,28 @@ class ReadStats:
     damaged: list[str] = field(default_factory=list)
 
 
-def read_trajectories(paths, stats: ReadStats | None = None) -> Iterator[Trajectory]:
+def read_trajectories(paths, stats: ReadStats | None = None, segmentation: str | None = None
+                      ) -> Iterator[Trajectory]:
     """Yield every complete episode of the bags under `paths`, file by file.
 
     Episodes that never ended (a seed the expert skipped, a recording cut off)
     are dropped and counted in `stats.incomplete`. A damaged file warns with
     `DamagedBagWarning`; a bag that is not ours raises `ForeignBagError`.
+    With `segmentation`, each trajectory gets `beta_bar` and `g` from the
+    segmentation of that name stored beside its bag (see last_ros.segment.store);
+    segmentations made with different settings are refused, never mixed.
     """
     stats = stats if stats is not None else ReadStats()
+    seen: dict = {}
     for path in find_bags(paths):
         bag = _BagFile(path)
-        for traj in bag.read():
+        trajs = bag.read()
+        if segmentation:
+            from ..segment.store import attach
+
+            trajs = list(trajs)
+            attach(trajs, path, segmentation, seen)
+        for traj in trajs:
             stats.episodes += 1
             yield traj
         stats.files += 1
@@ -386,8 +397,8 @@ def read_trajectories(paths, stats: ReadStats | None = None) -> Iterator[Traject
                 f"{bag.incomplete} partial episode(s) dropped"), stacklevel=2)
 
 
-def load_trajectories(paths, stats: ReadStats | None = None) -> list[Trajectory]:
-    return list(read_trajectories(paths, stats))
+def load_trajectories(paths, stats: ReadStats | None = None, segmentation: str | None = None) -> list[Trajectory]:
+    return list(read_trajectories(paths, stats, segmentation))
 
 
 __all__ = ["BagWriter", "BagError", "ForeignBagError", "DamagedBagWarning", "ReadStats",

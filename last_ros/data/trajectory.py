@@ -43,6 +43,7 @@ class Trajectory:
     source: str = ""
     beta_bar: np.ndarray | None = None  # (T,) bool
     g: list[str] | None = field(default=None)
+    segmentation: str = ""  # the backend that made beta_bar and g ("rules (fallback)" where the LLM failed)
 
     def __len__(self) -> int:
         return len(self.actions)

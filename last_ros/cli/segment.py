@@ -1,0 +1,106 @@
+"""last-segment: the initial segmentation of recorded demonstrations (paper Sec. 4.1).
+
+Reads bags, cuts each demonstration into pieces of 1 to 5 actions with a
+description each, and stores them beside each bag under a name
+(`<bag>/segmentation/<name>.jsonl`). A run resumes where an earlier one with
+the same settings stopped, and refuses to add to one made with other settings.
+
+    last-segment data/demos                                   # offline rules
+    OPENAI_API_KEY=... last-segment data/demos --backend llm --base-url https://api.openai.com/v1 --model gpt-4o
+    last-segment data/demos --backend llm --base-url http://localhost:11434/v1 --model llama3   # Ollama
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    from ..segment.llm import DEFAULT_CACHE, LLMConfig
+
+    d = LLMConfig()
+    ap = argparse.ArgumentParser(prog="last-segment", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
+    ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
+    ap.add_argument("--backend", default="rules", choices=("rules", "llm", "expert"))
+    ap.add_argument("--name", help="name of the stored segmentation (default: the backend's name)")
+    llm = ap.add_argument_group("llm backend (any OpenAI-compatible chat-completions endpoint)")
+    llm.add_argument("--base-url", default=d.base_url)
+    llm.add_argument("--model", default=d.model)
+    llm.add_argument("--api-key-env", default=d.api_key_env,
+                     help="environment variable holding the API key (default %(default)s; not needed locally)")
+    llm.add_argument("--concurrency", type=int, default=d.concurrency, help="requests in flight at once")
+    llm.add_argument("--timeout", type=float, default=d.timeout_s, help="seconds per request")
+    llm.add_argument("--max-retries", type=int, default=d.max_retries, help="on 429, 5xx and timeouts")
+    llm.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="reply cache (default %(default)s)")
+    llm.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap, ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    from tqdm import tqdm
+
+    from ..data import BagError, find_bags, load_trajectories
+    from ..segment.llm import LLMConfig
+    from ..segment.segmenter import Segmenter, Summary
+    from ..segment.store import SegmentationMismatch, Writer
+
+    ap, args = parse_args(argv)
+    if args.concurrency < 1 or args.max_retries < 0:
+        ap.error("--concurrency must be >= 1 and --max-retries >= 0")
+    config = LLMConfig(base_url=args.base_url, model=args.model, api_key_env=args.api_key_env,
+                       concurrency=args.concurrency, timeout_s=args.timeout, max_retries=args.max_retries,
+                       cache_dir=None if args.no_cache else args.cache)
+    segmenter = Segmenter(args.backend, config)
+    name = args.name or args.backend
+    try:
+        files = find_bags(args.bags)
+        writers, todo, already = {}, [], 0
+        for path in files:
+            writers[path] = writer = Writer(path, name, segmenter.settings)
+            for traj in load_trajectories(path):
+                if traj.provenance.episode_id in writer.done:
+                    already += 1
+                else:
+                    todo.append(traj)
+    except (BagError, SegmentationMismatch) as exc:
+        print(f"last-segment: {exc}", file=sys.stderr)
+        return 2
+
+    summary = Summary()
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(todo), unit="ep", desc=f"segmenting ({args.backend})", disable=args.no_progress,
+               file=sys.stderr)
+    try:
+        for traj, result in segmenter.segment_all(todo):
+            writers[Path(traj.provenance.bag)].add(traj, result)
+            summary.add(traj, result)
+            bar.update(1)
+            if result.fallback:
+                bar.set_postfix(fallbacks=summary.fallbacks)
+    except KeyboardInterrupt:
+        print("\ninterrupted: the episodes done so far are kept; run again to resume", file=sys.stderr)
+        return 130
+    finally:
+        bar.close()
+        for w in writers.values():
+            w.close()
+    wall = time.perf_counter() - t0
+    print()
+    print(summary.table())
+    line = f"speed      {summary.episodes / max(wall, 1e-9):.0f} episodes/s over {wall:.1f} s"
+    if segmenter.client:
+        s = segmenter.client.stats
+        line += f"; {s.requests} requests ({s.retries} retries), {s.cache_hits} cache hits"
+    print(line)
+    print(f"stored     '{name}' beside {len(files)} bag file(s)" + (f"; {already} episode(s) were already done"
+                                                                    if already else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+"""Parse an LLM's reply into pieces, never evaluating it.
+
+Accepted forms, optionally inside a ``` fence or surrounded by prose:
+- the paper's Python dict literal  {'go to the red ball, step 1': ['turn left', 'move forward'], ...}
+- the same as JSON                 {"go to the red ball, step 1": ["turn left", "move forward"], ...}
+- a list of pairs or of objects    [{"description": ..., "actions": [...]}, ...]
+Python literals go through `ast` (literals only: no names, calls or operators);
+duplicate keys, which a dict would silently merge, are an error.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import re
+
+from ..envs import ACTION_NAMES, ACTION_WORDS
+from .pieces import InvalidSegmentation, Piece
+
+_WORDS = {}
+for _i, (_name, _words) in enumerate(zip(ACTION_NAMES, ACTION_WORDS)):
+    for _form in (_name, _words, _words.replace(" ", ""), _words.replace(" ", "_"), _name + "s"):
+        _WORDS[_form] = _i
+_WORDS.update({"forward": 2, "move forwards": 2, "go forward": 2, "pickup": 3, "toggle": 5})
+
+
+def action_id(word) -> int:
+    if isinstance(word, int) and not isinstance(word, bool) and 0 <= word < len(ACTION_NAMES):
+        return word
+    key = re.sub(r"\s+", " ", str(word)).strip().strip(".").lower()
+    if key not in _WORDS:
+        raise InvalidSegmentation("unknown action", f"unknown action {word!r}; the actions are: "
+                                  f"{', '.join(ACTION_WORDS)}")
+    return _WORDS[key]
+
+
+def _outermost(text: str) -> str:
+    fence = re.search(r"```(?:\w+)?\s*(.*?)```", text, re.S)
+    if fence:
+        text = fence.group(1)
+    starts = [i for i in (text.find("{"), text.find("[")) if i >= 0]
+    if not starts:
+        raise InvalidSegmentation("not a dict", "the reply holds no {...} dictionary")
+    start = min(starts)
+    end = text.rfind("}" if text[start] == "{" else "]")
+    if end < start:
+        raise InvalidSegmentation("not a dict", "the reply's dictionary is not closed")
+    return text[start:end + 1]
+
+
+class _Object(list):
+    """A JSON object or Python dict as its (key, value) pairs, duplicates kept."""
+
+
+def _pairs_json(text):
+    return _normalise(json.loads(text, object_pairs_hook=_Object))
+
+
+def _pairs_python(text):
+    try:
+        node = ast.parse(text, mode="eval").body
+    except SyntaxError as exc:
+        raise InvalidSegmentation("not a dict", f"the reply is neither JSON nor a Python literal ({exc.msg} "
+                                  f"at line {exc.lineno}); quote every description and action") from None
+
+    def lit(n):
+        if isinstance(n, ast.Dict):
+            return _Object((lit(k), lit(v)) for k, v in zip(n.keys, n.values))
+        if isinstance(n, (ast.List, ast.Tuple)):
+            return [lit(e) for e in n.elts]
+        try:
+            return ast.literal_eval(n)  # literals only: names, calls and operators are refused
+        except ValueError:
+            raise InvalidSegmentation("not a dict", f"not a literal: {ast.unparse(n)[:60]!r}; quote strings") from None
+
+    return _normalise(lit(node))
+
+
+def _normalise(obj) -> list[tuple[str, list]]:
+    if isinstance(obj, _Object):
+        keys = [k for k, _ in obj]
+        if "actions" in keys:  # {"description": ..., "actions": [...]}
+            d = dict(obj)
+            return [(d.get("description", d.get("summary", d.get("skill", ""))), d["actions"])]
+        dup = next((k for k in keys if keys.count(k) > 1), None)
+        if dup is not None:
+            raise InvalidSegmentation("duplicate description", f"description {dup!r} appears twice; "
+                                      "make each one unique (add 'step 1', 'step 2')")
+        return [(k, v) for k, v in obj]
+    if isinstance(obj, list):
+        out = []
+        for item in obj:
+            if isinstance(item, _Object):
+                out.extend(_normalise(item))
+            elif isinstance(item, list) and len(item) == 2 and isinstance(item[0], str):
+                out.append((item[0], item[1]))
+            else:
+                raise InvalidSegmentation("not a dict", f"unexpected item {item!r}; expected {{description: [actions]}}")
+        return out
+    raise InvalidSegmentation("not a dict", f"expected {{description: [actions], ...}}, got {type(obj).__name__}")
+
+
+def parse_reply(text: str) -> list[Piece]:
+    """Pieces from a reply; InvalidSegmentation (with `.kind`) if the format is not the requested one."""
+    body = _outermost(text)
+    try:
+        pairs = _pairs_json(body)
+    except json.JSONDecodeError:
+        pairs = _pairs_python(body)
+    pieces = []
+    for desc, actions in pairs:
+        if not isinstance(desc, str):
+            raise InvalidSegmentation("not a dict", f"description {desc!r} is not a string")
+        if isinstance(actions, str):
+            actions = [a for a in re.split(r"\s*,\s*", actions) if a]
+        if not isinstance(actions, list):
+            raise InvalidSegmentation("not a dict", f"the actions of {desc!r} are not a list")
+        pieces.append(Piece(desc.strip(), tuple(action_id(a) for a in actions)))
+    return pieces

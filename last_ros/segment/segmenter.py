@@ -1,0 +1,129 @@
+"""Initial segmentation (Sec. 4.1): one interface over the three backends.
+
+    llm     an OpenAI-compatible endpoint, prompted as in the paper's App. B
+    rules   the offline default (rules.py): same input as the LLM, deterministic
+    expert  the BabyAI bot's recorded subgoals (an ablation)
+
+An LLM reply that is not the requested format, or does not reproduce the
+demonstration's actions in pieces of 1 to 5, is sent back once with the error
+stated; if the second answer fails too, or the endpoint gives none, that
+episode falls back to `rules` and is marked so.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+
+from . import prompt, rules, subgoals
+from .llm import ChatClient, LLMConfig, LLMError
+from .parse import parse_reply
+from .pieces import MAX_PIECE, InvalidSegmentation, Piece, check
+
+BACKENDS = ("rules", "llm", "expert")
+
+
+@dataclass
+class Result:
+    pieces: list[Piece]
+    fallback: bool = False  # the LLM's answer was unusable: these are the rules' pieces
+    failures: list[str] = field(default_factory=list)  # failure kinds, in the order they happened
+
+
+class Segmenter:
+    def __init__(self, backend: str = "rules", llm: LLMConfig | None = None):
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown segmentation backend {backend!r}; choose from {', '.join(BACKENDS)}")
+        self.backend = backend
+        self.llm = llm or LLMConfig() if backend == "llm" else None
+        self.client = ChatClient(self.llm) if self.llm else None
+
+    @property
+    def settings(self) -> dict:
+        """What made the output; outputs with different settings are never mixed."""
+        if self.backend == "rules":
+            return {"backend": "rules", "rules_version": rules.VERSION}
+        if self.backend == "expert":
+            return {"backend": "expert"}
+        return {"backend": "llm", "endpoint": self.llm.endpoint, "model": self.llm.model,
+                "temperature": self.llm.temperature, "prompt": prompt.prompt_hash(),
+                "fallback": f"rules v{rules.VERSION}"}
+
+    def segment(self, traj) -> Result:
+        if self.backend == "rules":
+            return Result(rules.segment(traj.goal, traj.actions))
+        if self.backend == "expert":
+            pieces = subgoals.segment(traj.actions, traj.subgoals)
+            check(pieces, traj.actions, max_len=None)
+            return Result(pieces)
+        return self._ask(traj)
+
+    def _ask(self, traj) -> Result:
+        messages = prompt.messages(traj.goal, traj.actions)
+        failures = []
+        for attempt in range(2):
+            try:
+                reply = self.client.complete(messages)
+            except LLMError as exc:
+                failures.append(exc.kind)
+                break
+            try:
+                pieces = parse_reply(reply)
+                check(pieces, traj.actions)
+                return Result(pieces, failures=failures)
+            except InvalidSegmentation as exc:
+                failures.append(exc.kind)
+                messages = messages + [{"role": "assistant", "content": reply},
+                                       {"role": "user", "content": prompt.RETRY.format(error=exc)}]
+        return Result(rules.segment(traj.goal, traj.actions), fallback=True, failures=failures)
+
+    def segment_all(self, trajs: Iterable) -> Iterator[tuple[object, Result]]:
+        """(trajectory, result) pairs; an LLM is asked up to `concurrency` requests at a time."""
+        if self.backend != "llm":
+            for traj in trajs:
+                yield traj, self.segment(traj)
+            return
+        with ThreadPoolExecutor(max_workers=self.llm.concurrency) as pool:
+            futures = {pool.submit(self.segment, t): t for t in trajs}
+            for future in as_completed(futures):
+                yield futures[future], future.result()
+
+
+@dataclass
+class Summary:
+    """The closing summary of a segmentation run."""
+
+    episodes: int = 0
+    segments: int = 0
+    actions: int = 0
+    fallbacks: int = 0
+    failures: Counter = field(default_factory=Counter)
+    per_level: dict = field(default_factory=dict)  # level -> [episodes, segments, actions]
+
+    def add(self, traj, result: Result) -> None:
+        n = len(result.pieces)
+        self.episodes += 1
+        self.segments += n
+        self.actions += len(traj.actions)
+        self.fallbacks += result.fallback
+        self.failures.update(result.failures)
+        row = self.per_level.setdefault(traj.provenance.level, [0, 0, 0])
+        row[0] += 1
+        row[1] += n
+        row[2] += len(traj.actions)
+
+    def table(self, per_level: bool = True) -> str:
+        lines = []
+        if per_level and self.per_level:
+            lines.append(f"{'level':<34} {'episodes':>8} {'segments/ep':>11} {'mean length':>11}")
+            for lv in sorted(self.per_level):
+                e, s, a = self.per_level[lv]
+                lines.append(f"{lv:<34} {e:>8} {s / e:>11.1f} {a / max(s, 1):>11.2f}")
+            lines.append("")
+        lines.append(f"episodes   {self.episodes}, {self.segments / max(self.episodes, 1):.1f} segments per episode, "
+                     f"mean segment length {self.actions / max(self.segments, 1):.2f} actions (max {MAX_PIECE})")
+        kinds = ", ".join(f"{k} {n}" for k, n in self.failures.most_common()) or "none"
+        lines.append(f"failures   {kinds}; fallbacks to rules: {self.fallbacks}")
+        return "\n".join(lines)

@@ -1,0 +1,120 @@
+"""Segmentations stored beside their bags, keyed to the episodes they came from.
+
+`<bag folder>/segmentation/<name>.jsonl`, one per MCAP file: a header line
+with the settings that made it (backend, model, endpoint, prompt hash), then
+one line per episode: its id, level, seed, number of actions and its pieces as
+[description, length] pairs. Lines are appended and flushed as episodes are
+done, so an interrupted run keeps its work and resumes; a run with other
+settings under the same name is refused, never mixed in.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .pieces import Piece, beta_bar_and_g
+
+
+class SegmentationMismatch(ValueError):
+    """Stored segmentations that do not belong together, or to these episodes."""
+
+
+def path_for(mcap: str | Path, name: str) -> Path:
+    mcap = Path(mcap)
+    return mcap.parent / "segmentation" / f"{name}.jsonl"
+
+
+def load(mcap: str | Path, name: str) -> tuple[dict | None, dict[int, dict]]:
+    """(settings, {episode_id: entry}) of a stored segmentation; (None, {}) if there is none."""
+    path = path_for(mcap, name)
+    if not path.is_file():
+        return None, {}
+    settings, entries = None, {}
+    with open(path) as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+            except ValueError:
+                if n > 1 and not line.endswith("\n"):
+                    break  # a last line cut short by a crash: that episode is redone
+                raise SegmentationMismatch(f"{path}:{n}: not JSON") from None
+            if n == 1:
+                settings = record.get("settings")
+                if settings is None:
+                    raise SegmentationMismatch(f"{path}: no settings header; not a last_ros segmentation")
+            else:
+                entries[record["episode_id"]] = record
+    return settings, entries
+
+
+class Writer:
+    """Appends segmentations of one MCAP file's episodes under a name."""
+
+    def __init__(self, mcap: str | Path, name: str, settings: dict):
+        self.path = path_for(mcap, name)
+        existing, self.done = load(mcap, name)
+        if existing is not None and existing != settings:
+            raise SegmentationMismatch(
+                f"{self.path} was made with other settings ({_diff(existing, settings)}); "
+                f"use another --name, or delete it to redo it")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_file():  # drop a last line cut short by a crash before appending
+            data = self.path.read_bytes()
+            if data and not data.endswith(b"\n"):
+                with open(self.path, "r+b") as f:
+                    f.truncate(data.rfind(b"\n") + 1)
+        self._f = open(self.path, "a")
+        if existing is None:
+            self._write({"settings": settings})
+
+    def _write(self, record: dict) -> None:
+        self._f.write(json.dumps(record) + "\n")
+        self._f.flush()
+
+    def add(self, traj, result) -> None:
+        record = {"episode_id": traj.provenance.episode_id, "level": traj.provenance.level,
+                  "seed": traj.provenance.seed, "n_actions": len(traj.actions),
+                  "pieces": [[p.description, len(p.actions)] for p in result.pieces]}
+        if result.fallback or result.failures:
+            record.update(fallback=result.fallback, failures=result.failures)
+        self._write(record)
+        self.done[record["episode_id"]] = record
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _diff(a: dict, b: dict) -> str:
+    keys = sorted(set(a) | set(b))
+    return "; ".join(f"{k}: {a.get(k)!r} there, {b.get(k)!r} now" for k in keys if a.get(k) != b.get(k))
+
+
+def attach(trajs: list, mcap: str | Path, name: str, settings_seen: dict) -> None:
+    """Set beta_bar and g on `trajs` (all from `mcap`) from the stored segmentation `name`."""
+    settings, entries = load(mcap, name)
+    path = path_for(mcap, name)
+    if settings is None:
+        raise SegmentationMismatch(f"{path}: missing; run `last-segment {Path(mcap).parent} --name {name}`")
+    first = settings_seen.setdefault("settings", (settings, path))
+    if first[0] != settings:
+        raise SegmentationMismatch(f"segmentations '{name}' were made with different settings: {first[1]} and "
+                                   f"{path} ({_diff(first[0], settings)}); they are not mixed")
+    for traj in trajs:
+        entry = entries.get(traj.provenance.episode_id)
+        if entry is None:
+            raise SegmentationMismatch(f"{path}: no entry for episode {traj.provenance.episode_id} "
+                                       f"({traj.provenance.level} seed {traj.provenance.seed}); "
+                                       f"run last-segment again to complete it")
+        if (entry["n_actions"], entry["level"], entry["seed"]) != (len(traj.actions), traj.provenance.level,
+                                                                   traj.provenance.seed):
+            raise SegmentationMismatch(f"{path}: episode {traj.provenance.episode_id} does not match the bag "
+                                       f"(stored {entry['level']} seed {entry['seed']}, {entry['n_actions']} actions)")
+        pieces, t = [], 0
+        for desc, n in entry["pieces"]:
+            pieces.append(Piece(desc, tuple(int(a) for a in traj.actions[t:t + n])))
+            t += n
+        traj.beta_bar, traj.g = beta_bar_and_g(pieces)
+        traj.segmentation = entry.get("fallback") and "rules (fallback)" or settings["backend"]

@@ -1,0 +1,158 @@
+"""Parsing LLM replies, the rules and expert backends on recorded demonstrations,
+the stored output read back with the trajectories, and the sentence encoder."""
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from last_ros.data import load_trajectories
+from last_ros.segment import InvalidSegmentation, Piece, Segmenter, beta_bar_and_g, check, parse_reply
+from last_ros.segment import rules
+from last_ros.segment.store import SegmentationMismatch
+
+L, R, F, PICK, DROP, TOG = range(6)
+
+
+@pytest.fixture(scope="module")
+def demos(recorded):
+    return load_trajectories(recorded[0])
+
+
+# -- parsing -------------------------------------------------------------------
+
+def test_parse_python_dict_json_and_fenced_replies():
+    expected = [Piece("go to the ball, step 1", (L, F)), Piece("pick up the ball", (F, PICK))]
+    assert parse_reply("{'go to the ball, step 1': ['turn left', 'move forward'], "
+                       "'pick up the ball': ['move forward', 'pick up']}") == expected
+    assert parse_reply('Sure:\n```json\n{"go to the ball, step 1": ["turn left", "forward"], '
+                       '"pick up the ball": ["Move Forward", "pickup"]}\n```\nDone.') == expected
+    assert parse_reply('[{"description": "go to the ball, step 1", "actions": ["left", "move forward"]}, '
+                       '{"description": "pick up the ball", "actions": "move forward, pick up"}]') == expected
+
+
+@pytest.mark.parametrize("reply, kind", [
+    ("I cannot do that.", "not a dict"),
+    ("{go to ball: [turn left]}", "not a dict"),
+    ("{'a': [__import__('os').system('touch /tmp/pwned')]}", "not a dict"),  # never evaluated
+    ("{'a': ['turn left'], 'a': ['move forward']}", "duplicate description"),
+    ('{"a": ["turn left"], "a": ["move forward"]}', "duplicate description"),
+    ("{'a': ['jump']}", "unknown action"),
+])
+def test_parse_refuses_what_is_not_the_requested_format(reply, kind):
+    with pytest.raises(InvalidSegmentation) as err:
+        parse_reply(reply)
+    assert err.value.kind == kind
+
+
+def test_check_names_the_failure():
+    with pytest.raises(InvalidSegmentation, match="segment 1 .* has 6 actions") as err:
+        check([Piece("x", (F,) * 6)], [F] * 6)
+    assert err.value.kind == "segment length"
+    with pytest.raises(InvalidSegmentation, match="from action 2 the segments give turn left") as err:
+        check([Piece("x", (F, L))], [F, R])
+    assert err.value.kind == "actions differ"
+
+
+def test_beta_bar_and_g_align_with_the_actions():
+    beta_bar, g = beta_bar_and_g([Piece("a", (L, F)), Piece("b", (PICK,)), Piece("c", (R, F, F))])
+    assert beta_bar.tolist() == [1, 0, 1, 1, 0, 0]
+    assert g == ["a", "a", "b", "c", "c", "c"]
+
+
+# -- the rules backend -----------------------------------------------------------
+
+def test_rules_reproduce_demonstrations_in_pieces_of_one_to_five(demos):
+    for t in demos:
+        pieces = rules.segment(t.goal, t.actions)
+        check(pieces, t.actions)  # exact reproduction, 1..5 each
+        assert pieces == rules.segment(t.goal, list(t.actions))  # deterministic
+        objects = [w for w in ("ball", "box", "key", "door") if w in t.goal]
+        assert any(o in p.description for p in pieces for o in objects)
+
+
+def test_rules_interactions_end_segments_and_follow_the_goal():
+    goal = "put the red ball next to the blue box"
+    actions = [L, F, F, F, F, F, F, F, R, F, PICK, R, R, F, F, DROP]
+    pieces = rules.segment(goal, actions)
+    check(pieces, actions)
+    ends = [p.actions[-1] for p in pieces]
+    assert ends.count(PICK) == 1 and ends.count(DROP) == 1  # each interaction closes its piece
+    assert [p.description for p in pieces] == [
+        "go to the red ball, step 1", "go to the red ball, step 2", "pick up the red ball",
+        "put the red ball next to the blue box"]
+    # a long run is cut in 5s; the next manoeuvre (turn, move) and the pickup form their own piece
+    assert [p.actions for p in pieces[:3]] == [(L, F, F, F, F), (F, F, F), (R, F, PICK)]
+
+
+def test_rules_sequence_order_after_you():
+    events = rules.goal_events("pick up a blue key after you open a yellow door and go to a blue box")
+    assert events == [("toggle", "the yellow door"), ("goto", "the blue box"), ("pickup", "the blue key")]
+
+
+def test_expert_backend_uses_recorded_subgoals(demos):
+    seg = Segmenter("expert")
+    for t in demos:
+        r = seg.segment(t)
+        check(r.pieces, t.actions, max_len=None)
+        assert len(r.pieces) == 1 + sum(a != b for a, b in zip(t.subgoals, t.subgoals[1:]))
+
+
+# -- stored output ---------------------------------------------------------------
+
+def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(recorded, tmp_path):
+    bag = tmp_path / "bag"
+    shutil.copytree(recorded[0], bag)
+    r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "episodes   6," in r.stdout and "fallbacks to rules: 0" in r.stdout
+    trajs = load_trajectories(bag, segmentation="rules")
+    for t in trajs:
+        assert len(t.beta_bar) == len(t.g) == len(t.actions) and t.beta_bar[0]
+        assert [p.description for p in rules.segment(t.goal, t.actions)] == \
+            [g for g, b in zip(t.g, t.beta_bar) if b]
+        assert t.segmentation == "rules"
+    # the expert's output under the rules' name would mix two settings: refused, file untouched
+    stored = next(bag.rglob("rules.jsonl"))
+    before = stored.read_text()
+    r = subprocess.run(["last-segment", str(bag), "--backend", "expert", "--name", "rules"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "other settings" in r.stderr and stored.read_text() == before
+    with pytest.raises(SegmentationMismatch, match="missing; run `last-segment"):
+        load_trajectories(bag, segmentation="llm")
+
+
+def test_reader_refuses_bags_segmented_with_different_settings(recorded, tmp_path):
+    for name in ("a", "b"):
+        shutil.copytree(recorded[0], tmp_path / name)
+    subprocess.run(["last-segment", str(tmp_path / "a"), "--name", "s"], check=True, capture_output=True)
+    subprocess.run(["last-segment", str(tmp_path / "b"), "--name", "s", "--backend", "expert"], check=True,
+                   capture_output=True)
+    with pytest.raises(SegmentationMismatch, match="different settings"):
+        load_trajectories(tmp_path, segmentation="s")
+
+
+def test_an_interrupted_output_resumes(recorded, tmp_path):
+    bag = tmp_path / "bag"
+    shutil.copytree(recorded[0], bag)
+    subprocess.run(["last-segment", str(bag)], check=True, capture_output=True)
+    stored = next(bag.rglob("rules.jsonl"))
+    lines = stored.read_text().splitlines(keepends=True)
+    stored.write_text("".join(lines[:3]) + lines[3][:20])  # two episodes kept, a third cut mid-line
+    r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, check=True)
+    assert "episodes   4," in r.stdout and "2 episode(s) were already done" in r.stdout
+    assert len(load_trajectories(bag, segmentation="rules")) == 6
+
+
+# -- language ----------------------------------------------------------------------
+
+def test_a_real_sentence_embedding():
+    from last_ros.language import DIM, SentenceEncoder
+
+    enc = SentenceEncoder()
+    v = enc.encode(["go to the red ball", "walk to the red ball", "open the yellow door", "go to the red ball"])
+    assert v.shape == (4, DIM) and v.dtype == np.float32
+    assert np.allclose(np.linalg.norm(v, axis=1), 1, atol=1e-5)
+    assert v[0] @ v[1] > v[0] @ v[2] + 0.2  # meaning, not noise
+    assert np.array_equal(v[0], v[3]) and len(enc.cache) == 3

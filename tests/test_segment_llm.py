@@ -1,0 +1,149 @@
+"""The llm backend against a real chat-completions server on loopback:
+parsing, validation, the retry with the error stated, the fallback, retries
+on 429 and 5xx, the concurrency limit, the cache, and the API key's privacy."""
+
+import json
+import subprocess
+
+import pytest
+
+from chat_server import ChatServer, actions_in, is_retry, segment_like_an_llm
+from last_ros.data import load_trajectories
+from last_ros.segment import LLMConfig, Segmenter, check, rules
+
+
+@pytest.fixture(scope="module")
+def demos(recorded):
+    return load_trajectories(recorded[0])
+
+
+def run(server, trajs, tmp_path, **config):
+    cfg = LLMConfig(base_url=server.base_url, model="stand-in", cache_dir=tmp_path / "cache", backoff_s=0.01,
+                    max_retries=2, **config)
+    seg = Segmenter("llm", cfg)
+    return seg, {t.key: r for t, r in seg.segment_all(trajs)}
+
+
+def test_well_formed_replies_python_and_json(demos, tmp_path):
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req, python=n % 2 == 0), None)) as server:
+        seg, results = run(server, demos, tmp_path)
+    assert len(server.requests) == len(demos)
+    for t in demos:
+        r = results[t.key]
+        assert not r.fallback and r.failures == []
+        check(r.pieces, t.actions)
+        assert r.pieces[0].description == f"{t.goal}, part 1"
+    assert server.requests[0]["model"] == "stand-in" and server.requests[0]["messages"][0]["role"] == "system"
+
+
+def test_malformed_reply_is_retried_with_the_error_stated(demos, tmp_path):
+    def script(req, n):
+        if is_retry(req):
+            return 200, segment_like_an_llm(req), None
+        return 200, "{go to the ball: [turn left, move forward]}", None  # the paper's unquoted style
+
+    with ChatServer(script) as server:
+        _, results = run(server, demos[:2], tmp_path)
+    assert len(server.requests) == 4
+    retry = next(r for r in server.requests if is_retry(r))
+    assert retry["messages"][-2] == {"role": "assistant", "content": "{go to the ball: [turn left, move forward]}"}
+    assert "quote" in retry["messages"][-1]["content"]
+    for r in results.values():
+        assert r.failures == ["not a dict"] and not r.fallback
+
+
+def test_wrong_actions_fall_back_to_rules_and_are_marked(demos, tmp_path):
+    def script(req, n):
+        words = actions_in(req)
+        words[0] = "turn right" if words[0] != "turn right" else "turn left"  # one action wrong
+        return 200, repr({f"part {i}": words[i:i + 3] for i in range(0, len(words), 3)}), None
+
+    with ChatServer(script) as server:
+        _, results = run(server, demos[:3], tmp_path)
+    assert len(server.requests) == 6  # one answer and one retry each
+    retry = next(r for r in server.requests if is_retry(r))
+    assert "do not reproduce the demonstration" in retry["messages"][-1]["content"]
+    for t in demos[:3]:
+        r = results[t.key]
+        assert r.fallback and r.failures == ["actions differ", "actions differ"]
+        assert r.pieces == rules.segment(t.goal, t.actions)
+
+
+def test_a_piece_of_seven_actions_is_refused(demos, tmp_path):
+    long = max(demos, key=len)
+    assert len(long) >= 7
+
+    def script(req, n):
+        words = actions_in(req)
+        return 200, repr({"first seven": words[:7], "rest": words[7:]} if len(words) > 7 else {"all": words}), None
+
+    with ChatServer(script) as server:
+        _, results = run(server, [long], tmp_path)
+    r = results[long.key]
+    assert r.fallback and r.failures == ["segment length", "segment length"]
+    retry = next(r for r in server.requests if is_retry(r))
+    assert "has 7 actions; each segment must have 1 to 5" in retry["messages"][-1]["content"]
+
+
+def test_429_then_success_is_retried_honouring_retry_after(demos, tmp_path):
+    def script(req, n):
+        return (429, "slow down", {"Retry-After": "0"}) if n == 1 else (200, segment_like_an_llm(req), None)
+
+    with ChatServer(script) as server:
+        seg, results = run(server, demos[:1], tmp_path)
+    assert len(server.requests) == 2 and seg.client.stats.retries == 1
+    assert not results[demos[0].key].fallback
+
+
+def test_500_forever_gives_up_and_falls_back(demos, tmp_path):
+    with ChatServer(lambda req, n: (500, "internal error", None)) as server:
+        seg, results = run(server, demos[:1], tmp_path)
+    assert len(server.requests) == 3  # max_retries=2
+    r = results[demos[0].key]
+    assert r.fallback and r.failures == ["http 500"]
+    assert r.pieces == rules.segment(demos[0].goal, demos[0].actions)
+    assert not any((tmp_path / "cache").rglob("*.json"))  # failures are not cached
+
+
+def test_concurrency_limit_holds(demos, tmp_path):
+    many = demos * 3
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None), delay_s=0.15) as server:
+        _, _ = run(server, many, tmp_path, concurrency=3)
+    assert server.max_in_flight == 3
+
+
+def test_second_run_sends_no_request_and_the_key_stays_private(demos, tmp_path, monkeypatch):
+    monkeypatch.setenv("LAST_ROS_TEST_KEY", "sk-test-very-secret")
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None)) as server:
+        _, first = run(server, demos, tmp_path, api_key_env="LAST_ROS_TEST_KEY")
+        sent = len(server.requests)
+        seg, second = run(server, demos, tmp_path, api_key_env="LAST_ROS_TEST_KEY")
+    assert sent == len(demos) and len(server.requests) == sent  # nothing sent the second time
+    assert seg.client.stats.cache_hits == len(demos) and seg.client.stats.requests == 0
+    assert first == second
+    assert server.headers[0]["Authorization"] == "Bearer sk-test-very-secret"
+    for f in (tmp_path / "cache").rglob("*"):
+        if f.is_file():
+            assert "sk-test-very-secret" not in f.read_text()
+    assert "sk-test" not in json.dumps(seg.settings)
+
+
+def test_last_segment_cli_with_an_llm_endpoint(recorded, tmp_path):
+    import shutil
+
+    bag = tmp_path / "bag"
+    shutil.copytree(recorded[0], bag)
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None)) as server:
+        cmd = ["last-segment", str(bag), "--backend", "llm", "--base-url", server.base_url, "--model", "stand-in",
+               "--cache", str(tmp_path / "cache"), "--no-progress"]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert "6 requests (0 retries), 0 cache hits" in r.stdout
+        assert "fallbacks to rules: 0" in r.stdout
+        trajs = load_trajectories(bag, segmentation="llm")
+        assert all(t.g[0].endswith("part 1") and t.beta_bar[0] and t.segmentation == "llm" for t in trajs)
+        again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        assert again.returncode == 0 and "6 episode(s) were already done" in again.stdout
+        other = subprocess.run(cmd[:-1] + ["--model", "another", "--no-progress"], capture_output=True, text=True)
+        assert other.returncode == 2 and "other settings" in other.stderr and "'stand-in' there" in other.stderr
+        assert len(server.requests) == 6
