@@ -27,6 +27,7 @@ setup(
             # offline and orchestration tools
             "last-record = last_ros.cli.record:main",
             "last-segment = last_ros.cli.segment:main",
+            "last-demo = last_ros.cli.demo:main",
         ],
     },
 )

@@ -141,7 +141,8 @@ def test_an_interrupted_output_resumes(recorded, tmp_path):
     lines = stored.read_text().splitlines(keepends=True)
     stored.write_text("".join(lines[:3]) + lines[3][:20])  # two episodes kept, a third cut mid-line
     r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, check=True)
-    assert "episodes   4," in r.stdout and "2 episode(s) were already done" in r.stdout
+    assert "this run   4 episode(s) segmented" in r.stdout and "2 episode(s) were already done" in r.stdout
+    assert "episodes   6," in r.stdout  # the summary covers the whole stored segmentation
     assert len(load_trajectories(bag, segmentation="rules")) == 6
 
 

@@ -71,10 +71,13 @@ def main(argv=None) -> int:
         print(f"last-segment: {exc}", file=sys.stderr)
         return 2
 
-    summary = Summary()
+    summary = Summary()  # of the whole stored segmentation: earlier runs' episodes too
+    for w in writers.values():
+        for record in w.done.values():
+            summary.add_stored(record)
     t0 = time.perf_counter()
-    bar = tqdm(total=len(todo), unit="ep", desc=f"segmenting ({args.backend})", disable=args.no_progress,
-               file=sys.stderr)
+    bar = tqdm(total=len(todo), unit="ep", desc=f"segmenting ({args.backend})",
+               disable=args.no_progress or not todo, file=sys.stderr)
     try:
         for traj, result in segmenter.segment_all(todo):
             writers[Path(traj.provenance.bag)].add(traj, result)
@@ -92,7 +95,8 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     print()
     print(summary.table())
-    line = f"speed      {summary.episodes / max(wall, 1e-9):.0f} episodes/s over {wall:.1f} s"
+    line = f"this run   {len(todo)} episode(s) segmented" + (f" at {len(todo) / max(wall, 1e-9):.0f} episodes/s"
+                                                               if todo else "")
     if segmenter.client:
         s = segmenter.client.stats
         line += f"; {s.requests} requests ({s.retries} retries), {s.cache_hits} cache hits"

@@ -103,16 +103,23 @@ class Summary:
     per_level: dict = field(default_factory=dict)  # level -> [episodes, segments, actions]
 
     def add(self, traj, result: Result) -> None:
-        n = len(result.pieces)
+        self.count(traj.provenance.level, len(result.pieces), len(traj.actions), result.fallback, result.failures)
+
+    def add_stored(self, record: dict) -> None:
+        """An episode segmented by an earlier run (a line of store.py's output)."""
+        self.count(record["level"], len(record["pieces"]), record["n_actions"], record.get("fallback", False),
+                   record.get("failures", []))
+
+    def count(self, level: str, segments: int, actions: int, fallback: bool, failures) -> None:
         self.episodes += 1
-        self.segments += n
-        self.actions += len(traj.actions)
-        self.fallbacks += result.fallback
-        self.failures.update(result.failures)
-        row = self.per_level.setdefault(traj.provenance.level, [0, 0, 0])
+        self.segments += segments
+        self.actions += actions
+        self.fallbacks += bool(fallback)
+        self.failures.update(failures)
+        row = self.per_level.setdefault(level, [0, 0, 0])
         row[0] += 1
-        row[1] += n
-        row[2] += len(traj.actions)
+        row[1] += segments
+        row[2] += actions
 
     def table(self, per_level: bool = True) -> str:
         lines = []

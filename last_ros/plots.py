@@ -1,0 +1,70 @@
+"""Pictures a person reads: segmentations of demonstrations as coloured spans.
+
+ROS-free; matplotlib with the Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+GLYPHS = ("\u21b6", "\u21b7", "\u2191", "P", "D", "T", "\u2713")  # left, right, forward, pickup, drop, toggle, done
+
+
+def kind(description: str) -> str:
+    """A description without its step counter: 'go to the red ball, step 2' -> 'go to the red ball'."""
+    return re.sub(r",?\s*\(?step \d+\)?$", "", description).strip()
+
+
+def segment_rows(traj, label: str = "") -> tuple[str, list, list]:
+    """One row for `plot_segments` from a trajectory's beta_bar and g."""
+    starts = [t for t, b in enumerate(traj.beta_bar) if b] + [len(traj.actions)]
+    spans = [(s, e, traj.g[s]) for s, e in zip(starts, starts[1:])]
+    return label, list(traj.actions), spans
+
+
+def plot_segments(rows, path: str | Path, title: str = "", max_steps: int = 60) -> Path:
+    """Rows of (label, actions, [(start, end, description)]); a colour per description kind.
+
+    Each action is a cell with its glyph; each span a coloured block labelled
+    with its description. Long episodes are cut at `max_steps`.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    kinds = sorted({kind(d) for _, _, spans in rows for _, _, d in spans})
+    cmap = plt.get_cmap("tab20")
+    colour = {k: cmap(i % 20) for i, k in enumerate(kinds)}
+    width = min(max_steps, max((len(a) for _, a, _ in rows), default=1))
+    fig, ax = plt.subplots(figsize=(max(8, 0.32 * width + 3), 1.1 * len(rows) + 1.2))
+    for r, (label, actions, spans) in enumerate(rows):
+        y = len(rows) - 1 - r
+        for s, e, desc in spans:
+            if s >= width:
+                break
+            e = min(e, width)
+            ax.add_patch(Rectangle((s, y + 0.05), e - s, 0.5, facecolor=colour[kind(desc)], edgecolor="black", lw=0.8))
+            if e - s >= 2:
+                ax.text(s + 0.1, y + 0.62, desc if len(desc) <= 7 * (e - s) else desc[:7 * (e - s) - 1] + "\u2026",
+                        fontsize=6.5, va="bottom")
+        for t, a in enumerate(actions[:width]):
+            ax.text(t + 0.5, y + 0.3, GLYPHS[a], ha="center", va="center", fontsize=8)
+        more = f" (+{len(actions) - width} more)" if len(actions) > width else ""
+        ax.text(-0.3, y + 0.3, f"{label}{more}", ha="right", va="center", fontsize=8)
+    ax.set_xlim(-0.2, width + 0.2)
+    ax.set_ylim(-0.2, len(rows) + 0.1)
+    ax.set_yticks([])
+    ax.set_xlabel("step   (\u21b6 left, \u21b7 right, \u2191 forward, P pick up, D drop, T toggle, \u2713 done)")
+    for side in ("top", "right", "left"):
+        ax.spines[side].set_visible(False)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
