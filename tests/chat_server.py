@@ -81,7 +81,12 @@ class ChatServer:
                 self.end_headers()
                 self.wfile.write(body)
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        class Server(ThreadingHTTPServer):
+            # http.server listens with a queue of 5: eight clients connecting at once now and
+            # then lose a SYN to a 1 s resend. Real endpoints queue far more (uvicorn: 2048).
+            request_queue_size = 64
+
+        self.httpd = Server(("127.0.0.1", 0), Handler)
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
 
     @property
