@@ -1,0 +1,166 @@
+"""The three transformers of LAST (paper Sec. 4.5, App. C), ROS-free.
+
+    q   VariationalEncoder  q(beta_t, k_t | o_:T, a_:T, beta_bar_t, g_:T, G)   bidirectional
+    p   CausalEncoder       p(beta_t, k_t | o_:t, a_:t-1, k_:t-1, G)           causal: the high-level policy
+    pi  Policy              pi(a_t | o_:t, k_t, G)                              causal: the low-level policy
+
+Each step's modalities are encoded to `d_modality` each (App. C), concatenated,
+projected to `d_model` and fed to a transformer. BabyAI's 7x7x3 grid holds
+object, colour and state indices, not pixels, so the grid encoder embeds each
+cell channel instead of convolving. Heads are Linear -> ReLU -> Linear, as in
+App. C; the Gumbel-softmax sampling lives in last_ros/tvi/objective.py.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+N_OBJECTS, N_COLOURS, N_STATES, N_DIRECTIONS = 11, 6, 3, 4  # minigrid's index ranges
+
+
+@dataclass
+class ModelConfig:
+    d_modality: int = 64  # width of each modality's encoding
+    d_model: int = 128  # transformer width
+    n_layers: int = 2
+    n_heads: int = 4
+    dropout: float = 0.0
+    K: int = 100  # size of the skill library
+    n_actions: int = 7
+    lang_dim: int = 384  # the sentence encoder's width
+    max_len: int = 512  # longest trajectory (BabyAI training demos: 293)
+    d_cell: int = 8  # embedding width per grid cell channel
+
+    @classmethod
+    def paper(cls, **overrides) -> "ModelConfig":
+        """The paper's size: 256-d per modality, 512-d, 3 layers, 8 heads (App. C, Table 4)."""
+        return cls(**{"d_modality": 256, "d_model": 512, "n_layers": 3, "n_heads": 8, **overrides})
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class GridEncoder(nn.Module):
+    """o_t: the 7x7 grid (an embedding per cell channel) and the agent's direction."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.object = nn.Embedding(N_OBJECTS, cfg.d_cell)
+        self.colour = nn.Embedding(N_COLOURS, cfg.d_cell)
+        self.state = nn.Embedding(N_STATES, cfg.d_cell)
+        self.direction = nn.Embedding(N_DIRECTIONS, cfg.d_modality)
+        self.proj = nn.Linear(49 * 3 * cfg.d_cell, cfg.d_modality)
+
+    def forward(self, images, directions):  # (B, T, 7, 7, 3) long, (B, T) long
+        cells = torch.cat([self.object(images[..., 0]), self.colour(images[..., 1]), self.state(images[..., 2])], -1)
+        return torch.tanh(self.proj(cells.flatten(2)) + self.direction(directions))
+
+
+class Trunk(nn.Module):
+    """Concatenated modality encodings -> d_model -> transformer (causal or not) -> (B, T, d_model)."""
+
+    def __init__(self, cfg: ModelConfig, n_inputs: int, causal: bool):
+        super().__init__()
+        self.causal = causal
+        self.inp = nn.Linear(n_inputs * cfg.d_modality, cfg.d_model)
+        self.pos = nn.Embedding(cfg.max_len, cfg.d_model)
+        layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.n_heads, 4 * cfg.d_model, cfg.dropout,
+                                           activation="gelu", batch_first=True, norm_first=True)
+        self.blocks = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(cfg.d_model)
+
+    def forward(self, parts: list[torch.Tensor], mask: torch.Tensor):  # mask (B, T) bool, True = real step
+        x = self.inp(torch.cat(parts, -1))
+        T = x.shape[1]
+        x = x + self.pos(torch.arange(T, device=x.device))
+        attn = nn.Transformer.generate_square_subsequent_mask(T, device=x.device, dtype=x.dtype) if self.causal else None
+        # Padding is only ever at the end; a causal step never attends to it, so only q needs the key mask.
+        pad = None if self.causal else ~mask
+        return self.norm(self.blocks(x, mask=attn, src_key_padding_mask=pad, is_causal=self.causal))
+
+
+def head(d_in: int, d_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(d_in, d_in), nn.ReLU(), nn.Linear(d_in, d_out))
+
+
+class _Net(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.grid = GridEncoder(cfg)
+        self.goal = nn.Linear(cfg.lang_dim, cfg.d_modality)  # G, from the frozen sentence encoder
+
+    def encode_goal(self, G, T):  # (B, lang_dim) -> (B, T, d_modality)
+        return torch.tanh(self.goal(G)).unsqueeze(1).expand(-1, T, -1)
+
+
+class VariationalEncoder(_Net):
+    """q: sees the whole trajectory, its actions, the LLM's beta_bar and annotations g."""
+
+    def __init__(self, cfg: ModelConfig, use_g: bool = True):
+        super().__init__(cfg)
+        self.use_g = use_g
+        self.action = nn.Embedding(cfg.n_actions, cfg.d_modality)
+        self.beta_bar = nn.Linear(2, cfg.d_modality)  # the two-dimensional boundary variable (App. C)
+        self.g = nn.Linear(cfg.lang_dim, cfg.d_modality) if use_g else None
+        self.trunk = Trunk(cfg, 4 + use_g, causal=False)
+        self.beta_head = head(cfg.d_model, 2)
+        self.k_head = head(cfg.d_model, cfg.K)
+
+    def forward(self, batch):
+        T = batch["actions"].shape[1]
+        bb = F.one_hot(batch["beta_bar"].long(), 2).float()
+        parts = [self.grid(batch["images"], batch["directions"]), torch.tanh(self.action(batch["actions"])),
+                 torch.tanh(self.beta_bar(bb)), self.encode_goal(batch["G"], T)]
+        if self.use_g:
+            parts.append(torch.tanh(self.g(batch["g"])))
+        h = self.trunk(parts, batch["mask"])
+        return self.beta_head(h), self.k_head(h)
+
+
+class CausalEncoder(_Net):
+    """p: the high-level policy; at step t it sees o_:t, a_:t-1, k_:t-1 and G, never g or the future."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__(cfg)
+        self.prev_action = nn.Embedding(cfg.n_actions + 1, cfg.d_modality)  # index n_actions: none yet
+        self.prev_skill = nn.Linear(cfg.K + 1, cfg.d_modality)  # one-hot k_t-1; the last slot: none yet
+        self.trunk = Trunk(cfg, 4, causal=True)
+        self.beta_head = head(cfg.d_model, 2)
+        self.k_head = head(cfg.d_model, cfg.K)
+
+    def forward(self, batch, k_prev):  # k_prev (B, T, K+1): one-hot k_t-1, (soft under straight-through)
+        T = batch["actions"].shape[1]
+        a_prev = shift_right(batch["actions"], self.cfg.n_actions)
+        parts = [self.grid(batch["images"], batch["directions"]), torch.tanh(self.prev_action(a_prev)),
+                 torch.tanh(self.prev_skill(k_prev)), self.encode_goal(batch["G"], T)]
+        h = self.trunk(parts, batch["mask"])
+        return self.beta_head(h), self.k_head(h)
+
+
+class Policy(_Net):
+    """pi: the low-level policy pi(a_t | o_:t, k_t, G); with `use_skills=False` it is plain BC."""
+
+    def __init__(self, cfg: ModelConfig, use_skills: bool = True):
+        super().__init__(cfg)
+        self.use_skills = use_skills
+        self.skill = nn.Linear(cfg.K, cfg.d_modality) if use_skills else None
+        self.trunk = Trunk(cfg, 2 + use_skills, causal=True)
+        self.action_head = head(cfg.d_model, cfg.n_actions)
+
+    def forward(self, batch, k=None):  # k (B, T, K): one-hot k_t
+        T = batch["actions"].shape[1]
+        parts = [self.grid(batch["images"], batch["directions"]), self.encode_goal(batch["G"], T)]
+        if self.use_skills:
+            parts.append(torch.tanh(self.skill(k)))
+        return self.action_head(self.trunk(parts, batch["mask"]))
+
+
+def shift_right(x: torch.Tensor, fill) -> torch.Tensor:
+    """x_t-1 at position t along dim 1; `fill` at t = 0."""
+    first = torch.full_like(x[:, :1], fill)
+    return torch.cat([first, x[:, :-1]], 1)

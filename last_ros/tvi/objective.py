@@ -1,0 +1,121 @@
+"""The objective of step 2 (paper Sec. 4.2-4.3, App. D-E), term by term.
+
+Shapes: B trajectories, T steps (padded; `mask` is True on real steps), K
+skills. `beta` is the skill-switch variable (1: a new skill starts at t), `k`
+the skill id, `beta_bar` the LLM's boundaries. Everything is natural log.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def gumbel_st(logits: torch.Tensor, tau: float = 1.0) -> torch.Tensor:
+    """A Gumbel-softmax sample, one-hot forward, soft gradient backward (straight-through)."""
+    return F.gumbel_softmax(logits, tau=tau, hard=True, dim=-1)
+
+
+def switch_probability(beta_logits: torch.Tensor, beta_bar: torch.Tensor, mask: torch.Tensor,
+                       constrained: bool = True) -> torch.Tensor:
+    """q(beta_t = 1) under the constraint of Eq. 4: beta_bar_t * q(beta_t = 1 | .), and beta_1 = 1.
+
+    (B, T); 0 on padding. Without the constraint (an ablation) a boundary may
+    fall anywhere.
+    """
+    p1 = beta_logits.softmax(-1)[..., 1]
+    if constrained:
+        p1 = p1 * beta_bar.float()
+    p1 = torch.cat([torch.ones_like(p1[:, :1]), p1[:, 1:]], 1)  # beta_1 = 1: the first step starts a skill
+    return p1 * mask.float()
+
+
+def sample_skills(beta_logits, k_logits, beta_bar, mask, tau: float = 1.0, constrained: bool = True,
+                  hard_k: torch.Tensor | None = None):
+    """Sample beta_:T and k_:T with the process of Eq. 4 (straight-through Gumbel-softmax).
+
+        beta_t ~ beta_bar_t * q(beta_t | .),   k_t ~ beta_t * q(k_t | .) + (1 - beta_t) * delta(k_t = k_t-1)
+
+    Returns beta (B, T) in {0, 1} and k (B, T, K) one-hot, both carrying
+    straight-through gradients to the logits. `hard_k`, if given, replaces the
+    Gumbel draw of k (used to decode with argmax).
+    """
+    B, T, K = k_logits.shape
+    b = gumbel_st(beta_logits, tau)[..., 1]
+    if constrained:
+        b = b * beta_bar.float()
+    b = torch.cat([torch.ones_like(b[:, :1]), b[:, 1:]], 1) * mask.float()
+    draw = gumbel_st(k_logits, tau) if hard_k is None else hard_k
+    ks, k = [], torch.zeros(B, K, device=k_logits.device, dtype=k_logits.dtype)
+    for t in range(T):  # k is held between boundaries
+        bt = b[:, t:t + 1]
+        k = bt * draw[:, t] + (1 - bt) * k
+        ks.append(k)
+    return b, torch.stack(ks, 1)
+
+
+def decode(beta_logits, k_logits, beta_bar, mask, constrained: bool = True):
+    """The most likely skills under the constraint: beta (B, T) long, k (B, T) long (held between boundaries)."""
+    B, T = mask.shape
+    beta = (switch_probability(beta_logits, beta_bar, mask, constrained) > 0.5) & mask
+    steps = torch.arange(T, device=mask.device).expand(B, T)
+    last = torch.cummax(torch.where(beta, steps, torch.zeros_like(steps)), dim=1).values  # last boundary <= t
+    return beta.long(), k_logits.argmax(-1).gather(1, last)
+
+
+def categorical_kl(q_logits: torch.Tensor, p_logits: torch.Tensor) -> torch.Tensor:
+    """KL(q || p) per step over the last dim."""
+    q_log = q_logits.log_softmax(-1)
+    return (q_log.exp() * (q_log - p_logits.log_softmax(-1))).sum(-1)
+
+
+def policy_nll(action_logits, actions, mask) -> torch.Tensor:
+    """-sum_t log pi(a_t | o_:t, k_t, G): the reconstruction term of Eq. 3, summed over real steps."""
+    nll = F.cross_entropy(action_logits.transpose(1, 2), actions, reduction="none")
+    return (nll * mask.float()).sum()
+
+
+def kl_beta(q_beta_logits, p_beta_logits, beta_bar, mask, constrained: bool = True) -> torch.Tensor:
+    """sum_t KL[q(beta_t | o_:T, a_:T, beta_bar_t, g_:T, G) || p(beta_t | o_:t, a_:t-1, beta_:t-1, k_:t-1, G)] (Eq. 3).
+
+    Where beta_bar_t = 0 (and at t = 1) both q and p put all their mass on one
+    value under the constraint, so the KL is 0 there and only boundary
+    candidates count.
+    """
+    free = mask & (beta_bar.bool() if constrained else torch.ones_like(mask))
+    free = free.clone()
+    free[:, 0] = False
+    return (categorical_kl(q_beta_logits, p_beta_logits) * free.float()).sum()
+
+
+def kl_k(q_k_logits, p_k_logits, switch_p, mask) -> torch.Tensor:
+    """sum_t KL[q(k_t | o_:T, a_:T, beta_t, k_t-1, g_:T, G) || p(k_t | o_:t, a_:t-1, k_:t-1, beta_:t, G)] (Eq. 3).
+
+    When beta_t = 0 both copy k_t-1 and the KL is 0, so the term is weighted by
+    q(beta_t = 1) (`switch_p`, from `switch_probability`).
+    """
+    return (categorical_kl(q_k_logits, p_k_logits) * switch_p * mask.float()).sum()
+
+
+def mdl_loss(q_k_probs, switch_p, k_prev, mask) -> torch.Tensor:
+    """L_MDL (Sec. 4.3, App. E, Eq. appmdl): the entropy of each step's code distribution.
+
+        m_t(k) = q_t(k) q_t(beta_t = 1) + q_t(beta_t = 0) 1[k = k_t-1],   L_MDL = -sum_t sum_k m_t(k) log m_t(k)
+
+    q_k_probs (B, T, K); switch_p (B, T) = q_t(beta_t = 1); k_prev (B, T, K)
+    one-hot k_t-1 (zeros at t = 1, where switch_p = 1).
+    """
+    s = switch_p.unsqueeze(-1)
+    m = q_k_probs * s + (1 - s) * k_prev
+    h = -(m * m.clamp_min(1e-12).log()).sum(-1)
+    return (h * mask.float()).sum()
+
+
+def love_compression(q_k_probs, beta, mask) -> torch.Tensor:
+    """LOVE's compression term (App. E, Eq. love): L_CL = E[sum_t beta_t H(q_t(k))].
+
+    `beta` is the sampled switch (straight-through) as LOVE uses it; the skill
+    chosen at t-1 plays no part.
+    """
+    h = -(q_k_probs * q_k_probs.clamp_min(1e-12).log()).sum(-1)
+    return (beta * h * mask.float()).sum()

@@ -1,0 +1,380 @@
+"""Step 2: temporal variational inference with the MDL objective, from bags (paper Sec. 4.2-4.5).
+
+The algorithm, top to bottom:
+
+1. read the bags and their stored initial segmentation (beta_bar, g); embed
+   every goal and annotation once with the frozen sentence encoder; split
+   train/validation by episode;
+2. build q (bidirectional), p and pi (causal) for the chosen Method;
+3. each step: sample beta, k from q under the constraint (Eq. 4, Gumbel
+   straight-through), score pi's actions, the two KL terms to p (Eq. 3) and
+   the compression term (MDL, Sec. 4.3; or LOVE's), with lambda = 0 and no
+   compression gradient during warm-up;
+4. each epoch: validation accuracy of pi under q's skills and under a greedy
+   rollout of p, segments per trajectory against the LLM's, skills in use;
+   a checkpoint (resumable to the same result);
+5. at the end: prune the skills used less than a threshold, list the kept ones.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
+from . import methods as methods_
+from .data import Vocabulary, collate, episodes
+from .objective import (decode, kl_beta, kl_k, love_compression, mdl_loss, policy_nll, sample_skills,
+                        switch_probability)
+
+CHECKPOINT_FORMAT = "last_ros.tvi/1"
+
+
+@dataclass
+class TrainConfig:
+    bags: list[str] = field(default_factory=list)
+    out: str = "runs/train"
+    method: str = "last"
+    segmentation: str = ""  # stored segmentation name; default: the method's ("rules" or "expert")
+    size: str = "default"  # or "paper" (256/512, 3 layers, 8 heads)
+    model: dict = field(default_factory=dict)  # ModelConfig overrides on top of the size preset
+    epochs: int = 20
+    batch_size: int = 16
+    lr: float = 3e-4
+    kl_weight: float = 1e-4
+    lam: float = 0.1  # weight of the compression term (paper: 1, 0.1, 0.01)
+    warmup: float = 0.25  # fraction of the epochs with lambda = 0
+    tau: float = 1.0  # Gumbel-softmax temperature
+    K: int = 100
+    val_fraction: float = 0.1
+    eval_episodes: int = 64
+    prune_threshold: float = 0.01  # keep skills that start at least this fraction of segments
+    seed: int = 0
+    device: str = "cpu"
+    max_episodes: int = 0  # 0: all
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, damaged or not one of ours."""
+
+
+# ----------------------------------------------------------------------------- models
+
+
+def build_models(method, mcfg: ModelConfig) -> nn.ModuleDict:
+    nets = {"pi": Policy(mcfg, use_skills=method.skills)}
+    if method.skills:
+        nets["q"] = VariationalEncoder(mcfg, use_g=method.language_g and method.initial_segmentation)
+        nets["p"] = CausalEncoder(mcfg)
+    return nn.ModuleDict(nets)
+
+
+def previous_skill(k: torch.Tensor) -> torch.Tensor:
+    """k_t-1 as p's input: (B, T, K+1), the last slot marking 'no skill yet' at t = 1."""
+    B, T, K = k.shape
+    none = torch.zeros(B, 1, K + 1, device=k.device, dtype=k.dtype)
+    none[..., K] = 1
+    return torch.cat([none, F.pad(k[:, :-1], (0, 1))], 1)
+
+
+def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[torch.Tensor, dict]:
+    """The training loss of one batch, normalised per step, and its terms for the logs."""
+    mask, actions = batch["mask"], batch["actions"]
+    n = mask.sum().clamp_min(1)
+    if not method.skills:  # BC: the same policy network, no skills
+        nll = policy_nll(models["pi"](batch), actions, mask)
+        return nll / n, {"nll": nll.item() / n.item()}
+    beta_bar = batch["beta_bar"]
+    q_beta, q_k = models["q"](batch)
+    if method.variational:
+        beta, k = sample_skills(q_beta, q_k, beta_bar, mask, cfg.tau, method.constraint)
+        switch_p = switch_probability(q_beta, beta_bar, mask, method.constraint)
+    else:  # LISA: the LLM's segments are the skills; k from q's head, one per segment
+        switch_p = torch.cat([torch.ones_like(beta_bar[:, :1]), beta_bar[:, 1:]], 1).float() * mask
+        beta, k = sample_skills(torch.stack([1 - switch_p, switch_p], -1).clamp_min(1e-9).log(), q_k,
+                                beta_bar, mask, cfg.tau, True)
+    k_prev = previous_skill(k)
+    p_beta, p_k = models["p"](batch, k_prev)
+    nll = policy_nll(models["pi"](batch, k), actions, mask)
+    if method.variational:
+        klb = kl_beta(q_beta, p_beta, beta_bar, mask, method.constraint)
+        klk = kl_k(q_k, p_k, switch_p, mask)
+        loss = nll + cfg.kl_weight * (klb + klk)
+    else:  # LISA's high-level policy learns the segments' skills and boundaries by cross-entropy
+        free = mask.clone()
+        free[:, 0] = False
+        klb = (F.cross_entropy(p_beta.transpose(1, 2), beta_bar.long(), reduction="none") * free).sum()
+        klk = (F.cross_entropy(p_k.transpose(1, 2), k.argmax(-1).detach(), reduction="none") * switch_p).sum()
+        loss = nll + klb + klk
+    terms = {"nll": nll.item() / n.item(), "kl_beta": klb.item() / n.item(), "kl_k": klk.item() / n.item()}
+    if method.compression:
+        with torch.set_grad_enabled(compress and torch.is_grad_enabled()):
+            q_probs = q_k.softmax(-1)
+            comp = (mdl_loss(q_probs, switch_p, k_prev[..., :-1].detach(), mask) if method.compression == "mdl"
+                    else love_compression(q_probs, beta, mask))
+        if compress:  # during warm-up lambda = 0 and no compression gradient reaches q
+            loss = loss + cfg.lam * comp
+        terms[method.compression] = comp.item() / n.item()
+    return loss / n, terms
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+def hold(k_choice: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """k_t = k_choice_t where beta_t, else k_t-1 (beta_1 = 1)."""
+    B, T = beta.shape
+    steps = torch.arange(T, device=beta.device).expand(B, T)
+    last = torch.cummax(torch.where(beta.bool(), steps, torch.zeros_like(steps)), dim=1).values
+    return k_choice.gather(1, last)
+
+
+@torch.no_grad()
+def rollout_p(p, batch, K: int):
+    """p run greedily on its own skill choices (a_:t-1 from the demonstration; no beta_bar, no g).
+
+    Exact, without a step-by-step loop: iterate guess -> p's decisions given the
+    guess as k_:t-1 until they agree. The prefix up to the first disagreement
+    never changes again, so this ends in at most T rounds, in practice about
+    as many as there are skill switches.
+    """
+    mask = batch["mask"]
+    guess = torch.zeros_like(batch["actions"])
+    for _ in range(mask.shape[1]):
+        p_beta, p_k = p(batch, previous_skill(F.one_hot(guess, K).float()))
+        beta = p_beta.argmax(-1).bool()
+        beta[:, 0] = True
+        beta &= mask
+        decided = hold(p_k.argmax(-1), beta) * mask
+        if torch.equal(decided, guess):
+            break
+        guess = decided
+    return beta.long(), guess
+
+
+@torch.no_grad()
+def evaluate(models, eps, table, method, cfg: TrainConfig, K: int) -> dict:
+    """Action accuracy under q and under a rollout of p, segments per trajectory, skill usage."""
+    models.eval()
+    right_q = right_p = steps = segs = segs_llm = 0
+    usage = Counter()
+    for i in range(0, len(eps), 32):
+        batch = collate(eps[i:i + 32], table, cfg.device)
+        mask, actions = batch["mask"], batch["actions"]
+        steps += mask.sum().item()
+        if not method.skills:
+            hit = (models["pi"](batch).argmax(-1) == actions) & mask
+            right_q += hit.sum().item()
+            right_p += hit.sum().item()
+            continue
+        q_beta, q_k = models["q"](batch)
+        bb = batch["beta_bar"]
+        if method.variational:
+            beta, k = decode(q_beta, q_k, bb, mask, method.constraint)
+        else:
+            beta = torch.cat([torch.ones_like(bb[:, :1]), bb[:, 1:]], 1) * mask
+            k = hold(q_k.argmax(-1), beta)
+        right_q += ((models["pi"](batch, F.one_hot(k, K).float()).argmax(-1) == actions) & mask).sum().item()
+        _, k_p = rollout_p(models["p"], batch, K)
+        right_p += ((models["pi"](batch, F.one_hot(k_p, K).float()).argmax(-1) == actions) & mask).sum().item()
+        segs += beta.sum().item()
+        llm = bb.clone()
+        llm[:, 0] = 1
+        segs_llm += (llm * mask).sum().item()
+        usage.update(k[beta.bool()].tolist())
+    models.train()
+    n = max(len(eps), 1)
+    return {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "segments": segs / n,
+            "segments_llm": segs_llm / n, "skills_used": len(usage), "usage": dict(usage)}
+
+
+# ----------------------------------------------------------------------------- checkpoints
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: a kill never leaves half a checkpoint
+
+
+def load_checkpoint(path: str | Path, device="cpu") -> dict:
+    """A checkpoint, loaded with weights_only=True; CheckpointError names the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"{path}: not a last_ros TVI checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
+    return state
+
+
+def models_from_checkpoint(state: dict, device="cpu"):
+    method = methods_.Method(**state["method"])
+    mcfg = ModelConfig(**state["model_config"])
+    models = build_models(method, mcfg).to(device)
+    models.load_state_dict(state["models"])
+    return models, method, mcfg
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def split(keys: list, fraction: float, seed: int) -> tuple[set, set]:
+    order = torch.randperm(len(keys), generator=torch.Generator().manual_seed(seed)).tolist()
+    n_val = max(1, round(len(keys) * fraction)) if len(keys) > 1 and fraction > 0 else 0
+    val = {keys[i] for i in order[:n_val]}
+    return set(keys) - val, val
+
+
+def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = True) -> dict:
+    from ..data import load_trajectories
+
+    torch.manual_seed(cfg.seed)
+    method = methods_.get(cfg.method, **({"segmentation": cfg.segmentation} if cfg.segmentation else {}))
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "checkpoint.pt"
+
+    # 1. data
+    trajs = load_trajectories(cfg.bags, segmentation=method.segmentation)
+    trajs.sort(key=lambda t: t.key)
+    if cfg.max_episodes:
+        trajs = trajs[:cfg.max_episodes]
+    if not trajs:
+        raise ValueError(f"no complete episodes in {', '.join(map(str, cfg.bags))}")
+    state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
+    if state is not None:
+        vocab = Vocabulary(state["vocab"]["strings"], state["vocab"]["vectors"].numpy())
+        missing = {t.goal for t in trajs} | {x for t in trajs for x in t.g}
+        if not missing <= set(vocab.strings):
+            raise CheckpointError(f"{ckpt_path}: made from other data (its vocabulary lacks some goals or "
+                                  f"annotations); use another --out")
+    else:
+        vocab = Vocabulary.build([t.goal for t in trajs] + [x for t in trajs for x in t.g])
+    table = torch.from_numpy(vocab.vectors).to(cfg.device)
+    train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
+    all_eps = episodes(trajs, vocab, method.initial_segmentation)
+    train_eps = [e for e in all_eps if e.key in train_keys]
+    val_eps = [e for e in all_eps if e.key in val_keys][:cfg.eval_episodes] or train_eps[:cfg.eval_episodes]
+    max_len = max(len(e) for e in all_eps)
+
+    # 2. models
+    preset = ModelConfig.paper if cfg.size == "paper" else ModelConfig
+    mcfg = preset(**{"K": cfg.K, "max_len": max(512, max_len), **cfg.model})
+    models = build_models(method, mcfg).to(cfg.device)
+    opt = torch.optim.AdamW(models.parameters(), lr=cfg.lr)
+    start_epoch, history = 0, []
+    if state is not None:
+        if state["config"]["method"] != cfg.method or state["method"]["segmentation"] != method.segmentation:
+            raise CheckpointError(f"{ckpt_path}: a {state['config']['method']} run; use another --out")
+        models.load_state_dict(state["models"])
+        opt.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["rng"])
+        start_epoch, history = state["epoch"], state["history"]
+        log(f"resuming {ckpt_path} after epoch {start_epoch}")
+    n_params = sum(p.numel() for p in models.parameters())
+    log(f"{method.name}: {len(train_eps)} train / {len(val_eps)} validation episodes, "
+        f"{sum(map(len, train_eps))} train steps, {n_params / 1e6:.2f} M parameters, K={cfg.K}, "
+        f"size {cfg.size}, device {cfg.device}")
+
+    writer = _tensorboard(out)
+    warmup_epochs = math.ceil(cfg.warmup * cfg.epochs)
+    for epoch in range(start_epoch, cfg.epochs):
+        compress = epoch >= warmup_epochs
+        order = torch.randperm(len(train_eps), generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
+        sums, t0, n_batches = Counter(), time.perf_counter(), math.ceil(len(train_eps) / cfg.batch_size)
+        bar = _bar(n_batches, f"epoch {epoch + 1}/{cfg.epochs}", progress)
+        for b in range(n_batches):
+            batch = collate([train_eps[i] for i in order[b * cfg.batch_size:(b + 1) * cfg.batch_size].tolist()],
+                            table, cfg.device)
+            loss, terms = losses(models, batch, method, cfg, compress)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(models.parameters(), 1.0)
+            opt.step()
+            sums.update(terms)
+            if bar is not None:
+                bar.set_postfix({k: f"{v:.3f}" for k, v in terms.items()}, refresh=False)
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        metrics = evaluate(models, val_eps, table, method, cfg, cfg.K)
+        row = {"epoch": epoch + 1, "seconds": round(time.perf_counter() - t0, 2), "lambda": cfg.lam * compress,
+               **{k: round(v / n_batches, 5) for k, v in sums.items()},
+               **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in metrics.items() if k != "usage"}}
+        history.append(row)
+        log("  ".join(f"{k} {v}" for k, v in row.items()))
+        _write_csv(out / "metrics.csv", history)
+        if writer is not None:
+            for k, v in row.items():
+                if k != "epoch":
+                    writer.add_scalar(k, v, epoch + 1)
+            writer.flush()
+        save_checkpoint(ckpt_path, _state(cfg, method, mcfg, models, opt, epoch + 1, history, vocab, trajs,
+                                          train_keys, val_keys, metrics.get("usage", {})))
+    if writer is not None:
+        writer.close()
+
+    # 5. prune: keep the skills that start at least `prune_threshold` of the segments
+    final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K) if method.skills else {}
+    usage = final.get("usage", {})
+    total = sum(usage.values()) or 1
+    kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
+    state = _state(cfg, method, mcfg, models, opt, cfg.epochs, history, vocab, trajs, train_keys, val_keys, usage,
+                   kept)
+    save_checkpoint(ckpt_path, state)
+    return {"checkpoint": str(ckpt_path), "history": history, "kept_skills": kept, "usage": usage,
+            "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
+
+
+def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_keys, val_keys, usage, kept=None):
+    return {
+        "format": CHECKPOINT_FORMAT, "config": asdict(cfg), "method": method.to_dict(), "model_config": mcfg.to_dict(),
+        "models": models.state_dict(), "optimizer": opt.state_dict(), "rng": torch.get_rng_state(),
+        "epoch": epoch, "history": history,
+        "vocab": {"strings": vocab.strings, "vectors": torch.from_numpy(vocab.vectors)},
+        "skill_usage": {int(k): int(v) for k, v in usage.items()},
+        "kept_skills": {int(k): int(v) for k, v in (kept or {}).items()},
+        "provenance": {"bags": sorted({t.provenance.bag for t in trajs}), "segmentation": method.segmentation,
+                       "train_episodes": [list(k) for k in sorted(train_keys)],
+                       "val_episodes": [list(k) for k in sorted(val_keys)]},
+    }
+
+
+def _write_csv(path: Path, history: list[dict]) -> None:
+    keys = list(dict.fromkeys(k for row in history for k in row))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, keys)
+        w.writeheader()
+        w.writerows(history)
+
+
+def _tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
+
+
+def _bar(total, desc, enabled):
+    if not enabled:
+        return None
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="batch", file=sys.stderr, leave=False)

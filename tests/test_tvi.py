@@ -1,0 +1,226 @@
+"""Step 2: the objective's terms against the paper, the constraint, masks, gradients,
+warm-up, overfitting, resuming and checkpoint errors."""
+
+import shutil
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from last_ros.models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
+from last_ros.tvi import methods
+from last_ros.tvi.data import Vocabulary, collate, episodes
+from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
+from last_ros.tvi.train import (CheckpointError, TrainConfig, build_models, load_checkpoint, losses, previous_skill,
+                                rollout_p, train)
+
+SMALL = dict(d_modality=16, d_model=32, n_layers=1, n_heads=2, K=8, d_cell=4)
+
+
+@pytest.fixture(scope="module")
+def segmented(recorded, tmp_path_factory):
+    """The shared recording with its rules and expert segmentations stored beside it."""
+    from last_ros.data import find_bags, load_trajectories
+    from last_ros.segment import Segmenter
+    from last_ros.segment.store import Writer
+
+    bag = tmp_path_factory.mktemp("segmented") / "bag"
+    shutil.copytree(recorded[0], bag)
+    (mcap,) = find_bags(bag)
+    for backend in ("rules", "expert"):
+        seg, w = Segmenter(backend), None
+        w = Writer(mcap, backend, seg.settings)
+        for traj, result in seg.segment_all(load_trajectories(bag)):
+            w.add(traj, result)
+        w.close()
+    return bag
+
+
+@pytest.fixture(scope="module")
+def batch_data(segmented):
+    from last_ros.data import load_trajectories
+
+    trajs = load_trajectories(segmented, segmentation="rules")
+    vocab = Vocabulary.build([t.goal for t in trajs] + [x for t in trajs for x in t.g])
+    return episodes(trajs, vocab), torch.from_numpy(vocab.vectors)
+
+
+# -- App. E ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("k_prev, expected", [(0, 0.3502), (2, 0.1538)])
+def test_mdl_matches_the_appendix(k_prev, expected):
+    q = torch.tensor([[[0.1, 0.2, 0.7]]])
+    prev = F.one_hot(torch.tensor([[k_prev]]), 3).float()
+    got = mdl_loss(q, torch.tensor([[0.1]]), prev, torch.ones(1, 1, dtype=torch.bool))
+    assert round(got.item(), 4) == expected  # 0.1538, not the paper's printed 0.20 (paper-notes.md)
+
+
+def test_love_matches_the_appendix():
+    q = torch.tensor([[[0.1, 0.2, 0.7]]])
+    assert round(love_compression(q, torch.tensor([[0.1]]), torch.ones(1, 1, dtype=torch.bool)).item(), 4) == 0.0802
+
+
+# -- the constraint (Eq. 4) --------------------------------------------------------------
+
+def _check_constrained(beta, k, beta_bar, mask):
+    assert (beta[:, 0] == 1).all()
+    assert ((beta[:, 1:] == 1) <= (beta_bar[:, 1:] == 1)).all()  # no boundary where beta_bar = 0
+    ids = k.argmax(-1)
+    same = ids[:, 1:] == ids[:, :-1]
+    assert (same | beta[:, 1:].bool() | ~mask[:, 1:]).all()  # k held between boundaries
+
+
+def test_no_boundary_where_beta_bar_is_zero_for_q_and_p(batch_data):
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL)
+    batch = collate(eps, table)
+    q, p = VariationalEncoder(cfg), CausalEncoder(cfg)
+    torch.manual_seed(0)
+    for _ in range(20):
+        q_beta, q_k = q(batch)
+        q_beta = q_beta + torch.tensor([-5.0, 5.0])  # q wants a boundary everywhere
+        beta, k = sample_skills(q_beta, q_k, batch["beta_bar"], batch["mask"])
+        _check_constrained(beta, k, batch["beta_bar"], batch["mask"])
+        p_beta, p_k = p(batch, previous_skill(k))
+        beta_p, k_p = sample_skills(p_beta + torch.tensor([-5.0, 5.0]), p_k, batch["beta_bar"], batch["mask"])
+        _check_constrained(beta_p, k_p, batch["beta_bar"], batch["mask"])
+    free, _ = sample_skills(q_beta, q_k, batch["beta_bar"], batch["mask"], constrained=False)
+    assert ((free == 1) & (batch["beta_bar"] == 0) & batch["mask"]).any()  # the ablation lifts it
+
+
+# -- padding and masks ---------------------------------------------------------------------
+
+def test_padding_changes_nothing_on_real_steps(batch_data):
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL)
+    short = min(eps, key=len)
+    long_ = max(eps, key=len)
+    assert len(short) < len(long_)
+    alone, padded = collate([short], table), collate([short, long_], table)
+    n = len(short)
+    torch.manual_seed(1)
+    q, p, pi = VariationalEncoder(cfg).eval(), CausalEncoder(cfg).eval(), Policy(cfg).eval()
+    k = F.one_hot(torch.randint(0, cfg.K, (1, n)), cfg.K).float()
+    kp = torch.cat([k, torch.zeros(1, len(long_) - n, cfg.K)], 1)
+    k2 = torch.cat([kp, F.one_hot(torch.randint(0, cfg.K, (1, len(long_))), cfg.K).float()], 0)
+    with torch.no_grad():
+        for a, b in zip(q(alone), q(padded)):
+            assert torch.allclose(a[0], b[0, :n], atol=1e-5)
+        for a, b in zip(p(alone, previous_skill(k)), p(padded, previous_skill(k2))):
+            assert torch.allclose(a[0], b[0, :n], atol=1e-5)
+        assert torch.allclose(pi(alone, k)[0], pi(padded, k2)[0, :n], atol=1e-5)
+    # and the loss ignores padded steps: garbage there changes nothing
+    model = build_models(methods.get("last-no-mdl"), cfg)
+    cfg_t = TrainConfig()
+    torch.manual_seed(2)
+    base, _ = losses(model, padded, methods.get("last-no-mdl"), cfg_t, False)
+    garbage = dict(padded)
+    garbage["actions"] = padded["actions"].clone()
+    garbage["actions"][0, n:] = 5
+    torch.manual_seed(2)
+    again, _ = losses(model, garbage, methods.get("last-no-mdl"), cfg_t, False)
+    assert torch.allclose(base, again)
+
+
+# -- gradients and warm-up ----------------------------------------------------------------
+
+def _grads(model):
+    return {n: (p.grad.clone() if p.grad is not None else None) for n, p in model.named_parameters()}
+
+
+def test_every_module_gets_gradients(batch_data):
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL)
+    method = methods.get("last")
+    model = build_models(method, cfg)
+    loss, _ = losses(model, collate(eps, table), method, TrainConfig(kl_weight=1.0), compress=True)
+    loss.backward()
+    for name in ("q", "p", "pi"):
+        grads = [p.grad for p in model[name].parameters()]
+        assert all(g is not None for g in grads), name
+        assert sum(g.abs().sum().item() for g in grads) > 0, name
+    for head in ("beta_head", "k_head"):
+        assert getattr(model["q"], head)[-1].weight.grad.abs().sum() > 0
+
+
+def test_no_mdl_gradient_reaches_q_during_warm_up(batch_data):
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL)
+    batch = collate(eps, table)
+    model = build_models(methods.get("last"), cfg)
+    grads = {}
+    for tag, name, compress in [("warm-up", "last", False), ("no mdl", "last-no-mdl", False), ("after", "last", True)]:
+        model.zero_grad()
+        torch.manual_seed(3)
+        loss, terms = losses(model, batch, methods.get(name), TrainConfig(lam=1.0), compress)
+        loss.backward()
+        grads[tag] = _grads(model["q"])
+    assert "mdl" in terms
+    for n, g in grads["warm-up"].items():
+        assert torch.equal(g, grads["no mdl"][n]), n  # the MDL term adds nothing to q's gradient
+    assert any(not torch.equal(g, grads["after"][n]) for n, g in grads["warm-up"].items())
+
+
+# -- training -------------------------------------------------------------------------------
+
+def _cfg(bag, out, **kw):
+    small = {k: v for k, v in SMALL.items() if k != "K"}
+    return TrainConfig(bags=[str(bag)], out=str(out), val_fraction=0.0, warmup=0.5, K=8, model=small,
+                       **{"epochs": 2, "lr": 1e-3, **kw})
+
+
+def test_a_few_trajectories_overfit(segmented, tmp_path):
+    result = train(_cfg(segmented, tmp_path, epochs=150, batch_size=6, lam=0.01, lr=3e-3), progress=False,
+                   log=lambda *_: None)
+    last = result["history"][-1]
+    assert last["acc_q"] >= 0.99, last
+    assert last["skills_used"] >= 1 and result["kept_skills"]
+
+
+def test_resume_gives_the_same_result_as_an_uninterrupted_run(segmented, tmp_path):
+    quiet = dict(progress=False, log=lambda *_: None)
+    whole = train(_cfg(segmented, tmp_path / "whole", epochs=3), **quiet)
+    train(_cfg(segmented, tmp_path / "cut", epochs=1), **quiet)  # as if killed after epoch 1's checkpoint
+    resumed = train(_cfg(segmented, tmp_path / "cut", epochs=3), **quiet)
+    a, b = whole["models"].state_dict(), resumed["models"].state_dict()
+    assert all(torch.equal(a[n], b[n]) for n in a)
+    assert [r["nll"] for r in whole["history"]] == [r["nll"] for r in resumed["history"]]
+
+
+def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "none.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00not a checkpoint" * 10)
+    with pytest.raises(CheckpointError, match=f"{junk}: not a loadable checkpoint"):
+        load_checkpoint(junk)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(CheckpointError, match="not a last_ros TVI checkpoint"):
+        load_checkpoint(foreign)
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "last_ros.tvi/1", "x": Evil()}, evil)
+    with pytest.raises(CheckpointError, match="not a loadable checkpoint"):
+        load_checkpoint(evil)  # weights_only=True refuses arbitrary objects
+
+
+def test_rollout_of_p_is_its_own_greedy_decisions(batch_data):
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL)
+    p = CausalEncoder(cfg).eval()
+    batch = collate(eps[:2], table)
+    beta, k = rollout_p(p, batch, cfg.K)
+    # step by step, the slow way
+    T = batch["mask"].shape[1]
+    ks = torch.zeros_like(k)
+    with torch.no_grad():
+        for t in range(T):
+            p_beta, p_k = p(batch, previous_skill(F.one_hot(ks, cfg.K).float()))
+            switch = p_beta[:, t].argmax(-1).bool() | (t == 0)
+            ks[:, t] = torch.where(switch, p_k[:, t].argmax(-1), ks[:, t - 1] if t else ks[:, 0])
+    assert torch.equal(k * batch["mask"], ks * batch["mask"])
