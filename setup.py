@@ -28,6 +28,7 @@ setup(
             "last-record = last_ros.cli.record:main",
             "last-segment = last_ros.cli.segment:main",
             "last-demo = last_ros.cli.demo:main",
+            "last-train = last_ros.cli.train:main",
         ],
     },
 )

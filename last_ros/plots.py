@@ -68,3 +68,61 @@ def plot_segments(rows, path: str | Path, title: str = "", max_steps: int = 60) 
     fig.savefig(path, dpi=130)
     plt.close(fig)
     return path
+
+
+def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8) -> Path:
+    """For each frequent skill, the share of each action it takes (the paper's App. pie charts, as bars)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .envs import ACTION_NAMES
+
+    skills = sorted(skill_actions, key=lambda s: -sum(skill_actions[s].values()))[:top]
+    cols = min(4, max(1, len(skills)))
+    rows = max(1, -(-len(skills) // cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, s in zip(axes.flat, skills):
+        counts = skill_actions[s]
+        total = sum(counts.values())
+        ax.axis("on")
+        ax.bar(range(len(ACTION_NAMES)), [counts.get(a, 0) / total for a in range(len(ACTION_NAMES))],
+               color=[f"C{a}" for a in range(len(ACTION_NAMES))])
+        ax.set_xticks(range(len(ACTION_NAMES)), ACTION_NAMES, rotation=45, fontsize=7)
+        ax.set_ylim(0, 1)
+        ax.set_title(f"skill {s}: {total} steps", fontsize=9)
+    fig.suptitle("actions taken under each frequent skill (validation, skills from q)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_curves(history: list[dict], path: str | Path) -> Path:
+    """Learning curves: the loss terms, action accuracy under q and p, segments per trajectory."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [r["epoch"] for r in history]
+    panels = [("loss terms (per step)", [k for k in ("nll", "kl_beta", "kl_k", "mdl", "love") if k in history[0]]),
+              ("action accuracy", [k for k in ("acc_q", "acc_p") if k in history[0]]),
+              ("segments per trajectory", [k for k in ("segments", "segments_llm") if k in history[0]])]
+    panels = [(t, ks) for t, ks in panels if ks]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.2), squeeze=False)
+    for ax, (title, keys) in zip(axes[0], panels):
+        for k in keys:
+            ax.plot(epochs, [r[k] for r in history], label=k, marker="." if len(epochs) < 30 else None)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("epoch")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

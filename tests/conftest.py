@@ -57,6 +57,25 @@ def recorded(tmp_path_factory):
     return bag, bridge, rec
 
 
+@pytest.fixture(scope="session")
+def segmented(recorded, tmp_path_factory):
+    """The shared recording with its rules and expert segmentations stored beside it."""
+    from last_ros.data import find_bags, load_trajectories
+    from last_ros.segment import Segmenter
+    from last_ros.segment.store import Writer
+
+    bag = tmp_path_factory.mktemp("segmented") / "bag"
+    shutil.copytree(recorded[0], bag)
+    (mcap,) = find_bags(bag)
+    for backend in ("rules", "expert"):
+        seg = Segmenter(backend)
+        w = Writer(mcap, backend, seg.settings)
+        for traj, result in seg.segment_all(load_trajectories(bag)):
+            w.add(traj, result)
+        w.close()
+    return bag
+
+
 @pytest.fixture
 def bag_copy(recorded, tmp_path):
     """A private copy of the shared recording, to damage."""

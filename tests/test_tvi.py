@@ -18,25 +18,6 @@ SMALL = dict(d_modality=16, d_model=32, n_layers=1, n_heads=2, K=8, d_cell=4)
 
 
 @pytest.fixture(scope="module")
-def segmented(recorded, tmp_path_factory):
-    """The shared recording with its rules and expert segmentations stored beside it."""
-    from last_ros.data import find_bags, load_trajectories
-    from last_ros.segment import Segmenter
-    from last_ros.segment.store import Writer
-
-    bag = tmp_path_factory.mktemp("segmented") / "bag"
-    shutil.copytree(recorded[0], bag)
-    (mcap,) = find_bags(bag)
-    for backend in ("rules", "expert"):
-        seg, w = Segmenter(backend), None
-        w = Writer(mcap, backend, seg.settings)
-        for traj, result in seg.segment_all(load_trajectories(bag)):
-            w.add(traj, result)
-        w.close()
-    return bag
-
-
-@pytest.fixture(scope="module")
 def batch_data(segmented):
     from last_ros.data import load_trajectories
 

@@ -2,7 +2,8 @@
 
 1. record expert demonstrations through env_bridge and recorder (last-record)
 2. segment them with the offline rules (last-segment)
-   (training, evaluation through the nodes and RL join as they land)
+3. train LAST on them (last-train; resumes, so a finished run only reports)
+   (evaluation through the nodes and RL join as they land)
 
 Each stage reuses what an earlier run left in --out, so a second run is quick;
 delete the folder to start over.
@@ -24,6 +25,7 @@ def main(argv=None) -> int:
     ap.add_argument("--levels", default=",".join(DEMO_LEVELS))
     ap.add_argument("--episodes", type=int, default=5, help="demonstrations per level")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--epochs", type=int, default=20, help="training epochs")
     args = ap.parse_args(argv)
     levels = [lv for lv in args.levels.split(",") if lv]
     bags = args.out / "bags"
@@ -56,10 +58,19 @@ def main(argv=None) -> int:
     png = plot_segments([segment_rows(t, f"{t.provenance.level[7:-3]}: {t.goal}") for t in shown],
                         args.out / "segmentation.png", "initial segmentation (rules): one demonstration per level")
 
+    print(f"\n== 3. temporal variational inference (LAST, {args.epochs} epochs) ==")
+    from . import train
+
+    status = train.main([str(bags), "--out", str(args.out / "last"), "--epochs", str(args.epochs), "--K", "20",
+                         "--batch-size", "4"])
+    if status:
+        return status
+
     print("\n== summary ==")
     print(f"{'stage':<24} {'output'}")
     print(f"{'demonstrations':<24} {bags}/ ({len(trajs)} episodes, {sum(map(len, trajs))} steps)")
     print(f"{'segmentation (rules)':<24} {bags}/*/segmentation/rules.jsonl, picture {png}")
+    print(f"{'LAST':<24} {args.out / 'last' / 'checkpoint.pt'}, pictures {args.out / 'last'}/*.png")
     return 0
 
 

@@ -138,6 +138,13 @@ def hold(k_choice: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     return k_choice.gather(1, last)
 
 
+def effective_starts(k: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(B, T) bool: the first step, and every step whose skill differs from the step before."""
+    change = torch.ones_like(mask)
+    change[:, 1:] = k[:, 1:] != k[:, :-1]
+    return change & mask
+
+
 @torch.no_grad()
 def rollout_p(p, batch, K: int):
     """p run greedily on its own skill choices (a_:t-1 from the demonstration; no beta_bar, no g).
@@ -186,11 +193,14 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int) -> dict:
         right_q += ((models["pi"](batch, F.one_hot(k, K).float()).argmax(-1) == actions) & mask).sum().item()
         _, k_p = rollout_p(models["p"], batch, K)
         right_p += ((models["pi"](batch, F.one_hot(k_p, K).float()).argmax(-1) == actions) & mask).sum().item()
-        segs += beta.sum().item()
+        # A segment starts where the skill changes: a switch back to the same skill
+        # costs no code (its MDL term equals staying) and continues the segment.
+        starts = effective_starts(k, mask)
+        segs += starts.sum().item()
         llm = bb.clone()
         llm[:, 0] = 1
         segs_llm += (llm * mask).sum().item()
-        usage.update(k[beta.bool()].tolist())
+        usage.update(k[starts].tolist())
     models.train()
     n = max(len(eps), 1)
     return {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "segments": segs / n,
@@ -239,10 +249,55 @@ def split(keys: list, fraction: float, seed: int) -> tuple[set, set]:
     return set(keys) - val, val
 
 
-def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = True) -> dict:
+def batches(lengths: list[int], batch_size: int, seed: int, pool: int = 50) -> list[list[int]]:
+    """Shuffled batches of similar lengths, so that padding stays small.
+
+    Shuffle, sort each pool of `pool` batches' worth of episodes by length, cut
+    it into batches, then shuffle the batches. Deterministic in `seed`.
+    """
+    g = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(lengths), generator=g).tolist()
+    out = []
+    for i in range(0, len(order), pool * batch_size):
+        chunk = sorted(order[i:i + pool * batch_size], key=lambda j: lengths[j])
+        out += [chunk[j:j + batch_size] for j in range(0, len(chunk), batch_size)]
+    return [out[i] for i in torch.randperm(len(out), generator=g).tolist()]
+
+
+class Objective(nn.Module):
+    """The networks and `losses` as one module, so DistributedDataParallel can wrap a single forward."""
+
+    def __init__(self, models, method, cfg):
+        super().__init__()
+        self.models, self.method, self.cfg = models, method, cfg
+
+    def forward(self, batch, compress: bool):
+        return losses(self.models, batch, self.method, self.cfg, compress)
+
+
+def distributed(cfg: TrainConfig) -> tuple[int, int]:
+    """(rank, world size). Under torchrun (WORLD_SIZE > 1) joins the process group: NCCL on GPUs, gloo on CPU."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    if cfg.device.startswith("cuda"):
+        cfg.device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
+        torch.cuda.set_device(cfg.device)
+    return dist.get_rank(), world
+
+
+def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = True) -> dict | None:
+    """Train; returns the result on rank 0 (None on the other ranks of a DDP run)."""
     from ..data import load_trajectories
 
-    torch.manual_seed(cfg.seed)
+    rank, world = distributed(cfg)
+    if rank:
+        log, progress = (lambda *_: None), False
+    torch.manual_seed(cfg.seed + rank)  # each rank its own Gumbel noise
     method = methods_.get(cfg.method, **({"segmentation": cfg.segmentation} if cfg.segmentation else {}))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -290,17 +345,24 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         f"{sum(map(len, train_eps))} train steps, {n_params / 1e6:.2f} M parameters, K={cfg.K}, "
         f"size {cfg.size}, device {cfg.device}")
 
-    writer = _tensorboard(out)
+    objective = Objective(models, method, cfg)
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        objective = DistributedDataParallel(objective)
+    writer = _tensorboard(out) if rank == 0 else None
     warmup_epochs = math.ceil(cfg.warmup * cfg.epochs)
     for epoch in range(start_epoch, cfg.epochs):
         compress = epoch >= warmup_epochs
-        order = torch.randperm(len(train_eps), generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
-        sums, t0, n_batches = Counter(), time.perf_counter(), math.ceil(len(train_eps) / cfg.batch_size)
+        plan = batches([len(e) for e in train_eps], cfg.batch_size, cfg.seed * 100003 + epoch)
+        sums, t0, n_batches = Counter(), time.perf_counter(), len(plan)
         bar = _bar(n_batches, f"epoch {epoch + 1}/{cfg.epochs}", progress)
-        for b in range(n_batches):
-            batch = collate([train_eps[i] for i in order[b * cfg.batch_size:(b + 1) * cfg.batch_size].tolist()],
-                            table, cfg.device)
-            loss, terms = losses(models, batch, method, cfg, compress)
+        for idx in plan:
+            # Each rank takes its share of the same global batch; DDP averages the gradients.
+            batch = collate([train_eps[i] for i in idx[rank::world]], table, cfg.device)
+            loss, terms = objective(batch, compress)
+            if world > 1:
+                terms = _mean_over_ranks(terms)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(models.parameters(), 1.0)
@@ -311,6 +373,9 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
                 bar.update(1)
         if bar is not None:
             bar.close()
+        if rank:
+            torch.distributed.barrier()  # rank 0 evaluates and saves
+            continue
         metrics = evaluate(models, val_eps, table, method, cfg, cfg.K)
         row = {"epoch": epoch + 1, "seconds": round(time.perf_counter() - t0, 2), "lambda": cfg.lam * compress,
                **{k: round(v / n_batches, 5) for k, v in sums.items()},
@@ -325,8 +390,14 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             writer.flush()
         save_checkpoint(ckpt_path, _state(cfg, method, mcfg, models, opt, epoch + 1, history, vocab, trajs,
                                           train_keys, val_keys, metrics.get("usage", {})))
+        if world > 1:
+            torch.distributed.barrier()
     if writer is not None:
         writer.close()
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    if rank:
+        return None
 
     # 5. prune: keep the skills that start at least `prune_threshold` of the segments
     final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K) if method.skills else {}
@@ -354,6 +425,15 @@ def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_k
     }
 
 
+def _mean_over_ranks(terms: dict) -> dict:
+    import torch.distributed as dist
+
+    keys = list(terms)
+    t = torch.tensor([terms[k] for k in keys], dtype=torch.float64)
+    dist.all_reduce(t)
+    return {k: v / dist.get_world_size() for k, v in zip(keys, t.tolist())}
+
+
 def _write_csv(path: Path, history: list[dict]) -> None:
     keys = list(dict.fromkeys(k for row in history for k in row))
     with open(path, "w", newline="") as f:
@@ -378,3 +458,18 @@ def _bar(total, desc, enabled):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="batch", file=sys.stderr, leave=False)
+
+
+@torch.no_grad()
+def infer_skills(models, eps, table, method, K: int, device="cpu") -> list[tuple]:
+    """Per episode, q's most likely (beta, k) under the constraint, as numpy arrays."""
+    models.eval()
+    out = []
+    for i in range(0, len(eps), 32):
+        chunk = eps[i:i + 32]
+        batch = collate(chunk, table, device)
+        q_beta, q_k = models["q"](batch)
+        beta, k = decode(q_beta, q_k, batch["beta_bar"], batch["mask"], method.constraint)
+        out += [(beta[j, :len(e)].cpu().numpy(), k[j, :len(e)].cpu().numpy()) for j, e in enumerate(chunk)]
+    models.train()
+    return out

@@ -1,0 +1,130 @@
+"""Training throughput of step 2 (LAST), and the share of this machine's matmul peak it reaches.
+
+Method. Real demonstrations (a segmented bag, `--bags`) are batched as the
+trainer batches them (length-bucketed, batch 16) and LAST's full training
+step (q, p and pi forward, the ELBO, KLs and MDL, backward, AdamW) is timed
+for `--steps` steps after 3 warm-up steps, at the default size and at the
+paper's (256/512, 3 layers, 8 heads). Language vectors are random unit
+vectors: their content does not change the cost, and it spares loading the
+encoder. FLOPs per step are counted by torch's FlopCounterMode on one step
+(matmuls and attention, forward and backward). The peak is a dense fp32
+torch.matmul of 2048x2048 matrices timed in the same run, before and after
+the training steps; the fraction is achieved GFLOP/s over the median peak.
+
+    ./last run python bench/train_throughput.py --bags data/demos [--device cuda] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from last_ros.data import load_trajectories
+from last_ros.models.transformers import ModelConfig
+from last_ros.tvi import methods
+from last_ros.tvi.data import Vocabulary, collate, episodes
+from last_ros.tvi.train import TrainConfig, batches, build_models, losses
+
+
+def sync(device):
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def matmul_peak(device, n=2048, repeats=5) -> float:
+    """GFLOP/s of a dense fp32 n x n matmul, the median of `repeats`."""
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+    a @ b
+    sync(device)
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(3):
+            a @ b
+        sync(device)
+        rates.append(3 * 2 * n ** 3 / (time.perf_counter() - t) / 1e9)
+    return statistics.median(rates)
+
+
+def bench_size(size, eps, table, device, steps) -> dict:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    method = methods.get("last")
+    mcfg = (ModelConfig.paper if size == "paper" else ModelConfig)(max_len=512)
+    models = build_models(method, mcfg).to(device)
+    opt = torch.optim.AdamW(models.parameters(), lr=3e-4)
+    cfg = TrainConfig()
+    plan = batches([len(e) for e in eps], cfg.batch_size, seed=0)
+    plan = [plan[i % len(plan)] for i in range(steps + 4)]  # a small bag is cycled
+    data = [collate([eps[i] for i in idx], table, device) for idx in plan]
+
+    def step(batch):
+        loss, _ = losses(models, batch, method, cfg, compress=True)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    for batch in data[:3]:
+        step(batch)
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step(data[3])
+    flops_per_token = counter.get_total_flops() / data[3]["mask"].numel()
+    timed = data[4:]
+    sync(device)
+    t0 = time.perf_counter()
+    for batch in timed:
+        step(batch)
+    sync(device)
+    seconds = time.perf_counter() - t0
+    real = sum(b["mask"].sum().item() for b in timed)
+    padded = sum(b["mask"].numel() for b in timed)
+    return {"size": size, "params_M": sum(p.numel() for p in models.parameters()) / 1e6, "steps": len(timed),
+            "seconds": seconds, "timesteps_per_s": real / seconds, "padded_per_s": padded / seconds,
+            "gflops": flops_per_token * padded / seconds / 1e9}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--bags", default="runs/demo/bags", help="segmented bags (the default training set is best)")
+    ap.add_argument("--segmentation", default="rules")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--sizes", default="default,paper")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    trajs = load_trajectories(args.bags, segmentation=args.segmentation)
+    strings = sorted({t.goal for t in trajs} | {x for t in trajs for x in t.g})
+    vectors = np.random.default_rng(0).standard_normal((len(strings), 384)).astype(np.float32)
+    vocab = Vocabulary(strings, vectors / np.linalg.norm(vectors, axis=1, keepdims=True))
+    eps = episodes(trajs, vocab)
+    table = torch.from_numpy(vocab.vectors).to(args.device)
+    print(f"training throughput: {len(eps)} episodes from {args.bags}, {sum(map(len, eps))} steps, "
+          f"mean length {np.mean([len(e) for e in eps]):.1f}; device {args.device}, "
+          f"{torch.get_num_threads()} torch threads")
+    peaks = [matmul_peak(args.device)]
+    rows = []
+    for size in args.sizes.split(","):
+        r = bench_size(size, eps, table, args.device, args.steps)
+        peaks.append(matmul_peak(args.device))
+        rows.append(r)
+    peak = statistics.median(peaks)
+    print(f"dense fp32 matmul peak (2048^2, median of {len(peaks)} measurements): {peak:.1f} GFLOP/s")
+    print(f"{'size':<8} {'params':>8} {'timesteps/s':>12} {'padded/s':>10} {'GFLOP/s':>9} {'of peak':>8}")
+    for r in rows:
+        r["fraction_of_peak"] = r["gflops"] / peak
+        print(f"{r['size']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} {r['padded_per_s']:>10.0f} "
+              f"{r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"peak_gflops": peak, "peaks": peaks, "rows": rows, "device": args.device}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,126 @@
+"""last-train: step 2, temporal variational inference from recorded, segmented bags.
+
+    last-train data/demos                                  # LAST on the rules segmentation
+    last-train data/demos --method lisa --out runs/lisa    # any method: last-train --list-methods
+    torchrun --nproc-per-node 2 -m last_ros.cli.train data/demos   # data-parallel (DDP)
+
+Saves a checkpoint every epoch (and resumes from it), logs each epoch to
+metrics.csv and TensorBoard, and ends with a summary and pictures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    from ..tvi.methods import METHODS
+    from ..tvi.train import TrainConfig
+
+    d = TrainConfig()
+    ap = argparse.ArgumentParser(prog="last-train", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("bags", nargs="*", type=Path, help="bag folders, .mcap files or folders of bags")
+    ap.add_argument("--method", default=d.method, choices=sorted(METHODS))
+    ap.add_argument("--list-methods", action="store_true")
+    ap.add_argument("--segmentation", default="", help="stored segmentation name (default: the method's)")
+    ap.add_argument("--out", default=d.out)
+    ap.add_argument("--epochs", type=int, default=d.epochs)
+    ap.add_argument("--batch-size", type=int, default=d.batch_size)
+    ap.add_argument("--lr", type=float, default=d.lr)
+    ap.add_argument("--lambda", dest="lam", type=float, default=d.lam, help="weight of the compression term")
+    ap.add_argument("--kl-weight", type=float, default=d.kl_weight)
+    ap.add_argument("--warmup", type=float, default=d.warmup, help="fraction of epochs with lambda = 0")
+    ap.add_argument("--K", type=int, default=d.K, help="size of the skill library")
+    ap.add_argument("--size", default=d.size, choices=("default", "paper"))
+    ap.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ...")
+    ap.add_argument("--seed", type=int, default=d.seed)
+    ap.add_argument("--max-episodes", type=int, default=0)
+    ap.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap, ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    ap, args = parse_args(argv)
+    from ..tvi.methods import METHODS
+
+    if args.list_methods:
+        for m in METHODS.values():
+            print(f"{m.name:<30} {m.to_dict()}")
+        return 0
+    if not args.bags:
+        ap.error("give at least one bag folder")
+    import torch
+
+    from ..data import BagError
+    from ..segment.store import SegmentationMismatch
+    from ..tvi.train import CheckpointError, TrainConfig, train
+
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        ap.error(f"--device {args.device}: CUDA is not available on this machine")
+    cfg = TrainConfig(bags=[str(b) for b in args.bags], out=args.out, method=args.method,
+                      segmentation=args.segmentation, size=args.size, epochs=args.epochs, batch_size=args.batch_size,
+                      lr=args.lr, kl_weight=args.kl_weight, lam=args.lam, warmup=args.warmup, K=args.K,
+                      seed=args.seed, device=args.device, max_episodes=args.max_episodes)
+    t0 = time.perf_counter()
+    try:
+        result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)
+    except (BagError, SegmentationMismatch, CheckpointError, ValueError) as exc:
+        print(f"last-train: {exc}", file=sys.stderr)
+        return 2
+    if result is None:  # a DDP rank other than 0
+        return 0
+    print(report(result, cfg, time.perf_counter() - t0))
+    return 0
+
+
+def report(result, cfg, wall: float) -> str:
+    from ..plots import plot_curves, plot_segments, plot_skill_actions
+
+    out = Path(cfg.out)
+    h = result["history"][-1] if result["history"] else {}
+    lines = ["", f"method     {result['method'].name}, {len(result['history'])} epochs in {wall:.0f} s "
+             f"(this run; checkpoint {result['checkpoint']})"]
+    if h:
+        lines.append(f"accuracy   actions under q {h['acc_q']:.1%}, under a rollout of p {h['acc_p']:.1%} (validation)")
+    pictures = [plot_curves(result["history"], out / "curves.png")] if result["history"] else []
+    if result["method"].skills:
+        kept = result["kept_skills"]
+        total = sum(result["usage"].values()) or 1
+        lines.append(f"segments   {h.get('segments', 0):.1f} per trajectory, against the LLM's {h.get('segments_llm', 0):.1f}")
+        lines.append(f"skills     {len(kept)} kept of {len(result['usage'])} used (K={cfg.K}, threshold "
+                     f"{cfg.prune_threshold:.0%}): " + ", ".join(f"{k} ({n / total:.0%})" for k, n in list(kept.items())[:12]))
+        pictures += _skill_pictures(result, out, plot_segments, plot_skill_actions)
+    lines.append("pictures   " + ", ".join(map(str, pictures)))
+    lines.append(f"logs       {out / 'metrics.csv'}, {out / 'tensorboard'}")
+    return "\n".join(lines)
+
+
+def _skill_pictures(result, out, plot_segments, plot_skill_actions):
+    from ..tvi.train import infer_skills
+
+    models, method, eps, vocab = result["models"], result["method"], result["val_eps"], result["vocab"]
+    decoded = infer_skills(models, eps, result["table"], method, result["K"])
+    rows, per_skill = [], defaultdict(Counter)
+    for e, (beta, k) in list(zip(eps, decoded)):
+        for a, s in zip(e.actions, k):
+            per_skill[int(s)][int(a)] += 1
+    for e, (beta, k) in list(zip(eps, decoded))[:4]:
+        starts = [t for t in range(len(e)) if e.beta_bar[t] or t == 0] + [len(e)]
+        llm = [(s, t, vocab.strings[e.g[s]]) for s, t in zip(starts, starts[1:])]
+        ours = [t for t in range(len(e)) if t == 0 or k[t] != k[t - 1]] + [len(e)]
+        skills = [(s, t, f"skill {k[s]}") for s, t in zip(ours, ours[1:])]
+        goal = vocab.strings[e.goal]
+        rows += [(f"LLM: {goal}", list(e.actions), llm), (f"{method.name} skills", list(e.actions), skills)]
+    return [plot_segments(rows, out / "skills.png", "validation: the initial segmentation and the learned skills"),
+            plot_skill_actions(per_skill, out / "skill_actions.png")]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""last-train end to end: checkpoints, logs, pictures, a real kill and resume, DDP with two processes."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+
+import torch
+
+from conftest import wait_for
+from last_ros.tvi.train import load_checkpoint
+
+FAST = ["--epochs", "3", "--batch-size", "4", "--K", "8", "--no-progress"]
+
+
+def _weights(out):
+    return load_checkpoint(out / "checkpoint.pt")["models"]
+
+
+def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run(["last-train", str(segmented), "--out", str(out), *FAST], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "accuracy   actions under q" in r.stdout and "skills " in r.stdout
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert [int(x["epoch"]) for x in rows] == [1, 2, 3]
+    assert {"nll", "kl_beta", "kl_k", "mdl", "acc_q", "acc_p", "segments", "segments_llm", "skills_used"} <= set(rows[0])
+    for png in ("curves.png", "skills.png", "skill_actions.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert any((out / "tensorboard").iterdir())
+    state = load_checkpoint(out / "checkpoint.pt")
+    assert state["epoch"] == 3 and state["kept_skills"] and state["vocab"]["strings"]
+    assert state["provenance"]["segmentation"] == "rules" and state["provenance"]["train_episodes"]
+
+
+def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
+    cmd = ["last-train", str(segmented), *FAST[:-1]]
+    whole = subprocess.run(cmd + ["--out", str(tmp_path / "whole"), "--no-progress"], capture_output=True, text=True,
+                           timeout=300)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(cmd + ["--out", str(cut), "--epochs", "40", "--no-progress"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines = []
+    try:
+        for line in proc.stdout:  # wait for the first epoch's checkpoint, then kill -9
+            lines.append(line)
+            if line.startswith("epoch 1 "):
+                break
+        wait_for(lambda: (cut / "checkpoint.pt").exists(), 30, "the first checkpoint")
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert load_checkpoint(cut / "checkpoint.pt")["epoch"] in (1, 2)
+    again = subprocess.run(cmd + ["--out", str(cut), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "resuming" in again.stdout + again.stderr
+    a, b = _weights(tmp_path / "whole"), _weights(cut)
+    assert all(torch.equal(a[n], b[n]) for n in a)
+
+
+def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):
+    args = [str(segmented), "--epochs", "2", "--batch-size", "6", "--K", "8", "--no-progress"]
+    one = subprocess.run(["last-train", *args, "--out", str(tmp_path / "one")], capture_output=True, text=True,
+                         timeout=300)
+    assert one.returncode == 0, one.stderr[-2000:]
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "-m",
+                          "last_ros.cli.train", *args, "--out", str(tmp_path / "two")], capture_output=True, text=True,
+                         timeout=300)
+    assert two.returncode == 0, two.stderr[-3000:]
+    rows = lambda d: list(csv.DictReader(open(tmp_path / d / "metrics.csv")))  # noqa: E731
+    for a, b in zip(rows("one"), rows("two")):
+        assert abs(float(a["nll"]) - float(b["nll"])) < 0.05 * float(a["nll"]), (a, b)
