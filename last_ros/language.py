@@ -9,6 +9,7 @@ can be saved to and loaded from an .npz file.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -57,3 +58,9 @@ class SentenceEncoder:
         tmp = self.cache_file.with_suffix(".tmp.npz")
         np.savez(tmp, texts=np.array(texts, dtype=str), vectors=np.stack([self.cache[t] for t in texts]))
         tmp.replace(self.cache_file)
+
+
+@functools.lru_cache(maxsize=None)
+def shared_encoder(device: str = "cpu") -> SentenceEncoder:
+    """One encoder per process and device: loading it takes seconds, and it is frozen."""
+    return SentenceEncoder(device=device)

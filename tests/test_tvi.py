@@ -146,8 +146,8 @@ def test_no_mdl_gradient_reaches_q_during_warm_up(batch_data):
 
 def _cfg(bag, out, **kw):
     small = {k: v for k, v in SMALL.items() if k != "K"}
-    return TrainConfig(bags=[str(bag)], out=str(out), val_fraction=0.0, warmup=0.5, K=8, model=small,
-                       **{"epochs": 2, "lr": 1e-3, **kw})
+    return TrainConfig(bags=[str(bag)], out=str(out), warmup=0.5, K=8, model=small,
+                       **{"epochs": 2, "lr": 1e-3, "val_fraction": 0.0, **kw})
 
 
 def test_a_few_trajectories_overfit(segmented, tmp_path):
@@ -166,6 +166,17 @@ def test_resume_gives_the_same_result_as_an_uninterrupted_run(segmented, tmp_pat
     a, b = whole["models"].state_dict(), resumed["models"].state_dict()
     assert all(torch.equal(a[n], b[n]) for n in a)
     assert [r["nll"] for r in whole["history"]] == [r["nll"] for r in resumed["history"]]
+
+
+@pytest.mark.parametrize("name", sorted(methods.METHODS))
+def test_every_method_trains_and_evaluates(segmented, tmp_path, name):
+    result = train(_cfg(segmented, tmp_path, method=name, epochs=1, val_fraction=0.3), progress=False,
+                   log=lambda *_: None)
+    row = result["history"][0]
+    assert 0 <= row["acc_q"] <= 1 and 0 <= row["acc_p"] <= 1 and row["nll"] > 0
+    m = methods.get(name)
+    assert m.compression is None or m.compression in row
+    assert bool(result["kept_skills"]) == m.skills
 
 
 def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):

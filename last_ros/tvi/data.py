@@ -20,10 +20,10 @@ class Vocabulary:
 
     @classmethod
     def build(cls, texts, encoder=None) -> "Vocabulary":
-        from ..language import SentenceEncoder
+        from ..language import shared_encoder
 
         strings = sorted(set(texts))
-        encoder = encoder or SentenceEncoder()
+        encoder = encoder or shared_encoder()
         return cls(strings, encoder.encode(strings))
 
     def index(self) -> dict[str, int]:
@@ -49,11 +49,14 @@ def episodes(trajs, vocab: Vocabulary, initial_segmentation: bool = True) -> lis
     at = vocab.index()
     out = []
     for t in trajs:
-        if t.beta_bar is None:
-            raise ValueError(f"{t.provenance.bag} episode {t.provenance.episode_id}: no segmentation attached")
-        beta_bar = t.beta_bar.astype(bool) if initial_segmentation else np.ones(len(t), bool)
+        if initial_segmentation:
+            if t.beta_bar is None:
+                raise ValueError(f"{t.provenance.bag} episode {t.provenance.episode_id}: no segmentation attached")
+            beta_bar, g = t.beta_bar.astype(bool), [at[x] for x in t.g]
+        else:  # a boundary may fall anywhere, and there are no annotations (q does not read g then)
+            beta_bar, g = np.ones(len(t), bool), [at[t.goal]] * len(t)
         out.append(Episode(t.images, t.directions.astype(np.int64), t.actions.astype(np.int64), beta_bar,
-                           np.array([at[x] for x in t.g], np.int64), at[t.goal], t.key))
+                           np.array(g, np.int64), at[t.goal], t.key))
     return out
 
 

@@ -304,7 +304,8 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     ckpt_path = out / "checkpoint.pt"
 
     # 1. data
-    trajs = load_trajectories(cfg.bags, segmentation=method.segmentation)
+    # Without the initial segmentation (LOVE and its ablation) no stored segmentation is needed.
+    trajs = load_trajectories(cfg.bags, segmentation=method.segmentation if method.initial_segmentation else None)
     trajs.sort(key=lambda t: t.key)
     if cfg.max_episodes:
         trajs = trajs[:cfg.max_episodes]
@@ -313,12 +314,12 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
     if state is not None:
         vocab = Vocabulary(state["vocab"]["strings"], state["vocab"]["vectors"].numpy())
-        missing = {t.goal for t in trajs} | {x for t in trajs for x in t.g}
+        missing = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}
         if not missing <= set(vocab.strings):
             raise CheckpointError(f"{ckpt_path}: made from other data (its vocabulary lacks some goals or "
                                   f"annotations); use another --out")
     else:
-        vocab = Vocabulary.build([t.goal for t in trajs] + [x for t in trajs for x in t.g])
+        vocab = Vocabulary.build([t.goal for t in trajs] + [x for t in trajs for x in (t.g or [])])
     table = torch.from_numpy(vocab.vectors).to(cfg.device)
     train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
     all_eps = episodes(trajs, vocab, method.initial_segmentation)
@@ -419,7 +420,8 @@ def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_k
         "vocab": {"strings": vocab.strings, "vectors": torch.from_numpy(vocab.vectors)},
         "skill_usage": {int(k): int(v) for k, v in usage.items()},
         "kept_skills": {int(k): int(v) for k, v in (kept or {}).items()},
-        "provenance": {"bags": sorted({t.provenance.bag for t in trajs}), "segmentation": method.segmentation,
+        "provenance": {"bags": sorted({t.provenance.bag for t in trajs}),
+                       "segmentation": method.segmentation if method.initial_segmentation else None,
                        "train_episodes": [list(k) for k in sorted(train_keys)],
                        "val_episodes": [list(k) for k in sorted(val_keys)]},
     }
