@@ -93,7 +93,9 @@ def report(result, cfg, wall: float) -> str:
     if result["method"].skills:
         kept = result["kept_skills"]
         total = sum(result["usage"].values()) or 1
-        lines.append(f"segments   {h.get('segments', 0):.1f} per trajectory, against the LLM's {h.get('segments_llm', 0):.1f}")
+        f = result["final"]
+        lines.append(f"segments   {f['segments']:.1f} per trajectory, against the LLM's {f['segments_llm']:.1f} "
+                     "(every episode, skills from q)")
         lines.append(f"skills     {len(kept)} kept of {len(result['usage'])} used (K={cfg.K}, threshold "
                      f"{cfg.prune_threshold:.0%}): " + ", ".join(f"{k} ({n / total:.0%})" for k, n in list(kept.items())[:12]))
         pictures += _skill_pictures(result, out, plot_segments, plot_skill_actions)

@@ -169,8 +169,10 @@ def rollout_p(p, batch, K: int):
 
 
 @torch.no_grad()
-def evaluate(models, eps, table, method, cfg: TrainConfig, K: int) -> dict:
-    """Action accuracy under q and under a rollout of p, segments per trajectory, skill usage."""
+def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool = True) -> dict:
+    """Action accuracy under q and under a rollout of p, segments per trajectory, skill usage.
+
+    `rollout=False` skips p (for skill usage over a whole dataset; acc_p is then not measured)."""
     models.eval()
     right_q = right_p = steps = segs = segs_llm = 0
     usage = Counter()
@@ -191,8 +193,9 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int) -> dict:
             beta = torch.cat([torch.ones_like(bb[:, :1]), bb[:, 1:]], 1) * mask
             k = hold(q_k.argmax(-1), beta)
         right_q += ((models["pi"](batch, F.one_hot(k, K).float()).argmax(-1) == actions) & mask).sum().item()
-        _, k_p = rollout_p(models["p"], batch, K)
-        right_p += ((models["pi"](batch, F.one_hot(k_p, K).float()).argmax(-1) == actions) & mask).sum().item()
+        if rollout:
+            _, k_p = rollout_p(models["p"], batch, K)
+            right_p += ((models["pi"](batch, F.one_hot(k_p, K).float()).argmax(-1) == actions) & mask).sum().item()
         # A segment starts where the skill changes: a switch back to the same skill
         # costs no code (its MDL term equals staying) and continues the segment.
         starts = effective_starts(k, mask)
@@ -401,14 +404,14 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         return None
 
     # 5. prune: keep the skills that start at least `prune_threshold` of the segments
-    final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K) if method.skills else {}
+    final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K, rollout=False) if method.skills else {}
     usage = final.get("usage", {})
     total = sum(usage.values()) or 1
     kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
     state = _state(cfg, method, mcfg, models, opt, cfg.epochs, history, vocab, trajs, train_keys, val_keys, usage,
                    kept)
     save_checkpoint(ckpt_path, state)
-    return {"checkpoint": str(ckpt_path), "history": history, "kept_skills": kept, "usage": usage,
+    return {"checkpoint": str(ckpt_path), "history": history, "final": final, "kept_skills": kept, "usage": usage,
             "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
 
 
