@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="last-demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("runs/demo"))
     ap.add_argument("--levels", default=",".join(DEMO_LEVELS))
-    ap.add_argument("--episodes", type=int, default=5, help="demonstrations per level")
+    ap.add_argument("--episodes", type=int, default=20, help="demonstrations per level")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--epochs", type=int, default=20, help="training epochs")
     args = ap.parse_args(argv)
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     from . import train
 
     status = train.main([str(bags), "--out", str(args.out / "last"), "--epochs", str(args.epochs), "--K", "20",
-                         "--batch-size", "4"])
+                         "--batch-size", "8"])
     if status:
         return status
 

@@ -98,10 +98,44 @@ class _Net(nn.Module):
         return torch.tanh(self.goal(G)).unsqueeze(1).expand(-1, T, -1)
 
 
-class VariationalEncoder(_Net):
-    """q: sees the whole trajectory, its actions, the LLM's beta_bar and annotations g."""
+class SkillCodebook(nn.Module):
+    """K learnable skill vectors for LISA: a segment's encoding picks its nearest one.
 
-    def __init__(self, cfg: ModelConfig, use_g: bool = True):
+    Vector quantisation with a commitment loss and exponential-moving-average
+    codebook updates (van den Oord et al.), as LISA assigns skills.
+    """
+
+    def __init__(self, K: int, dim: int, decay: float = 0.99, eps: float = 1e-5):
+        super().__init__()
+        self.decay, self.eps = decay, eps
+        self.register_buffer("codes", torch.randn(K, dim) * 0.1)
+        self.register_buffer("ema_count", torch.ones(K))
+        self.register_buffer("ema_sum", self.codes.clone())
+
+    def forward(self, z, valid):  # z (N, dim), valid (N,) bool
+        """(code index (N,), soft assignment (N, K) for straight-through, commitment loss summed)."""
+        codes = self.codes.clone()  # the EMA update below must not touch what autograd saved
+        dist = torch.cdist(z, codes) ** 2
+        idx = dist.argmin(-1)
+        commit = ((z - codes[idx]) ** 2).sum(-1)[valid].sum()
+        if self.training and valid.any():
+            with torch.no_grad():
+                onehot = F.one_hot(idx[valid], self.codes.shape[0]).type_as(z)
+                self.ema_count.mul_(self.decay).add_(onehot.sum(0), alpha=1 - self.decay)
+                self.ema_sum.mul_(self.decay).add_(onehot.T @ z[valid].detach(), alpha=1 - self.decay)
+                n = self.ema_count.sum()
+                count = (self.ema_count + self.eps) / (n + self.codes.shape[0] * self.eps) * n
+                self.codes.copy_(self.ema_sum / count.unsqueeze(-1))
+        return idx, (-dist).softmax(-1), commit
+
+
+class VariationalEncoder(_Net):
+    """q: sees the whole trajectory, its actions, the LLM's beta_bar and annotations g.
+
+    With `codebook` (LISA) its features also quantise each LLM segment to a skill.
+    """
+
+    def __init__(self, cfg: ModelConfig, use_g: bool = True, codebook: bool = False):
         super().__init__(cfg)
         self.use_g = use_g
         self.action = nn.Embedding(cfg.n_actions, cfg.d_modality)
@@ -110,16 +144,41 @@ class VariationalEncoder(_Net):
         self.trunk = Trunk(cfg, 4 + use_g, causal=False)
         self.beta_head = head(cfg.d_model, 2)
         self.k_head = head(cfg.d_model, cfg.K)
+        self.codebook = SkillCodebook(cfg.K, cfg.d_model) if codebook else None
 
     def forward(self, batch):
+        h = self.features(batch)
+        return self.beta_head(h), self.k_head(h)
+
+    def quantise_segments(self, batch, starts):
+        """LISA: one skill per segment (starts (B, T) bool), from the mean of q's features over it.
+
+        Returns k (B, T, K): one-hot forward, the soft code assignment's
+        gradient backward (straight-through), and the commitment loss.
+        """
+        h = self.features(batch)
+        B, T, D = h.shape
+        mask = batch["mask"]
+        seg = starts.long().cumsum(1) - 1  # segment index of each step
+        S = int(seg.max()) + 1
+        weight = mask.float().unsqueeze(-1)
+        z = torch.zeros(B, S, D, device=h.device, dtype=h.dtype).scatter_add(1, seg.unsqueeze(-1).expand(-1, -1, D),
+                                                                              h * weight)
+        count = torch.zeros(B, S, device=h.device).scatter_add(1, seg, mask.float())
+        z = z / count.clamp_min(1).unsqueeze(-1)
+        idx, soft, commit = self.codebook(z.reshape(B * S, D), (count > 0).reshape(-1))
+        hard = F.one_hot(idx, self.cfg.K).type_as(soft)
+        k_seg = (hard + soft - soft.detach()).reshape(B, S, -1)
+        return k_seg.gather(1, seg.unsqueeze(-1).expand(-1, -1, self.cfg.K)), commit
+
+    def features(self, batch):
         T = batch["actions"].shape[1]
         bb = F.one_hot(batch["beta_bar"].long(), 2).float()
         parts = [self.grid(batch["images"], batch["directions"]), torch.tanh(self.action(batch["actions"])),
                  torch.tanh(self.beta_bar(bb)), self.encode_goal(batch["G"], T)]
         if self.use_g:
             parts.append(torch.tanh(self.g(batch["g"])))
-        h = self.trunk(parts, batch["mask"])
-        return self.beta_head(h), self.k_head(h)
+        return self.trunk(parts, batch["mask"])
 
 
 class CausalEncoder(_Net):

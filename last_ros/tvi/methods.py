@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, replace
 class Method:
     name: str
     skills: bool = True  # False: plain behaviour cloning, pi(a | o, G)
-    variational: bool = True  # False (LISA): the LLM's segments are the skills, no q
+    variational: bool = True  # False (LISA): the LLM's segments are the skills (vector-quantised), no KL
     initial_segmentation: bool = True  # False: beta_bar = 1 everywhere, a boundary may fall anywhere
     language_g: bool = True  # q sees the annotations g
     constraint: bool = True  # Eq. 4: a boundary only where beta_bar_t = 1

@@ -73,9 +73,20 @@ class CheckpointError(ValueError):
 def build_models(method, mcfg: ModelConfig) -> nn.ModuleDict:
     nets = {"pi": Policy(mcfg, use_skills=method.skills)}
     if method.skills:
-        nets["q"] = VariationalEncoder(mcfg, use_g=method.language_g and method.initial_segmentation)
+        nets["q"] = VariationalEncoder(mcfg, use_g=method.language_g and method.initial_segmentation,
+                                       codebook=not method.variational)
         nets["p"] = CausalEncoder(mcfg)
     return nn.ModuleDict(nets)
+
+
+LISA_COMMITMENT = 0.25  # the VQ commitment weight
+
+
+def llm_starts(beta_bar: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(B, T) bool: where the LLM's pieces start (and the first step)."""
+    starts = beta_bar.bool().clone()
+    starts[:, 0] = True
+    return starts & mask
 
 
 def previous_skill(k: torch.Tensor) -> torch.Tensor:
@@ -94,14 +105,14 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[tor
         nll = policy_nll(models["pi"](batch), actions, mask)
         return nll / n, {"nll": nll.item() / n.item()}
     beta_bar = batch["beta_bar"]
-    q_beta, q_k = models["q"](batch)
     if method.variational:
+        q_beta, q_k = models["q"](batch)
         beta, k = sample_skills(q_beta, q_k, beta_bar, mask, cfg.tau, method.constraint)
         switch_p = switch_probability(q_beta, beta_bar, mask, method.constraint)
-    else:  # LISA: the LLM's segments are the skills; k from q's head, one per segment
-        switch_p = torch.cat([torch.ones_like(beta_bar[:, :1]), beta_bar[:, 1:]], 1).float() * mask
-        beta, k = sample_skills(torch.stack([1 - switch_p, switch_p], -1).clamp_min(1e-9).log(), q_k,
-                                beta_bar, mask, cfg.tau, True)
+    else:  # LISA: the LLM's segments are the skills, each quantised to its nearest skill vector
+        beta = llm_starts(beta_bar, mask)
+        switch_p = beta.float()
+        k, commit = models["q"].quantise_segments(batch, beta)
     k_prev = previous_skill(k)
     p_beta, p_k = models["p"](batch, k_prev)
     nll = policy_nll(models["pi"](batch, k), actions, mask)
@@ -114,9 +125,9 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[tor
         free[:, 0] = False
         klb = (F.cross_entropy(p_beta.transpose(1, 2), beta_bar.long(), reduction="none") * free).sum()
         klk = (F.cross_entropy(p_k.transpose(1, 2), k.argmax(-1).detach(), reduction="none") * switch_p).sum()
-        loss = nll + klb + klk
+        loss = nll + klb + klk + LISA_COMMITMENT * commit
     terms = {"nll": nll.item() / n.item(), "kl_beta": klb.item() / n.item(), "kl_k": klk.item() / n.item()}
-    if method.compression:
+    if method.compression:  # (never for LISA, whose q has no distribution to compress)
         with torch.set_grad_enabled(compress and torch.is_grad_enabled()):
             q_probs = q_k.softmax(-1)
             comp = (mdl_loss(q_probs, switch_p, k_prev[..., :-1].detach(), mask) if method.compression == "mdl"
@@ -136,6 +147,15 @@ def hold(k_choice: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     steps = torch.arange(T, device=beta.device).expand(B, T)
     last = torch.cummax(torch.where(beta.bool(), steps, torch.zeros_like(steps)), dim=1).values
     return k_choice.gather(1, last)
+
+
+def q_skills(models, batch, method):
+    """q's most likely skills: beta (B, T) long, k (B, T) long (LISA: the LLM's pieces, quantised)."""
+    mask = batch["mask"]
+    if method.variational:
+        return decode(*models["q"](batch), batch["beta_bar"], mask, method.constraint)
+    beta = llm_starts(batch["beta_bar"], mask)
+    return beta.long(), models["q"].quantise_segments(batch, beta)[0].argmax(-1)
 
 
 def effective_starts(k: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -185,13 +205,8 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
             right_q += hit.sum().item()
             right_p += hit.sum().item()
             continue
-        q_beta, q_k = models["q"](batch)
         bb = batch["beta_bar"]
-        if method.variational:
-            beta, k = decode(q_beta, q_k, bb, mask, method.constraint)
-        else:
-            beta = torch.cat([torch.ones_like(bb[:, :1]), bb[:, 1:]], 1) * mask
-            k = hold(q_k.argmax(-1), beta)
+        beta, k = q_skills(models, batch, method)
         right_q += ((models["pi"](batch, F.one_hot(k, K).float()).argmax(-1) == actions) & mask).sum().item()
         if rollout:
             _, k_p = rollout_p(models["p"], batch, K)
@@ -381,7 +396,8 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             torch.distributed.barrier()  # rank 0 evaluates and saves
             continue
         metrics = evaluate(models, val_eps, table, method, cfg, cfg.K)
-        row = {"epoch": epoch + 1, "seconds": round(time.perf_counter() - t0, 2), "lambda": cfg.lam * compress,
+        row = {"epoch": epoch + 1, "seconds": round(time.perf_counter() - t0, 2),
+               "lambda": cfg.lam * compress if method.compression else 0.0,
                **{k: round(v / n_batches, 5) for k, v in sums.items()},
                **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in metrics.items() if k != "usage"}}
         history.append(row)
@@ -472,9 +488,7 @@ def infer_skills(models, eps, table, method, K: int, device="cpu") -> list[tuple
     out = []
     for i in range(0, len(eps), 32):
         chunk = eps[i:i + 32]
-        batch = collate(chunk, table, device)
-        q_beta, q_k = models["q"](batch)
-        beta, k = decode(q_beta, q_k, batch["beta_bar"], batch["mask"], method.constraint)
+        beta, k = q_skills(models, collate(chunk, table, device), method)
         out += [(beta[j, :len(e)].cpu().numpy(), k[j, :len(e)].cpu().numpy()) for j, e in enumerate(chunk)]
     models.train()
     return out
