@@ -37,7 +37,7 @@ class Segmenter:
         if backend not in BACKENDS:
             raise ValueError(f"unknown segmentation backend {backend!r}; choose from {', '.join(BACKENDS)}")
         self.backend = backend
-        self.llm = llm or LLMConfig() if backend == "llm" else None
+        self.llm = (llm or LLMConfig()) if backend == "llm" else None
         self.client = ChatClient(self.llm) if self.llm else None
 
     @property

@@ -54,13 +54,18 @@ def sample_skills(beta_logits, k_logits, beta_bar, mask, tau: float = 1.0, const
     return b, torch.stack(ks, 1)
 
 
+def hold(k_choice: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """k_t = k_choice_t where beta_t, else k_t-1 (beta_1 = 1): each step takes its last boundary's choice."""
+    B, T = beta.shape
+    steps = torch.arange(T, device=beta.device).expand(B, T)
+    last = torch.cummax(torch.where(beta.bool(), steps, torch.zeros_like(steps)), dim=1).values
+    return k_choice.gather(1, last)
+
+
 def decode(beta_logits, k_logits, beta_bar, mask, constrained: bool = True):
     """The most likely skills under the constraint: beta (B, T) long, k (B, T) long (held between boundaries)."""
-    B, T = mask.shape
     beta = (switch_probability(beta_logits, beta_bar, mask, constrained) > 0.5) & mask
-    steps = torch.arange(T, device=mask.device).expand(B, T)
-    last = torch.cummax(torch.where(beta, steps, torch.zeros_like(steps)), dim=1).values  # last boundary <= t
-    return beta.long(), k_logits.argmax(-1).gather(1, last)
+    return beta.long(), hold(k_logits.argmax(-1), beta)
 
 
 def categorical_kl(q_logits: torch.Tensor, p_logits: torch.Tensor) -> torch.Tensor:

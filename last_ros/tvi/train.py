@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from ..models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
 from . import methods as methods_
 from .data import Vocabulary, collate, episodes
-from .objective import (decode, kl_beta, kl_k, love_compression, mdl_loss, policy_nll, sample_skills,
+from .objective import (decode, hold, kl_beta, kl_k, love_compression, mdl_loss, policy_nll, sample_skills,
                         switch_probability)
 
 CHECKPOINT_FORMAT = "last_ros.tvi/1"
@@ -141,14 +141,6 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[tor
 # ----------------------------------------------------------------------------- evaluation
 
 
-def hold(k_choice: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
-    """k_t = k_choice_t where beta_t, else k_t-1 (beta_1 = 1)."""
-    B, T = beta.shape
-    steps = torch.arange(T, device=beta.device).expand(B, T)
-    last = torch.cummax(torch.where(beta.bool(), steps, torch.zeros_like(steps)), dim=1).values
-    return k_choice.gather(1, last)
-
-
 def q_skills(models, batch, method):
     """q's most likely skills: beta (B, T) long, k (B, T) long (LISA: the LLM's pieces, quantised)."""
     mask = batch["mask"]
@@ -215,9 +207,7 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
         # costs no code (its MDL term equals staying) and continues the segment.
         starts = effective_starts(k, mask)
         segs += starts.sum().item()
-        llm = bb.clone()
-        llm[:, 0] = 1
-        segs_llm += (llm * mask).sum().item()
+        segs_llm += llm_starts(bb, mask).sum().item()
         usage.update(k[starts].tolist())
     models.train()
     n = max(len(eps), 1)
