@@ -103,6 +103,18 @@ def test_padding_changes_nothing_on_real_steps(batch_data):
     assert torch.allclose(base, again)
 
 
+def test_beta_logit_scale_softens_q_beta_only(batch_data):
+    eps, table = batch_data
+    batch = collate(eps, table)
+    torch.manual_seed(4)
+    q = VariationalEncoder(ModelConfig(**SMALL)).eval()
+    soft = VariationalEncoder(ModelConfig(**SMALL, beta_logit_scale=0.01)).eval()
+    soft.load_state_dict(q.state_dict())
+    with torch.no_grad():
+        (b1, k1), (b2, k2) = q(batch), soft(batch)
+    assert torch.allclose(b2, 0.01 * b1) and torch.equal(k1, k2)
+
+
 # -- gradients and warm-up ----------------------------------------------------------------
 
 def _grads(model):

@@ -38,6 +38,8 @@ def parse_args(argv=None):
     ap.add_argument("--warmup", type=float, default=d.warmup, help="fraction of epochs with lambda = 0")
     ap.add_argument("--K", type=int, default=d.K, help="size of the skill library")
     ap.add_argument("--size", default=d.size, choices=("default", "paper"))
+    ap.add_argument("--beta-logit-scale", type=float, default=1.0,
+                    help="multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)")
     ap.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ...")
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--max-episodes", type=int, default=0)
@@ -67,7 +69,8 @@ def main(argv=None) -> int:
     cfg = TrainConfig(bags=[str(b) for b in args.bags], out=args.out, method=args.method,
                       segmentation=args.segmentation, size=args.size, epochs=args.epochs, batch_size=args.batch_size,
                       lr=args.lr, kl_weight=args.kl_weight, lam=args.lam, warmup=args.warmup, K=args.K,
-                      seed=args.seed, device=args.device, max_episodes=args.max_episodes)
+                      seed=args.seed, device=args.device, max_episodes=args.max_episodes,
+                      model={"beta_logit_scale": args.beta_logit_scale} if args.beta_logit_scale != 1.0 else {})
     t0 = time.perf_counter()
     try:
         result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)

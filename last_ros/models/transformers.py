@@ -34,6 +34,9 @@ class ModelConfig:
     lang_dim: int = 384  # the sentence encoder's width
     max_len: int = 512  # longest trajectory (BabyAI training demos: 293)
     d_cell: int = 8  # embedding width per grid cell channel
+    # q's beta logits are multiplied by this. The paper is silent; the authors' code uses 0.01,
+    # which keeps q(beta) soft so that the MDL term (an entropy) keeps a gradient.
+    beta_logit_scale: float = 1.0
 
     @classmethod
     def paper(cls, **overrides) -> "ModelConfig":
@@ -148,7 +151,7 @@ class VariationalEncoder(_Net):
 
     def forward(self, batch):
         h = self.features(batch)
-        return self.beta_head(h), self.k_head(h)
+        return self.beta_head(h) * self.cfg.beta_logit_scale, self.k_head(h)
 
     def quantise_segments(self, batch, starts):
         """LISA: one skill per segment (starts (B, T) bool), from the mean of q's features over it.
