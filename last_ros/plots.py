@@ -110,7 +110,8 @@ def plot_curves(history: list[dict], path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     epochs = [r["epoch"] for r in history]
-    panels = [("loss terms (per step)", [k for k in ("nll", "kl_beta", "kl_k", "mdl", "love") if k in history[0]]),
+    panels = [("loss terms (per step)", [k for k in ("nll", "kl_beta", "kl_k", "ce_beta", "ce_k", "mdl", "love")
+                                         if k in history[0]]),
               ("action accuracy", [k for k in ("acc_q", "acc_p") if k in history[0]]),
               ("segments per trajectory", [k for k in ("segments", "segments_llm") if k in history[0]])]
     panels = [(t, ks) for t, ks in panels if ks]

@@ -14,7 +14,6 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-from last_ros.envs import ACTION_WORDS
 
 
 def actions_in(request) -> list[str]:

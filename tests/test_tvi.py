@@ -1,7 +1,6 @@
 """Step 2: the objective's terms against the paper, the constraint, masks, gradients,
 warm-up, overfitting, resuming and checkpoint errors."""
 
-import shutil
 
 import pytest
 import torch

@@ -126,7 +126,9 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[tor
         klb = (F.cross_entropy(p_beta.transpose(1, 2), beta_bar.long(), reduction="none") * free).sum()
         klk = (F.cross_entropy(p_k.transpose(1, 2), k.argmax(-1).detach(), reduction="none") * switch_p).sum()
         loss = nll + klb + klk + LISA_COMMITMENT * commit
-    terms = {"nll": nll.item() / n.item(), "kl_beta": klb.item() / n.item(), "kl_k": klk.item() / n.item()}
+    # LISA's p terms are cross-entropies to the LLM's boundaries and the quantised skills, not KLs.
+    names = ("kl_beta", "kl_k") if method.variational else ("ce_beta", "ce_k")
+    terms = {"nll": nll.item() / n.item(), names[0]: klb.item() / n.item(), names[1]: klk.item() / n.item()}
     if method.compression:  # (never for LISA, whose q has no distribution to compress)
         with torch.set_grad_enabled(compress and torch.is_grad_enabled()):
             q_probs = q_k.softmax(-1)
