@@ -73,3 +73,13 @@ def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):
     rows = lambda d: list(csv.DictReader(open(tmp_path / d / "metrics.csv")))  # noqa: E731
     for a, b in zip(rows("one"), rows("two")):
         assert abs(float(a["nll"]) - float(b["nll"])) < 0.05 * float(a["nll"]), (a, b)
+
+
+def test_unsegmented_bags_and_bad_devices_are_clear_errors(recorded, tmp_path):
+    r = subprocess.run(["last-train", str(recorded[0]), "--out", str(tmp_path / "x"), "--no-progress"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "segmentation/rules.jsonl: missing; run `last-segment" in r.stderr
+    if not torch.cuda.is_available():
+        r = subprocess.run(["last-train", str(recorded[0]), "--device", "cuda"], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 2 and "CUDA is not available" in r.stderr
