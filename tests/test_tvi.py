@@ -212,6 +212,31 @@ def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):
         load_checkpoint(evil)  # weights_only=True refuses arbitrary objects
 
 
+def test_step_by_step_equals_the_batch_forward_pass(batch_data):
+    from last_ros.models.transformers import Stepper
+
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL)
+    torch.manual_seed(5)
+    p, pi = CausalEncoder(cfg).eval(), Policy(cfg).eval()
+    ep = max(eps, key=len)
+    batch = collate([ep], table)
+    T = len(ep)
+    k = F.one_hot(torch.randint(0, cfg.K, (1, T)), cfg.K).float()
+    with torch.no_grad():
+        p_beta, p_k = p(batch, previous_skill(k))
+        logits = pi(batch, k)
+    sp, spi = Stepper(p, batch["G"][0]), Stepper(pi, batch["G"][0])
+    k_prev = previous_skill(k)[0]
+    for t in range(T):
+        b, kk = sp.step(ep.images[t], ep.directions[t], k_prev[t])
+        a = spi.step(ep.images[t], ep.directions[t], k[0, t])
+        assert torch.allclose(b, p_beta[0, t], atol=1e-5) and torch.allclose(kk, p_k[0, t], atol=1e-5), t
+        assert torch.allclose(a, logits[0, t], atol=1e-5), t
+        sp.taken(int(ep.actions[t]))
+        spi.taken(int(ep.actions[t]))
+
+
 def test_rollout_of_p_is_its_own_greedy_decisions(batch_data):
     eps, table = batch_data
     cfg = ModelConfig(**SMALL)

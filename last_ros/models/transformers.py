@@ -226,3 +226,44 @@ def shift_right(x: torch.Tensor, fill) -> torch.Tensor:
     """x_t-1 at position t along dim 1; `fill` at t = 0."""
     first = torch.full_like(x[:, :1], fill)
     return torch.cat([first, x[:, :-1]], 1)
+
+
+class Stepper:
+    """Runs a causal net (p or pi) one step at a time, as the nodes do, with the batch forward's result.
+
+    Each step appends its inputs and runs the net over the episode so far,
+    returning the outputs at the new step; causality makes that equal to the
+    batch forward pass (tests/test_tvi.py checks it). O(t) per step. Past
+    `max_len` steps the history is a sliding window of the last max_len steps.
+    """
+
+    def __init__(self, net: nn.Module, goal: torch.Tensor):  # goal: (lang_dim,) the embedded G
+        self.net, self.goal = net, goal.reshape(1, -1)
+        self.reset()
+
+    def reset(self):
+        self.images, self.directions, self.actions, self.extra = [], [], [], []
+
+    @torch.no_grad()
+    def step(self, image, direction: int, extra: torch.Tensor | None = None):
+        """Outputs at this step. `extra`: pi's one-hot k_t (K,), or p's one-hot k_t-1 (K+1,)."""
+        device = self.goal.device
+        self.images.append(torch.as_tensor(image, dtype=torch.long, device=device))
+        self.directions.append(int(direction))
+        self.actions.append(0)  # a_t is not known yet; no step before it reads it
+        if extra is not None:
+            self.extra.append(extra.to(device))
+        n = self.net.cfg.max_len
+        batch = {"images": torch.stack(self.images[-n:])[None],
+                 "directions": torch.tensor(self.directions[-n:], device=device)[None],
+                 "actions": torch.tensor(self.actions[-n:], device=device)[None],
+                 "G": self.goal, "mask": torch.ones(1, len(self.images[-n:]), dtype=torch.bool, device=device)}
+        if isinstance(self.net, CausalEncoder):
+            beta, k = self.net(batch, torch.stack(self.extra[-n:])[None])
+            return beta[0, -1], k[0, -1]
+        skill = torch.stack(self.extra[-n:])[None] if self.net.use_skills else None
+        return self.net(batch, skill)[0, -1]
+
+    def taken(self, action: int) -> None:
+        """Record the action taken at the last step (p reads it as a_t-1 from the next step on)."""
+        self.actions[-1] = int(action)
