@@ -11,12 +11,9 @@ if either node failed. Many workers at once: last-record.
 """
 
 import argparse
-import os
-import subprocess
 import sys
-import time
 
-from last_ros.cli.procs import NodeProcess
+from last_ros.cli.procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
 
 
 def main() -> int:
@@ -31,8 +28,13 @@ def main() -> int:
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     namespace = args.namespace  # NodeProcess makes it absolute, as launch_ros does
 
+    recorded = [0]
+
     def show(line):
         print(line, flush=True)
+        m = RECORDED.search(line)
+        if m:
+            recorded[0] = int(m.group(1))
 
     # The recorder first: the bridge waits for its subscriber before the first episode.
     recorder = NodeProcess("recorder", namespace,
@@ -41,46 +43,11 @@ def main() -> int:
         "driver": "expert", "levels": levels, "episodes": args.episodes, "seed": args.seed,
         "expert_budget_s": args.expert_budget,
     }, on_line=show)
-    nodes = (bridge, recorder)
-    complete = True
     try:
-        # A failed recorder (e.g. a bad bag folder) would leave the bridge waiting for it.
-        while bridge.poll() is None:
-            if recorder.poll():
-                bridge.stop()
-            time.sleep(0.1)
-        bridge.wait()
-        if bridge.proc.returncode != 0:
-            recorder.stop()  # no more episodes are coming
-        try:
-            recorder.wait(30)  # it takes the last episodes, then stops by itself
-        except subprocess.TimeoutExpired:
-            print(f"{recorder.name} did not get all episodes; stopping it", file=sys.stderr)
-            recorder.stop()
-            complete = False
+        return finish_pair(bridge, recorder, lambda: recorded[0])
     except KeyboardInterrupt:
-        # A Ctrl-C typed in the terminal reached the nodes too (one process group), and a second
-        # SIGINT would cut the recorder's bag close short: then forward it only to a node that
-        # has not exited after a few seconds.
-        deadline = time.monotonic() + (5 if typed_in_terminal() else 0)
-        while time.monotonic() < deadline and any(n.poll() is None for n in nodes):
-            time.sleep(0.05)
-        for node in nodes:
-            node.stop()  # SIGINT if still running, SIGKILL after 10 s
+        stop_after_interrupt((bridge, recorder))
         return 130
-    failed = [f"{n.name} exited with status {n.proc.returncode}" for n in nodes if n.proc.returncode]
-    for line in failed:
-        print(line, file=sys.stderr)
-    return 0 if complete and not failed else 1
-
-
-def typed_in_terminal() -> bool:
-    """Whether we run in the foreground of a terminal, where Ctrl-C signals the whole process group."""
-    try:
-        with open("/dev/tty") as tty:
-            return os.tcgetpgrp(tty.fileno()) == os.getpgrp()
-    except OSError:
-        return False
 
 
 if __name__ == "__main__":

@@ -8,11 +8,17 @@ through the ament index exactly as `ros2 run last_ros <node>` finds it.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
+import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
+
+RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
+FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
 
 
 def executable(node: str) -> Path:
@@ -95,3 +101,54 @@ class NodeProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             return self.wait()
+
+
+def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], int], say=None) -> int:
+    """Wait for a bridge, let its recorder take what it finished, close the bag; 0 if both succeeded.
+
+    A recorder that dies first (a bad bag folder, a crash) would leave the
+    bridge waiting for a subscriber forever: the bridge is stopped then.
+    `recorded()` is the recorder's count of complete episodes so far.
+    """
+    say = say or (lambda text: print(text, file=sys.stderr))
+    while bridge.poll() is None:
+        if rec.poll() is not None:
+            bridge.stop()
+            break
+        time.sleep(0.05)
+    status = 0
+    if bridge.wait() != 0:
+        status = 1
+        say(f"{bridge.name} exited with status {bridge.proc.returncode}")
+    m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
+    deadline = time.monotonic() + 30
+    while rec.poll() is None and time.monotonic() < deadline and (m is None or recorded() < int(m.group(1))):
+        time.sleep(0.05)
+    if rec.poll() is None:
+        say(f"{rec.name} did not get all episodes in 30 s; stopping it")
+        rec.stop()
+        status = 1
+    if rec.wait() != 0:
+        status = 1
+        tail = "\n".join(rec.lines[-3:])
+        say(f"{rec.name} exited with status {rec.proc.returncode}\n{tail}")
+    return status
+
+
+def stop_after_interrupt(nodes) -> None:
+    """After Ctrl-C. Typed in a terminal, it already reached the nodes (one process group), and a
+    second SIGINT would cut a recorder's bag close short: give them 5 s, then stop what is left."""
+    deadline = time.monotonic() + (5 if typed_in_terminal() else 0)
+    while time.monotonic() < deadline and any(n.poll() is None for n in nodes):
+        time.sleep(0.05)
+    for node in nodes:
+        node.stop()  # SIGINT if still running, SIGKILL after 10 s
+
+
+def typed_in_terminal() -> bool:
+    """Whether we run in the foreground of a terminal, where Ctrl-C signals the whole process group."""
+    try:
+        with open("/dev/tty") as tty:
+            return os.tcgetpgrp(tty.fileno()) == os.getpgrp()
+    except OSError:
+        return False

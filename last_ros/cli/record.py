@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
-import subprocess
 import sys
 import time
 from collections import Counter
@@ -21,8 +19,6 @@ from pathlib import Path
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
-RECORDED = re.compile(r"recorded (\d+)/")
-FINISHED = re.compile(r"finished: (\d+) episodes")
 
 
 def parse_args(argv=None):
@@ -77,7 +73,7 @@ def main(argv=None) -> int:
 def record(levels, episodes, workers, out: Path, seed_start, expert_budget, progress=True) -> int:
     from tqdm import tqdm
 
-    from .procs import NodeProcess
+    from .procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
 
     workers = min(workers, episodes)
     logs = out / "logs"
@@ -119,51 +115,16 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
     status = 0
     try:
         for w, (bridge, rec) in enumerate(pairs):
-            status = max(status, finish_pair(bridge, rec, lambda: done[w], logs))
+            say = lambda text: tqdm.write(f"{text}; logs in {logs}", file=sys.stderr)  # noqa: E731
+            status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
     except KeyboardInterrupt:
         status = 130
         tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
-        # A terminal's Ctrl-C already reached the nodes (one process group): give them
-        # time to close their bags before signalling again.
-        for proc in [p for pair in pairs for p in pair]:
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.stop()
+        stop_after_interrupt([p for pair in pairs for p in pair])
     finally:
         bar.close()
     wall = time.perf_counter() - t0
     print(summary(out, wall, skipped))
-    return status
-
-
-def finish_pair(bridge, rec, recorded, logs: Path) -> int:
-    """Wait for a bridge, let its recorder take what it finished, close the bag; 0 if both succeeded.
-
-    A recorder that dies first (a bad bag folder, a crash) would leave the
-    bridge waiting for a subscriber forever: the bridge is stopped then.
-    """
-    from tqdm import tqdm
-
-    while bridge.poll() is None:
-        if rec.poll() is not None:
-            bridge.stop()
-            break
-        time.sleep(0.05)
-    status = 0
-    if bridge.wait() != 0:
-        status = 1
-        tqdm.write(f"{bridge.name} exited with status {bridge.proc.returncode}; see {logs}", file=sys.stderr)
-    m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
-    deadline = time.monotonic() + 30
-    while rec.poll() is None and time.monotonic() < deadline and (m is None or recorded() < int(m.group(1))):
-        time.sleep(0.05)
-    if rec.poll() is None:
-        rec.stop()
-    if rec.wait() != 0:
-        status = 1
-        tail = "\n".join(rec.lines[-3:])
-        tqdm.write(f"{rec.name} exited with status {rec.proc.returncode}; see {logs}\n{tail}", file=sys.stderr)
     return status
 
 
