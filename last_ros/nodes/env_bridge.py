@@ -99,7 +99,7 @@ class EnvBridge(Node):
 
     def begin_episode(self):
         if self.episodes and self.level_episodes >= self.episodes:
-            self.level_index, self.level_episodes, self.seed_index, self.skips = self.level_index + 1, 0, 0, 0
+            self.next_level()
         if self.level_index >= len(self.levels):
             return self.finish_run()
         level = self.levels[self.level_index]
@@ -175,8 +175,11 @@ class EnvBridge(Node):
         self.skips += 1
         if self.skips >= self.max_skips:
             self.get_logger().error(f"abandoned level {self.env.level}: {self.skips} seeds skipped in a row")
-            self.level_index, self.level_episodes, self.seed_index, self.skips = self.level_index + 1, 0, 0, 0
+            self.next_level()
             self.status = 1
+
+    def next_level(self):
+        self.level_index, self.level_episodes, self.seed_index, self.skips = self.level_index + 1, 0, 0, 0
 
     def finish_run(self):
         s = self.stats

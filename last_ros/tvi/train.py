@@ -321,15 +321,15 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         trajs = trajs[:cfg.max_episodes]
     if not trajs:
         raise ValueError(f"no complete episodes in {', '.join(map(str, cfg.bags))}")
+    texts = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}  # every G and g to embed
     state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
     if state is not None:
         vocab = Vocabulary(state["vocab"]["strings"], state["vocab"]["vectors"].numpy())
-        missing = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}
-        if not missing <= set(vocab.strings):
+        if not texts <= set(vocab.strings):
             raise CheckpointError(f"{ckpt_path}: made from other data (its vocabulary lacks some goals or "
                                   f"annotations); use another --out")
     else:
-        vocab = Vocabulary.build([t.goal for t in trajs] + [x for t in trajs for x in (t.g or [])])
+        vocab = Vocabulary.build(texts)
     table = torch.from_numpy(vocab.vectors).to(cfg.device)
     train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
     all_eps = episodes(trajs, vocab, method.initial_segmentation)
