@@ -24,11 +24,14 @@ setup(
             # nodes: `ros2 run last_ros <name>`
             "env_bridge = last_ros.nodes.env_bridge:main",
             "recorder = last_ros.nodes.recorder:main",
+            "skill_node = last_ros.nodes.skill_node:main",
+            "policy_node = last_ros.nodes.policy_node:main",
             # offline and orchestration tools
             "last-record = last_ros.cli.record:main",
             "last-segment = last_ros.cli.segment:main",
             "last-demo = last_ros.cli.demo:main",
             "last-train = last_ros.cli.train:main",
+            "last-eval = last_ros.cli.eval:main",
         ],
     },
 )

@@ -8,12 +8,14 @@ Topic names are relative, so namespaces and remapping work.
 OBSERVATION = "observation"
 ACTION = "action"
 SKILL = "skill"
+TERMINATION = "termination"
 MISSION = "mission"
 
 TYPES = {
     OBSERVATION: "last_ros_msgs/msg/Observation",
     ACTION: "last_ros_msgs/msg/Action",
     SKILL: "last_ros_msgs/msg/Skill",
+    TERMINATION: "last_ros_msgs/msg/Termination",
     MISSION: "std_msgs/msg/String",
 }
 

@@ -29,17 +29,23 @@ def plot_segments(rows, path: str | Path, title: str = "", max_steps: int = 60) 
     Each action is a cell with its glyph; each span a coloured block labelled
     with its description. Long episodes are cut at `max_steps`.
     """
-    import matplotlib
+    plt = _pyplot()
+    width = min(max_steps, max((len(a) for _, a, _ in rows), default=1))
+    fig, ax = plt.subplots(figsize=(max(8, 0.32 * width + 3), 1.1 * len(rows) + 1.2))
+    draw_segments(ax, rows, width)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return _save(fig, path, 130)
 
-    matplotlib.use("Agg")
+
+def draw_segments(ax, rows, width: int) -> None:
+    """plot_segments' drawing, into `ax`, `width` steps wide."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
     kinds = sorted({kind(d) for _, _, spans in rows for _, _, d in spans})
     cmap = plt.get_cmap("tab20")
     colour = {k: cmap(i % 20) for i, k in enumerate(kinds)}
-    width = min(max_steps, max((len(a) for _, a, _ in rows), default=1))
-    fig, ax = plt.subplots(figsize=(max(8, 0.32 * width + 3), 1.1 * len(rows) + 1.2))
     for r, (label, actions, spans) in enumerate(rows):
         y = len(rows) - 1 - r
         for s, e, desc in spans:
@@ -60,25 +66,33 @@ def plot_segments(rows, path: str | Path, title: str = "", max_steps: int = 60) 
     ax.set_xlabel("step   (\u21b6 left, \u21b7 right, \u2191 forward, P pick up, D drop, T toggle, \u2713 done)")
     for side in ("top", "right", "left"):
         ax.spines[side].set_visible(False)
-    if title:
-        ax.set_title(title, fontsize=10)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path, dpi: int = 120) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
 
 def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8) -> Path:
     """For each frequent skill, the share of each action it takes (the paper's App. pie charts, as bars)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from .envs import ACTION_NAMES
 
+    plt = _pyplot()
     skills = sorted(skill_actions, key=lambda s: -sum(skill_actions[s].values()))[:top]
     cols = min(4, max(1, len(skills)))
     rows = max(1, -(-len(skills) // cols))
@@ -95,25 +109,19 @@ def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8) -> P
         ax.set_ylim(0, 1)
         ax.set_title(f"skill {s}: {total} steps", fontsize=9)
     fig.suptitle("actions taken under each frequent skill (validation, skills from q)", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_curves(history: list[dict], path: str | Path) -> Path:
-    """Learning curves: the loss terms, action accuracy under q and p, segments per trajectory."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Learning curves: the loss terms, action accuracy under q and p, segments per trajectory, and
+    how often q and p's rollout end a skill."""
+    plt = _pyplot()
     epochs = [r["epoch"] for r in history]
     panels = [("loss terms (per step)", [k for k in ("nll", "kl_beta", "kl_k", "ce_beta", "ce_k", "mdl", "love")
                                          if k in history[0]]),
               ("action accuracy", [k for k in ("acc_q", "acc_p") if k in history[0]]),
-              ("segments per trajectory", [k for k in ("segments", "segments_llm") if k in history[0]])]
+              ("segments per trajectory", [k for k in ("segments", "segments_llm") if k in history[0]]),
+              ("beta = 1 per step", [k for k in ("switch_q", "switch_p") if k in history[0]])]
     panels = [(t, ks) for t, ks in panels if ks]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.2), squeeze=False)
     for ax, (title, keys) in zip(axes[0], panels):
@@ -122,8 +130,69 @@ def plot_curves(history: list[dict], path: str | Path) -> Path:
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("epoch")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
+
+
+def plot_episode(timeline: tuple, frames: list[tuple], path: str | Path, title: str = "", max_steps: int = 80) -> Path:
+    """One episode: its skills over time as coloured spans over the actions (a plot_segments row), and
+    below, frames [(step, rgb image, caption)], one per skill segment."""
+    plt = _pyplot()
+    cols = max(1, len(frames))
+    width = min(max_steps, max(1, len(timeline[1])))
+    fig = plt.figure(figsize=(max(10, 0.32 * width + 3, 2.3 * cols), 5.2))
+    grid = fig.add_gridspec(2, cols, height_ratios=[1, 2.6])
+    draw_segments(fig.add_subplot(grid[0, :]), [timeline], width)
+    for c, (t, image, caption) in enumerate(frames):
+        ax = fig.add_subplot(grid[1, c])
+        ax.imshow(image)
+        ax.set_title(f"step {t}: {caption}", fontsize=8)
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_transitions(counts, skills: list[int], path: str | Path, title: str = "") -> Path:
+    """The skill transition matrix: row k_t-1, column k_t, over every step where p ended a skill
+    (beta_t = 1 after the first step); each cell its share of the row, and its count."""
+    import numpy as np
+
+    plt = _pyplot()
+    n = len(skills)
+    m = np.array([[counts.get((a, b), 0) for b in skills] for a in skills], float)
+    share = m / np.maximum(m.sum(1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.6 * max(n, 3), 0.8 + 0.6 * max(n, 3)))
+    ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+    for i in range(n):
+        for j in range(n):
+            if m[i, j]:
+                ax.text(j, i, f"{share[i, j]:.0%}\n{int(m[i, j])}", ha="center", va="center", fontsize=7,
+                        color="white" if share[i, j] > 0.6 else "black")
+    ax.set_xticks(range(n), [str(k) for k in skills], fontsize=8)
+    ax.set_yticks(range(n), [str(k) for k in skills], fontsize=8)
+    ax.set_xlabel("next skill k_t")
+    ax.set_ylabel("skill ended k_t-1")
+    ax.set_title(title or "skill transitions", fontsize=9)
+    return _save(fig, path)
+
+
+def plot_success(rows: list[dict], levels: list[str], path: str | Path, title: str = "") -> Path:
+    """Success per level (and the average) per method, with 95% intervals: rows of
+    {"method", level: (rate, low, high), ..., "avg": (rate, low, high)}."""
+    import numpy as np
+
+    plt = _pyplot()
+    cols = levels + ["avg"]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(cols), 3.4))
+    w = 0.8 / max(1, len(rows))
+    for r, row in enumerate(rows):
+        x = np.arange(len(cols)) + (r - (len(rows) - 1) / 2) * w
+        rate = np.array([100 * row[c][0] for c in cols])
+        err = np.array([[100 * (row[c][0] - row[c][1]) for c in cols], [100 * (row[c][2] - row[c][0]) for c in cols]])
+        ax.bar(x, rate, w, yerr=err, capsize=2, label=row["method"])
+    ax.set_xticks(range(len(cols)), [c.removeprefix("BabyAI-").removesuffix("-v0") for c in cols], fontsize=8)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7)
+    ax.set_title(title or "zero-shot success, 95% intervals", fontsize=9)
+    return _save(fig, path)

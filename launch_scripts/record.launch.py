@@ -4,15 +4,15 @@
 
 The bridge plays `episodes` per level and exits; the recorder stops by itself
 after all of them (levels x episodes) and closes its bag, which ends the launch.
-Without ros2cli, launch_scripts/record_plain.py does the same.
+A node that fails (a start-up error included) fails the launch, non-zero; the
+recorder writes no bag before its first message. Without ros2cli,
+launch_scripts/record_plain.py does the same.
 """
 
 import yaml
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
-from launch.event_handlers import OnProcessExit
-from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from last_ros.nodes.launching import description, fail_on_error
 
 ARGUMENTS = {
     "namespace": ("w0", "namespace of both nodes"),
@@ -24,10 +24,7 @@ ARGUMENTS = {
 }
 
 
-def nodes(context):
-    def arg(name):
-        return LaunchConfiguration(name).perform(context)
-
+def nodes(arg):
     levels = yaml.safe_load(arg("levels"))
     levels = [levels] if isinstance(levels, str) else list(levels)  # levels:=BabyAI-GoTo-v0 works too
     episodes = int(arg("episodes"))
@@ -38,20 +35,10 @@ def nodes(context):
     # The recorder counts episodes over all levels.
     recorder = Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
                     parameters=[{"bag": arg("bag"), "episodes": episodes * len(levels)}])
-    return [recorder, bridge, shutdown_if_failed(recorder), shutdown_if_failed(bridge)]
-
-
-def shutdown_if_failed(node):
     # Each would wait forever for the other (the bridge for its subscriber, the recorder for its
-    # episodes). On success both exit by themselves, which ends the launch; a Shutdown then would
-    # SIGINT the bridge in its teardown and report it as died.
-    return RegisterEventHandler(OnProcessExit(
-        target_action=node,
-        on_exit=lambda event, _: [Shutdown(reason="a node failed")] if event.returncode else None))
+    # episodes); on success both exit by themselves, which ends the launch.
+    return [recorder, bridge, fail_on_error(recorder), fail_on_error(bridge)]
 
 
 def generate_launch_description():
-    return LaunchDescription(
-        [DeclareLaunchArgument(name, default_value=default, description=text)
-         for name, (default, text) in ARGUMENTS.items()]
-        + [OpaqueFunction(function=nodes)])
+    return description(ARGUMENTS, nodes)

@@ -26,6 +26,7 @@ endforeach()
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Observation.msg"
   "msg/Skill.msg"
+  "msg/Termination.msg"
   "msg/Action.msg"
   DEPENDENCIES builtin_interfaces
 )

@@ -89,3 +89,21 @@ def run_node(node: str, *ros_args: str, timeout: float = 30) -> subprocess.Compl
 
     return subprocess.run([str(executable(node)), "--ros-args", *ros_args], capture_output=True, text=True,
                           timeout=timeout)
+
+
+SMALL_MODEL = dict(d_modality=16, d_model=32, n_layers=1, n_heads=2, d_cell=4)
+EVAL_LEVEL = "BabyAI-GoToLocal-v0"  # a level of the shared recording, short episodes (64 steps at most)
+
+
+@pytest.fixture(scope="session")
+def checkpoints(segmented, tmp_path_factory):
+    """A small LAST and a small BC trained on the shared recording: {"last": path, "bc": path}."""
+    from last_ros.tvi.train import TrainConfig, train
+
+    out = tmp_path_factory.mktemp("checkpoints")
+    paths = {}
+    for method in ("last", "bc"):
+        cfg = TrainConfig(bags=[str(segmented)], out=str(out / method), method=method, K=8, model=SMALL_MODEL,
+                          epochs=25, lr=3e-3, batch_size=6, val_fraction=0.0, warmup=0.5)
+        paths[method] = Path(train(cfg, progress=False, log=lambda *_: None)["checkpoint"])
+    return paths

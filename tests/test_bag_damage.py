@@ -155,3 +155,38 @@ def test_recorder_finishes_the_file_on_sigint_and_sigterm(tmp_path, sig):
         warnings.simplefilter("error", DamagedBagWarning)  # a finished file: no damage
         got = load_trajectories(bag)
     assert len(got) >= 3
+
+
+def test_skills_stored_after_their_episode_ended_still_join_it(tmp_path):
+    """Messages of one step travel on different topics: a skill may reach the recorder after the
+    observation that completed its episode, even in a later chunk. The reader joins it all the same."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from last_ros import contract
+    from last_ros.data import BagWriter
+    from last_ros_msgs.msg import Action, Observation, Skill
+
+    topics = {f"/s/{t}": contract.TYPES[t] for t in contract.TYPES}
+    w = BagWriter(tmp_path / "bag", topics)
+    image = np.zeros(147, np.uint8)
+
+    def put(topic, msg):
+        w.write(f"/s/{topic}", serialize_message(msg))
+
+    put("observation", Observation(episode_id=0, step=0, level="BabyAI-GoTo-v0", seed=3, image=image, mission="go"))
+    put("skill", Skill(episode_id=0, step=0, skill=4, beta=True))
+    put("action", Action(episode_id=0, step=0, action=2, source="policy"))
+    put("action", Action(episode_id=0, step=1, action=1, source="policy"))
+    put("observation", Observation(episode_id=0, step=1, level="BabyAI-GoTo-v0", seed=3, image=image, mission="go",
+                                   last_action=2))
+    put("observation", Observation(episode_id=0, step=2, level="BabyAI-GoTo-v0", seed=3, image=image, mission="go",
+                                   last_action=1, terminated=True, reward=0.5))
+    w.flush()  # the recorder ends a chunk at every completed episode
+    put("skill", Skill(episode_id=0, step=1, skill=4, beta=False))
+    put("skill", Skill(episode_id=7, step=0, skill=1, beta=True))  # a stray: no episode of its own
+    w.close()
+    stats = ReadStats()
+    (t,) = load_trajectories(tmp_path / "bag", stats)
+    assert t.skills.tolist() == [4, 4] and t.betas.tolist() == [True, False] and t.actions.tolist() == [2, 1]
+    assert stats.incomplete == 0 and t.success

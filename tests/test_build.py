@@ -18,7 +18,7 @@ def test_colcon_sees_an_ament_python_package_and_an_interface_package():
 def test_one_executable_per_node_where_ros2_run_finds_it():
     from last_ros.cli.procs import executable
 
-    for node in ("env_bridge", "recorder"):
+    for node in ("env_bridge", "recorder", "skill_node", "policy_node"):
         path = executable(node)  # <prefix of last_ros>/lib/last_ros/<node>, via the ament index
         assert path == ROOT / "install" / "last_ros" / "lib" / "last_ros" / node
         assert os.access(path, os.X_OK)
@@ -47,3 +47,9 @@ def test_schema_text_carries_every_nested_definition():
     assert text.startswith("# One environment step")
     assert f"{SEPARATOR}\nMSG: builtin_interfaces/Time\n" in text
     assert text.count("MSG: ") == 1
+
+
+def test_relative_paths_mean_the_callers_folder(tmp_path):
+    """./last run changes to the repository to set up, then runs the command where it was typed."""
+    r = subprocess.run([str(ROOT / "last"), "run", "pwd"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == str(tmp_path)

@@ -1,4 +1,5 @@
-"""The README's main job, on a tiny default: record through the nodes, segment, draw; a rerun reuses it."""
+"""The README's main job, on a tiny default: record through the nodes, segment, train LAST and BC,
+evaluate both through the nodes, print the table; a rerun reuses every stage."""
 
 import subprocess
 
@@ -6,12 +7,19 @@ import subprocess
 def test_last_demo_runs_and_reruns_quickly(tmp_path):
     out = tmp_path / "demo"
     cmd = ["last-demo", "--out", str(out), "--levels", "BabyAI-GoToLocal-v0,BabyAI-PickupLoc-v0", "--episodes", "2",
-           "--epochs", "2"]
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert first.returncode == 0, first.stdout + first.stderr
+           "--epochs", "2", "--eval-episodes", "1", "--eval-max-steps", "8"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stdout + first.stderr[-3000:]
     assert "episodes   4 complete" in first.stdout and "episodes   4," in first.stdout
     png = out / "segmentation.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    for run in ("last", "bc"):
+        assert (out / run / "checkpoint.pt").is_file()
+    assert "episodes   10 in" in first.stdout and "through the nodes (1 worker(s))" in first.stdout
+    table = first.stdout.rsplit("== summary ==", 1)[1]
+    assert "LAST (paper)" in table and "\nlast " in table and "\nbc " in table
+    assert sorted(p.name for p in (out / "eval" / "bags").iterdir()) == ["bc", "last"]
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "reusing the recording" in again.stdout
-    assert "this run   0 episode(s) segmented" in again.stdout
+    assert "this run   0 episode(s) segmented" in again.stdout and "reusing the evaluation" in again.stdout
+    assert again.stdout.rsplit("== summary ==", 1)[1] == table

@@ -36,3 +36,16 @@ def test_last_record_rejects_eval_seeds_and_unknown_levels(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2 and "BabyAI-Nope-v0" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_each_evaluation_level_has_its_own_seeds_below_the_training_range():
+    from last_ros.envs.levels import eval_seeds
+
+    ranges = {lv: set(eval_seeds(lv, 100)) for lv in EVAL_LEVELS + ("BabyAI-GoTo-v0",)}
+    for a in ranges:
+        assert max(ranges[a]) < TRAIN_SEED_START and len(ranges[a]) == 100
+        for b in ranges:
+            assert a == b or not ranges[a] & ranges[b], (a, b)
+    assert list(eval_seeds("BabyAI-BossLevel-v0", 3)) == [0, 1, 2]  # stable: results stay comparable
+    with pytest.raises(ValueError):
+        eval_seeds("BabyAI-BossLevel-v0", 10_001)

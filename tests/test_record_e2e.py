@@ -39,7 +39,8 @@ def test_bag_decodes_identically_with_rosbags(recorded):
         conns = {c.topic: c for c in reader.connections}
         assert {t: c.msgtype for t, c in conns.items()} == {
             "/t/observation": "last_ros_msgs/msg/Observation", "/t/action": "last_ros_msgs/msg/Action",
-            "/t/skill": "last_ros_msgs/msg/Skill", "/t/mission": "std_msgs/msg/String"}
+            "/t/skill": "last_ros_msgs/msg/Skill", "/t/termination": "last_ros_msgs/msg/Termination",
+            "/t/mission": "std_msgs/msg/String"}
         for c in conns.values():
             if c.msgtype.startswith("last_ros_msgs"):
                 store.register(get_types_from_msg(c.msgdef.data.split("=" * 80)[0], c.msgtype))

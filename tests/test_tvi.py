@@ -11,7 +11,7 @@ from last_ros.tvi import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
 from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
 from last_ros.tvi.train import (CheckpointError, TrainConfig, build_models, load_checkpoint, losses, previous_skill,
-                                rollout_p, train)
+                                train)
 
 SMALL = dict(d_modality=16, d_model=32, n_layers=1, n_heads=2, K=8, d_cell=4)
 
@@ -212,43 +212,105 @@ def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):
         load_checkpoint(evil)  # weights_only=True refuses arbitrary objects
 
 
-def test_step_by_step_equals_the_batch_forward_pass(batch_data):
-    from last_ros.models.transformers import Stepper
+def _episode_queue_through_slots(net, eps, table, n_slots, k_of):
+    """Run episodes back to back through `n_slots` cached slots, as the evaluator does (ragged: each slot
+    at its own step); yield (episode index, t, step outputs) for every step."""
+    from last_ros.models.transformers import KVCache
 
+    batch = {i: collate([e], table) for i, e in enumerate(eps)}
+    cache = KVCache(net.trunk, n_slots)
+    queue, running = list(range(len(eps))), [None] * n_slots  # running[s] = [episode, t]
+    while queue or any(running):
+        for s in range(n_slots):
+            if running[s] is None and queue:
+                running[s] = [queue.pop(0), 0]
+                cache.reset(s)
+        live = [s for s in range(n_slots) if running[s] is not None]
+        if not live:
+            break
+        # every slot steps (idle ones on dummy input, as in the evaluator); only live ones are checked
+        idx = [(running[s][0], running[s][1]) if running[s] else (0, 0) for s in range(n_slots)]
+        img = torch.stack([batch[i]["images"][0, t] for i, t in idx])
+        dirs = torch.stack([batch[i]["directions"][0, t] for i, t in idx])
+        G = torch.stack([batch[i]["G"][0] for i, _ in idx])
+        with torch.no_grad():
+            if isinstance(net, CausalEncoder):
+                a_prev = torch.stack([batch[i]["actions"][0, t - 1] if t else torch.tensor(net.cfg.n_actions)
+                                      for i, t in idx])
+                out = net.step(cache, img, dirs, a_prev, torch.stack([k_of(i)[t] for i, t in idx]), G)
+            else:
+                out = (net.step(cache, img, dirs, G, torch.stack([k_of(i)[t] for i, t in idx])),)
+        for s in live:
+            i, t = running[s]
+            yield i, t, [o[s] for o in out]
+            running[s][1] += 1
+            if running[s][1] == len(eps[i]):
+                running[s] = None
+
+
+@pytest.mark.parametrize("window", [512, 7])
+def test_cached_steps_equal_the_batch_forward_pass(batch_data, window):
+    """KV-cached steps of ragged episodes in shared slots give the batch forward's outputs at every step,
+    within the window and past it (window 7: most steps of these episodes see a cut history)."""
     eps, table = batch_data
-    cfg = ModelConfig(**SMALL)
+    cfg = ModelConfig(**SMALL, window=window)
     torch.manual_seed(5)
     p, pi = CausalEncoder(cfg).eval(), Policy(cfg).eval()
-    ep = max(eps, key=len)
-    batch = collate([ep], table)
-    T = len(ep)
-    k = F.one_hot(torch.randint(0, cfg.K, (1, T)), cfg.K).float()
+    ks = {i: F.one_hot(torch.randint(0, cfg.K, (len(e),)), cfg.K).float() for i, e in enumerate(eps)}
+    want = {}
     with torch.no_grad():
-        p_beta, p_k = p(batch, previous_skill(k))
-        logits = pi(batch, k)
-    sp, spi = Stepper(p, batch["G"][0]), Stepper(pi, batch["G"][0])
-    k_prev = previous_skill(k)[0]
-    for t in range(T):
-        b, kk = sp.step(ep.images[t], ep.directions[t], k_prev[t])
-        a = spi.step(ep.images[t], ep.directions[t], k[0, t])
-        assert torch.allclose(b, p_beta[0, t], atol=1e-5) and torch.allclose(kk, p_k[0, t], atol=1e-5), t
-        assert torch.allclose(a, logits[0, t], atol=1e-5), t
-        sp.taken(int(ep.actions[t]))
-        spi.taken(int(ep.actions[t]))
+        for i, e in enumerate(eps):
+            b = collate([e], table)
+            pb, pk = p(b, previous_skill(ks[i][None]))
+            want[i] = (pb[0], pk[0], pi(b, ks[i][None])[0])
+    assert max(len(e) for e in eps) > window or window == 512
+    checked = 0
+    for i, t, (b, k) in _episode_queue_through_slots(p, eps, table, 3, lambda i: previous_skill(ks[i][None])[0]):
+        assert torch.allclose(b, want[i][0][t], atol=1e-5) and torch.allclose(k, want[i][1][t], atol=1e-5), (i, t)
+        checked += 1
+    for i, t, (a,) in _episode_queue_through_slots(pi, eps, table, 2, lambda i: ks[i]):
+        assert torch.allclose(a, want[i][2][t], atol=1e-5), (i, t)
+    assert checked == sum(len(e) for e in eps)
+
+
+def test_an_episode_far_past_the_training_length_runs_at_flat_cost(batch_data):
+    """3,456 steps (BossLevel's limit) with a window of 16: no position table to run out of, finite
+    outputs, and the cache never grows past the window."""
+    from last_ros.models.transformers import KVCache
+
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL, window=16)
+    pi = Policy(cfg).eval()
+    cache = KVCache(pi.trunk, 1)
+    e = eps[0]
+    G = collate([e], table)["G"]
+    k = F.one_hot(torch.tensor([3]), cfg.K).float()
+    with torch.no_grad():
+        for t in range(3456):
+            out = pi.step(cache, torch.as_tensor(e.images[t % len(e)][None]).long(),
+                          torch.tensor([int(e.directions[t % len(e)])]), G, k)
+            assert torch.isfinite(out).all(), t
+    assert cache.length.item() == 3456 and cache.k.shape[3] == 16
 
 
 def test_rollout_of_p_is_its_own_greedy_decisions(batch_data):
+    from last_ros.agent import replay_high_level
+
     eps, table = batch_data
     cfg = ModelConfig(**SMALL)
+    torch.manual_seed(6)
     p = CausalEncoder(cfg).eval()
-    batch = collate(eps[:2], table)
-    beta, k = rollout_p(p, batch, cfg.K)
-    # step by step, the slow way
+    batch = collate(eps[:3], table)
+    beta, k = replay_high_level(p, batch)
+    # step by step, the slow way: full batch passes on the choices so far
     T = batch["mask"].shape[1]
-    ks = torch.zeros_like(k)
+    ks, betas = torch.zeros_like(k), torch.zeros_like(beta)
     with torch.no_grad():
         for t in range(T):
             p_beta, p_k = p(batch, previous_skill(F.one_hot(ks, cfg.K).float()))
             switch = p_beta[:, t].argmax(-1).bool() | (t == 0)
+            betas[:, t] = switch.long()
             ks[:, t] = torch.where(switch, p_k[:, t].argmax(-1), ks[:, t - 1] if t else ks[:, 0])
-    assert torch.equal(k * batch["mask"], ks * batch["mask"])
+    m = batch["mask"]
+    assert torch.equal(k * m, ks * m) and torch.equal(beta * m, betas * m)
+    assert (beta[:, 0] == 1).all()

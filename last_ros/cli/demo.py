@@ -2,8 +2,10 @@
 
 1. record expert demonstrations through env_bridge and recorder (last-record)
 2. segment them with the offline rules (last-segment)
-3. train LAST on them (last-train; resumes, so a finished run only reports)
-   (evaluation through the nodes and RL join as they land)
+3. train LAST and BC on them (last-train; resumes, so a finished run only reports)
+4. evaluate both zero-shot on the five evaluation levels through the live
+   nodes, env_bridge + skill_node + policy_node + recorder (last-eval), and
+   print the table beside the paper's
 
 Each stage reuses what an earlier run left in --out, so a second run is quick;
 delete the folder to start over.
@@ -26,6 +28,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=20, help="demonstrations per level")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--epochs", type=int, default=20, help="training epochs")
+    ap.add_argument("--eval-episodes", type=int, default=5, help="evaluation episodes per level")
+    ap.add_argument("--eval-max-steps", type=int, default=128,
+                    help="step limit of an evaluation episode (0: each level's own, up to 2,880)")
     args = ap.parse_args(argv)
     levels = [lv for lv in args.levels.split(",") if lv]
     bags = args.out / "bags"
@@ -58,11 +63,19 @@ def main(argv=None) -> int:
     png = plot_segments([segment_rows(t, f"{t.provenance.level[7:-3]}: {t.goal}") for t in shown],
                         args.out / "segmentation.png", "initial segmentation (rules): one demonstration per level")
 
-    print(f"\n== 3. temporal variational inference (LAST, {args.epochs} epochs) ==")
     from . import train
 
-    status = train.main([str(bags), "--out", str(args.out / "last"), "--epochs", str(args.epochs), "--K", "20",
-                         "--batch-size", "8"])
+    runs = {"last": args.out / "last", "bc": args.out / "bc"}
+    for name, out in runs.items():
+        print(f"\n== 3. {'temporal variational inference (LAST' if name == 'last' else 'behaviour cloning (BC'}, "
+              f"{args.epochs} epochs) ==")
+        status = train.main([str(bags), "--method", name, "--out", str(out), "--epochs", str(args.epochs),
+                             "--K", "20", "--batch-size", "8", "--no-progress"])
+        if status:
+            return status
+
+    print(f"\n== 4. zero-shot evaluation through the nodes ({args.eval_episodes} episodes per level) ==")
+    status, table = evaluate(runs, args.out / "eval", args.eval_episodes, args.eval_max_steps)
     if status:
         return status
 
@@ -70,8 +83,33 @@ def main(argv=None) -> int:
     print(f"{'stage':<24} {'output'}")
     print(f"{'demonstrations':<24} {bags}/ ({len(trajs)} episodes, {sum(map(len, trajs))} steps)")
     print(f"{'segmentation (rules)':<24} {bags}/*/segmentation/rules.jsonl, picture {png}")
-    print(f"{'LAST':<24} {args.out / 'last' / 'checkpoint.pt'}, pictures {args.out / 'last'}/*.png")
+    for name, out in runs.items():
+        print(f"{name.upper():<24} {out / 'checkpoint.pt'}, pictures {out}/*.png")
+    print(f"{'evaluation':<24} {args.out / 'eval'}/ (table.md, episodes.jsonl, bags/, pictures)")
+    print("\n" + table)
     return 0
+
+
+def evaluate(runs: dict, out: Path, episodes: int, max_steps: int) -> tuple[int, str]:
+    """last-eval of the runs through the nodes, or the stored result if it is newer than every checkpoint."""
+    import shutil
+
+    from ..envs.levels import EVAL_LEVELS
+    from ..evaluate.report import plain_table, read_jsonl, summarise
+
+    stored = out / "episodes.jsonl"
+    newest = max((out_ / "checkpoint.pt").stat().st_mtime for out_ in runs.values())
+    if stored.is_file() and stored.stat().st_mtime > newest:
+        print(f"reusing the evaluation in {out} (delete it to evaluate anew)")
+    else:
+        from . import eval as eval_
+
+        shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
+        args = [*map(str, runs.values()), "--episodes", str(episodes), "--out", str(out), "--no-progress"]
+        status = eval_.main(args + (["--max-steps", str(max_steps)] if max_steps else []))
+        if status:
+            return status, ""
+    return 0, plain_table(summarise(read_jsonl(stored), list(EVAL_LEVELS)), list(EVAL_LEVELS))
 
 
 if __name__ == "__main__":

@@ -120,9 +120,19 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
     if bridge.wait() != 0:
         status = 1
         say(f"{bridge.name} exited with status {bridge.proc.returncode}")
+        rec.stop()  # nothing more will come; it keeps what it has
     m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
     deadline = time.monotonic() + 30
-    while rec.poll() is None and time.monotonic() < deadline and (m is None or recorded() < int(m.group(1))):
+    while rec.poll() is None and time.monotonic() < deadline:
+        if m is not None and recorded() >= int(m.group(1)):
+            # It has every episode the bridge finished and is closing its bag (or, if a level was
+            # abandoned, waits for more than will come): give it a moment, then stop it cleanly.
+            grace = time.monotonic() + 5
+            while rec.poll() is None and time.monotonic() < grace:
+                time.sleep(0.05)
+            if rec.poll() is None:
+                rec.stop()
+            break
         time.sleep(0.05)
     if rec.poll() is None:
         say(f"{rec.name} did not get all episodes in 30 s; stopping it")

@@ -31,12 +31,15 @@ from .trajectory import Provenance, Trajectory
 
 OBSERVATION_TYPE = contract.TYPES[contract.OBSERVATION]
 ACTION_TYPE = contract.TYPES[contract.ACTION]
+SKILL_TYPE = contract.TYPES[contract.SKILL]
 # Fields the reader needs; a bag whose schemas lack them is not ours.
 REQUIRED_FIELDS = {
     OBSERVATION_TYPE: ("episode_id", "step", "level", "seed", "image", "direction", "mission",
                        "reward", "terminated", "truncated"),
     ACTION_TYPE: ("episode_id", "step", "action", "source", "subgoal"),
+    SKILL_TYPE: ("episode_id", "step", "skill", "beta"),
 }
+KINDS = {OBSERVATION_TYPE: "obs", ACTION_TYPE: "act", SKILL_TYPE: "skill"}
 
 
 class BagError(ValueError):
@@ -181,6 +184,7 @@ class _Episode:
     episode_id: int
     obs: dict = field(default_factory=dict)
     act: dict = field(default_factory=dict)
+    skill: dict = field(default_factory=dict)  # skill_node's choices, where one ran
     last: int | None = None  # step of the terminal observation
 
     def complete(self) -> bool:
@@ -199,7 +203,12 @@ def _fields(schema_text: str) -> set[str]:
 
 
 class _BagFile:
-    """Decodes one MCAP file into complete episodes."""
+    """Decodes one MCAP file into complete episodes.
+
+    Episodes are assembled over the whole file and built at its end: messages
+    of one step travel on separate topics, so a skill message may be stored
+    after the observation that completed its episode.
+    """
 
     def __init__(self, path: Path):
         from mcap_ros2.decoder import DecoderFactory
@@ -209,7 +218,7 @@ class _BagFile:
         self.schemas: dict = {}
         self.channels: dict = {}
         self.decoders: dict = {}  # channel id -> (kind, decode)
-        self.open: dict[tuple[str, int], _Episode] = {}
+        self.open: dict[tuple[str, int], _Episode] = {}  # in order of first message
         self.damage: list[str] = []
         self.incomplete = 0
 
@@ -229,13 +238,12 @@ class _BagFile:
         if missing:
             raise ForeignBagError(f"{self.path}: schema {schema.name} of {channel.topic} lacks field(s) "
                                   f"{', '.join(missing)}: not a last_ros bag, or from an incompatible version")
-        kind = "obs" if schema.name == OBSERVATION_TYPE else "act"
-        self.decoders[channel.id] = (kind, self.factory.decoder_for("cdr", schema))
+        self.decoders[channel.id] = (KINDS[schema.name], self.factory.decoder_for("cdr", schema))
 
-    def add_message(self, message) -> Trajectory | None:
+    def add_message(self, message) -> None:
         entry = self.decoders.get(message.channel_id)
         if entry is None:
-            return None
+            return
         kind, decode = entry
         msg = decode(message.data)
         namespace = self.channels[message.channel_id].topic.rsplit("/", 1)[0]
@@ -243,14 +251,18 @@ class _BagFile:
         ep = self.open.get(key)
         if ep is None:
             ep = self.open[key] = _Episode(namespace, msg.episode_id)
-        table = ep.obs if kind == "obs" else ep.act
+        table = getattr(ep, kind)
         table.setdefault(msg.step, msg)  # the bridge acts on the first answer to a step
         if kind == "obs" and (msg.terminated or msg.truncated):
             ep.last = msg.step
-        if ep.last is not None and ep.complete():
-            del self.open[key]
-            return self.trajectory(ep)
-        return None
+            table[msg.step] = msg  # a bridge that gave up on a step repeats it, ended: the end wins
+
+    def finished(self) -> list[Trajectory]:
+        """The complete episodes read so far, in recording order; the rest count as incomplete."""
+        out = [self.trajectory(ep) for ep in self.open.values() if ep.complete()]
+        self.incomplete += sum(1 for ep in self.open.values() if ep.obs and not ep.complete())
+        self.open = {}
+        return out
 
     def trajectory(self, ep: _Episode) -> Trajectory:
         T = ep.last
@@ -271,7 +283,15 @@ class _BagFile:
             final_image=image(final),
             final_direction=int(final.direction),
             source=acts[0].source if acts else "",
+            **(self.skills(ep) if ep.skill else {}),
         )
+
+    @staticmethod
+    def skills(ep: _Episode) -> dict:
+        """skill_node's k_t and beta_t per step (-1 and False where a message is missing)."""
+        got = [ep.skill.get(s) for s in range(ep.last)]
+        return {"skills": np.array([m.skill if m else -1 for m in got], np.int64),
+                "betas": np.array([bool(m.beta) if m else False for m in got], bool)}
 
     def check_ours(self) -> None:
         kinds = {kind for kind, _ in self.decoders.values()}
@@ -292,12 +312,12 @@ class _BagFile:
                 summary = None  # unfinished or damaged at the end: stream it
             f.seek(0)
             if summary is not None and summary.chunk_indexes:
-                yield from self._read_chunks(f, summary)
+                self._read_chunks(f, summary)
             else:
-                yield from self._read_stream(f)
-        self.incomplete += len(self.open)
+                self._read_stream(f)
+        yield from self.finished()
 
-    def _handle(self, record) -> Trajectory | None:
+    def _handle(self, record) -> None:
         from mcap.records import Channel, Message, Schema
 
         if isinstance(record, Schema):
@@ -307,18 +327,15 @@ class _BagFile:
         elif isinstance(record, Message):
             if not self.decoders:
                 self.check_ours()
-            return self.add_message(record)
-        return None
+            self.add_message(record)
 
-    def _read_stream(self, f) -> Iterator[Trajectory]:
+    def _read_stream(self, f) -> None:
         from mcap.stream_reader import StreamReader
         from mcap.writer import MCAP0_MAGIC
 
         try:
             for record in StreamReader(f, validate_crcs=True).records:
-                traj = self._handle(record)
-                if traj is not None:
-                    yield traj
+                self._handle(record)
         except ForeignBagError:
             raise
         except Exception as exc:  # a truncated tail or a corrupt record: keep what was read
@@ -331,7 +348,7 @@ class _BagFile:
                 self.check_ours()
             # else: cut off inside its first chunk, before any schema: nothing to recover
 
-    def _read_chunks(self, f, summary) -> Iterator[Trajectory]:
+    def _read_chunks(self, f, summary) -> None:
         from mcap.stream_reader import StreamReader, breakup_chunk
 
         for schema in summary.schemas.values():
@@ -349,9 +366,7 @@ class _BagFile:
                                    f"({type(exc).__name__}: {exc})")
                 continue
             for record in records:
-                traj = self._handle(record)
-                if traj is not None:
-                    yield traj
+                self._handle(record)
 
 
 @dataclass

@@ -24,7 +24,8 @@ class Trajectory:
     `images[t]` and `directions[t]` are the observation o_t the actor saw when
     it chose `actions[t]`; `rewards[t]` came back for it. `final_image` is the
     observation after the last action. `subgoals[t]` is the expert's subgoal
-    for `actions[t]` ('' when the actor was not the expert). `beta_bar` and `g`
+    for `actions[t]` ('' when the actor was not the expert); `skills[t]` and
+    `betas[t]` the skill node's k_t and beta_t where one ran. `beta_bar` and `g`
     (Sec. 4.1: a new segment starts at t; the annotation of the segment holding
     a_t) are set by a segmentation.
     """
@@ -44,6 +45,8 @@ class Trajectory:
     beta_bar: np.ndarray | None = None  # (T,) bool
     g: list[str] | None = field(default=None)
     segmentation: str = ""  # the backend that made beta_bar and g ("rules (fallback)" where the LLM failed)
+    skills: np.ndarray | None = None  # (T,) k_t from skill_node, where one drove the episode (-1: not received)
+    betas: np.ndarray | None = None  # (T,) bool beta_t from skill_node
 
     def __len__(self) -> int:
         return len(self.actions)

@@ -132,3 +132,22 @@ def check_train_seed(seed: int) -> None:
             f"seed {seed} is reserved for evaluation (seeds below {TRAIN_SEED_START}); "
             f"demonstrations use seeds >= {TRAIN_SEED_START}"
         )
+
+
+# Each level draws its evaluation seeds from a block of its own: with shared seeds BossLevel and
+# SynthSeq generate the same map and mission (28 of 30 seeds seen), so an average over levels would
+# count one test twice. The five evaluation levels have blocks 0-4; any other level (a validation
+# level, say) the block a hash of its name picks among 5-99.
+EVAL_SEED_BLOCK = 10_000
+
+
+def eval_seeds(level: str, n: int) -> range:
+    """The first `n` evaluation seeds of `level` (n <= EVAL_SEED_BLOCK)."""
+    import zlib
+
+    if not 0 <= n <= EVAL_SEED_BLOCK:
+        raise ValueError(f"{n} evaluation episodes per level: at most {EVAL_SEED_BLOCK}")
+    blocks = EVAL_SEED_END // EVAL_SEED_BLOCK
+    block = EVAL_LEVELS.index(level) if level in EVAL_LEVELS else \
+        len(EVAL_LEVELS) + zlib.crc32(level.encode()) % (blocks - len(EVAL_LEVELS))
+    return range(block * EVAL_SEED_BLOCK, block * EVAL_SEED_BLOCK + n)

@@ -9,6 +9,19 @@ projected to `d_model` and fed to a transformer. BabyAI's 7x7x3 grid holds
 object, colour and state indices, not pixels, so the grid encoder embeds each
 cell channel instead of convolving. Heads are Linear -> ReLU -> Linear, as in
 App. C; the Gumbel-softmax sampling lives in last_ros/tvi/objective.py.
+
+The transformer blocks are written out (nanoGPT-style) so that the causal nets
+can run one step at a time with a cache of past keys and values (`KVCache`,
+`Trunk.step`), for B episodes of different lengths at once, with the batch
+forward pass's result. Positions are rotary (RoPE, Su et al. 2021): attention
+depends on the distance between two steps, and there is no learned position
+table to index past. Causal attention spans the last `window` steps, in
+training and online alike: a step of an episode longer than any demonstration
+(BabyAI allows up to 3,456) attends to the `window` steps before it, which
+keeps each step's cost flat and is exactly what the batch forward pass with
+the same banded mask computes. Training sets the window to its longest
+episode, so it never cuts one, and online no step meets a distance between
+steps that training did not.
 """
 
 from __future__ import annotations
@@ -32,7 +45,10 @@ class ModelConfig:
     K: int = 100  # size of the skill library
     n_actions: int = 7
     lang_dim: int = 384  # the sentence encoder's width
-    max_len: int = 512  # longest trajectory (BabyAI training demos: 293)
+    # Causal attention span in steps (a step sees itself and the window - 1 before it). Training sets
+    # it to the longest demonstration (BabyAI's default set: 293): training sees every episode whole,
+    # and a longer episode online attends only to distances training saw.
+    window: int = 512
     d_cell: int = 8  # embedding width per grid cell channel
     # q's beta logits are multiplied by this. The paper is silent; the authors' code uses 0.01,
     # which keeps q(beta) soft so that the MDL term (an entropy) keeps a gradient.
@@ -63,27 +79,132 @@ class GridEncoder(nn.Module):
         return torch.tanh(self.proj(cells.flatten(2)) + self.direction(directions))
 
 
+def rotary(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """Rotate each (even, odd) half-pair of x's last dim by pos * theta_i (RoPE, GPT-NeoX layout).
+
+    x (B, H, T, hs); pos (T,) for a batch forward or (B, 1) for one step per episode. The angles are
+    computed in float64: positions run into the thousands online, where float32 angles lose digits.
+    """
+    hs = x.shape[-1]
+    inv = 10000.0 ** (-torch.arange(0, hs, 2, device=x.device, dtype=torch.float64) / hs)  # (hs/2,)
+    ang = pos.to(torch.float64).unsqueeze(-1) * inv  # (T, hs/2) or (B, 1, hs/2)
+    if ang.dim() == 3:
+        ang = ang.unsqueeze(1)  # (B, 1, 1, hs/2): one position per episode, shared by the heads
+    cos, sin = ang.cos().to(x.dtype), ang.sin().to(x.dtype)
+    x1, x2 = x[..., : hs // 2], x[..., hs // 2:]
+    return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], -1)
+
+
+class SelfAttention(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        assert cfg.d_model % cfg.n_heads == 0 and (cfg.d_model // cfg.n_heads) % 2 == 0
+        self.n_heads, self.dropout = cfg.n_heads, cfg.dropout
+        self.qkv = nn.Linear(cfg.d_model, 3 * cfg.d_model)
+        self.proj = nn.Linear(cfg.d_model, cfg.d_model)
+
+    def heads(self, x, pos):  # (B, T, d) -> q, k, v (B, nh, T, hs), q and k rotated to their positions
+        B, T, d = x.shape
+        q, k, v = (t.view(B, T, self.n_heads, d // self.n_heads).transpose(1, 2) for t in self.qkv(x).split(d, -1))
+        return rotary(q, pos), rotary(k, pos), v
+
+    def forward(self, x, pos, mask=None, is_causal=False):  # mask (T, T) or (B, 1, T, T) bool, True = attend
+        q, k, v = self.heads(x, pos)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=is_causal,
+                                           dropout_p=self.dropout if self.training else 0.0)
+        return self.proj(y.transpose(1, 2).reshape(x.shape))  # (B, T, d)
+
+    def step(self, x, pos, past_k, past_v, slot, valid):
+        """One new step per episode: x (B, 1, d), pos (B, 1); its key and value go into the cache
+        (past_k, past_v: (B, nh, window, hs), row `slot` (B,)), then it attends to the `valid` (B, n)
+        entries of the cache."""
+        q, k, v = self.heads(x, pos)
+        rows = torch.arange(x.shape[0], device=x.device)
+        past_k[rows, :, slot] = k[:, :, 0]
+        past_v[rows, :, slot] = v[:, :, 0]
+        n = valid.shape[1]
+        y = F.scaled_dot_product_attention(q, past_k[:, :, :n], past_v[:, :, :n], attn_mask=valid[:, None, None, :])
+        return self.proj(y.transpose(1, 2).reshape(x.shape))
+
+
+class Block(nn.Module):
+    """Pre-norm transformer block: x + attn(ln(x)), then x + mlp(ln(x))."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.ln1, self.ln2 = nn.LayerNorm(cfg.d_model), nn.LayerNorm(cfg.d_model)
+        self.attn = SelfAttention(cfg)
+        self.mlp = nn.Sequential(nn.Linear(cfg.d_model, 4 * cfg.d_model), nn.GELU(),
+                                 nn.Linear(4 * cfg.d_model, cfg.d_model), nn.Dropout(cfg.dropout))
+
+    def forward(self, x, pos, mask=None, is_causal=False):
+        x = x + self.attn(self.ln1(x), pos, mask, is_causal)
+        return x + self.mlp(self.ln2(x))
+
+    def step(self, x, pos, past_k, past_v, slot, valid):
+        x = x + self.attn.step(self.ln1(x), pos, past_k, past_v, slot, valid)
+        return x + self.mlp(self.ln2(x))
+
+
+class KVCache:
+    """Past keys and values of one causal trunk for B episodes, each its own length.
+
+    Each episode keeps a ring of `window` steps: step t goes to row t % window,
+    overwriting step t - window. Keys carry their rotary positions and
+    attention does not care about order, so the ring needs no shifting.
+    """
+
+    def __init__(self, trunk: "Trunk", batch: int, device=None, dtype=torch.float32):
+        cfg = trunk.cfg
+        shape = (cfg.n_layers, batch, cfg.n_heads, cfg.window, cfg.d_model // cfg.n_heads)
+        device = device or next(trunk.parameters()).device
+        self.k = torch.zeros(shape, device=device, dtype=dtype)
+        self.v = torch.zeros(shape, device=device, dtype=dtype)
+        self.length = torch.zeros(batch, dtype=torch.long, device=device)  # steps seen per episode
+
+    def reset(self, index) -> None:
+        """Episodes `index` start again (nothing before their next step)."""
+        self.length[index] = 0
+
+
 class Trunk(nn.Module):
-    """Concatenated modality encodings -> d_model -> transformer (causal or not) -> (B, T, d_model)."""
+    """Concatenated modality encodings -> d_model -> transformer blocks (causal or not) -> (B, T, d_model)."""
 
     def __init__(self, cfg: ModelConfig, n_inputs: int, causal: bool):
         super().__init__()
-        self.causal = causal
+        self.cfg, self.causal = cfg, causal
         self.inp = nn.Linear(n_inputs * cfg.d_modality, cfg.d_model)
-        self.pos = nn.Embedding(cfg.max_len, cfg.d_model)
-        layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.n_heads, 4 * cfg.d_model, cfg.dropout,
-                                           activation="gelu", batch_first=True, norm_first=True)
-        self.blocks = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+        self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(cfg.d_model)
 
-    def forward(self, parts: list[torch.Tensor], mask: torch.Tensor):  # mask (B, T) bool, True = real step
-        x = self.inp(torch.cat(parts, -1))
+    def forward(self, x: torch.Tensor, mask: torch.Tensor):  # x (B, T, n_inputs * d_modality); mask (B, T) bool
+        x = self.inp(x)
         T = x.shape[1]
-        x = x + self.pos(torch.arange(T, device=x.device))
-        attn = nn.Transformer.generate_square_subsequent_mask(T, device=x.device, dtype=x.dtype) if self.causal else None
+        pos = torch.arange(T, device=x.device)
+        if not self.causal:  # q: every real step, both directions
+            attn, is_causal = mask[:, None, None, :], False  # (B, 1, 1, T)
+        elif T <= self.cfg.window:  # the whole prefix: the fused causal kernel
+            attn, is_causal = None, True
+        else:  # a band: step i sees steps i - window + 1 .. i
+            i, j = pos[:, None], pos[None, :]
+            attn, is_causal = (j <= i) & (j > i - self.cfg.window), False
         # Padding is only ever at the end; a causal step never attends to it, so only q needs the key mask.
-        pad = None if self.causal else ~mask
-        return self.norm(self.blocks(x, mask=attn, src_key_padding_mask=pad, is_causal=self.causal))
+        for block in self.blocks:
+            x = block(x, pos, attn, is_causal)
+        return self.norm(x)
+
+    def step(self, x: torch.Tensor, cache: KVCache) -> torch.Tensor:
+        """One new step for each of the cache's B episodes: x (B, n_inputs * d_modality) -> (B, d_model)."""
+        assert self.causal, "only a causal trunk runs step by step"
+        W = self.cfg.window
+        pos = cache.length  # (B,) this step's index in its episode
+        n = min(W, int(pos.max()) + 1)  # ring rows in use by any episode
+        valid = torch.arange(n, device=x.device)[None, :] < (pos + 1).clamp(max=W)[:, None]  # (B, n)
+        h, slot = self.inp(x).unsqueeze(1), pos % W  # (B, 1, d)
+        for layer, block in enumerate(self.blocks):
+            h = block.step(h, pos[:, None], cache.k[layer], cache.v[layer], slot, valid)
+        cache.length = pos + 1
+        return self.norm(h[:, 0])
 
 
 def head(d_in: int, d_out: int) -> nn.Sequential:
@@ -181,7 +302,7 @@ class VariationalEncoder(_Net):
                  torch.tanh(self.beta_bar(bb)), self.encode_goal(batch["G"], T)]
         if self.use_g:
             parts.append(torch.tanh(self.g(batch["g"])))
-        return self.trunk(parts, batch["mask"])
+        return self.trunk(torch.cat(parts, -1), batch["mask"])
 
 
 class CausalEncoder(_Net):
@@ -195,12 +316,20 @@ class CausalEncoder(_Net):
         self.beta_head = head(cfg.d_model, 2)
         self.k_head = head(cfg.d_model, cfg.K)
 
+    def embed(self, images, directions, a_prev, k_prev, G):  # (B, T, ...) -> (B, T, 4 * d_modality)
+        return torch.cat([self.grid(images, directions), torch.tanh(self.prev_action(a_prev)),
+                          torch.tanh(self.prev_skill(k_prev)), self.encode_goal(G, images.shape[1])], -1)
+
     def forward(self, batch, k_prev):  # k_prev (B, T, K+1): one-hot k_t-1, (soft under straight-through)
-        T = batch["actions"].shape[1]
         a_prev = shift_right(batch["actions"], self.cfg.n_actions)
-        parts = [self.grid(batch["images"], batch["directions"]), torch.tanh(self.prev_action(a_prev)),
-                 torch.tanh(self.prev_skill(k_prev)), self.encode_goal(batch["G"], T)]
-        h = self.trunk(parts, batch["mask"])
+        h = self.trunk(self.embed(batch["images"], batch["directions"], a_prev, k_prev, batch["G"]), batch["mask"])
+        return self.beta_head(h), self.k_head(h)
+
+    def step(self, cache: KVCache, image, direction, a_prev, k_prev, G):
+        """One step of B episodes: image (B, 7, 7, 3), direction (B,), a_prev (B,) (n_actions: none yet),
+        k_prev (B, K+1), G (B, lang_dim) -> beta logits (B, 2), k logits (B, K)."""
+        x = self.embed(image[:, None], direction[:, None], a_prev[:, None], k_prev[:, None], G)
+        h = self.trunk.step(x[:, 0], cache)
         return self.beta_head(h), self.k_head(h)
 
 
@@ -214,56 +343,23 @@ class Policy(_Net):
         self.trunk = Trunk(cfg, 2 + use_skills, causal=True)
         self.action_head = head(cfg.d_model, cfg.n_actions)
 
-    def forward(self, batch, k=None):  # k (B, T, K): one-hot k_t
-        T = batch["actions"].shape[1]
-        parts = [self.grid(batch["images"], batch["directions"]), self.encode_goal(batch["G"], T)]
+    def embed(self, images, directions, G, k=None):  # (B, T, ...) -> (B, T, (2 + use_skills) * d_modality)
+        parts = [self.grid(images, directions), self.encode_goal(G, images.shape[1])]
         if self.use_skills:
             parts.append(torch.tanh(self.skill(k)))
-        return self.action_head(self.trunk(parts, batch["mask"]))
+        return torch.cat(parts, -1)
+
+    def forward(self, batch, k=None):  # k (B, T, K): one-hot k_t
+        return self.action_head(self.trunk(self.embed(batch["images"], batch["directions"], batch["G"], k),
+                                           batch["mask"]))
+
+    def step(self, cache: KVCache, image, direction, G, k=None):
+        """One step of B episodes: k (B, K) one-hot k_t (ignored by BC) -> action logits (B, n_actions)."""
+        x = self.embed(image[:, None], direction[:, None], G, None if k is None else k[:, None])
+        return self.action_head(self.trunk.step(x[:, 0], cache))
 
 
 def shift_right(x: torch.Tensor, fill) -> torch.Tensor:
     """x_t-1 at position t along dim 1; `fill` at t = 0."""
     first = torch.full_like(x[:, :1], fill)
     return torch.cat([first, x[:, :-1]], 1)
-
-
-class Stepper:
-    """Runs a causal net (p or pi) one step at a time, as the nodes do, with the batch forward's result.
-
-    Each step appends its inputs and runs the net over the episode so far,
-    returning the outputs at the new step; causality makes that equal to the
-    batch forward pass (tests/test_tvi.py checks it). O(t) per step. Past
-    `max_len` steps the history is a sliding window of the last max_len steps.
-    """
-
-    def __init__(self, net: nn.Module, goal: torch.Tensor):  # goal: (lang_dim,) the embedded G
-        self.net, self.goal = net, goal.reshape(1, -1)
-        self.reset()
-
-    def reset(self):
-        self.images, self.directions, self.actions, self.extra = [], [], [], []
-
-    @torch.no_grad()
-    def step(self, image, direction: int, extra: torch.Tensor | None = None):
-        """Outputs at this step. `extra`: pi's one-hot k_t (K,), or p's one-hot k_t-1 (K+1,)."""
-        device = self.goal.device
-        self.images.append(torch.as_tensor(image, dtype=torch.long, device=device))
-        self.directions.append(int(direction))
-        self.actions.append(0)  # a_t is not known yet; no step before it reads it
-        if extra is not None:
-            self.extra.append(extra.to(device))
-        n = self.net.cfg.max_len
-        batch = {"images": torch.stack(self.images[-n:])[None],
-                 "directions": torch.tensor(self.directions[-n:], device=device)[None],
-                 "actions": torch.tensor(self.actions[-n:], device=device)[None],
-                 "G": self.goal, "mask": torch.ones(1, len(self.images[-n:]), dtype=torch.bool, device=device)}
-        if isinstance(self.net, CausalEncoder):
-            beta, k = self.net(batch, torch.stack(self.extra[-n:])[None])
-            return beta[0, -1], k[0, -1]
-        skill = torch.stack(self.extra[-n:])[None] if self.net.use_skills else None
-        return self.net(batch, skill)[0, -1]
-
-    def taken(self, action: int) -> None:
-        """Record the action taken at the last step (p reads it as a_t-1 from the next step on)."""
-        self.actions[-1] = int(action)

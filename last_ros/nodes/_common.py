@@ -1,10 +1,11 @@
-"""What every node shares: contract QoS as rclpy profiles, and a clean main()."""
+"""What every node shares: contract QoS as rclpy profiles, parameter tables with --help, a clean main()."""
 
 from __future__ import annotations
 
 import os
 import signal
 import sys
+from collections.abc import Callable
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -26,14 +27,69 @@ class ParameterError(ValueError):
     """A node parameter that cannot work; reported at start-up."""
 
 
+def declare(node, parameters: dict) -> Callable[[str], object]:
+    """Declare a node's PARAMETERS ({name: (default, description)}); returns a getter."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    for name, (default, text) in parameters.items():
+        node.declare_parameter(name, default, ParameterDescriptor(description=text))
+    return lambda name: node.get_parameter(name).value
+
+
+def load_checkpoint_parameter(path: str, device: str, window: int = 0):
+    """The `checkpoint` parameter as a last_ros.agent.Checkpoint, ready to act at once (the sentence
+    encoder loaded, so the first new mission does not stall the loop); a bad one is a ParameterError."""
+    import torch
+
+    from ..agent import Checkpoint
+    from ..tvi.checkpoint import CheckpointError
+
+    if not path:
+        raise ParameterError("parameter checkpoint: required (a checkpoint.pt written by last-train)")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ParameterError(f"parameter device={device!r}: CUDA is not available on this machine")
+    torch.set_num_threads(1)  # one step of a small net: threads cost more than they give, beside other nodes
+    try:
+        ckpt = Checkpoint(path, device, window or None)
+    except CheckpointError as exc:
+        raise ParameterError(f"parameter checkpoint: {exc}") from None
+    ckpt.goals.warm()
+    return ckpt
+
+
+def image_of(msg):
+    """An Observation's grid as the (7, 7, 3) array the models read."""
+    import numpy as np
+
+    return np.asarray(msg.image, np.uint8).reshape(7, 7, 3)
+
+
+def usage(node_class) -> str:
+    """What --help prints: the node's summary and its parameters with their defaults."""
+    doc = (sys.modules[node_class.__module__].__doc__ or "").strip()
+    exe = node_class.__module__.rsplit(".", 1)[-1]
+    lines = [doc.split("\n\n")[0], "", f"usage: ros2 run last_ros {exe} [--ros-args -p name:=value ...]", "",
+             "parameters:"]
+    for name, (default, text) in node_class.PARAMETERS.items():
+        lines.append(f"  {name:<22} {text} (default: {default!r})")
+    return "\n".join(lines)
+
+
 def run(node_class, args=None) -> int:
     """Init rclpy, build the node, spin until it is finished or interrupted, shut down.
 
-    A ParameterError (or a level/seed error) at construction is one clear line
-    and exit status 2. SIGINT and SIGTERM only set a flag that ends the spin,
-    so no exception lands in the middle of a callback (a bag write); then
-    `node.finish()` runs (the recorder closes its bag there).
+    `-h` or `--help` before any --ros-args prints the node's parameters and
+    exits, touching nothing. A ParameterError (or a level/seed error) at
+    construction is one clear line and exit status 2. SIGINT and SIGTERM only
+    set a flag that ends the spin, so no exception lands in the middle of a
+    callback (a bag write); then `node.finish()` runs (the recorder closes its
+    bag there).
     """
+    argv = sys.argv[1:] if args is None else list(args)
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if {"-h", "--help"} & set(own):
+        print(usage(node_class))
+        return 0
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import SingleThreadedExecutor

@@ -1,18 +1,15 @@
 """env_bridge: one BabyAI environment on the ROS graph.
 
-Publishes one Observation per step and steps when an Action arrives for the
-current (episode, step); stale or duplicate actions are ignored and counted.
-With `driver:=expert` the BabyAI bot drives: its actions go out on the action
-topic exactly as a policy node's would, with its current subgoal, and a seed
-on which the bot overruns its time budget is skipped and reported.
-
-Parameters: level (a BabyAI-* id) or levels (a list, run in turn), episodes
-(per level; 0 runs forever), seed (the first), seed_stride (distance between
-this bridge's seeds, so bridges side by side never share one), driver
-(expert | external), expert_budget_s, max_steps (0: the level's own),
-wait_for_subscribers (subscribers each published topic must have before the
-first reset), done_ends_episode, max_skips (consecutive skipped seeds before a level
-is abandoned).
+Publishes one Observation per step (with the action it applied to get there)
+and steps when an Action arrives for the current (episode, step); stale or
+duplicate actions are ignored and counted. With `driver:=expert` the BabyAI
+bot drives: its actions go out on the action topic exactly as a policy node's
+would, with its current subgoal, and a seed on which the bot overruns its time
+budget is skipped and reported. With `driver:=policy` a policy node drives: the
+bridge waits until an action publisher and `wait_for_subscribers` observation
+subscribers (skill node, policy node, recorder) are matched, and an episode
+whose action does not come within `action_timeout_s` ends there as truncated
+(its last observation is published again, truncated) and the next one starts.
 """
 
 from __future__ import annotations
@@ -27,44 +24,61 @@ from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
 from ..envs import DONE, Episode, Expert, ExpertFailure, ExpertTimeout, check_level
-from ._common import ParameterError, qos_profile, run
+from ._common import ParameterError, declare, qos_profile, run
 
 
 class EnvBridge(Node):
+    PARAMETERS = {
+        "level": ("BabyAI-GoToLocal-v0", "BabyAI level id"),
+        "levels": ([""], "BabyAI level ids, run in turn (overrides level)"),
+        "episodes": (1, "episodes per level; 0 runs forever"),
+        "seed": (0, "first seed of every level"),
+        "level_seeds": ([-1], "first seed per level, one per entry of levels (overrides seed)"),
+        "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one"),
+        "driver": ("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)"),
+        "expert_budget_s": (5.0, "bot compute seconds per episode; a seed that overruns it is skipped"),
+        "action_timeout_s": (30.0, "driver:=policy: an episode whose action does not come in this time ends "
+                                   "truncated; 0 waits for ever"),
+        "max_steps": (0, "step limit per episode; 0: the level's own"),
+        "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset"),
+        "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
+        "max_skips": (20, "consecutive skipped seeds before a level is abandoned"),
+    }
+
     def __init__(self):
         super().__init__("env_bridge")
-        p = {
-            "level": "BabyAI-GoToLocal-v0", "levels": [""], "episodes": 1, "seed": 0, "seed_stride": 1,
-            "driver": "external", "expert_budget_s": 5.0, "max_steps": 0, "wait_for_subscribers": 1,
-            "done_ends_episode": False, "max_skips": 20,
-        }
-        for name, default in p.items():
-            self.declare_parameter(name, default)
-        get = lambda name: self.get_parameter(name).value  # noqa: E731
+        get = declare(self, self.PARAMETERS)
         levels = [lv for lv in (get("levels") or []) if lv] or [get("level")]
         self.levels = [check_level(lv) for lv in levels]
         self.episodes = get("episodes")
-        self.seed0, self.stride = get("seed"), get("seed_stride")
+        self.stride = get("seed_stride")
         self.driver = get("driver")
         self.budget_s = float(get("expert_budget_s"))
+        self.timeout_s = float(get("action_timeout_s"))
         self.max_steps = get("max_steps")
         self.wait_for = get("wait_for_subscribers")
         self.done_ends = bool(get("done_ends_episode"))
         self.max_skips = get("max_skips")
-        if self.driver not in ("expert", "external"):
-            raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert' or 'external'")
+        if self.driver not in ("expert", "policy", "external"):
+            raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
         for name in ("episodes", "seed", "wait_for_subscribers", "max_steps"):
             if get(name) < 0:
                 raise ParameterError(f"parameter {name}={get(name)}: must be >= 0")
-        if self.stride < 1 or self.max_skips < 1 or self.budget_s <= 0:
-            raise ParameterError("parameters seed_stride and max_skips must be >= 1, expert_budget_s > 0")
+        if self.stride < 1 or self.max_skips < 1 or self.budget_s <= 0 or self.timeout_s < 0:
+            raise ParameterError("parameters seed_stride and max_skips must be >= 1, expert_budget_s > 0, "
+                                 "action_timeout_s >= 0")
+        firsts = [s for s in (get("level_seeds") or []) if s >= 0]
+        if firsts and len(firsts) != len(self.levels):
+            raise ParameterError(f"parameter level_seeds={firsts}: one first seed per level ({len(self.levels)})")
+        self.first_seeds = firsts or [get("seed")] * len(self.levels)
 
         self.obs_pub = self.create_publisher(Observation, contract.OBSERVATION, qos_profile(contract.OBSERVATION))
         self.mission_pub = self.create_publisher(String, contract.MISSION, qos_profile(contract.MISSION))
         if self.driver == "expert":
             self.action_pub = self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION))
         else:
-            self.create_subscription(Action, contract.ACTION, self.on_action, qos_profile(contract.ACTION))
+            self.action_sub = self.create_subscription(Action, contract.ACTION, self.on_action,
+                                                       qos_profile(contract.ACTION))
 
         self.done, self.status = False, 0
         self.level_index, self.level_episodes, self.seed_index, self.skips = 0, 0, 0, 0
@@ -72,45 +86,65 @@ class EnvBridge(Node):
         self.env: Episode | None = None
         self.expert: Expert | None = None
         self.active = False
-        self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0}
+        self.paused = False  # driver:=policy: an episode waits for a policy to answer it
+        self.last_action = -1
+        self.waiting_since = 0.0  # when the current observation went out (driver:=policy's timeout)
+        self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0, "timeouts": 0}
         self.skipped: list[str] = []
         self.t_start = None
         # Wait for the recorder / policy to be matched before the first reset,
         # so no observation is published into the void.
         self.timer = self.create_timer(0.01, self.tick)
+        seeds = ", ".join(f"{s}+{self.stride}k" for s in dict.fromkeys(self.first_seeds))
         self.get_logger().info(f"{self.driver} driver, levels {', '.join(self.levels)}, "
-                               f"{self.episodes or 'unlimited'} episode(s) each, seeds {self.seed0}+{self.stride}k")
+                               f"{self.episodes or 'unlimited'} episode(s) each, seeds {seeds}")
 
     # -- the loop -----------------------------------------------------------
+    def ready(self) -> bool:
+        """Every topic we publish is matched (or its first messages are lost), and a policy can answer."""
+        pubs = [self.obs_pub] + ([self.action_pub] if self.driver == "expert" else [])
+        if any(pub.get_subscription_count() < self.wait_for for pub in pubs):
+            return False
+        return self.driver != "policy" or self.action_sub.get_publisher_count() > 0
+
     def tick(self):
         if self.t_start is None:
-            # Every topic we publish must be matched, or its first messages are lost.
-            pubs = [self.obs_pub] + ([self.action_pub] if self.driver == "expert" else [])
-            if any(pub.get_subscription_count() < self.wait_for for pub in pubs):
+            if not self.ready():
                 return
             self.t_start = time.perf_counter()
             self.timer.cancel()
-            self.timer = self.create_timer(0.0, self.tick)  # from now on: as fast as the loop goes
-        if self.active:
             if self.driver == "expert":
-                self.run_expert_episode()
+                self.timer = self.create_timer(0.0, self.tick)  # from now on: as fast as the bot goes
+            elif self.driver == "policy":  # the action timeout, and resuming after a pause
+                self.timer = self.create_timer(min(0.1, self.timeout_s / 4 or 0.1), self.check_timeout)
+            self.begin_episode()
             return
-        self.begin_episode()
+        if self.active and self.driver == "expert":
+            self.run_expert_episode()
+        elif not self.active:
+            self.begin_episode()
 
     def begin_episode(self):
         if self.episodes and self.level_episodes >= self.episodes:
             self.next_level()
         if self.level_index >= len(self.levels):
             return self.finish_run()
+        if self.driver == "policy" and not self.ready():
+            if not self.paused:
+                self.get_logger().warning("no policy to answer: waiting for one before the next episode")
+            self.paused = True  # check_timeout() begins the episode once one is there
+            return
+        self.paused = False
         level = self.levels[self.level_index]
         if self.env is None or self.env.level != level:
             if self.env is not None:
                 self.env.close()
             self.env = Episode(level, self.max_steps or None)
             self.expert = Expert(self.env, self.budget_s) if self.driver == "expert" else None
-        seed = self.seed0 + self.stride * self.seed_index
+        seed = self.first_seeds[self.level_index] + self.stride * self.seed_index
         self.seed_index += 1
         self.episode_id += 1
+        self.last_action = -1
         first = self.env.reset(seed)
         if self.expert is not None:
             try:
@@ -118,8 +152,8 @@ class EnvBridge(Node):
             except (ExpertTimeout, ExpertFailure) as exc:
                 return self.skip(exc, 0)
         self.mission_pub.publish(String(data=first.mission))
-        self.publish(first)
         self.active = True
+        self.publish(first)
 
     def run_expert_episode(self):
         """One whole expert episode per callback: the bot, the action, the step."""
@@ -139,22 +173,41 @@ class EnvBridge(Node):
             self.stats["ignored_actions"] += 1
             return
         self.apply(msg.action)
+        if not self.active and not self.done:
+            self.begin_episode()  # a driven bridge goes on at once, not on a timer
 
     def apply(self, action: int):
         step = self.env.step(action)
+        self.last_action = int(action)
         if action == DONE and self.done_ends and not step.done:
             step.terminated = True  # the agent declared the task done: it ends, unrewarded
         self.stats["steps"] += 1
-        self.publish(step)
         if step.done:
             self.end_episode(step)
+        self.publish(step)
+
+    def check_timeout(self):
+        if self.paused:
+            return self.begin_episode()
+        if not self.active or not self.timeout_s or time.monotonic() - self.waiting_since < self.timeout_s:
+            return
+        step = self.env.last
+        self.get_logger().warning(f"episode {self.episode_id} ({self.env.level} seed {self.env.seed}) truncated at "
+                                  f"step {step.step}: no action within {self.timeout_s:g} s")
+        self.stats["timeouts"] += 1
+        step.truncated = True
+        self.end_episode(step)
+        self.publish(step)  # the same step again, now ended: recorder and nodes close the episode
+        self.begin_episode()
 
     def publish(self, step):
         env = self.env
         msg = Observation(episode_id=self.episode_id, step=step.step, level=env.level, seed=env.seed,
-                          image=step.image.reshape(-1), direction=step.direction, mission=step.mission,
-                          reward=step.reward, terminated=step.terminated, truncated=step.truncated)
+                          image=step.image.reshape(-1), direction=step.direction, last_action=self.last_action,
+                          mission=step.mission, reward=step.reward, terminated=step.terminated,
+                          truncated=step.truncated)
         msg.stamp = self.get_clock().now().to_msg()
+        self.waiting_since = time.monotonic()
         self.obs_pub.publish(msg)
 
     def end_episode(self, step):
@@ -184,15 +237,17 @@ class EnvBridge(Node):
     def finish_run(self):
         s = self.stats
         dt = time.perf_counter() - (self.t_start or time.perf_counter())
+        timeouts = f", {s['timeouts']} truncated for want of an action" if self.driver == "policy" else ""
         self.get_logger().info(
             f"finished: {s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
             f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
-            f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored")
+            f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored{timeouts}")
         # Reliable delivery of the last episode before the process (and its DDS writer) goes.
         for pub in (self.obs_pub, self.mission_pub, getattr(self, "action_pub", None)):
             if pub is not None and pub.get_subscription_count() > 0:
                 pub.wait_for_all_acked(Duration(seconds=10))
         self.done = True
+        self.timer.cancel()
 
     def finish(self):
         if self.env is not None:

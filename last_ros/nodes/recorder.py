@@ -1,18 +1,16 @@
 """recorder: the contract topics into a rosbag2-style MCAP bag.
 
-Subscribes to observation, action, skill and mission (relative names, so a
+Subscribes to observation, action, skill, termination and mission (relative names, so a
 namespace selects one bridge), stores each message's CDR bytes as received,
 and ends the MCAP chunk at every completed episode, so completed episodes
 survive a crash of this process. SIGINT or SIGTERM finishes the file.
-
-Parameters: bag (output folder, must not exist or be empty), episodes (stop
-after this many complete episodes; 0: until interrupted), compression
-(zstd | lz4 | none).
 """
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -21,52 +19,64 @@ from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
 from ..data.bag import BagWriter
-from ._common import ParameterError, qos_profile, run
+from ._common import ParameterError, declare, qos_profile, run
 
 
 class Recorder(Node):
+    PARAMETERS = {
+        "bag": ("", "output folder, new or empty (default: last_ros_bag_<date>_<time> here)"),
+        "episodes": (0, "stop after this many complete episodes; 0: until interrupted"),
+        "compression": ("zstd", "chunk compression: zstd, lz4 or none"),
+    }
+
     def __init__(self):
         super().__init__("recorder")
-        self.declare_parameter("bag", "")
-        self.declare_parameter("episodes", 0)
-        self.declare_parameter("compression", "zstd")
-        folder = self.get_parameter("bag").value or time.strftime("last_ros_bag_%Y%m%d_%H%M%S")
-        self.target = self.get_parameter("episodes").value
-        compression = self.get_parameter("compression").value
+        get = declare(self, self.PARAMETERS)
+        folder = get("bag") or time.strftime("last_ros_bag_%Y%m%d_%H%M%S")
+        self.target = get("episodes")
+        compression = get("compression")
         if self.target < 0:
             raise ParameterError(f"parameter episodes={self.target}: must be >= 0")
         if compression not in ("zstd", "lz4", "none"):
             raise ParameterError(f"parameter compression={compression!r}: expected zstd, lz4 or none")
 
         self.done, self.status = False, 0
+        self.folder = Path(folder)
+        if self.folder.exists() and (not self.folder.is_dir() or any(self.folder.iterdir())):
+            raise ParameterError(f"parameter bag={folder!r}: bag folder {folder} exists and is not empty; "
+                                 "never overwritten")
+        ancestor = next(p for p in [self.folder, *self.folder.parents] if p.exists())
+        if not (ancestor.is_dir() and os.access(ancestor, os.W_OK)):
+            raise ParameterError(f"parameter bag={folder!r}: cannot create it ({ancestor} is not a writable folder)")
         names = {t: self.resolve_topic_name(t) for t in contract.TYPES}
-        try:
-            self.bag = BagWriter(folder, {names[t]: contract.TYPES[t] for t in contract.TYPES},
-                                 {names[t]: contract.qos(t) for t in contract.TYPES},
-                                 compression="" if compression == "none" else compression)
-        except (FileExistsError, FileNotFoundError) as exc:
-            raise ParameterError(f"parameter bag={folder!r}: {exc}") from exc
+        # The bag is made at the first message: a run that records nothing (a node that failed at
+        # start-up) leaves no empty bag behind to block the rerun.
+        self.bag: BagWriter | None = None
+        self.make_bag = lambda: BagWriter(self.folder, {names[t]: contract.TYPES[t] for t in contract.TYPES},
+                                          {names[t]: contract.qos(t) for t in contract.TYPES},
+                                          compression="" if compression == "none" else compression)
         self.pending: dict[int, list] = {}  # episode id -> [terminal step or None, action steps]
         self.completed = 0
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
                                      qos_profile(topic), raw=True)
-        self.get_logger().info(f"recording {', '.join(names.values())} to {self.bag.folder}")
+        self.get_logger().info(f"recording {', '.join(names.values())} to {self.folder}")
 
     @staticmethod
     def _type(topic):
-        if topic == contract.MISSION:
-            from std_msgs.msg import String
-            return String
-        if topic == contract.SKILL:
-            from last_ros_msgs.msg import Skill
-            return Skill
-        return {contract.OBSERVATION: Observation, contract.ACTION: Action}[topic]
+        from std_msgs.msg import String
+
+        from last_ros_msgs.msg import Skill, Termination
+
+        return {contract.OBSERVATION: Observation, contract.ACTION: Action, contract.SKILL: Skill,
+                contract.TERMINATION: Termination, contract.MISSION: String}[topic]
 
     def _callback(self, topic, name):
         def store(data: bytes):
             if self.done:
                 return
+            if self.bag is None:
+                self.bag = self.make_bag()
             self.bag.write(name, data)
             if topic == contract.OBSERVATION:
                 msg = deserialize_message(data, Observation)
@@ -98,6 +108,9 @@ class Recorder(Node):
             self.done = True
 
     def finish(self):
+        if self.bag is None:
+            self.get_logger().info(f"nothing recorded: no bag written to {self.folder}")
+            return
         info = self.bag.close()
         self.get_logger().info(f"bag closed: {self.bag.folder} ({info['message_count']} messages, "
                                f"{self.completed} complete episodes)")

@@ -81,16 +81,21 @@ def policy_nll(action_logits, actions, mask) -> torch.Tensor:
 
 
 def kl_beta(q_beta_logits, p_beta_logits, beta_bar, mask, constrained: bool = True) -> torch.Tensor:
-    """sum_t KL[q(beta_t | o_:T, a_:T, beta_bar_t, g_:T, G) || p(beta_t | o_:t, a_:t-1, beta_:t-1, k_:t-1, G)] (Eq. 3).
+    """sum_t>1 KL[q~(beta_t | o_:T, a_:T, beta_bar_t, g_:T, G) || p(beta_t | o_:t, a_:t-1, beta_:t-1, k_:t-1, G)] (Eq. 3).
 
-    Where beta_bar_t = 0 (and at t = 1) both q and p put all their mass on one
-    value under the constraint, so the KL is 0 there and only boundary
-    candidates count.
+    q~ is q under the constraint of Eq. 4, q~(beta_t = 1) = beta_bar_t q(beta_t = 1): where the LLM put
+    no boundary it puts all its mass on beta_t = 0, and the term is -log p(beta_t = 0). The paper applies
+    the constraint to p as well, which would make these terms 0; but p runs online without beta_bar and
+    decides at every step, and trained only at the LLM's boundaries (where q nearly always switches) it
+    learned to switch at nearly every step (../shared/docs/paper-notes.md). Scored against q~ everywhere,
+    p learns where q ends a skill. t = 1 is left out: beta_1 = 1 for both. Without the constraint (an
+    ablation) beta_bar plays no part.
     """
-    free = mask & (beta_bar.bool() if constrained else torch.ones_like(mask))
-    free = free.clone()
+    free = mask.clone()
     free[:, 0] = False
-    return (categorical_kl(q_beta_logits, p_beta_logits) * free.float()).sum()
+    boundary = beta_bar.bool() if constrained else torch.ones_like(mask)
+    kl = torch.where(boundary, categorical_kl(q_beta_logits, p_beta_logits), -p_beta_logits.log_softmax(-1)[..., 0])
+    return (kl * free.float()).sum()
 
 
 def kl_k(q_k_logits, p_k_logits, switch_p, mask) -> torch.Tensor:

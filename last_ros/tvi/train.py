@@ -30,13 +30,13 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
+from ..agent.hierarchy import replay_high_level
+from ..models.transformers import ModelConfig
 from . import methods as methods_
+from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, build_models, load_checkpoint,  # noqa: F401
+                         models_from_checkpoint, save_checkpoint)
 from .data import Vocabulary, collate, episodes
-from .objective import (decode, hold, kl_beta, kl_k, love_compression, mdl_loss, policy_nll, sample_skills,
-                        switch_probability)
-
-CHECKPOINT_FORMAT = "last_ros.tvi/1"
+from .objective import decode, kl_beta, kl_k, love_compression, mdl_loss, policy_nll, sample_skills, switch_probability
 
 
 @dataclass
@@ -63,20 +63,7 @@ class TrainConfig:
     max_episodes: int = 0  # 0: all
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, damaged or not one of ours."""
-
-
-# ----------------------------------------------------------------------------- models
-
-
-def build_models(method, mcfg: ModelConfig) -> nn.ModuleDict:
-    nets = {"pi": Policy(mcfg, use_skills=method.skills)}
-    if method.skills:
-        nets["q"] = VariationalEncoder(mcfg, use_g=method.language_g and method.initial_segmentation,
-                                       codebook=not method.variational)
-        nets["p"] = CausalEncoder(mcfg)
-    return nn.ModuleDict(nets)
+# ----------------------------------------------------------------------------- the loss
 
 
 LISA_COMMITMENT = 0.25  # the VQ commitment weight
@@ -160,35 +147,14 @@ def effective_starts(k: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def rollout_p(p, batch, K: int):
-    """p run greedily on its own skill choices (a_:t-1 from the demonstration; no beta_bar, no g).
-
-    Exact, without a step-by-step loop: iterate guess -> p's decisions given the
-    guess as k_:t-1 until they agree. The prefix up to the first disagreement
-    never changes again, so this ends in at most T rounds, in practice about
-    as many as there are skill switches.
-    """
-    mask = batch["mask"]
-    guess = torch.zeros_like(batch["actions"])
-    for _ in range(mask.shape[1]):
-        p_beta, p_k = p(batch, previous_skill(F.one_hot(guess, K).float()))
-        beta = p_beta.argmax(-1).bool()
-        beta[:, 0] = True
-        beta &= mask
-        decided = hold(p_k.argmax(-1), beta) * mask
-        if torch.equal(decided, guess):
-            break
-        guess = decided
-    return beta.long(), guess
-
-
-@torch.no_grad()
 def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool = True) -> dict:
-    """Action accuracy under q and under a rollout of p, segments per trajectory, skill usage.
+    """Action accuracy under q and under a rollout of p, segments per trajectory, skill usage, and how
+    often each level of the hierarchy ends a skill: q's beta_t = 1 per step on the demonstrations
+    (`switch_q`) against p's in its rollout (`switch_p`), the first step included.
 
     `rollout=False` skips p (for skill usage over a whole dataset; acc_p is then not measured)."""
     models.eval()
-    right_q = right_p = steps = segs = segs_llm = 0
+    right_q = right_p = steps = segs = segs_llm = switch_q = switch_p = 0
     usage = Counter()
     for i in range(0, len(eps), 32):
         batch = collate(eps[i:i + 32], table, cfg.device)
@@ -202,9 +168,11 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
         bb = batch["beta_bar"]
         beta, k = q_skills(models, batch, method)
         right_q += ((models["pi"](batch, F.one_hot(k, K).float()).argmax(-1) == actions) & mask).sum().item()
+        switch_q += (beta.bool() & mask).sum().item()
         if rollout:
-            _, k_p = rollout_p(models["p"], batch, K)
+            beta_p, k_p = replay_high_level(models["p"], batch)
             right_p += ((models["pi"](batch, F.one_hot(k_p, K).float()).argmax(-1) == actions) & mask).sum().item()
+            switch_p += (beta_p.bool() & mask).sum().item()
         # A segment starts where the skill changes: a switch back to the same skill
         # costs no code (its MDL term equals staying) and continues the segment.
         starts = effective_starts(k, mask)
@@ -213,40 +181,13 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
         usage.update(k[starts].tolist())
     models.train()
     n = max(len(eps), 1)
-    return {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "segments": segs / n,
-            "segments_llm": segs_llm / n, "skills_used": len(usage), "usage": dict(usage)}
-
-
-# ----------------------------------------------------------------------------- checkpoints
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # atomic: a kill never leaves half a checkpoint
-
-
-def load_checkpoint(path: str | Path, device="cpu") -> dict:
-    """A checkpoint, loaded with weights_only=True; CheckpointError names the file and the problem."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except Exception as exc:
-        raise CheckpointError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise CheckpointError(f"{path}: not a last_ros TVI checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
-    return state
-
-
-def models_from_checkpoint(state: dict, device="cpu"):
-    method = methods_.Method(**state["method"])
-    mcfg = ModelConfig(**state["model_config"])
-    models = build_models(method, mcfg).to(device)
-    models.load_state_dict(state["models"])
-    return models, method, mcfg
+    out = {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "segments": segs / n,
+           "segments_llm": segs_llm / n, "skills_used": len(usage), "usage": dict(usage)}
+    if method.skills:
+        out["switch_q"] = switch_q / max(steps, 1)
+        if rollout:
+            out["switch_p"] = switch_p / max(steps, 1)
+    return out
 
 
 # ----------------------------------------------------------------------------- training
@@ -335,11 +276,13 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     all_eps = episodes(trajs, vocab, method.initial_segmentation)
     train_eps = [e for e in all_eps if e.key in train_keys]
     val_eps = [e for e in all_eps if e.key in val_keys][:cfg.eval_episodes] or train_eps[:cfg.eval_episodes]
-    max_len = max(len(e) for e in all_eps)
+    longest = max(len(e) for e in all_eps)
 
     # 2. models
     preset = ModelConfig.paper if cfg.size == "paper" else ModelConfig
-    mcfg = preset(**{"K": cfg.K, "max_len": max(512, max_len), **cfg.model})
+    # Causal attention spans the longest training episode: training sees every episode whole, and an
+    # online step past that length attends to the steps at distances training saw (models/transformers.py).
+    mcfg = preset(**{"K": cfg.K, "window": longest, **cfg.model})
     models = build_models(method, mcfg).to(cfg.device)
     opt = torch.optim.AdamW(models.parameters(), lr=cfg.lr)
     start_epoch, history = 0, []
@@ -412,18 +355,23 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         return None
 
     # 5. prune: keep the skills that start at least `prune_threshold` of the segments
-    final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K, rollout=False) if method.skills else {}
-    usage = final.get("usage", {})
-    total = sum(usage.values()) or 1
-    kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
-    state = _state(cfg, method, mcfg, models, opt, cfg.epochs, history, vocab, trajs, train_keys, val_keys, usage,
-                   kept)
-    save_checkpoint(ckpt_path, state)
+    if state is not None and start_epoch >= cfg.epochs and "final" in state:  # finished before: as it was
+        usage, kept = state["skill_usage"], state["kept_skills"]
+        final = {**state["final"], "usage": usage} if method.skills else {}
+    else:
+        final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K, rollout=False) if method.skills else {}
+        usage = final.get("usage", {})
+        total = sum(usage.values()) or 1
+        kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
+        state = _state(cfg, method, mcfg, models, opt, cfg.epochs, history, vocab, trajs, train_keys, val_keys, usage,
+                       kept, final)
+        save_checkpoint(ckpt_path, state)
     return {"checkpoint": str(ckpt_path), "history": history, "final": final, "kept_skills": kept, "usage": usage,
             "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
 
 
-def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_keys, val_keys, usage, kept=None):
+def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_keys, val_keys, usage, kept=None,
+           final=None):
     return {
         "format": CHECKPOINT_FORMAT, "config": asdict(cfg), "method": method.to_dict(), "model_config": mcfg.to_dict(),
         "models": models.state_dict(), "optimizer": opt.state_dict(), "rng": torch.get_rng_state(),
@@ -431,6 +379,7 @@ def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_k
         "vocab": {"strings": vocab.strings, "vectors": torch.from_numpy(vocab.vectors)},
         "skill_usage": {int(k): int(v) for k, v in usage.items()},
         "kept_skills": {int(k): int(v) for k, v in (kept or {}).items()},
+        **({"final": {k: v for k, v in final.items() if k != "usage"}} if final is not None else {}),
         "provenance": {"bags": sorted({t.provenance.bag for t in trajs}),
                        "segmentation": method.segmentation if method.initial_segmentation else None,
                        "train_episodes": [list(k) for k in sorted(train_keys)],

@@ -18,6 +18,9 @@ uint8 GRID_SIZE=7
 uint8[147] image
 # Agent direction: 0 right, 1 down, 2 left, 3 up.
 uint8 direction
+# The action the bridge applied to reach this step: what the environment
+# executed, and the high-level policy's a_t-1. -1 at step 0.
+int8 last_action
 # The goal G.
 string mission
 

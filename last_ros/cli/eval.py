@@ -1,0 +1,137 @@
+"""last-eval: step 3, zero-shot success of trained checkpoints on levels they never trained on.
+
+    last-eval runs/last runs/bc                                # through the live nodes, 100 episodes per level
+    last-eval runs/last runs/bc --in-process --episodes 30     # batched in one process (the same episodes)
+    last-eval runs/last --levels BabyAI-GoTo-v0 --workers 2    # any levels; node triplets side by side
+
+Each level draws its seeds from its own block of the evaluation range (below
+the demonstrations' seeds; envs/levels.py). Writes, into --out: table.md and
+table.csv (the shape of the paper's Table 1, its rows beside ours, success
+with 95% intervals), episodes.jsonl (level, seed, success, steps, skills used,
+switches), success.png, and per checkpoint an episode's skills beside its
+frames (episode_<name>.png) and the skill transition matrix
+(transitions_<name>.png); through the nodes, the bags too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    from ..envs.levels import EVAL_LEVELS
+
+    ap = argparse.ArgumentParser(prog="last-eval", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("checkpoints", nargs="+", type=Path, help="checkpoint.pt files, or last-train output folders")
+    ap.add_argument("--levels", default=",".join(EVAL_LEVELS), help="comma-separated BabyAI ids (default: Table 1's)")
+    ap.add_argument("--episodes", type=int, default=100, help="episodes per level (default 100)")
+    ap.add_argument("--in-process", action="store_true", help="batched in this process instead of through the nodes")
+    ap.add_argument("--workers", type=int, default=1, help="node triplets side by side (graph mode)")
+    ap.add_argument("--batch", type=int, default=32, help="environments stepped at once (in-process)")
+    ap.add_argument("--max-steps", type=int, default=0, help="step limit per episode (default: each level's own)")
+    ap.add_argument("--sample", action="store_true", help="sample skills and actions instead of the most likely")
+    ap.add_argument("--window", type=int, default=0, help="causal attention span in steps (default: the checkpoint's)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads in-process (default 1: a step of a small net gains nothing from more)")
+    ap.add_argument("--action-timeout", type=float, default=30.0,
+                    help="graph mode: an episode whose action takes longer ends truncated (seconds)")
+    ap.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for the results (new or empty)")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap, ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    ap, args = parse_args(argv)
+    from ..agent import Checkpoint
+    from ..envs.babyai import UnknownLevelError, check_level
+    from ..envs.levels import eval_seeds
+    from ..tvi.checkpoint import CheckpointError
+
+    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
+    try:
+        for lv in levels:
+            check_level(lv)
+        seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
+        if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
+            raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
+    except (UnknownLevelError, ValueError) as exc:
+        ap.error(str(exc))
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            ap.error(f"--device {args.device}: CUDA is not available on this machine")
+    if args.out.exists() and any(args.out.iterdir()):
+        ap.error(f"--out {args.out} exists and is not empty; results are never overwritten")
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    paths = [c / "checkpoint.pt" if c.is_dir() else c for c in args.checkpoints]
+    try:  # every checkpoint up front: a bad one is an error before anything runs
+        ckpts = [Checkpoint(p, args.device, args.window or None) for p in paths]
+    except CheckpointError as exc:
+        print(f"last-eval: {exc}", file=sys.stderr)
+        return 2
+    labels = _labels(ckpts)
+    return evaluate(ckpts, labels, levels, seeds, args)
+
+
+def _labels(ckpts) -> list[str]:
+    """The method's name, and its folder's where two checkpoints share a method."""
+    names = [c.name for c in ckpts]
+    return [n if names.count(n) == 1 else f"{n} ({c.path.parent.name})" for n, c in zip(names, ckpts)]
+
+
+def evaluate(ckpts, labels, levels, seeds, args) -> int:
+    from tqdm import tqdm
+
+    from ..evaluate.graph import GraphRunError, run_on_graph
+    from ..evaluate.report import file_name, plain_table, write_report
+    from ..evaluate.rollout import run_in_process
+
+    mode = "in-process" if args.in_process else f"through the nodes ({args.workers} worker(s))"
+    total = len(ckpts) * len(levels) * args.episodes
+    bar = tqdm(total=total, unit="ep", desc="evaluating", disable=args.no_progress, file=sys.stderr)
+    results, t0, steps = [], time.perf_counter(), 0
+    for ckpt, label in zip(ckpts, labels):
+        kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
+        tqdm.write(f"{label}: {ckpt.path} ({kept}), {mode}", file=sys.stderr)
+        if args.in_process:
+            for lv in levels:
+                bar.set_postfix(level=lv.removeprefix("BabyAI-"))
+                results += run_in_process(ckpt, lv, seeds[lv], label, args.max_steps or None, args.batch,
+                                          not args.sample, on_episode=lambda r: bar.update(1))
+        else:
+            try:
+                results += run_on_graph(ckpt.path, label, {lv: seeds[lv].start for lv in levels}, args.episodes,
+                                        args.out / "bags" / file_name(label), args.workers, args.max_steps,
+                                        not args.sample, args.device, args.action_timeout, ckpt.method.skills,
+                                        say=lambda text: tqdm.write(text, file=sys.stderr),
+                                        on_episode=lambda w: bar.update(1))
+            except GraphRunError as exc:
+                bar.close()
+                print(f"last-eval: {exc}", file=sys.stderr)
+                return 1
+    bar.close()
+    wall = time.perf_counter() - t0
+    steps = sum(r.steps for r in results)
+    missing = total - len(results)
+    cap = f"episodes capped at {args.max_steps} steps" if args.max_steps else "each level's own step limit"
+    note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}; seeds: each level's own evaluation block "
+            f"(envs/levels.py eval_seeds).")
+    report = write_report(results, levels, args.out, note, args.max_steps or None)
+    print(plain_table(report["rows"], levels))
+    print(f"\nepisodes   {len(results)} in {wall:.0f} s ({steps / max(wall, 1e-9):.0f} episode-steps/s), {mode}"
+          + (f"; {missing} missing (see the logs)" if missing else ""))
+    print(f"written    {', '.join(str(p) for p in report['paths'])}")
+    return 1 if missing else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

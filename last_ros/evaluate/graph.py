@@ -1,0 +1,136 @@
+"""Step 3 on the live ROS graph: zero-shot episodes through env_bridge, skill_node and policy_node.
+
+For each worker an env_bridge (driver:=policy), a skill_node (for a method
+with skills), a policy_node and a recorder run as their own processes in
+namespace /e<i>, as `ros2 run` would start them; worker i takes seeds
+first+i, first+i+W, ... of every level, so the episodes are exactly those of
+the in-process evaluation with the same seeds. The recorder's bags are the
+result: the reader decodes each episode with the skills it was run under.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+from .rollout import EpisodeResult
+
+
+class GraphRunError(RuntimeError):
+    """A node failed (at start-up or on the way); the message names it and quotes its last lines."""
+
+
+def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str], first_seeds: list[int],
+               episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
+               device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
+               env: dict | None = None) -> dict:
+    """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
+    env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output."""
+    from ..cli.procs import NodeProcess
+
+    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy}
+    log = (lambda name: logs / f"{name}_{namespace.strip('/')}.log") if logs else (lambda name: None)  # noqa: E731
+    line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
+    team = {}
+    if bag is not None:
+        team["recorder"] = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels)},
+                                       log("recorder"), line("recorder"), env)
+    if skills:
+        team["skill_node"] = NodeProcess("skill_node", namespace, model, log("skill_node"), line("skill_node"), env)
+    team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
+    # The bridge starts its first episode once the recorder, skill_node and policy_node are matched.
+    team["env_bridge"] = NodeProcess("env_bridge", namespace, {
+        "driver": "policy", "levels": list(levels), "episodes": episodes, "level_seeds": list(first_seeds),
+        "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
+        "wait_for_subscribers": len(team)}, log("env_bridge"), line("env_bridge"), env)
+    return team
+
+
+def finish_team(team: dict, recorded=None, say=None) -> int:
+    """Wait for the team's bridge to play its episodes (a model node or recorder that dies first is a
+    GraphRunError), let the recorder take them all (`recorded()`: its count so far), stop the model
+    nodes. 0 if every node succeeded."""
+    from ..cli.procs import finish_pair
+
+    bridge = team["env_bridge"]
+    while bridge.poll() is None:
+        for name, proc in team.items():
+            if name != "env_bridge" and proc.poll() is not None and (name != "recorder" or proc.poll() != 0):
+                for p in team.values():
+                    p.stop()
+                tail = "\n".join(proc.lines[-4:])
+                raise GraphRunError(f"{proc.name} exited with status {proc.proc.returncode} before the episodes "
+                                    f"ended:\n{tail}")
+        time.sleep(0.05)
+    if "recorder" in team:
+        status = finish_pair(bridge, team["recorder"], recorded, say)
+    else:
+        status = int(bridge.wait() != 0)
+    for name in ("skill_node", "policy_node"):
+        if name in team and team[name].stop() != 0:
+            status = 1
+    return status
+
+
+def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], episodes: int, out: Path,
+                 workers: int = 1, max_steps: int = 0, greedy: bool = True, device: str = "cpu",
+                 action_timeout_s: float = 30.0, skills: bool = True, say=None, on_episode=None) -> list[EpisodeResult]:
+    """Run `episodes` per level (first seeds `level_seeds`) of `checkpoint` through `workers` teams of nodes;
+    the bags go to `out`/w<i>, and the episodes are read back from them.
+
+    `skills`: whether the checkpoint's method has skills (else no skill_node runs). `on_episode(worker)`
+    is called as each episode is recorded (progress)."""
+    from ..cli.procs import RECORDED, stop_after_interrupt
+    from ..data import load_trajectories
+
+    say = say or (lambda text: print(text, file=sys.stderr))
+    levels = list(level_seeds)
+    workers = max(1, min(workers, episodes))
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
+    done = Counter()
+
+    def on_line(w):
+        def on(node, line):
+            m = RECORDED.search(line) if node == "recorder" else None
+            if m:
+                for _ in range(int(m.group(1)) - done[w]):
+                    if on_episode is not None:
+                        on_episode(w)
+                done[w] = int(m.group(1))
+            elif node == "env_bridge" and ("truncated at step" in line or "[ERROR]" in line or "[FATAL]" in line):
+                say(line)
+        return on
+
+    teams = [start_team(f"/e{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
+                        episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps, greedy,
+                        device, action_timeout_s, logs, on_line(w), env) for w in range(workers)]
+    everyone = [p for team in teams for p in team.values()]
+    try:
+        for w, team in enumerate(teams):
+            if finish_team(team, lambda: done[w], lambda text: say(f"{text}; logs in {logs}")):
+                raise GraphRunError(f"worker {w} failed; logs in {logs}")
+    except GraphRunError as exc:
+        raise GraphRunError(f"{exc}\n(logs in {logs})") from None
+    except KeyboardInterrupt:
+        say("interrupted: closing the bags (recorded episodes are kept)")
+        stop_after_interrupt(everyone)
+        raise
+    finally:
+        for p in everyone:
+            p.stop()
+    return [result_of(t, label) for t in sorted(load_trajectories(out), key=lambda t: (t.provenance.level,
+                                                                                          t.provenance.seed))]
+
+
+def result_of(traj, label: str) -> EpisodeResult:
+    """An evaluation episode read back from its bag."""
+    skills = traj.skills.tolist() if traj.skills is not None else []
+    betas = traj.betas.astype(int).tolist() if traj.betas is not None else []
+    return EpisodeResult(label, traj.provenance.level, int(traj.provenance.seed), traj.success, len(traj),
+                         float(traj.rewards[-1]) if len(traj.rewards) else 0.0, bool(traj.truncated), traj.goal,
+                         traj.actions.tolist(), skills, betas)

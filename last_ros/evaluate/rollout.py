@@ -1,0 +1,99 @@
+"""Step 3, in-process: zero-shot episodes of a checkpoint, a batch of environments at once (ROS-free).
+
+B environments run side by side, each taking the next seed of the level as
+soon as its episode ends; one call of the agent (last_ros.agent.Agent, the
+test-time hierarchy with its KV cache) steps all of them. The same seeds give
+the same episodes as the nodes on the ROS graph (last_ros/evaluate/graph.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class EpisodeResult:
+    """One evaluation episode, as the per-episode JSONL stores it."""
+
+    method: str  # the run's label (checkpoint)
+    level: str
+    seed: int
+    success: bool  # BabyAI pays a reward only on success
+    steps: int
+    reward: float
+    truncated: bool  # the step limit, or (on the graph) no action in time
+    mission: str = ""
+    actions: list[int] = field(default_factory=list)
+    skills: list[int] = field(default_factory=list)  # k_t per step (empty without skills)
+    betas: list[int] = field(default_factory=list)  # beta_t per step
+
+    @property
+    def skills_used(self) -> list[int]:
+        return sorted(set(self.skills))
+
+    @property
+    def switches(self) -> int:
+        """Steps after the first where p ended the skill in force (beta_t = 1)."""
+        return int(sum(self.betas[1:]))
+
+    def row(self) -> dict:
+        row = asdict(self)
+        row["skills_used"], row["switches"] = self.skills_used, self.switches
+        return row
+
+
+def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | None = None, batch: int = 32,
+                   greedy: bool = True, on_episode=None) -> list[EpisodeResult]:
+    """Episodes of `ckpt` (an agent.Checkpoint) on `level`, one per seed, in the order of `seeds`.
+
+    `on_episode(result)` is called as each one ends (progress)."""
+    from ..envs import Episode
+
+    seeds = list(seeds)
+    B = max(1, min(batch, len(seeds)))
+    agent = ckpt.agent(B, greedy)
+    envs = [Episode(level, max_steps) for _ in range(B)]
+    queue = list(enumerate(seeds))
+    running: list[dict | None] = [None] * B
+    results: dict[int, EpisodeResult] = {}
+    blank = np.zeros((7, 7, 3), np.uint8)
+
+    def start(i):
+        index, seed = queue.pop(0)
+        first = envs[i].reset(seed)
+        agent.reset(i, first.mission, seed)
+        running[i] = {"index": index, "seed": seed, "mission": first.mission, "actions": [], "skills": [], "betas": []}
+
+    while queue or any(running):
+        for i in range(B):
+            if running[i] is None and queue:
+                start(i)
+        # Idle slots (no seeds left) step on a blank view; their outputs are dropped.
+        images = np.stack([envs[i].last.image if running[i] else blank for i in range(B)])
+        directions = [envs[i].last.direction if running[i] else 0 for i in range(B)]
+        actions, choice = agent.step(images, directions)
+        actions = actions.tolist()
+        ks = choice.k.tolist() if choice is not None else None
+        betas = choice.beta.tolist() if choice is not None else None
+        for i in range(B):
+            run = running[i]
+            if run is None:
+                continue
+            run["actions"].append(actions[i])
+            if ks is not None:
+                run["skills"].append(ks[i])
+                run["betas"].append(int(betas[i]))
+            step = envs[i].step(actions[i])
+            if step.done:
+                res = EpisodeResult(label or ckpt.name, level, run["seed"], bool(step.terminated and step.reward > 0),
+                                    step.step, float(step.reward), bool(step.truncated), run["mission"],
+                                    run["actions"], run["skills"], run["betas"])
+                results[run["index"]] = res
+                running[i] = None
+                if on_episode is not None:
+                    on_episode(res)
+    for env in envs:
+        env.close()
+    return [results[i] for i in range(len(seeds))]

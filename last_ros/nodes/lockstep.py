@@ -1,0 +1,47 @@
+"""Which (episode, step) a node answers next, from messages that may come late, twice or out of order.
+
+ROS-free. DDS keeps the order of one publisher's messages on one topic, but
+not across topics, and a node may join (or rejoin, after a restart) in the
+middle of an episode. Each node that answers observations keeps one
+`Lockstep`: it acts on the steps of one episode in order, from step 0, and
+counts everything else by kind.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+# What a message for (episode, step) is, seen from the step a node answers next.
+CURRENT = "current"  # the step to answer now
+NEW = "new"  # step 0 of another episode: a new episode begins
+STALE = "stale"  # a step already answered (a duplicate, or late)
+AHEAD = "ahead"  # a later step of this episode, which cannot come before this one is answered
+UNSEEN = "unseen"  # a later step of an episode this node did not see begin (it joined late)
+
+
+class Lockstep:
+    def __init__(self):
+        self.episode: int | None = None
+        self.step = 0  # the step answered next
+        self.ignored = Counter()
+        self.episodes = self.answers = 0
+
+    def where(self, episode: int, step: int) -> str:
+        if episode == self.episode:
+            return CURRENT if step == self.step else STALE if step < self.step else AHEAD
+        return NEW if step == 0 else UNSEEN
+
+    def begin(self, episode: int) -> None:
+        self.episode, self.step = episode, 0
+        self.episodes += 1
+
+    def answered(self) -> None:
+        self.step += 1
+        self.answers += 1
+
+    def ignore(self, kind: str, what: str = "") -> None:
+        self.ignored[f"{kind} {what}".strip()] += 1
+
+    def summary(self) -> str:
+        ignored = ", ".join(f"{n} {kind}" for kind, n in sorted(self.ignored.items())) or "none"
+        return f"answered {self.answers} steps of {self.episodes} episodes; ignored: {ignored}"

@@ -1,0 +1,106 @@
+"""policy_node: the low-level policy pi on the ROS graph.
+
+For each step of its bridge it joins the observation and skill_node's `skill`
+by (episode, step), runs one step of pi (last_ros.agent.LowLevel) and
+publishes the `action` that answers that step. A checkpoint without skills
+(BC) acts on observations alone. It follows one episode at a time from step
+0: after a restart it waits for the next episode. Stale, duplicate and
+out-of-order observations and skills are ignored and counted.
+"""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from last_ros_msgs.msg import Action, Observation, Skill
+
+from .. import contract
+from ._common import declare, image_of, load_checkpoint_parameter, qos_profile, run
+from .lockstep import CURRENT, NEW, Lockstep
+
+
+class PolicyNode(Node):
+    PARAMETERS = {
+        "checkpoint": ("", "a last-train checkpoint.pt"),
+        "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
+        "greedy": (True, "the most likely action; false samples it (seeded by each episode's seed)"),
+        "window": (0, "causal attention span in steps; 0: the checkpoint's"),
+    }
+
+    def __init__(self):
+        super().__init__("policy_node")
+        get = declare(self, self.PARAMETERS)
+        ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
+        self.low = ckpt.low_level(1, bool(get("greedy")))
+        self.skills = self.low.skills
+        self.goals = ckpt.goals
+        self.order = Lockstep()
+        self.obs: Observation | None = None  # the current step's observation, until its skill comes
+        self.skill: dict[tuple[int, int], Skill] = {}  # skills that came before their observation
+        self.done, self.status = False, 0
+        self.action_pub = None
+        if self.skills:
+            self.create_subscription(Skill, contract.SKILL, self.on_skill, qos_profile(contract.SKILL))
+        self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
+                                 qos_profile(contract.OBSERVATION))
+        # A bridge waits for an action publisher: offer one only once skill_node's skills can reach us.
+        self.ready_timer = self.create_timer(0.02, self.offer_actions)
+        self.get_logger().info(f"pi of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), "
+                               f"{'with skills' if self.skills else 'no skills'}, "
+                               f"{'greedy' if get('greedy') else 'sampled'}, {get('device')}")
+
+    def offer_actions(self):
+        if self.skills and self.count_publishers(self.resolve_topic_name(contract.SKILL)) == 0:
+            return
+        self.ready_timer.cancel()
+        self.action_pub = self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION))
+        self.act()
+
+    def on_observation(self, msg: Observation):
+        if msg.terminated or msg.truncated:  # the episode ends here: nothing to answer
+            if msg.episode_id == self.order.episode:
+                self.obs, self.skill = None, {}
+            return
+        where = self.order.where(msg.episode_id, msg.step)
+        if where == NEW:
+            self.order.begin(msg.episode_id)
+            self.low.reset(0, self.goals(msg.mission), msg.seed)
+            self.skill = {key: s for key, s in self.skill.items() if key == (msg.episode_id, 0)}
+            self.obs = None
+        elif where != CURRENT or (self.obs is not None and self.obs.step == msg.step):
+            return self.order.ignore(where if where != CURRENT else "duplicate", "observation")
+        self.obs = msg
+        self.act()
+
+    def on_skill(self, msg: Skill):
+        key = (msg.episode_id, msg.step)
+        where = self.order.where(*key)
+        if where not in (CURRENT, NEW) or key in self.skill:
+            return self.order.ignore("duplicate" if key in self.skill else where, "skill")
+        self.skill[key] = msg
+        self.act()
+
+    def act(self):
+        obs = self.obs
+        if obs is None or self.action_pub is None:
+            return
+        skill = self.skill.pop((obs.episode_id, obs.step), None) if self.skills else None
+        if self.skills and skill is None:
+            return  # its skill is still on the way
+        action, _ = self.low.step(image_of(obs)[None], [obs.direction], [skill.skill] if skill else None)
+        out = Action(episode_id=obs.episode_id, step=obs.step, action=int(action[0]), source="policy")
+        out.stamp = self.get_clock().now().to_msg()
+        self.action_pub.publish(out)
+        self.obs = None
+        self.order.answered()
+
+    def finish(self):
+        self.get_logger().info(self.order.summary())
+
+
+def main(args=None):
+    raise SystemExit(run(PolicyNode, args))
+
+
+if __name__ == "__main__":
+    main()

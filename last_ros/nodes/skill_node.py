@@ -1,0 +1,78 @@
+"""skill_node: the high-level policy p on the ROS graph.
+
+On each observation of its bridge it runs one step of p (last_ros.agent.HighLevel:
+beta_1 = 1, the skill held until p terminates it, only kept skills) and
+publishes `skill` (episode, step, k_t, beta_t, p(k_t | .), p(beta_t = 1 | .))
+and `termination` (episode, step, beta_t, its probability). The observation
+carries a_t-1, so no other topic is needed. It follows one episode at a time
+from step 0; stale, duplicate and out-of-order observations, and those of an
+episode it did not see begin (after a restart), are ignored and counted.
+"""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+
+from last_ros_msgs.msg import Observation, Skill, Termination
+
+from .. import contract
+from ._common import ParameterError, declare, image_of, load_checkpoint_parameter, qos_profile, run
+from .lockstep import CURRENT, NEW, Lockstep
+
+
+class SkillNode(Node):
+    PARAMETERS = {
+        "checkpoint": ("", "a last-train checkpoint.pt (a method with skills)"),
+        "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
+        "greedy": (True, "the most likely beta and k; false samples them (seeded by each episode's seed)"),
+        "window": (0, "causal attention span in steps; 0: the checkpoint's"),
+    }
+
+    def __init__(self):
+        super().__init__("skill_node")
+        get = declare(self, self.PARAMETERS)
+        ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
+        self.high = ckpt.high_level(1, bool(get("greedy")))
+        if self.high is None:
+            raise ParameterError(f"parameter checkpoint={get('checkpoint')!r}: a {ckpt.name} checkpoint has no "
+                                 "skills; run policy_node alone")
+        self.goals = ckpt.goals
+        self.order = Lockstep()
+        self.done, self.status = False, 0
+        self.skill_pub = self.create_publisher(Skill, contract.SKILL, qos_profile(contract.SKILL))
+        self.term_pub = self.create_publisher(Termination, contract.TERMINATION, qos_profile(contract.TERMINATION))
+        # Subscribed last: a bridge waiting for subscribers starts only once this node can answer.
+        self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
+                                 qos_profile(contract.OBSERVATION))
+        self.get_logger().info(f"p of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), skills "
+                               f"{ckpt.kept or 'all'}, {'greedy' if get('greedy') else 'sampled'}, {get('device')}")
+
+    def on_observation(self, msg: Observation):
+        if msg.terminated or msg.truncated:
+            return  # the episode ends here: nothing to choose
+        where = self.order.where(msg.episode_id, msg.step)
+        if where == NEW:
+            self.order.begin(msg.episode_id)
+            self.high.reset(0, self.goals(msg.mission), msg.seed)
+        elif where != CURRENT:
+            return self.order.ignore(where, "observation")
+        choice = self.high.step(image_of(msg)[None], [msg.direction], [msg.last_action])
+        beta, k = bool(choice.beta[0]), int(choice.k[0])
+        beta_prob = float(choice.beta_prob[0])
+        stamp = self.get_clock().now().to_msg()
+        self.skill_pub.publish(Skill(stamp=stamp, episode_id=msg.episode_id, step=msg.step, skill=k, beta=beta,
+                                     skill_probs=choice.k_probs[0].tolist(), beta_prob=beta_prob))
+        self.term_pub.publish(Termination(stamp=stamp, episode_id=msg.episode_id, step=msg.step, beta=beta,
+                                          beta_prob=beta_prob))
+        self.order.answered()
+
+    def finish(self):
+        self.get_logger().info(self.order.summary())
+
+
+def main(args=None):
+    raise SystemExit(run(SkillNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""Checkpoints of step 2: the three networks, their configuration and the data they came from.
+
+Loaded with `torch.load(..., weights_only=True)` only: a checkpoint is data,
+never code. Every way a file can fail to be one of ours (missing, damaged,
+foreign, from an incompatible version) is a CheckpointError naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+
+from ..models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
+from . import methods as methods_
+
+# 2: nanoGPT-style blocks with rotary positions (format 1 had nn.TransformerEncoderLayer and a learned
+# position table; its weights do not fit).
+CHECKPOINT_FORMAT = "last_ros.tvi/2"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, damaged or not one of ours."""
+
+
+def build_models(method, mcfg: ModelConfig) -> nn.ModuleDict:
+    """q, p and pi as the method uses them (BC: pi alone, without skills)."""
+    nets = {"pi": Policy(mcfg, use_skills=method.skills)}
+    if method.skills:
+        nets["q"] = VariationalEncoder(mcfg, use_g=method.language_g and method.initial_segmentation,
+                                       codebook=not method.variational)
+        nets["p"] = CausalEncoder(mcfg)
+    return nn.ModuleDict(nets)
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: a kill never leaves half a checkpoint
+
+
+def load_checkpoint(path: str | Path, device="cpu") -> dict:
+    """A checkpoint, loaded with weights_only=True; CheckpointError names the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+    found = state.get("format") if isinstance(state, dict) else type(state).__name__
+    if isinstance(found, str) and found.startswith("last_ros.tvi/") and found != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: made by another version of last_ros (format {found!r}, this one reads "
+                              f"{CHECKPOINT_FORMAT!r}); train it again with last-train")
+    if found != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a last_ros TVI checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
+    return state
+
+
+def models_from_checkpoint(state: dict, device="cpu", path: str | Path = "checkpoint", **model_overrides):
+    """(models, method, model config) from a loaded checkpoint; `model_overrides` may change test-time
+    settings such as the attention window. CheckpointError if the weights do not fit."""
+    try:
+        method = methods_.Method(**state["method"])
+        mcfg = ModelConfig(**{**state["model_config"], **model_overrides})
+        models = build_models(method, mcfg).to(device)
+        models.load_state_dict(state["models"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: incompatible checkpoint ({type(exc).__name__}: {str(exc)[:300]})") from None
+    return models, method, mcfg

@@ -1,0 +1,66 @@
+"""Run a trained checkpoint on the live graph: env_bridge (driver:=policy), skill_node, policy_node (+ recorder).
+
+    ros2 launch last_ros eval.launch.py checkpoint:=runs/demo/last/checkpoint.pt \
+        levels:="['BabyAI-BossLevel-v0']" episodes:=10 bag:=runs/eval_bags/w0
+
+Seeds come from each level's own evaluation block (last_ros/envs/levels.py)
+unless `seed` is given. skill_node runs only for a method with skills (not BC).
+With `bag`, a recorder keeps every episode with the skills it ran under. The
+launch ends when the bridge has played its episodes (and the recorder has
+them all), and fails (non-zero) if any node fails, a start-up error included;
+nothing is recorded then. Without ros2cli, launch_scripts/eval_plain.py does the same.
+"""
+
+import yaml
+from launch.actions import RegisterEventHandler, Shutdown
+from launch.event_handlers import OnProcessExit
+from launch_ros.actions import Node
+
+from last_ros.nodes.launching import description, fail_on_error
+
+ARGUMENTS = {
+    "namespace": ("e0", "namespace of the nodes"),
+    "checkpoint": ("", "a last-train checkpoint.pt"),
+    "levels": ("['BabyAI-BossLevel-v0']", "BabyAI level ids, a YAML list"),
+    "episodes": ("10", "episodes per level"),
+    "seed": ("-1", "first seed of every level (-1: each level's own evaluation seeds)"),
+    "bag": ("", "output folder of a bag of the episodes (new or empty); empty: no recorder"),
+    "device": ("cpu", "torch device of the model nodes"),
+    "greedy": ("true", "most likely skills and actions; false samples them"),
+    "max_steps": ("0", "step limit per episode (0: each level's own)"),
+    "action_timeout_s": ("30.0", "an episode whose action does not come in this time ends truncated"),
+}
+
+
+def nodes(arg):
+    from last_ros.envs.levels import eval_seeds
+    from last_ros.tvi.checkpoint import load_checkpoint
+
+    levels = yaml.safe_load(arg("levels"))
+    levels = [levels] if isinstance(levels, str) else list(levels)
+    episodes, seed, namespace, bag = int(arg("episodes")), int(arg("seed")), arg("namespace"), arg("bag")
+    skills = load_checkpoint(arg("checkpoint"))["method"]["skills"]  # a bad checkpoint fails here, clearly
+    model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true"}
+    team = []
+    if bag:
+        team.append(Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
+                         parameters=[{"bag": bag, "episodes": episodes * len(levels)}]))
+    if skills:
+        team.append(Node(package="last_ros", executable="skill_node", namespace=namespace, output="screen",
+                         parameters=[model]))
+    team.append(Node(package="last_ros", executable="policy_node", namespace=namespace, output="screen",
+                     parameters=[model]))
+    bridge = Node(package="last_ros", executable="env_bridge", namespace=namespace, output="screen", parameters=[{
+        "driver": "policy", "levels": levels, "episodes": episodes,
+        "level_seeds": [seed if seed >= 0 else eval_seeds(lv, episodes).start for lv in levels],
+        "max_steps": int(arg("max_steps")), "action_timeout_s": float(arg("action_timeout_s")),
+        "wait_for_subscribers": len(team)}])
+    # The run is over when the recorder has every episode, or (without one) when the bridge is done.
+    last = team[0] if bag else bridge
+    return [*team, bridge, *(fail_on_error(n) for n in [*team, bridge]),
+            RegisterEventHandler(OnProcessExit(target_action=last, on_exit=lambda event, _: (
+                [Shutdown(reason="episodes done")] if not event.returncode else None)))]
+
+
+def generate_launch_description():
+    return description(ARGUMENTS, nodes)

@@ -1,0 +1,101 @@
+"""The test-time hierarchy (ROS-free): Eq. 4 online, kept skills, seeded sampling, checkpoint errors,
+in-process evaluation, and p trained to hold a skill where the LLM put no boundary."""
+
+import pytest
+import torch
+
+from conftest import EVAL_LEVEL
+from last_ros.agent import Checkpoint, HighLevel
+from last_ros.envs.levels import eval_seeds
+from last_ros.evaluate import run_in_process
+from last_ros.nodes.lockstep import AHEAD, CURRENT, NEW, STALE, UNSEEN, Lockstep
+from last_ros.tvi.checkpoint import CheckpointError
+
+
+def test_lockstep_names_every_kind_of_message():
+    order = Lockstep()
+    assert order.where(4, 0) == NEW and order.where(4, 3) == UNSEEN
+    order.begin(4)
+    assert order.where(4, 0) == CURRENT
+    order.answered()
+    assert (order.where(4, 0), order.where(4, 1), order.where(4, 2)) == (STALE, CURRENT, AHEAD)
+    assert order.where(5, 0) == NEW and order.where(5, 2) == UNSEEN
+
+
+def test_episodes_hold_a_kept_skill_until_p_ends_it(checkpoints):
+    ckpt = Checkpoint(checkpoints["last"])
+    assert ckpt.kept and set(ckpt.kept) < set(range(ckpt.config.K))
+    results = run_in_process(ckpt, EVAL_LEVEL, eval_seeds(EVAL_LEVEL, 6), batch=4)
+    assert [r.seed for r in results] == list(eval_seeds(EVAL_LEVEL, 6))
+    for r in results:
+        assert len(r.actions) == len(r.skills) == len(r.betas) == r.steps > 0
+        assert r.betas[0] == 1  # beta_1 = 1
+        assert set(r.skills) <= set(ckpt.kept)  # only kept skills (Sec. 4.3)
+        for t in range(1, r.steps):
+            assert r.betas[t] or r.skills[t] == r.skills[t - 1], (r.seed, t)  # k held until beta_t = 1
+    assert any(r.success for r in results)  # trained on this level: it solves some
+
+
+def test_batched_episodes_equal_one_at_a_time(checkpoints):
+    ckpt = Checkpoint(checkpoints["last"])
+    seeds = eval_seeds(EVAL_LEVEL, 5)
+    batched = run_in_process(ckpt, EVAL_LEVEL, seeds, batch=3)
+    alone = [run_in_process(ckpt, EVAL_LEVEL, [s], batch=1)[0] for s in seeds]
+    assert [(r.actions, r.skills, r.betas) for r in batched] == [(r.actions, r.skills, r.betas) for r in alone]
+
+
+def test_sampling_is_seeded_per_episode(checkpoints):
+    ckpt = Checkpoint(checkpoints["last"])
+    seeds = list(eval_seeds(EVAL_LEVEL, 4))
+    a = run_in_process(ckpt, EVAL_LEVEL, seeds, batch=4, greedy=False)
+    b = run_in_process(ckpt, EVAL_LEVEL, seeds[::-1], batch=2, greedy=False)[::-1]  # other slots, other order
+    assert [(r.actions, r.skills) for r in a] == [(r.actions, r.skills) for r in b]
+    greedy = run_in_process(ckpt, EVAL_LEVEL, seeds, batch=4)
+    assert [r.actions for r in a] != [r.actions for r in greedy]
+
+
+def test_bc_acts_without_skills(checkpoints):
+    ckpt = Checkpoint(checkpoints["bc"])
+    assert ckpt.high_level() is None
+    (r,) = run_in_process(ckpt, EVAL_LEVEL, [7])
+    assert r.steps and not r.skills and not r.betas
+
+
+def test_without_kept_skills_every_skill_is_allowed(checkpoints):
+    """Without kept skills (a checkpoint saved mid-training) every skill is allowed."""
+    ckpt = Checkpoint(checkpoints["last"])
+    high = HighLevel(ckpt.models["p"], kept=None)
+    assert bool(high.allowed.all())
+
+
+def test_missing_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path, checkpoints):
+    with pytest.raises(CheckpointError, match=f"{tmp_path / 'none.pt'}: no such checkpoint"):
+        Checkpoint(tmp_path / "none.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(CheckpointError, match=f"{bad}: not a loadable checkpoint"):
+        Checkpoint(bad)
+    state = torch.load(checkpoints["last"], weights_only=True)
+    old = tmp_path / "old.pt"
+    torch.save({**state, "format": "last_ros.tvi/1"}, old)
+    with pytest.raises(CheckpointError, match=f"{old}: made by another version of last_ros"):
+        Checkpoint(old)
+    shrunk = tmp_path / "shrunk.pt"
+    torch.save({**state, "models": {k: v for k, v in state["models"].items() if "pi." not in k}}, shrunk)
+    with pytest.raises(CheckpointError, match=f"{shrunk}: incompatible checkpoint"):
+        Checkpoint(shrunk)
+
+
+def test_p_is_taught_to_hold_a_skill_where_the_llm_put_no_boundary():
+    """Eq. 4 gives q~(beta_t = 0) = 1 where beta_bar_t = 0; kl_beta scores p there with -log p(beta_t = 0)."""
+    from last_ros.tvi.objective import categorical_kl, kl_beta
+
+    q = torch.randn(1, 4, 2)
+    p = torch.randn(1, 4, 2, requires_grad=True)
+    beta_bar = torch.tensor([[1, 0, 1, 0]])
+    mask = torch.ones(1, 4, dtype=torch.bool)
+    got = kl_beta(q, p, beta_bar, mask)
+    want = -p.log_softmax(-1)[0, 1, 0] + categorical_kl(q[0, 2], p[0, 2]) - p.log_softmax(-1)[0, 3, 0]
+    assert torch.allclose(got, want)
+    got.backward()
+    assert p.grad[0, 1].abs().sum() > 0 and p.grad[0, 0].abs().sum() == 0  # t = 1 is beta_1 = 1 for both

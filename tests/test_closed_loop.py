@@ -1,0 +1,261 @@
+"""Step 3 on the live graph: env_bridge, skill_node, policy_node and recorder as their own processes.
+
+The episodes they play are exactly the in-process ones; a policy node killed mid-episode costs that
+episode only; stale, duplicate and out-of-order messages are ignored and counted; bad checkpoints and
+failed starts are clear errors that leave no bag behind.
+"""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from conftest import EVAL_LEVEL, ROOT, run_node, wait_for
+from last_ros.agent import Checkpoint
+from last_ros.cli.procs import RECORDED, NodeProcess
+from last_ros.data import load_trajectories
+from last_ros.envs.levels import eval_seeds
+from last_ros.evaluate import run_in_process
+from last_ros.evaluate.graph import GraphRunError, finish_team, start_team
+
+SEEDS = eval_seeds(EVAL_LEVEL, 3)
+
+
+def _recorded_counter():
+    got = [0]
+
+    def on_line(node, line):
+        m = RECORDED.search(line) if node == "recorder" else None
+        if m:
+            got[0] = int(m.group(1))
+    return got, on_line
+
+
+def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills(checkpoints, tmp_path):
+    got, on_line = _recorded_counter()
+    team = start_team("/cl", checkpoints["last"], True, [EVAL_LEVEL], [SEEDS.start], len(SEEDS), tmp_path / "bag",
+                      on_line=on_line)
+    try:
+        assert finish_team(team, lambda: got[0]) == 0
+    finally:
+        for p in team.values():
+            p.stop()
+    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.seed)
+    ckpt = Checkpoint(checkpoints["last"])
+    want = run_in_process(ckpt, EVAL_LEVEL, SEEDS)
+    assert [t.provenance.seed for t in trajs] == list(SEEDS)
+    for t, r in zip(trajs, want):
+        assert t.actions.tolist() == r.actions and t.skills.tolist() == r.skills
+        assert t.betas.astype(int).tolist() == r.betas and t.success == r.success
+        assert t.source == "policy" and set(r.skills) <= set(ckpt.kept)
+    assert any(t.success for t in trajs)
+    for name in ("skill_node", "policy_node"):
+        assert any(f"answered {sum(len(t) for t in trajs)} steps of 3 episodes; ignored: none" in line
+                   for line in team[name].lines), team[name].lines[-3:]
+
+
+def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path):
+    """Kill -9 policy_node inside episode 0 and start another: the bridge ends episode 0 as truncated after
+    its timeout, and the new policy node, which joined in the middle of it, plays the next episodes."""
+    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 200, 20.0
+    ckpt = Checkpoint(checkpoints["bc"])
+    want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
+    assert want[0].steps > 20  # long enough to be killed in the middle
+    got, on_line = _recorded_counter()
+    watch = _Driver("/kill")
+    team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
+                      action_timeout_s=timeout, on_line=on_line)
+    try:
+        wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 60, "step 5 of episode 0")
+        os.kill(team["policy_node"].proc.pid, signal.SIGKILL)
+        team["policy_node"].wait()
+        team["policy_node"] = again = NodeProcess("policy_node", "/kill", {"checkpoint": str(checkpoints["bc"])})
+        wait_for(lambda: any("pi of" in x for x in again.lines), timeout, "the new policy node")
+        assert not any("truncated at step" in x for x in team["env_bridge"].lines), "restart slower than the timeout"
+        assert finish_team(team, lambda: got[0]) == 0
+    finally:
+        for p in team.values():
+            p.stop()
+        watch.close()
+    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.episode_id)
+    assert [t.provenance.seed for t in trajs] == [0, 1, 2]
+    cut = trajs[0]
+    assert cut.truncated and not cut.success and 5 <= len(cut) < want[0].steps
+    assert cut.actions.tolist() == want[0].actions[:len(cut)]  # until the kill it was the real policy
+    assert [t.actions.tolist() for t in trajs[1:]] == [r.actions for r in want[1:]]
+    finished = next(x for x in team["env_bridge"].lines if "finished:" in x)
+    assert "3 episodes" in finished and "1 truncated for want of an action" in finished
+    assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: no action within 20 s", x)
+               for x in team["env_bridge"].lines)
+    assert any(f"answered {len(trajs[1]) + len(trajs[2])} steps of 2 episodes" in x for x in again.lines)
+
+
+class _Driver:
+    """A node of the test's own: it watches the topics, or plays the bridge (and for policy_node the
+    skill node)."""
+
+    def __init__(self, namespace):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from last_ros.nodes._common import qos_profile
+        from last_ros_msgs.msg import Action, Observation, Skill
+
+        self.Observation, self.Skill = Observation, Skill
+        rclpy.init()
+        self.node = rclpy.create_node("test_driver", namespace=namespace)
+        self.obs_pub = self.node.create_publisher(Observation, "observation", qos_profile("observation"))
+        self.skill_pub = self.node.create_publisher(Skill, "skill", qos_profile("skill"))
+        # No observation subscription: a bridge counts those before it starts.
+        self.actions, self.skills = [], []
+        self.node.create_subscription(Action, "action", lambda m: self.actions.append(m), qos_profile("action"))
+        self.node.create_subscription(Skill, "skill", lambda m: self.skills.append(m), qos_profile("skill"))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.stop = threading.Event()
+        self.spinner = threading.Thread(target=lambda: [self.executor.spin_once(0.05) for _ in iter(self.stop.is_set, True)])
+        self.spinner.start()
+
+    def obs(self, episode, step, step_data, last_action=-1, ended=False):
+        return self.Observation(episode_id=episode, step=step, level=EVAL_LEVEL, seed=SEEDS.start,
+                                image=step_data.image.reshape(-1), direction=step_data.direction,
+                                last_action=last_action, mission=step_data.mission, terminated=ended)
+
+    def close(self):
+        import rclpy
+
+        self.stop.set()
+        self.spinner.join()
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+def _ignored(proc) -> str:
+    proc.interrupt()
+    proc.wait(20)
+    return next(x for x in proc.lines if "ignored:" in x).split("ignored: ", 1)[1]
+
+
+def test_policy_node_joins_by_step_and_counts_what_it_ignores(checkpoints):
+    from last_ros.envs import Episode
+
+    ckpt = Checkpoint(checkpoints["last"])
+    skills = [3, 3, 5, 5, 5, 2]
+    low = ckpt.low_level()
+    env = Episode(EVAL_LEVEL)
+    views = [env.reset(SEEDS.start)]
+    low.reset(0, ckpt.goals(views[0].mission), SEEDS.start)
+    want = []
+    for t, k in enumerate(skills):  # pi's actions under these skills, in process
+        a, _ = low.step(views[t].image[None], [views[t].direction], [k])
+        want.append(int(a[0]))
+        views.append(env.step(want[-1]))
+    policy = NodeProcess("policy_node", "/join", {"checkpoint": str(checkpoints["last"])})
+    drv = _Driver("/join")
+    try:
+        # it offers actions only once a skill publisher exists: ours
+        wait_for(lambda: drv.node.count_publishers("/join/action") == 1, 60, "policy_node's action publisher")
+        wait_for(lambda: drv.obs_pub.get_subscription_count() == 1, 30, "policy_node's subscriptions")
+        drv.obs_pub.publish(drv.obs(9, 4, views[0]))  # an episode it did not see begin
+        for t, k in enumerate(skills):
+            skill = drv.Skill(episode_id=0, step=t, skill=k, beta=True)
+            if t % 2:  # the skill first, and a second copy
+                drv.skill_pub.publish(skill)
+                drv.skill_pub.publish(skill)
+            drv.obs_pub.publish(drv.obs(0, t, views[t], want[t - 1] if t else -1))
+            if t == 2:
+                drv.obs_pub.publish(drv.obs(0, t, views[t], want[t - 1]))  # duplicate, before its answer
+                drv.skill_pub.publish(drv.Skill(episode_id=0, step=t + 2, skill=1, beta=True))  # ahead
+            if not t % 2:
+                drv.skill_pub.publish(skill)
+            wait_for(lambda: len(drv.actions) == t + 1, 20, f"the action of step {t}")
+            if t == 3:
+                drv.obs_pub.publish(drv.obs(0, 1, views[1], want[0]))  # stale
+                drv.skill_pub.publish(drv.Skill(episode_id=0, step=0, skill=1, beta=True))  # stale
+        drv.obs_pub.publish(drv.obs(0, len(skills), views[-1], want[-1], ended=True))
+        ignored = _ignored(policy)
+    finally:
+        policy.stop()
+        drv.close()
+    assert [(a.episode_id, a.step) for a in drv.actions] == [(0, t) for t in range(len(skills))]
+    assert [a.action for a in drv.actions] == want and {a.source for a in drv.actions} == {"policy"}
+    counts = {" ".join(part.split()[1:]): int(part.split()[0]) for part in ignored.split(", ")}
+    assert counts.pop("ahead skill") == 1 and counts.pop("unseen observation") == 1
+    # A second copy is "duplicate" if it comes before the step is answered, "stale" after: topics race.
+    assert counts.pop("duplicate observation", 0) + counts.pop("stale observation", 0) == 2
+    assert counts.pop("duplicate skill", 0) + counts.pop("stale skill", 0) == 4 and not counts, ignored
+
+
+def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoints):
+    from last_ros.envs import Episode
+
+    ckpt = Checkpoint(checkpoints["last"])
+    env = Episode(EVAL_LEVEL)
+    ep = run_in_process(ckpt, EVAL_LEVEL, [SEEDS.start])[0]
+    views = [env.reset(SEEDS.start)] + [env.step(a) for a in ep.actions]
+    skill = NodeProcess("skill_node", "/hl", {"checkpoint": str(checkpoints["last"])})
+    drv = _Driver("/hl")
+    n = min(6, ep.steps)
+    try:
+        wait_for(lambda: drv.obs_pub.get_subscription_count() == 1, 60, "skill_node's subscription")
+        wait_for(lambda: drv.skill_pub.get_subscription_count() >= 1 and drv.node.count_publishers("/hl/skill") == 2,
+                 30, "skill_node's publisher")
+        for t in range(n):
+            drv.obs_pub.publish(drv.obs(5, t, views[t], ep.actions[t - 1] if t else -1))
+            if t == 1:
+                drv.obs_pub.publish(drv.obs(5, t, views[t], ep.actions[0]))  # duplicate
+                drv.obs_pub.publish(drv.obs(5, t + 3, views[t], ep.actions[0]))  # ahead
+            wait_for(lambda: len(drv.skills) == t + 1, 20, f"the skill of step {t}")
+        drv.obs_pub.publish(drv.obs(6, 2, views[0]))  # unseen
+        ignored = _ignored(skill)
+    finally:
+        skill.stop()
+        drv.close()
+    assert [(s.episode_id, s.step) for s in drv.skills] == [(5, t) for t in range(n)]
+    assert [s.skill for s in drv.skills] == ep.skills[:n] and [int(s.beta) for s in drv.skills] == ep.betas[:n]
+    assert all(len(s.skill_probs) == ckpt.config.K for s in drv.skills)
+    assert ignored == "1 ahead observation, 1 stale observation, 1 unseen observation"
+
+
+def test_bad_checkpoints_are_clear_errors_at_start_up(checkpoints, tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    for node in ("skill_node", "policy_node"):
+        r = run_node(node, "-p", f"checkpoint:={junk}")
+        assert r.returncode == 2 and f"{junk}: not a loadable checkpoint" in r.stderr, r.stderr
+        r = run_node(node, "-p", f"checkpoint:={tmp_path / 'none.pt'}")
+        assert r.returncode == 2 and "no such checkpoint" in r.stderr
+        r = run_node(node)
+        assert r.returncode == 2 and "parameter checkpoint: required" in r.stderr
+    r = run_node("skill_node", "-p", f"checkpoint:={checkpoints['bc']}")
+    assert r.returncode == 2 and "has no skills; run policy_node alone" in r.stderr
+
+
+def test_a_team_whose_node_fails_at_start_up_fails_and_leaves_no_bag(checkpoints, tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    team = start_team("/bad", junk, True, [EVAL_LEVEL], [0], 2, tmp_path / "bag")
+    with pytest.raises(GraphRunError, match="exited with status 2"):
+        finish_team(team, lambda: 0)
+    assert not (tmp_path / "bag").exists()
+    # the plain launcher, with a level the bridge refuses
+    r = subprocess.run([sys.executable, str(ROOT / "launch_scripts" / "eval_plain.py"), "--checkpoint",
+                        str(checkpoints["bc"]), "--levels", "BabyAI-Nope-v0", "--bag", str(tmp_path / "bag2")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "unknown BabyAI level 'BabyAI-Nope-v0'" in r.stdout + r.stderr
+    assert not (tmp_path / "bag2").exists()
+
+
+@pytest.mark.parametrize("node", ["env_bridge", "recorder", "skill_node", "policy_node"])
+def test_help_prints_the_parameters_and_runs_nothing(node, tmp_path):
+    from last_ros.cli.procs import executable
+
+    r = subprocess.run([str(executable(node)), "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and f"usage: ros2 run last_ros {node}" in r.stdout
+    assert {"env_bridge": "action_timeout_s", "recorder": "compression", "skill_node": "checkpoint",
+            "policy_node": "greedy"}[node] in r.stdout
+    assert not list(tmp_path.iterdir())  # no bag folder, nothing at all

@@ -1,0 +1,74 @@
+"""last-eval: through the nodes (two teams) and in-process give the same episodes; the table, the
+per-episode rows and the pictures; bad input is a clear error that leaves nothing behind."""
+
+import csv
+import json
+import subprocess
+
+from conftest import EVAL_LEVEL
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _rows(out):
+    rows = [json.loads(line) for line in open(out / "episodes.jsonl")]
+    return {(r["method"], r["level"], r["seed"]): r for r in rows}
+
+
+def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
+    base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"].parent), "--levels",
+            f"{EVAL_LEVEL},BabyAI-MiniBossLevel-v0", "--episodes", "3", "--max-steps", "40", "--sample",
+            "--no-progress"]
+    graph = subprocess.run(base + ["--workers", "2", "--out", str(tmp_path / "graph")], capture_output=True,
+                           text=True, timeout=600)
+    assert graph.returncode == 0, graph.stdout + graph.stderr[-3000:]
+    local = subprocess.run(base + ["--in-process", "--out", str(tmp_path / "local")], capture_output=True, text=True,
+                           timeout=600)
+    assert local.returncode == 0, local.stdout + local.stderr[-3000:]
+    g, i = _rows(tmp_path / "graph"), _rows(tmp_path / "local")
+    assert len(g) == 12 and g.keys() == i.keys()
+    for key in g:  # sampled, yet the same: each episode's draws are seeded by its seed
+        for field in ("actions", "skills", "betas", "success", "steps", "mission"):
+            assert g[key][field] == i[key][field], (key, field)
+    assert {m for m, _, _ in g} == {"last", "bc"}
+    last = [r for k, r in g.items() if k[0] == "last"]
+    assert all(r["skills_used"] and r["switches"] == sum(r["betas"][1:]) for r in last)
+    seeds = {lv: sorted(s for m, level, s in g if level == lv and m == "bc") for lv in (EVAL_LEVEL,)}
+    assert seeds[EVAL_LEVEL] == [480000, 480001, 480002]  # GoToLocal's own evaluation block
+    out = tmp_path / "graph"
+    table = (out / "table.md").read_text()
+    assert "| **last** |" in table and "| **bc** |" in table and "GoToLocal" in table and "[" in table
+    rows = list(csv.DictReader(open(out / "table.csv")))
+    assert {r["model"] for r in rows} == {"last", "bc"} and {r["level"] for r in rows} >= {EVAL_LEVEL, "avg"}
+    for name in ("success", "episode_last", "transitions_last", "episode_bc"):
+        assert (out / f"{name}.png").read_bytes()[:8] == PNG
+    assert sorted(p.name for p in (out / "bags").iterdir()) == ["bc", "last"]
+    assert "episodes   12 in" in graph.stdout and "through the nodes (2 worker(s))" in graph.stdout
+
+
+def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_path):
+    r = subprocess.run(["last-eval", str(checkpoints["bc"]), "--episodes", "1", "--max-steps", "5", "--in-process",
+                        "--out", str(tmp_path / "e"), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    table = (tmp_path / "e" / "table.md").read_text()
+    assert "| LAST (paper) | 36 | 34 | 48 | 66 | 32 | 43 |" in table
+    assert "| model | Boss | MiniBoss | Synth | SynthLoc | SynthSeq | avg |" in table
+    seeds = sorted(json.loads(x)["seed"] for x in open(tmp_path / "e" / "episodes.jsonl"))
+    assert seeds == [0, 10000, 20000, 30000, 40000]  # one seed block per level: no map shared by two levels
+
+
+def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"junk")
+    out = tmp_path / "out"
+    r = subprocess.run(["last-eval", str(checkpoints["last"]), str(junk), "--out", str(out)], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and f"{junk}: not a loadable checkpoint" in r.stderr and not out.exists()
+    r = subprocess.run(["last-eval", str(checkpoints["last"]), "--levels", "BabyAI-BosLevel-v0", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "unknown BabyAI level 'BabyAI-BosLevel-v0'" in r.stderr and not out.exists()
+    out.mkdir()
+    (out / "keep").write_text("x")
+    r = subprocess.run(["last-eval", str(checkpoints["last"]), "--out", str(out)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "never overwritten" in r.stderr and (out / "keep").read_text() == "x"
