@@ -44,8 +44,9 @@ def draw_segments(ax, rows, width: int) -> None:
     from matplotlib.patches import Rectangle
 
     kinds = sorted({kind(d) for _, _, spans in rows for _, _, d in spans})
-    cmap = plt.get_cmap("tab20")
-    colour = {k: cmap(i % 20) for i, k in enumerate(kinds)}
+    # tab20 pairs similar hues: with few kinds, tab10 keeps neighbours apart
+    cmap, n = (plt.get_cmap("tab10"), 10) if len(kinds) <= 10 else (plt.get_cmap("tab20"), 20)
+    colour = {k: cmap(i % n) for i, k in enumerate(kinds)}
     for r, (label, actions, spans) in enumerate(rows):
         y = len(rows) - 1 - r
         for s, e, desc in spans:

@@ -79,19 +79,23 @@ class GridEncoder(nn.Module):
         return torch.tanh(self.proj(cells.flatten(2)) + self.direction(directions))
 
 
-def rotary(x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-    """Rotate each (even, odd) half-pair of x's last dim by pos * theta_i (RoPE, GPT-NeoX layout).
+def rotary_angles(pos: torch.Tensor, hs: int, dtype, per_episode: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin of pos * theta_i (RoPE), once for every layer and head: (T, hs/2) for the positions
+    (T,) of a batch forward, or (B, 1, 1, hs/2) for one step of each of B episodes (`per_episode`).
 
-    x (B, H, T, hs); pos (T,) for a batch forward or (B, 1) for one step per episode. The angles are
-    computed in float64: positions run into the thousands online, where float32 angles lose digits.
+    Computed in float64: positions run into the thousands online, where float32 angles lose digits.
     """
-    hs = x.shape[-1]
-    inv = 10000.0 ** (-torch.arange(0, hs, 2, device=x.device, dtype=torch.float64) / hs)  # (hs/2,)
-    ang = pos.to(torch.float64).unsqueeze(-1) * inv  # (T, hs/2) or (B, 1, hs/2)
-    if ang.dim() == 3:
-        ang = ang.unsqueeze(1)  # (B, 1, 1, hs/2): one position per episode, shared by the heads
-    cos, sin = ang.cos().to(x.dtype), ang.sin().to(x.dtype)
-    x1, x2 = x[..., : hs // 2], x[..., hs // 2:]
+    inv = 10000.0 ** (-torch.arange(0, hs, 2, device=pos.device, dtype=torch.float64) / hs)  # (hs/2,)
+    ang = pos.to(torch.float64).unsqueeze(-1) * inv
+    if per_episode:
+        ang = ang[:, None, None, :]
+    return ang.cos().to(dtype), ang.sin().to(dtype)
+
+
+def rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotate each (i, i + hs/2) pair of x's last dim (B, nh, T, hs) by its angle (GPT-NeoX layout)."""
+    half = x.shape[-1] // 2
+    x1, x2 = x[..., :half], x[..., half:]
     return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], -1)
 
 
@@ -103,22 +107,22 @@ class SelfAttention(nn.Module):
         self.qkv = nn.Linear(cfg.d_model, 3 * cfg.d_model)
         self.proj = nn.Linear(cfg.d_model, cfg.d_model)
 
-    def heads(self, x, pos):  # (B, T, d) -> q, k, v (B, nh, T, hs), q and k rotated to their positions
+    def heads(self, x, rope):  # (B, T, d) -> q, k, v (B, nh, T, hs), q and k rotated to their positions
         B, T, d = x.shape
         q, k, v = (t.view(B, T, self.n_heads, d // self.n_heads).transpose(1, 2) for t in self.qkv(x).split(d, -1))
-        return rotary(q, pos), rotary(k, pos), v
+        return rotary(q, *rope), rotary(k, *rope), v
 
-    def forward(self, x, pos, mask=None, is_causal=False):  # mask (T, T) or (B, 1, T, T) bool, True = attend
-        q, k, v = self.heads(x, pos)
+    def forward(self, x, rope, mask=None, is_causal=False):  # mask (T, T) or (B, 1, 1, T) bool, True = attend
+        q, k, v = self.heads(x, rope)
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=is_causal,
                                            dropout_p=self.dropout if self.training else 0.0)
         return self.proj(y.transpose(1, 2).reshape(x.shape))  # (B, T, d)
 
-    def step(self, x, pos, past_k, past_v, slot, valid):
-        """One new step per episode: x (B, 1, d), pos (B, 1); its key and value go into the cache
-        (past_k, past_v: (B, nh, window, hs), row `slot` (B,)), then it attends to the `valid` (B, n)
+    def step(self, x, rope, past_k, past_v, slot, valid):
+        """One new step per episode: x (B, 1, d) at the positions of `rope`; its key and value go into the
+        cache (past_k, past_v: (B, nh, window, hs), row `slot` (B,)), then it attends to the `valid` (B, n)
         entries of the cache."""
-        q, k, v = self.heads(x, pos)
+        q, k, v = self.heads(x, rope)
         rows = torch.arange(x.shape[0], device=x.device)
         past_k[rows, :, slot] = k[:, :, 0]
         past_v[rows, :, slot] = v[:, :, 0]
@@ -137,12 +141,12 @@ class Block(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(cfg.d_model, 4 * cfg.d_model), nn.GELU(),
                                  nn.Linear(4 * cfg.d_model, cfg.d_model), nn.Dropout(cfg.dropout))
 
-    def forward(self, x, pos, mask=None, is_causal=False):
-        x = x + self.attn(self.ln1(x), pos, mask, is_causal)
+    def forward(self, x, rope, mask=None, is_causal=False):
+        x = x + self.attn(self.ln1(x), rope, mask, is_causal)
         return x + self.mlp(self.ln2(x))
 
-    def step(self, x, pos, past_k, past_v, slot, valid):
-        x = x + self.attn.step(self.ln1(x), pos, past_k, past_v, slot, valid)
+    def step(self, x, rope, past_k, past_v, slot, valid):
+        x = x + self.attn.step(self.ln1(x), rope, past_k, past_v, slot, valid)
         return x + self.mlp(self.ln2(x))
 
 
@@ -173,6 +177,7 @@ class Trunk(nn.Module):
     def __init__(self, cfg: ModelConfig, n_inputs: int, causal: bool):
         super().__init__()
         self.cfg, self.causal = cfg, causal
+        self.head_size = cfg.d_model // cfg.n_heads
         self.inp = nn.Linear(n_inputs * cfg.d_modality, cfg.d_model)
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(cfg.d_model)
@@ -189,8 +194,9 @@ class Trunk(nn.Module):
             i, j = pos[:, None], pos[None, :]
             attn, is_causal = (j <= i) & (j > i - self.cfg.window), False
         # Padding is only ever at the end; a causal step never attends to it, so only q needs the key mask.
+        rope = rotary_angles(pos, self.head_size, x.dtype)
         for block in self.blocks:
-            x = block(x, pos, attn, is_causal)
+            x = block(x, rope, attn, is_causal)
         return self.norm(x)
 
     def step(self, x: torch.Tensor, cache: KVCache) -> torch.Tensor:
@@ -201,8 +207,9 @@ class Trunk(nn.Module):
         n = min(W, int(pos.max()) + 1)  # ring rows in use by any episode
         valid = torch.arange(n, device=x.device)[None, :] < (pos + 1).clamp(max=W)[:, None]  # (B, n)
         h, slot = self.inp(x).unsqueeze(1), pos % W  # (B, 1, d)
+        rope = rotary_angles(pos, self.head_size, h.dtype, per_episode=True)
         for layer, block in enumerate(self.blocks):
-            h = block.step(h, pos[:, None], cache.k[layer], cache.v[layer], slot, valid)
+            h = block.step(h, rope, cache.k[layer], cache.v[layer], slot, valid)
         cache.length = pos + 1
         return self.norm(h[:, 0])
 

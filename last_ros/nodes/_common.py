@@ -75,6 +75,22 @@ def usage(node_class) -> str:
     return "\n".join(lines)
 
 
+def make_executor():
+    """rclpy's C++ events executor where this rclpy has it: it dispatches a message in a fraction of the
+    Python executor's time, which is much of a closed-loop step's cost outside the models (measured in
+    bench/closed_loop.py). LAST_ROS_EXECUTOR=single picks the classic SingleThreadedExecutor."""
+    if os.environ.get("LAST_ROS_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
+
+
 def run(node_class, args=None) -> int:
     """Init rclpy, build the node, spin until it is finished or interrupted, shut down.
 
@@ -92,7 +108,6 @@ def run(node_class, args=None) -> int:
         return 0
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     stop = []
@@ -105,7 +120,7 @@ def run(node_class, args=None) -> int:
         print(f"[FATAL] [{os.path.basename(sys.argv[0])}]: {exc}", file=sys.stderr, flush=True)
         rclpy.shutdown()
         return 2
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     status = 0
     try:
