@@ -55,7 +55,7 @@ def bench_size(size, eps, table, device, steps) -> dict:
     from torch.utils.flop_counter import FlopCounterMode
 
     method = methods.get("last")
-    mcfg = (ModelConfig.paper if size == "paper" else ModelConfig)(max_len=512)
+    mcfg = (ModelConfig.paper if size == "paper" else ModelConfig)(window=max(len(e) for e in eps))  # as train() sets it
     models = build_models(method, mcfg).to(device)
     opt = torch.optim.AdamW(models.parameters(), lr=3e-4)
     cfg = TrainConfig()

@@ -15,7 +15,7 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
-from last_ros_msgs.msg import Action, Observation
+from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
 from ..data.bag import BagWriter
@@ -55,7 +55,7 @@ class Recorder(Node):
         self.make_bag = lambda: BagWriter(self.folder, {names[t]: contract.TYPES[t] for t in contract.TYPES},
                                           {names[t]: contract.qos(t) for t in contract.TYPES},
                                           compression="" if compression == "none" else compression)
-        self.pending: dict[int, list] = {}  # episode id -> [terminal step or None, action steps]
+        self.pending: dict[int, list] = {}  # episode id -> [terminal step or None, action steps, skill steps]
         self.completed = 0
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
@@ -66,36 +66,41 @@ class Recorder(Node):
     def _type(topic):
         from std_msgs.msg import String
 
-        from last_ros_msgs.msg import Skill, Termination
+        from last_ros_msgs.msg import Termination
 
         return {contract.OBSERVATION: Observation, contract.ACTION: Action, contract.SKILL: Skill,
                 contract.TERMINATION: Termination, contract.MISSION: String}[topic]
 
     def _callback(self, topic, name):
+        # What an episode's completion is judged by: its end, every action, and every skill if it has any.
+        kind = {contract.OBSERVATION: Observation, contract.ACTION: Action, contract.SKILL: Skill}.get(topic)
+
         def store(data: bytes):
             if self.done:
                 return
             if self.bag is None:
                 self.bag = self.make_bag()
             self.bag.write(name, data)
-            if topic == contract.OBSERVATION:
-                msg = deserialize_message(data, Observation)
-                entry = self.pending.setdefault(msg.episode_id, [None, set()])
-                if msg.terminated or msg.truncated:
-                    entry[0] = msg.step
-                    self._check(msg.episode_id)
-            elif topic == contract.ACTION:
-                msg = deserialize_message(data, Action)
-                entry = self.pending.setdefault(msg.episode_id, [None, set()])
-                entry[1].add(msg.step)
-                if entry[0] is not None:
-                    self._check(msg.episode_id)
+            if kind is None:
+                return
+            msg = deserialize_message(data, kind)
+            entry = self.pending.setdefault(msg.episode_id, [None, set(), set()])
+            if kind is Observation:
+                if not (msg.terminated or msg.truncated):
+                    return
+                entry[0] = msg.step
+            else:
+                entry[1 if kind is Action else 2].add(msg.step)
+            if entry[0] is not None:
+                self._check(msg.episode_id)
         return store
 
     def _check(self, episode_id):
-        last, actions = self.pending[episode_id]
-        if len(actions) < last or not all(s in actions for s in range(last)):
+        last, actions, skills = self.pending[episode_id]
+        if not all(s in actions for s in range(last)):
             return  # its final action is still in flight on the other topic
+        if skills and not all(s in skills for s in range(last)):
+            return  # driven by a skill node: its last choices are still in flight too
         del self.pending[episode_id]
         # Older episodes still pending were abandoned (a skipped seed): forget them.
         for old in [e for e in self.pending if e < episode_id]:
