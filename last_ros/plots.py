@@ -120,7 +120,9 @@ def plot_curves(history: list[dict], path: str | Path) -> Path:
     epochs = [r["epoch"] for r in history]
     panels = [("loss terms (per step)", [k for k in ("nll", "kl_beta", "kl_k", "ce_beta", "ce_k", "mdl", "love")
                                          if k in history[0]]),
-              ("action accuracy", [k for k in ("acc_q", "acc_p") if k in history[0]]),
+              # without skills (BC) acc_q and acc_p are both pi's accuracy
+              ("action accuracy", [k for k in ("acc_q", "acc_p") if k in history[0]]
+               if "segments" in history[0] else ["acc_q"]),
               ("segments per trajectory", [k for k in ("segments", "segments_llm") if k in history[0]]),
               ("beta = 1 per step", [k for k in ("switch_q", "switch_p") if k in history[0]])]
     panels = [(t, ks) for t, ks in panels if ks]

@@ -75,6 +75,25 @@ def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):
         assert abs(float(a["nll"]) - float(b["nll"])) < 0.05 * float(a["nll"]), (a, b)
 
 
+def test_every_method_trains_under_ddp_and_a_resumed_ddp_run_matches_an_uninterrupted_one(segmented, tmp_path):
+    from last_ros.tvi import methods
+
+    tests = os.path.dirname(__file__)
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+                        os.path.join(tests, "ddp_worker.py"), str(segmented), str(tmp_path)], capture_output=True,
+                       text=True, timeout=600, env={**os.environ, "PYTHONPATH": tests + os.pathsep +
+                                                    os.environ.get("PYTHONPATH", "")})
+    assert r.returncode == 0, r.stderr[-4000:]
+    for name in methods.METHODS:
+        (row,) = list(csv.DictReader(open(tmp_path / name / "metrics.csv")))
+        assert float(row["nll"]) > 0, name
+        assert load_checkpoint(tmp_path / name / "checkpoint.pt")["epoch"] == 1
+    state = load_checkpoint(tmp_path / "cut" / "checkpoint.pt")
+    assert len(state["rng"]) == 2  # one generator per rank
+    a, b = _weights(tmp_path / "whole"), _weights(tmp_path / "cut")
+    assert all(torch.equal(a[n], b[n]) for n in a)
+
+
 def test_unsegmented_bags_and_bad_devices_are_clear_errors(recorded, tmp_path):
     r = subprocess.run(["last-train", str(recorded[0]), "--out", str(tmp_path / "x"), "--no-progress"],
                        capture_output=True, text=True, timeout=120)

@@ -188,6 +188,7 @@ def test_every_method_trains_and_evaluates(segmented, tmp_path, name):
     m = methods.get(name)
     assert m.compression is None or m.compression in row
     assert bool(result["kept_skills"]) == m.skills
+    assert ("segments" in row and "switch_p" in row) == m.skills  # BC: no empty skill columns and panels
 
 
 def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):

@@ -91,7 +91,8 @@ def report(result, cfg, wall: float) -> str:
     lines = ["", f"method     {result['method'].name}, {len(result['history'])} epochs in {wall:.0f} s "
              f"(this run; checkpoint {result['checkpoint']})"]
     if h:
-        lines.append(f"accuracy   actions under q {h['acc_q']:.1%}, under a rollout of p {h['acc_p']:.1%} (validation)")
+        lines.append(f"accuracy   actions under q {h['acc_q']:.1%}, under a rollout of p {h['acc_p']:.1%} (validation)"
+                     if result["method"].skills else f"accuracy   actions {h['acc_q']:.1%} (validation)")
     pictures = [plot_curves(result["history"], out / "curves.png")] if result["history"] else []
     if result["method"].skills:
         kept = result["kept_skills"]

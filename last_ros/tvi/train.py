@@ -181,10 +181,10 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
         usage.update(k[starts].tolist())
     models.train()
     n = max(len(eps), 1)
-    out = {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "segments": segs / n,
-           "segments_llm": segs_llm / n, "skills_used": len(usage), "usage": dict(usage)}
+    # BC has no skills: acc_q = acc_p = pi's accuracy, and no segments to count.
+    out = {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "usage": dict(usage)}
     if method.skills:
-        out["switch_q"] = switch_q / max(steps, 1)
+        out.update(segments=segs / n, segments_llm=segs_llm / n, skills_used=len(usage), switch_q=switch_q / max(steps, 1))
         if rollout:
             out["switch_p"] = switch_p / max(steps, 1)
     return out
@@ -226,26 +226,29 @@ class Objective(nn.Module):
         return losses(self.models, batch, self.method, self.cfg, compress)
 
 
-def distributed(cfg: TrainConfig) -> tuple[int, int]:
-    """(rank, world size). Under torchrun (WORLD_SIZE > 1) joins the process group: NCCL on GPUs, gloo on CPU."""
+def distributed(cfg: TrainConfig) -> tuple[int, int, bool]:
+    """(rank, world size, whether this call joined the process group). Under torchrun (WORLD_SIZE > 1) it
+    joins the group, NCCL on GPUs and gloo on CPU, unless the caller already has (to train several runs
+    in one launch: a group cannot be joined again once left)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world == 1:
-        return 0, 1
+        return 0, 1, False
     import torch.distributed as dist
 
-    if not dist.is_initialized():
+    joined = not dist.is_initialized()
+    if joined:
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
     if cfg.device.startswith("cuda"):
         cfg.device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
         torch.cuda.set_device(cfg.device)
-    return dist.get_rank(), world
+    return dist.get_rank(), world, joined
 
 
 def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = True) -> dict | None:
     """Train; returns the result on rank 0 (None on the other ranks of a DDP run)."""
     from ..data import load_trajectories
 
-    rank, world = distributed(cfg)
+    rank, world, joined = distributed(cfg)
     if rank:
         log, progress = (lambda *_: None), False
     torch.manual_seed(cfg.seed + rank)  # each rank its own Gumbel noise
@@ -291,7 +294,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             raise CheckpointError(f"{ckpt_path}: a {state['config']['method']} run; use another --out")
         models.load_state_dict(state["models"])
         opt.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["rng"])
+        _restore_rng(state["rng"], rank, world, cfg.device, log)
         start_epoch, history = state["epoch"], state["history"]
         log(f"resuming {ckpt_path} after epoch {start_epoch}")
     n_params = sum(p.numel() for p in models.parameters())
@@ -303,12 +306,16 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        objective = DistributedDataParallel(objective)
+        # LISA's path leaves q's beta and k heads unused; DDP must be told, or it waits for their gradients.
+        objective = DistributedDataParallel(objective, find_unused_parameters=method.skills and not method.variational)
     writer = _tensorboard(out) if rank == 0 else None
     warmup_epochs = math.ceil(cfg.warmup * cfg.epochs)
+    rng = state["rng"] if state is not None else _rng_states(world, cfg.device)
     for epoch in range(start_epoch, cfg.epochs):
         compress = epoch >= warmup_epochs
         plan = batches([len(e) for e in train_eps], cfg.batch_size, cfg.seed * 100003 + epoch)
+        if world > 1:  # every rank takes a share of each batch: one smaller than the world would leave some empty
+            plan = [idx for idx in plan if len(idx) >= world]
         sums, t0, n_batches = Counter(), time.perf_counter(), len(plan)
         bar = _bar(n_batches, f"epoch {epoch + 1}/{cfg.epochs}", progress)
         for idx in plan:
@@ -316,7 +323,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             batch = collate([train_eps[i] for i in idx[rank::world]], table, cfg.device)
             loss, terms = objective(batch, compress)
             if world > 1:
-                terms = _mean_over_ranks(terms)
+                terms = _mean_over_ranks(terms, cfg.device)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(models.parameters(), 1.0)
@@ -327,6 +334,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
                 bar.update(1)
         if bar is not None:
             bar.close()
+        rng = _rng_states(world, cfg.device)  # every rank's, so that a resumed run draws what this one would
         if rank:
             torch.distributed.barrier()  # rank 0 evaluates and saves
             continue
@@ -343,13 +351,13 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
                 if k != "epoch":
                     writer.add_scalar(k, v, epoch + 1)
             writer.flush()
-        save_checkpoint(ckpt_path, _state(cfg, method, mcfg, models, opt, epoch + 1, history, vocab, trajs,
+        save_checkpoint(ckpt_path, _state(cfg, method, mcfg, models, opt, rng, epoch + 1, history, vocab, trajs,
                                           train_keys, val_keys, metrics.get("usage", {})))
         if world > 1:
             torch.distributed.barrier()
     if writer is not None:
         writer.close()
-    if world > 1:
+    if joined:
         torch.distributed.destroy_process_group()
     if rank:
         return None
@@ -363,18 +371,41 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         usage = final.get("usage", {})
         total = sum(usage.values()) or 1
         kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
-        state = _state(cfg, method, mcfg, models, opt, cfg.epochs, history, vocab, trajs, train_keys, val_keys, usage,
-                       kept, final)
+        state = _state(cfg, method, mcfg, models, opt, rng, cfg.epochs, history, vocab, trajs, train_keys, val_keys,
+                       usage, kept, final)
         save_checkpoint(ckpt_path, state)
     return {"checkpoint": str(ckpt_path), "history": history, "final": final, "kept_skills": kept, "usage": usage,
             "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
 
 
-def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_keys, val_keys, usage, kept=None,
+def _rng_states(world: int, device: str) -> list[dict]:
+    """The random generators of every rank (rank order): CPU, and CUDA where training runs on it."""
+    mine = {"cpu": torch.get_rng_state()}
+    if str(device).startswith("cuda"):
+        mine["cuda"] = torch.cuda.get_rng_state(device)
+    if world == 1:
+        return [mine]
+    import torch.distributed as dist
+
+    states = [None] * world
+    dist.all_gather_object(states, mine)
+    return states
+
+
+def _restore_rng(states: list[dict], rank: int, world: int, device: str, log) -> None:
+    if len(states) != world:  # the draws of another world size cannot be replayed
+        log(f"resuming with {world} process(es) a run of {len(states)}: random draws differ from an uninterrupted run")
+    mine = states[rank % len(states)]
+    torch.set_rng_state(mine["cpu"])
+    if "cuda" in mine and str(device).startswith("cuda"):
+        torch.cuda.set_rng_state(mine["cuda"], device)
+
+
+def _state(cfg, method, mcfg, models, opt, rng, epoch, history, vocab, trajs, train_keys, val_keys, usage, kept=None,
            final=None):
     return {
         "format": CHECKPOINT_FORMAT, "config": asdict(cfg), "method": method.to_dict(), "model_config": mcfg.to_dict(),
-        "models": models.state_dict(), "optimizer": opt.state_dict(), "rng": torch.get_rng_state(),
+        "models": models.state_dict(), "optimizer": opt.state_dict(), "rng": rng,
         "epoch": epoch, "history": history,
         "vocab": {"strings": vocab.strings, "vectors": torch.from_numpy(vocab.vectors)},
         "skill_usage": {int(k): int(v) for k, v in usage.items()},
@@ -387,11 +418,12 @@ def _state(cfg, method, mcfg, models, opt, epoch, history, vocab, trajs, train_k
     }
 
 
-def _mean_over_ranks(terms: dict) -> dict:
+def _mean_over_ranks(terms: dict, device) -> dict:
     import torch.distributed as dist
 
     keys = list(terms)
-    t = torch.tensor([terms[k] for k in keys], dtype=torch.float64)
+    # On the training device: NCCL reduces only CUDA tensors.
+    t = torch.tensor([terms[k] for k in keys], dtype=torch.float64, device=device)
     dist.all_reduce(t)
     return {k: v / dist.get_world_size() for k, v in zip(keys, t.tolist())}
 
