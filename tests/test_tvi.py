@@ -315,3 +315,21 @@ def test_rollout_of_p_is_its_own_greedy_decisions(batch_data):
     m = batch["mask"]
     assert torch.equal(k * m, ks * m) and torch.equal(beta * m, betas * m)
     assert (beta[:, 0] == 1).all()
+
+
+def test_code_length_against_fitted_priors():
+    """mdl_prior by hand: s = (1, 0.5, 0), q = ((.5, .5), (1, 0), (0, 1)); rho = 0.25, pbar = (2/3, 1/3):
+    beta codes 0.8370 + 0.2877, skill codes 0.7520 + 0.2027 + 0: 2.0794 nats."""
+    from last_ros.tvi.objective import mdl_prior
+
+    q = torch.tensor([[[0.5, 0.5], [1.0, 0.0], [0.0, 1.0]]])
+    got = mdl_prior(q, torch.tensor([[1.0, 0.5, 0.0]]), torch.ones(1, 3, dtype=torch.bool))
+    assert round(got.item(), 4) == 2.0794
+    # A sure q still pays for its segments: more switches between the same skills cost more bits,
+    # where App. E's entropy is 0 for both.
+    sure = F.one_hot(torch.tensor([[0, 1, 0, 1, 0, 1]]), 2).float()
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    few, many = torch.tensor([[1.0, 0, 0, 1, 0, 0]]), torch.tensor([[1.0, 1, 1, 1, 1, 1]])
+    assert mdl_prior(sure, many, mask) > mdl_prior(sure, few, mask) > 0
+    prev = F.pad(sure[:, :-1], (0, 0, 1, 0))
+    assert mdl_loss(sure, many, prev, mask).item() == pytest.approx(0, abs=1e-6)

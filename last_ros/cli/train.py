@@ -18,31 +18,17 @@ from pathlib import Path
 
 
 def parse_args(argv=None):
-    from ..tvi.methods import METHODS
     from ..tvi.train import TrainConfig
+    from .options import add_dataclass_options
 
-    d = TrainConfig()
     ap = argparse.ArgumentParser(prog="last-train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("bags", nargs="*", type=Path, help="bag folders, .mcap files or folders of bags")
-    ap.add_argument("--method", default=d.method, choices=sorted(METHODS))
     ap.add_argument("--list-methods", action="store_true")
-    ap.add_argument("--segmentation", default="", help="stored segmentation name (default: the method's)")
-    ap.add_argument("--out", default=d.out)
-    ap.add_argument("--epochs", type=int, default=d.epochs)
-    ap.add_argument("--batch-size", type=int, default=d.batch_size)
-    ap.add_argument("--lr", type=float, default=d.lr)
-    ap.add_argument("--lambda", dest="lam", type=float, default=d.lam, help="weight of the compression term")
-    ap.add_argument("--kl-weight", type=float, default=d.kl_weight)
-    ap.add_argument("--warmup", type=float, default=d.warmup, help="fraction of epochs with lambda = 0")
-    ap.add_argument("--K", type=int, default=d.K, help="size of the skill library")
-    ap.add_argument("--size", default=d.size, choices=("default", "paper"))
+    add_dataclass_options(ap, TrainConfig, skip=("bags", "model"), flags={"lam": "--lambda", "K": "--K"})
     ap.add_argument("--beta-logit-scale", type=float, default=1.0,
                     help="multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)")
-    ap.add_argument("--device", default=d.device, help="cpu, cuda, cuda:1, ...")
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--max-episodes", type=int, default=0)
     ap.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
@@ -63,14 +49,14 @@ def main(argv=None) -> int:
     from ..data import BagError
     from ..segment.store import SegmentationMismatch
     from ..tvi.train import CheckpointError, TrainConfig, train
+    from .options import dataclass_from_args
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         ap.error(f"--device {args.device}: CUDA is not available on this machine")
-    cfg = TrainConfig(bags=[str(b) for b in args.bags], out=args.out, method=args.method,
-                      segmentation=args.segmentation, size=args.size, epochs=args.epochs, batch_size=args.batch_size,
-                      lr=args.lr, kl_weight=args.kl_weight, lam=args.lam, warmup=args.warmup, K=args.K,
-                      seed=args.seed, device=args.device, max_episodes=args.max_episodes,
-                      model={"beta_logit_scale": args.beta_logit_scale} if args.beta_logit_scale != 1.0 else {})
+    if args.method not in METHODS:
+        ap.error(f"--method {args.method}: choose from {', '.join(METHODS)}")
+    cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags],
+                              model={"beta_logit_scale": args.beta_logit_scale} if args.beta_logit_scale != 1.0 else {})
     t0 = time.perf_counter()
     try:
         result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)

@@ -129,3 +129,30 @@ def love_compression(q_k_probs, beta, mask) -> torch.Tensor:
     """
     h = -(q_k_probs * q_k_probs.clamp_min(1e-12).log()).sum(-1)
     return (beta * h * mask.float()).sum()
+
+
+def mdl_prior(q_k_probs, switch_p, mask) -> torch.Tensor:
+    """The code length of q's segmentation against priors fitted to it (a two-part MDL code, as LOVE
+    measures description length; an alternative to App. E's per-step entropy).
+
+    Every step after the first codes beta_t under the prior switch rate rho, every switch codes k_t
+    under the prior skill usage pbar:
+
+        L = sum_t>1 H_b(s_t, rho) + sum_t s_t sum_k q_t(k) (-log pbar(k)),
+        rho = mean_t>1 s_t,   pbar(k) = sum_t s_t q_t(k) / sum_t s_t,
+
+    over the real steps of the batch (s_t = q(beta_t = 1) under Eq. 4: `switch_p`). With the priors
+    fitted this is N H_b(rho) + S H(pbar) + sum_t s_t KL(q_t || pbar): unlike App. E's entropy it does
+    not vanish when q is sure, since each segment still costs the bits that name its skill and its
+    end, so it asks for fewer segments (merging the LLM's pieces) and fewer, shared skills.
+    """
+    real = mask.float()
+    later = real.clone()
+    later[:, 0] = 0
+    s = switch_p * real
+    rho = (s * later).sum() / later.sum().clamp_min(1)
+    rho = rho.clamp(1e-6, 1 - 1e-6)
+    beta_code = -(s * rho.log() + (1 - s) * (1 - rho).log()) * later
+    pbar = (s.unsqueeze(-1) * q_k_probs).sum((0, 1)) / s.sum().clamp_min(1e-12)
+    k_code = s * -(q_k_probs * pbar.clamp_min(1e-12).log()).sum(-1)
+    return beta_code.sum() + k_code.sum()

@@ -13,7 +13,8 @@ The algorithm, top to bottom:
 4. each epoch: validation accuracy of pi under q's skills and under a greedy
    rollout of p, segments per trajectory against the LLM's, skills in use;
    a checkpoint (resumable to the same result);
-5. at the end: prune the skills used less than a threshold, list the kept ones.
+5. at the end (and at each snapshot epoch): prune the skills used less than a
+   threshold, list the kept ones.
 """
 
 from __future__ import annotations
@@ -36,31 +37,42 @@ from . import methods as methods_
 from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, build_models, load_checkpoint,  # noqa: F401
                          models_from_checkpoint, save_checkpoint)
 from .data import Vocabulary, collate, episodes
-from .objective import decode, kl_beta, kl_k, love_compression, mdl_loss, policy_nll, sample_skills, switch_probability
+from .objective import (decode, kl_beta, kl_k, love_compression, mdl_loss, mdl_prior, policy_nll, sample_skills,
+                        switch_probability)
+
+
+def _opt(default, text: str, **meta):
+    """A config field with its help text (the CLI is derived from these: cli/options.py)."""
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata={"help": text, **meta})
+    return field(default=default, metadata={"help": text, **meta})
 
 
 @dataclass
 class TrainConfig:
-    bags: list[str] = field(default_factory=list)
-    out: str = "runs/train"
-    method: str = "last"
-    segmentation: str = ""  # stored segmentation name; default: the method's ("rules" or "expert")
-    size: str = "default"  # or "paper" (256/512, 3 layers, 8 heads)
-    model: dict = field(default_factory=dict)  # ModelConfig overrides on top of the size preset
-    epochs: int = 20
-    batch_size: int = 16
-    lr: float = 3e-4
-    kl_weight: float = 1e-4
-    lam: float = 0.1  # weight of the compression term (paper: 1, 0.1, 0.01)
-    warmup: float = 0.25  # fraction of the epochs with lambda = 0
-    tau: float = 1.0  # Gumbel-softmax temperature
-    K: int = 100
-    val_fraction: float = 0.1
-    eval_episodes: int = 64
-    prune_threshold: float = 0.01  # keep skills that start at least this fraction of segments
-    seed: int = 0
-    device: str = "cpu"
-    max_episodes: int = 0  # 0: all
+    bags: list[str] = _opt([], "bag folders, .mcap files or folders of bags")
+    out: str = _opt("runs/train", "output folder: checkpoint, metrics.csv, TensorBoard logs, pictures")
+    method: str = _opt("last", "the method (see --list-methods)")
+    segmentation: str = _opt("", "stored initial segmentation to train from (default: the method's, rules or expert)")
+    size: str = _opt("default", "model size: default, or paper (256/512, 3 layers, 8 heads)", choices=("default", "paper"))
+    model: dict = _opt({}, "ModelConfig overrides on top of the size preset")
+    epochs: int = _opt(20, "passes over the training episodes (paper: 80 or 140)")
+    batch_size: int = _opt(16, "episodes per batch (paper: 16)")
+    lr: float = _opt(3e-4, "AdamW learning rate (paper: 3e-4)")
+    kl_weight: float = _opt(1e-4, "weight of both KL terms of Eq. 3 (paper: 1e-4)")
+    lam: float = _opt(0.1, "lambda, the weight of the compression term (paper: 1, 0.1, 0.01)")
+    warmup: float = _opt(0.25, "fraction of the epochs with lambda = 0 and no compression gradient into q")
+    compression: str = _opt("", "override the method's compression term: mdl (App. E), mdl-prior (code length "
+                                "against fitted priors), love", choices=("", "mdl", "mdl-prior", "love"))
+    tau: float = _opt(1.0, "Gumbel-softmax temperature")
+    K: int = _opt(100, "size of the skill library (paper: 100)")
+    val_fraction: float = _opt(0.1, "share of the episodes held out for validation")
+    eval_episodes: int = _opt(64, "validation episodes scored after each epoch")
+    prune_threshold: float = _opt(0.01, "keep the skills that start at least this share of q's segments")
+    snapshots: list[int] = _opt([], "epochs whose pruned model is also kept, as checkpoint_e<N>.pt", item=int)
+    seed: int = _opt(0, "random seed (the train/validation split, initialisation, Gumbel noise)")
+    device: str = _opt("cpu", "cpu, cuda, cuda:1, ...")
+    max_episodes: int = _opt(0, "use only the first N episodes (0: all)")
 
 
 # ----------------------------------------------------------------------------- the loss
@@ -116,14 +128,16 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[tor
     # LISA's p terms are cross-entropies to the LLM's boundaries and the quantised skills, not KLs.
     names = ("kl_beta", "kl_k") if method.variational else ("ce_beta", "ce_k")
     terms = {"nll": nll.item() / n.item(), names[0]: klb.item() / n.item(), names[1]: klk.item() / n.item()}
-    if method.compression:  # (never for LISA, whose q has no distribution to compress)
+    compression = cfg.compression or method.compression
+    if compression and method.variational:  # (never for LISA, whose q has no distribution to compress)
         with torch.set_grad_enabled(compress and torch.is_grad_enabled()):
             q_probs = q_k.softmax(-1)
-            comp = (mdl_loss(q_probs, switch_p, k_prev[..., :-1].detach(), mask) if method.compression == "mdl"
-                    else love_compression(q_probs, beta, mask))
+            comp = {"mdl": lambda: mdl_loss(q_probs, switch_p, k_prev[..., :-1].detach(), mask),
+                    "mdl-prior": lambda: mdl_prior(q_probs, switch_p, mask),
+                    "love": lambda: love_compression(q_probs, beta, mask)}[compression]()
         if compress:  # during warm-up lambda = 0 and no compression gradient reaches q
             loss = loss + cfg.lam * comp
-        terms[method.compression] = comp.item() / n.item()
+        terms[compression] = comp.item() / n.item()
     return loss / n, terms
 
 
@@ -340,7 +354,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             continue
         metrics = evaluate(models, val_eps, table, method, cfg, cfg.K)
         row = {"epoch": epoch + 1, "seconds": round(time.perf_counter() - t0, 2),
-               "lambda": cfg.lam * compress if method.compression else 0.0,
+               "lambda": cfg.lam * compress if (cfg.compression or method.compression) else 0.0,
                **{k: round(v / n_batches, 5) for k, v in sums.items()},
                **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in metrics.items() if k != "usage"}}
         history.append(row)
@@ -353,6 +367,11 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             writer.flush()
         save_checkpoint(ckpt_path, _state(cfg, method, mcfg, models, opt, rng, epoch + 1, history, vocab, trajs,
                                           train_keys, val_keys, metrics.get("usage", {})))
+        if epoch + 1 in cfg.snapshots and epoch + 1 < cfg.epochs:  # (the last epoch's is written below)
+            final, usage, kept = prune(models, train_eps + val_eps, table, method, cfg)
+            save_checkpoint(out / f"checkpoint_e{epoch + 1}.pt", _state(
+                cfg, method, mcfg, models, opt, rng, epoch + 1, history, vocab, trajs, train_keys, val_keys, usage,
+                kept, final))
         if world > 1:
             torch.distributed.barrier()
     if writer is not None:
@@ -367,15 +386,26 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         usage, kept = state["skill_usage"], state["kept_skills"]
         final = {**state["final"], "usage": usage} if method.skills else {}
     else:
-        final = evaluate(models, train_eps + val_eps, table, method, cfg, cfg.K, rollout=False) if method.skills else {}
-        usage = final.get("usage", {})
-        total = sum(usage.values()) or 1
-        kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
+        final, usage, kept = prune(models, train_eps + val_eps, table, method, cfg)
         state = _state(cfg, method, mcfg, models, opt, rng, cfg.epochs, history, vocab, trajs, train_keys, val_keys,
                        usage, kept, final)
         save_checkpoint(ckpt_path, state)
+        if cfg.epochs in cfg.snapshots:
+            save_checkpoint(out / f"checkpoint_e{cfg.epochs}.pt", state)
     return {"checkpoint": str(ckpt_path), "history": history, "final": final, "kept_skills": kept, "usage": usage,
             "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
+
+
+def prune(models, eps, table, method, cfg: TrainConfig) -> tuple[dict, dict, dict]:
+    """(q's statistics over `eps`, skill usage, kept skills): the skills that start at least
+    `prune_threshold` of q's segments (Sec. 4.3), most used first."""
+    if not method.skills:
+        return {}, {}, {}
+    final = evaluate(models, eps, table, method, cfg, cfg.K, rollout=False)
+    usage = final["usage"]
+    total = sum(usage.values()) or 1
+    kept = {int(k): n for k, n in sorted(usage.items(), key=lambda kv: -kv[1]) if n / total >= cfg.prune_threshold}
+    return final, usage, kept
 
 
 def _rng_states(world: int, device: str) -> list[dict]:
