@@ -32,6 +32,7 @@ setup(
             "last-demo = last_ros.cli.demo:main",
             "last-train = last_ros.cli.train:main",
             "last-eval = last_ros.cli.eval:main",
+            "last-experiment = last_ros.cli.experiment:main",
         ],
     },
 )

@@ -89,8 +89,10 @@ def _save(fig, path: str | Path, dpi: int = 120) -> Path:
     return path
 
 
-def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8) -> Path:
-    """For each frequent skill, the share of each action it takes (the paper's App. pie charts, as bars)."""
+def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8, titles: dict | None = None,
+                       title: str = "actions taken under each frequent skill (validation, skills from q)") -> Path:
+    """For each frequent skill, the share of each action it takes (the paper's App. pie charts, as bars);
+    `titles` adds a line under a skill's name (the annotation it covers most, say)."""
     from .envs import ACTION_NAMES
 
     plt = _pyplot()
@@ -108,8 +110,9 @@ def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8) -> P
                color=[f"C{a}" for a in range(len(ACTION_NAMES))])
         ax.set_xticks(range(len(ACTION_NAMES)), ACTION_NAMES, rotation=45, fontsize=7)
         ax.set_ylim(0, 1)
-        ax.set_title(f"skill {s}: {total} steps", fontsize=9)
-    fig.suptitle("actions taken under each frequent skill (validation, skills from q)", fontsize=10)
+        extra = (titles or {}).get(s, "")
+        ax.set_title(f"skill {s}: {total} steps" + (f"\n\"{extra[:34]}\"" if extra else ""), fontsize=9)
+    fig.suptitle(title, fontsize=10)
     return _save(fig, path)
 
 
@@ -199,3 +202,32 @@ def plot_success(rows: list[dict], levels: list[str], path: str | Path, title: s
     ax.legend(fontsize=7)
     ax.set_title(title or "zero-shot success, 95% intervals", fontsize=9)
     return _save(fig, path)
+
+
+def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | Path) -> tuple[Path, Path]:
+    """The lambda study: skills kept and segments per demonstration against lambda; and validation and
+    zero-shot success against lambda. rows: {"lambda", "kept", "segments", "segments_llm", "val",
+    "eval": (mean, low, high)}."""
+    plt = _pyplot()
+    rows = sorted(rows, key=lambda r: r["lambda"])
+    x = [r["lambda"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.plot(x, [r["kept"] for r in rows], marker="o", label="skills kept")
+    ax.plot(x, [r["segments"] for r in rows], marker="s", label="segments per demonstration")
+    ax.axhline(rows[0]["segments_llm"], ls=":", color="grey", label="the LLM's pieces")
+    ax.set_xscale("log")
+    ax.set_xlabel("lambda")
+    ax.legend(fontsize=8)
+    ax.set_title("LAST: skills and segments against lambda (paper: 4-5, 9-11, 15-20 skills)", fontsize=8)
+    a = _save(fig, skills_path)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.plot(x, [100 * r["val"] for r in rows], marker="o", label="validation")
+    ev = [r["eval"] for r in rows]
+    ax.errorbar(x, [100 * e[0] for e in ev], yerr=[[100 * (e[0] - e[1]) for e in ev], [100 * (e[2] - e[0]) for e in ev]],
+                marker="s", capsize=3, label="zero-shot average (95%)")
+    ax.set_xscale("log")
+    ax.set_xlabel("lambda")
+    ax.set_ylabel("success (%)")
+    ax.legend(fontsize=8)
+    ax.set_title("LAST: success against lambda", fontsize=9)
+    return a, _save(fig, success_path)

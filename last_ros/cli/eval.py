@@ -41,6 +41,7 @@ def parse_args(argv=None):
                     help="torch threads in-process (default 1: a step of a small net gains nothing from more)")
     ap.add_argument("--action-timeout", type=float, default=30.0,
                     help="graph mode: an episode whose action takes longer ends truncated (seconds)")
+    ap.add_argument("--labels", help="comma-separated names of the checkpoints in the tables (default: their methods)")
     ap.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for the results (new or empty)")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
@@ -78,7 +79,9 @@ def main(argv=None) -> int:
     except CheckpointError as exc:
         print(f"last-eval: {exc}", file=sys.stderr)
         return 2
-    labels = _labels(ckpts)
+    labels = [x.strip() for x in args.labels.split(",")] if args.labels else _labels(ckpts)
+    if len(labels) != len(ckpts) or len(set(labels)) != len(labels):
+        ap.error(f"--labels: {len(ckpts)} distinct names needed, one per checkpoint")
     return evaluate(ckpts, labels, levels, seeds, args)
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 def parse_args(argv=None):
     from ..tvi.train import TrainConfig
-    from .options import add_dataclass_options
+    from ..options import add_dataclass_options
 
     ap = argparse.ArgumentParser(prog="last-train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from ..data import BagError
     from ..segment.store import SegmentationMismatch
     from ..tvi.train import CheckpointError, TrainConfig, train
-    from .options import dataclass_from_args
+    from ..options import dataclass_from_args
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         ap.error(f"--device {args.device}: CUDA is not available on this machine")

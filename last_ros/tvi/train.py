@@ -24,7 +24,7 @@ import math
 import os
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -32,6 +32,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..agent.hierarchy import replay_high_level
+from ..options import option
 from ..models.transformers import ModelConfig
 from . import methods as methods_
 from .checkpoint import (CHECKPOINT_FORMAT, CheckpointError, build_models, load_checkpoint,  # noqa: F401
@@ -41,38 +42,31 @@ from .objective import (decode, kl_beta, kl_k, love_compression, mdl_loss, mdl_p
                         switch_probability)
 
 
-def _opt(default, text: str, **meta):
-    """A config field with its help text (the CLI is derived from these: cli/options.py)."""
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda: type(default)(default), metadata={"help": text, **meta})
-    return field(default=default, metadata={"help": text, **meta})
-
-
 @dataclass
 class TrainConfig:
-    bags: list[str] = _opt([], "bag folders, .mcap files or folders of bags")
-    out: str = _opt("runs/train", "output folder: checkpoint, metrics.csv, TensorBoard logs, pictures")
-    method: str = _opt("last", "the method (see --list-methods)")
-    segmentation: str = _opt("", "stored initial segmentation to train from (default: the method's, rules or expert)")
-    size: str = _opt("default", "model size: default, or paper (256/512, 3 layers, 8 heads)", choices=("default", "paper"))
-    model: dict = _opt({}, "ModelConfig overrides on top of the size preset")
-    epochs: int = _opt(20, "passes over the training episodes (paper: 80 or 140)")
-    batch_size: int = _opt(16, "episodes per batch (paper: 16)")
-    lr: float = _opt(3e-4, "AdamW learning rate (paper: 3e-4)")
-    kl_weight: float = _opt(1e-4, "weight of both KL terms of Eq. 3 (paper: 1e-4)")
-    lam: float = _opt(0.1, "lambda, the weight of the compression term (paper: 1, 0.1, 0.01)")
-    warmup: float = _opt(0.25, "fraction of the epochs with lambda = 0 and no compression gradient into q")
-    compression: str = _opt("", "override the method's compression term: mdl (App. E), mdl-prior (code length "
+    bags: list[str] = option([], "bag folders, .mcap files or folders of bags")
+    out: str = option("runs/train", "output folder: checkpoint, metrics.csv, TensorBoard logs, pictures")
+    method: str = option("last", "the method (see --list-methods)")
+    segmentation: str = option("", "stored initial segmentation to train from (default: the method's, rules or expert)")
+    size: str = option("default", "model size: default, or paper (256/512, 3 layers, 8 heads)", choices=("default", "paper"))
+    model: dict = option({}, "ModelConfig overrides on top of the size preset")
+    epochs: int = option(20, "passes over the training episodes (paper: 80 or 140)")
+    batch_size: int = option(16, "episodes per batch (paper: 16)")
+    lr: float = option(3e-4, "AdamW learning rate (paper: 3e-4)")
+    kl_weight: float = option(1e-4, "weight of both KL terms of Eq. 3 (paper: 1e-4)")
+    lam: float = option(0.1, "lambda, the weight of the compression term (paper: 1, 0.1, 0.01)")
+    warmup: float = option(0.25, "fraction of the epochs with lambda = 0 and no compression gradient into q")
+    compression: str = option("", "override the method's compression term: mdl (App. E), mdl-prior (code length "
                                 "against fitted priors), love", choices=("", "mdl", "mdl-prior", "love"))
-    tau: float = _opt(1.0, "Gumbel-softmax temperature")
-    K: int = _opt(100, "size of the skill library (paper: 100)")
-    val_fraction: float = _opt(0.1, "share of the episodes held out for validation")
-    eval_episodes: int = _opt(64, "validation episodes scored after each epoch")
-    prune_threshold: float = _opt(0.01, "keep the skills that start at least this share of q's segments")
-    snapshots: list[int] = _opt([], "epochs whose pruned model is also kept, as checkpoint_e<N>.pt", item=int)
-    seed: int = _opt(0, "random seed (the train/validation split, initialisation, Gumbel noise)")
-    device: str = _opt("cpu", "cpu, cuda, cuda:1, ...")
-    max_episodes: int = _opt(0, "use only the first N episodes (0: all)")
+    tau: float = option(1.0, "Gumbel-softmax temperature")
+    K: int = option(100, "size of the skill library (paper: 100)")
+    val_fraction: float = option(0.1, "share of the episodes held out for validation")
+    eval_episodes: int = option(64, "validation episodes scored after each epoch")
+    prune_threshold: float = option(0.01, "keep the skills that start at least this share of q's segments")
+    snapshots: list[int] = option([], "epochs whose pruned model is also kept, as checkpoint_e<N>.pt", item=int)
+    seed: int = option(0, "random seed (the train/validation split, initialisation, Gumbel noise)")
+    device: str = option("cpu", "cpu, cuda, cuda:1, ...")
+    max_episodes: int = option(0, "use only the first N episodes (0: all)")
 
 
 # ----------------------------------------------------------------------------- the loss

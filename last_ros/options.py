@@ -1,10 +1,17 @@
-"""Command-line options derived from a config dataclass: one place declares a setting, its default
-and its help (`field(metadata={"help": ...})`), and every field is reachable from the CLI."""
+"""Config dataclasses whose fields carry their help, and the command-line options derived from them:
+one place declares a setting, its default and its help, and every field is reachable from the CLI."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+
+
+def option(default, text: str, **meta):
+    """A config field with its help text (and `choices`, or `item` for a list's element type)."""
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda: type(default)(default), metadata={"help": text, **meta})
+    return dataclasses.field(default=default, metadata={"help": text, **meta})
 
 
 def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=(), flags: dict | None = None) -> None:

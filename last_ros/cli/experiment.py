@@ -1,0 +1,356 @@
+"""last-experiment: the paper's Table 1 experiment, from nothing to docs/RESULTS.md.
+
+    last-experiment                                  # the default size, on this machine (hours)
+    last-experiment --size paper --device cuda       # the paper's model size on a GPU
+    last-experiment --quick --root /tmp/x --results /tmp/x/RESULTS.md   # a smoke run (minutes)
+
+Stages, each cached under --root (a folder named by a hash of the settings
+it depends on), so the run resumes where it stopped and a changed setting
+reruns only what it affects:
+
+1. record    the training set through env_bridge + recorder (last-record), a
+             chunk of levels at a time
+2. segment   the initial segmentation (rules; the bot's subgoals too for
+             last-expert-subgoals)
+3. train     every method (LAST and BC with --seeds training seeds, the rest
+             --other-seeds), LAST at each lambda of the study, keeping the
+             --snapshots epochs; --jobs at once
+4. validate  every snapshot on the validation levels (training levels,
+             held-out evaluation seeds): each method's training length and
+             LAST's lambda are chosen here, never on the evaluation levels
+5. evaluate  the chosen snapshots zero-shot on the five evaluation levels
+6. report    RESULTS.md: Table 1 with intervals over seeds and episodes, the
+             paired difference LAST - BC, the ablations, the validation
+             choices, the lambda study, the skill libraries, the command,
+             commit and wall time; pictures beside it
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..options import add_dataclass_options, dataclass_from_args, option
+
+ALL_METHODS = ["last", "last-no-mdl", "bc", "love", "lisa", "last-no-initial-segmentation", "last-no-g",
+               "last-no-constraint", "last-expert-subgoals"]
+ABLATIONS = ["last-no-initial-segmentation", "last-no-g", "last-no-constraint", "last-expert-subgoals"]
+# Training levels of several kinds (navigation, doors, keys, objects, sequences) for choosing settings:
+# their evaluation seeds were never recorded, and none is an evaluation level or a variant of one.
+VAL_LEVELS = ["BabyAI-GoTo-v0", "BabyAI-Pickup-v0", "BabyAI-PutNextS6N3-v0", "BabyAI-GoToImpUnlock-v0",
+              "BabyAI-KeyCorridorS4R3-v0", "BabyAI-OpenDoorsOrderN4-v0", "BabyAI-MoveTwoAcrossS5N2-v0",
+              "BabyAI-GoToSeq-v0"]
+DEFAULT_LAMBDA = 0.1
+
+
+@dataclass
+class ExperimentConfig:
+    root: str = option("runs/experiment", "folder for every stage's output (reused: the run resumes)")
+    results: str = option("docs/RESULTS.md", "the report; its pictures go to results/ beside it")
+    levels: list[str] = option([], "training levels (default: the training set of envs/levels.py)")
+    demos_per_level: int = option(50, "demonstrations per training level")
+    record_workers: int = option(2, "bridge+recorder pairs side by side while recording")
+    methods: list[str] = option(ALL_METHODS, "methods to train and evaluate (last-train --list-methods)")
+    seeds: int = option(3, "training seeds of LAST and BC")
+    other_seeds: int = option(1, "training seeds of every other method")
+    epochs: int = option(60, "training epochs of every run")
+    snapshots: list[int] = option([20, 40, 60], "epochs kept for choosing the training length", item=int)
+    lambdas: list[float] = option([1.0, 0.1, 0.01], "lambda study: LAST trained at each (seed 0)", item=float)
+    compression: str = option("", "LAST's compression term if not App. E's: mdl-prior", choices=("", "mdl", "mdl-prior"))
+    size: str = option("default", "model size: default or paper", choices=("default", "paper"))
+    device: str = option("cpu", "training and evaluation device: cpu, cuda, ...")
+    jobs: int = option(2, "trainings or evaluations at once (each gets cores / jobs threads)")
+    val_levels: list[str] = option(VAL_LEVELS, "validation levels")
+    val_episodes: int = option(30, "episodes per validation level")
+    val_max_steps: int = option(384, "step limit of a validation episode (the bot needs at most about 330)")
+    eval_episodes: int = option(100, "episodes per evaluation level")
+    quick: bool = option(False, "a smoke run: 3 levels x 6 demonstrations, 2 epochs, tiny evaluations")
+
+
+def quick(cfg: ExperimentConfig) -> ExperimentConfig:
+    """--quick: the whole pipeline in minutes, for checking it works, not for numbers. Settings given
+    explicitly (not at their defaults) are kept."""
+    levels = cfg.levels or ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0"]
+    small = {"levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2,
+             "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3}
+    default = ExperimentConfig()
+    for name, value in small.items():
+        if getattr(cfg, name) == getattr(default, name):
+            setattr(cfg, name, value)
+    return cfg
+
+
+def digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
+def say(text: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+class Jobs:
+    """Up to `n` subprocesses at once, each with cores / n threads; the output of each goes to its log."""
+
+    def __init__(self, n: int):
+        self.n = max(1, n)
+        self.threads = str(max(1, (os.cpu_count() or 2) // self.n))
+        self.running: list[tuple] = []
+        self.failed: list[str] = []
+
+    def run(self, name: str, argv: list[str], log: Path, done=None) -> None:
+        while len(self.running) >= self.n:
+            self._reap()
+        log.parent.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "OMP_NUM_THREADS": self.threads, "MKL_NUM_THREADS": self.threads}
+        say(f"start {name}")
+        proc = subprocess.Popen(argv, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env)
+        self.running.append((name, proc, time.perf_counter(), log, done))
+
+    def _reap(self, block: bool = True) -> None:
+        while True:
+            for item in list(self.running):
+                name, proc, t0, log, done = item
+                if proc.poll() is not None:
+                    self.running.remove(item)
+                    dt = time.perf_counter() - t0
+                    if proc.returncode:
+                        self.failed.append(name)
+                        tail = log.read_text().strip().splitlines()[-3:]
+                        say(f"FAILED {name} (status {proc.returncode}, {dt:.0f} s): " + " | ".join(tail) + f"; log {log}")
+                    else:
+                        say(f"done  {name} ({dt:.0f} s)")
+                        if done is not None:
+                            done(dt)
+                    return
+            if not block:
+                return
+            time.sleep(0.5)
+
+    def wait(self) -> None:
+        while self.running:
+            self._reap()
+        if self.failed:
+            raise RuntimeError(f"{len(self.failed)} job(s) failed: {', '.join(self.failed)}")
+
+
+class Experiment:
+    def __init__(self, cfg: ExperimentConfig, argv: list[str]):
+        from ..envs.levels import TRAIN_LEVELS
+
+        self.cfg, self.argv = cfg, argv
+        self.root = Path(cfg.root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.levels = list(cfg.levels or TRAIN_LEVELS)
+        self.timings_file = self.root / "timings.json"
+        self.timings = json.loads(self.timings_file.read_text()) if self.timings_file.exists() else {}
+        rec = {"levels": self.levels, "episodes": cfg.demos_per_level}
+        self.demos = self.root / f"demos-{digest(rec)}"
+        self.data_id = digest(rec)
+        self.jobs = Jobs(cfg.jobs)
+        self.py = sys.executable
+
+    def timed(self, key: str, seconds: float) -> None:
+        self.timings[key] = round(self.timings.get(key, 0) + seconds, 1)
+        self.timings_file.write_text(json.dumps(self.timings, indent=1))
+
+    # -- 1. record ---------------------------------------------------------------------------------------
+    def record(self) -> None:
+        from ..envs.levels import TRAIN_SEED_START
+        from .record import record
+
+        chunks = [self.levels[i:i + 12] for i in range(0, len(self.levels), 12)]
+        for i, chunk in enumerate(chunks):
+            part = self.demos / f"part{i}"
+            if (part / "DONE").exists():
+                continue
+            if part.exists():  # an interrupted chunk: set aside (never deleted), record it again
+                aside = part.with_name(f"{part.name}.interrupted-{time.strftime('%Y%m%d-%H%M%S')}")
+                part.rename(aside)
+                say(f"{part} was interrupted: kept as {aside}, recording it again")
+            say(f"record {len(chunk)} levels x {self.cfg.demos_per_level} into {part} ({i + 1}/{len(chunks)})")
+            t0 = time.perf_counter()
+            if record(chunk, self.cfg.demos_per_level, self.cfg.record_workers, part, TRAIN_SEED_START, 5.0,
+                      progress=False):
+                raise RuntimeError(f"recording {part} failed; its logs are in {part / 'logs'}")
+            (part / "DONE").write_text("")
+            self.timed("record", time.perf_counter() - t0)
+
+    def bags(self) -> list[Path]:
+        return sorted(p for p in self.demos.glob("part*") if (p / "DONE").exists())
+
+    # -- 2. segment --------------------------------------------------------------------------------------
+    def segment(self) -> None:
+        from . import segment
+
+        backends = ["rules"] + (["expert"] if "last-expert-subgoals" in self.cfg.methods else [])
+        t0 = time.perf_counter()
+        for backend in backends:
+            if segment.main([*map(str, self.bags()), "--backend", backend, "--no-progress"]):
+                raise RuntimeError(f"segmenting {self.demos} ({backend}) failed")
+        self.timed("segment", time.perf_counter() - t0)
+
+    # -- 3. train ----------------------------------------------------------------------------------------
+    def runs(self, lam_last: float | None = None) -> list[dict]:
+        """Every training run: {method, seed, lam, name, folder, settings}."""
+        cfg, out = self.cfg, []
+        for method in cfg.methods:
+            n = cfg.seeds if method in ("last", "bc") else cfg.other_seeds
+            lams = [DEFAULT_LAMBDA]
+            if method == "last":
+                lams = sorted(set(cfg.lambdas) | {lam_last or DEFAULT_LAMBDA}, reverse=True)
+            for lam in lams:
+                seeds = range(n) if method != "last" or lam == (lam_last or DEFAULT_LAMBDA) else range(1)
+                for seed in seeds:
+                    out.append(self.run(method, seed, lam))
+        return out
+
+    def run(self, method: str, seed: int, lam: float) -> dict:
+        from ..tvi import methods as methods_
+        from ..tvi.train import TrainConfig
+
+        m = methods_.get(method)
+        compression = self.cfg.compression if method == "last" else ""
+        settings = asdict(TrainConfig(method=method, size=self.cfg.size, epochs=self.cfg.epochs, lam=lam, seed=seed,
+                                      snapshots=self.cfg.snapshots, compression=compression))
+        for key in ("bags", "out", "device"):
+            settings.pop(key)
+        name = f"{method}" + (f"-lam{lam:g}" if m.compression or compression else "") + f"-s{seed}"
+        folder = self.root / "train" / f"{name}-{digest([settings, self.data_id])}"
+        return {"method": method, "seed": seed, "lam": lam, "name": name, "folder": folder, "settings": settings}
+
+    def train(self, runs: list[dict]) -> None:
+        for r in runs:
+            if (r["folder"] / "DONE").exists():
+                continue
+            s = r["settings"]
+            argv = [self.py, "-m", "last_ros.cli.train", *map(str, self.bags()), "--method", r["method"],
+                    "--out", str(r["folder"]), "--size", s["size"], "--epochs", str(s["epochs"]), "--lambda",
+                    str(s["lam"]), "--seed", str(s["seed"]), "--snapshots", ",".join(map(str, s["snapshots"])),
+                    "--device", self.cfg.device, "--no-progress"]
+            if s["compression"]:
+                argv += ["--compression", s["compression"]]
+            self.jobs.run(f"train {r['name']}", argv, r["folder"] / "train.log",
+                          done=lambda dt, r=r: ((r["folder"] / "DONE").write_text(f"{dt:.0f}\n"),
+                                                self.timed("train", dt)))
+        self.jobs.wait()
+
+    # -- 4. validate, 5. evaluate --------------------------------------------------------------------------
+    def evaluation(self, kind: str, run: dict, epochs: list[int]) -> Path:
+        """The folder of `run`'s evaluation (kind "val" or "eval") of the snapshots `epochs`."""
+        cfg = self.cfg
+        settings = ({"levels": cfg.val_levels, "episodes": cfg.val_episodes, "max_steps": cfg.val_max_steps}
+                    if kind == "val" else {"levels": "eval", "episodes": cfg.eval_episodes})
+        return self.root / f"{kind}-{digest(settings)}" / (run["folder"].name + "-e" + "_".join(map(str, epochs)))
+
+    def evaluate(self, kind: str, todo: list[tuple[dict, list[int]]]) -> None:
+        cfg = self.cfg
+        for run, epochs in todo:
+            out = self.evaluation(kind, run, epochs)
+            if (out / "episodes.jsonl").exists():
+                continue
+            if out.exists():
+                shutil.rmtree(out)  # an interrupted evaluation: derived data, made again
+            ckpts = [str(run["folder"] / f"checkpoint_e{e}.pt") for e in epochs]
+            argv = [self.py, "-m", "last_ros.cli.eval", *ckpts, "--in-process", "--out", str(out), "--no-progress",
+                    "--labels", ",".join(f"e{e}" for e in epochs), "--device", cfg.device]
+            if kind == "val":
+                argv += ["--levels", ",".join(cfg.val_levels), "--episodes", str(cfg.val_episodes),
+                         "--max-steps", str(cfg.val_max_steps)]
+            else:
+                argv += ["--episodes", str(cfg.eval_episodes)]
+            self.jobs.run(f"{kind} {run['name']} (epochs {', '.join(map(str, epochs))})", argv, out.with_suffix(".log"),
+                          done=lambda dt, kind=kind: self.timed(kind, dt))
+        self.jobs.wait()
+
+    def choose(self, runs: list[dict]) -> dict:
+        """Validation success of every snapshot; the best epoch per method (LAST: per lambda), and LAST's lambda."""
+        from ..evaluate.report import read_jsonl
+
+        score = {}
+        for r in runs:
+            rows = read_jsonl(self.evaluation("val", r, self.cfg.snapshots) / "episodes.jsonl")
+            for e in self.cfg.snapshots:
+                mine = [x for x in rows if x.method == f"e{e}"]
+                score[(r["name"], e)] = sum(x.success for x in mine) / max(len(mine), 1)
+        groups = {}
+        for r in runs:
+            groups.setdefault((r["method"], r["lam"]), []).append(r)
+        best = {}
+        for key, members in groups.items():
+            mean = {e: sum(score[(m["name"], e)] for m in members) / len(members) for e in self.cfg.snapshots}
+            best[key] = (max(self.cfg.snapshots, key=lambda e: (mean[e], -e)), mean)  # ties: the shorter
+        lam = DEFAULT_LAMBDA
+        if "last" in self.cfg.methods and len(self.cfg.lambdas) > 1:
+            seed0 = {r["lam"]: max(score[(r["name"], e)] for e in self.cfg.snapshots)
+                     for r in runs if r["method"] == "last" and r["seed"] == 0}
+            lam = max(seed0, key=lambda x: (seed0[x], x == DEFAULT_LAMBDA))
+        return {"score": score, "best": best, "lambda": lam}
+
+    # -- the whole ---------------------------------------------------------------------------------------
+    def main(self) -> int:
+        t0 = time.perf_counter()
+        say(f"experiment in {self.root}: {len(self.levels)} training levels x {self.cfg.demos_per_level}, "
+            f"methods {', '.join(self.cfg.methods)}, {self.cfg.epochs} epochs (snapshots "
+            f"{', '.join(map(str, self.cfg.snapshots))}), size {self.cfg.size}, device {self.cfg.device}")
+        say("== 1. record"), self.record()
+        say("== 2. segment"), self.segment()
+        runs = self.runs()
+        say(f"== 3. train: {len(runs)} runs"), self.train(runs)
+        say("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
+        choice = self.choose(runs)
+        if choice["lambda"] != DEFAULT_LAMBDA:  # LAST's seeds at the chosen lambda
+            runs = self.runs(choice["lambda"])
+            say(f"lambda {choice['lambda']:g} chosen on validation: training its seeds"), self.train(runs)
+            self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
+            choice = self.choose(runs)
+        chosen = [(r, [choice["best"][(r["method"], r["lam"])][0]]) for r in runs]
+        say("== 5. evaluate"), self.evaluate("eval", chosen)
+        say("== 6. report")
+        from ..evaluate.experiment_report import write_results
+
+        self.timed("total", time.perf_counter() - t0)
+        path = write_results(self, runs, choice)
+        say(f"written {path}")
+        return 0
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="last-experiment", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    add_dataclass_options(ap, ExperimentConfig)
+    return ap, ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap, args = parse_args(argv)
+    cfg = dataclass_from_args(ExperimentConfig, args)
+    if cfg.quick:
+        cfg = quick(cfg)
+    from ..tvi.methods import METHODS
+
+    unknown = [m for m in cfg.methods if m not in METHODS]
+    if unknown:
+        ap.error(f"--methods: unknown {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+    if cfg.epochs not in cfg.snapshots:
+        cfg.snapshots = sorted(set(cfg.snapshots) | {cfg.epochs})
+    if any(e > cfg.epochs or e < 1 for e in cfg.snapshots):
+        ap.error(f"--snapshots {cfg.snapshots}: each between 1 and --epochs {cfg.epochs}")
+    try:
+        return Experiment(cfg, argv).main()
+    except (RuntimeError, ValueError) as exc:
+        print(f"last-experiment: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""docs/RESULTS.md from a finished `last-experiment`: the tables, the claims checked, the pictures.
+
+ROS-free. Reads the stages' outputs (checkpoints, validation and evaluation
+episodes); computes nothing that the stages did not store but statistics.
+"""
+
+from __future__ import annotations
+
+import platform
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+from ..envs.levels import EVAL_LEVELS
+from .report import read_jsonl, short
+from .results import cell, from_rows, paired_difference, summarise, table1
+
+PAPER_LAST, PAPER_BC = 43, 34
+
+
+def _rows(path: Path) -> list[dict]:
+    return [r.row() for r in read_jsonl(path / "episodes.jsonl")]
+
+
+def _final(run: dict, epoch: int) -> dict:
+    """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
+    from ..tvi.checkpoint import load_checkpoint
+
+    state = load_checkpoint(run["folder"] / f"checkpoint_e{epoch}.pt")
+    return {"kept": len(state.get("kept_skills", {})), **state.get("final", {})}
+
+
+def write_results(exp, runs: list[dict], choice: dict) -> Path:
+    from ..plots import plot_lambda, plot_success
+    from .library import library_markdown, library_picture, skill_library
+
+    cfg, levels = exp.cfg, list(EVAL_LEVELS)
+    out = Path(cfg.results)
+    pics = out.parent / "results"
+    pics.mkdir(parents=True, exist_ok=True)
+    lam, best = choice["lambda"], choice["best"]
+    main = {m: [r for r in runs if r["method"] == m and (m != "last" or r["lam"] == lam)] for m in cfg.methods}
+    epoch = {m: best[(m, rs[0]["lam"])][0] for m, rs in main.items() if rs}
+    results = {m: from_rows(m, [_rows(exp.evaluation("eval", r, [epoch[m]])) for r in rs], levels)
+               for m, rs in main.items() if rs}
+    summary = {m: summarise(res, levels) for m, res in results.items()}
+
+    md = [f"# Results: LAST on BabyAI, zero-shot (Table 1)", "",
+          f"Made by `last-experiment {' '.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
+          f"on {platform.node()} ({_machine()}). Wall time of each stage, summed over sittings: "
+          + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()) + ".", "",
+          f"Training: {len(exp.levels)} training levels x {cfg.demos_per_level} demonstrations (recorded through the "
+          f"nodes; seeds from 1,000,000), initial segmentation `rules`, model size {cfg.size}, {cfg.epochs} epochs "
+          f"with snapshots at {', '.join(map(str, cfg.snapshots))}. LAST and BC: {cfg.seeds} training seeds; the "
+          f"others: {cfg.other_seeds}. Evaluation: {cfg.eval_episodes} episodes per level, each level its own seed "
+          "block, greedy, each level's own step limit, in-process (the same episodes as through the nodes: "
+          "tests/test_eval_cli.py). Every interval is 95%, a bootstrap over training seeds and evaluation episodes.",
+          "", "## Table 1", "",
+          table1([(m, results[m].seeds, summary[m]) for m in cfg.methods if m in results], levels), "",
+          f"Each method at the training length chosen on validation ({', '.join(f'{m}: {e}' for m, e in epoch.items())}"
+          f" epochs); LAST at lambda {lam:g}, chosen on validation among {', '.join(f'{x:g}' for x in cfg.lambdas)}."]
+    if "last" in results and "bc" in results:
+        d = paired_difference(results["last"], results["bc"], levels)
+        avg = d["avg"]
+        md += ["", "## LAST - BC, paired by level and evaluation seed", "",
+               "| " + " | ".join(short(lv) for lv in levels) + " | avg |", "|" + "---|" * (len(levels) + 1),
+               "| " + " | ".join(cell(d[c], True) for c in [*levels, "avg"]) + " |", "",
+               "The claims, checked:", "",
+               f"- LAST's average at least 9 points above our BC (the paper: {PAPER_LAST} against {PAPER_BC}): "
+               f"{100 * avg[0]:+.1f} points, **{'holds' if avg[0] >= 0.09 else 'does not hold'}**.",
+               f"- The paired difference's interval above zero: [{100 * avg[1]:+.1f}, {100 * avg[2]:+.1f}], "
+               f"**{'holds' if avg[1] > 0 else 'does not hold'}**.",
+               f"- LAST's average at least 65: {100 * summary['last']['avg'][0]:.1f}, "
+               f"**{'holds' if summary['last']['avg'][0] >= 0.65 else 'does not hold'}**."]
+    # the ablations (App. F) beside LAST and LAST without MDL
+    names = [m for m in ["last", "last-no-mdl", *cfg.methods] if m in results and m not in ("bc", "love", "lisa")]
+    names = list(dict.fromkeys(names))
+    md += ["", "## Ablations (App. F)", "", "| method | avg | skills kept | segments per demonstration (LLM's) |",
+           "|---|---|---|---|"]
+    for m in names:
+        f = _final(main[m][0], epoch[m])
+        segs = f"{f.get('segments', 0):.1f} ({f.get('segments_llm', 0):.1f})" if "segments" in f else ""
+        md.append(f"| {m} | {cell(summary[m]['avg'])} | {f['kept']} | {segs} |")
+    # validation: the choices
+    md += ["", "## Validation (the choices)", "",
+           f"Levels: {', '.join(short(lv) for lv in cfg.val_levels)}; {cfg.val_episodes} episodes each (held-out "
+           f"seeds), at most {cfg.val_max_steps} steps. Success, mean over the training seeds:", "",
+           "| run | " + " | ".join(f"epoch {e}" for e in cfg.snapshots) + " | chosen |",
+           "|---|" + "---|" * (len(cfg.snapshots) + 1)]
+    for (m, lam_), (e_best, mean) in sorted(best.items()):
+        label = m + (f" (lambda {lam_:g})" if m == "last" else "")
+        md.append(f"| {label} | " + " | ".join(f"{100 * mean[e]:.1f}" for e in cfg.snapshots) + f" | {e_best} |")
+    # the lambda study
+    study = sorted({r["lam"] for r in runs if r["method"] == "last"}, reverse=True)
+    if len(study) > 1:
+        rows = []
+        for x in study:
+            r = next(r for r in runs if r["method"] == "last" and r["lam"] == x and r["seed"] == 0)
+            e = best[("last", x)][0]
+            f = _final(r, e)
+            ev = summarise(from_rows("last", [_rows(exp.evaluation("eval", r, [e]))], levels), levels)["avg"]
+            rows.append({"lambda": x, "kept": f["kept"], "segments": f.get("segments", 0),
+                         "segments_llm": f.get("segments_llm", 0), "val": best[("last", x)][1][e], "eval": ev})
+        md += ["", "## The lambda study (LAST, seed 0)", "",
+               "| lambda | skills kept | segments per demonstration | validation success | zero-shot avg |",
+               "|---|---|---|---|---|"]
+        md += [f"| {r['lambda']:g} | {r['kept']} | {r['segments']:.1f} (LLM: {r['segments_llm']:.1f}) | "
+               f"{100 * r['val']:.1f} | {cell(r['eval'])} |" for r in rows]
+        a, b = plot_lambda(rows, pics / "lambda_skills.png", pics / "lambda_success.png")
+        md += ["", f"The paper: 4-5 skills at lambda 1, 9-11 at 0.1, 15-20 at 0.01.", "",
+               f"![skills and segments against lambda](results/{a.name}) ![success against lambda](results/{b.name})"]
+    # pictures of the main table
+    plot_success([{"method": m, **{c: summary[m][c] for c in [*levels, "avg"]}} for m in results], levels,
+                 pics / "success.png", "zero-shot success, 95% intervals over seeds and episodes")
+    md += ["", "## Pictures", "", "![success per level](results/success.png)", ""]
+    for m, rs in main.items():
+        for name in ("curves.png", "skill_actions.png"):
+            src = rs[0]["folder"] / name
+            if src.exists():
+                shutil.copy(src, pics / f"{m}_{name}")
+        md.append(f"- {m}: [learning curves](results/{m}_curves.png)")
+    # the skill libraries
+    md += ["", "## The skill libraries", "", "q's segmentation of every demonstration by each method's seed-0 run "
+           "at its chosen length; annotations are the LLM's (`rules`) pieces the skill covers, step numbers "
+           "dropped.", ""]
+    for m in names + [x for x in ("love", "lisa") if x in results]:
+        lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", exp.bags())
+        pic = library_picture(lib, pics / f"{m}_library.png")
+        md += [f"### {m}", "", library_markdown(lib), "", f"![{m}'s skills](results/{pic.name})", ""]
+    out.write_text("\n".join(md) + "\n")
+    return out
+
+
+def _commit() -> str:
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=repo).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=repo).stdout.strip()
+        return head + (" (with uncommitted changes)" if dirty else "") if head else "unknown"
+    except OSError:
+        return "unknown"
+
+
+def _machine() -> str:
+    import os
+
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{os.cpu_count()} cores, {gpu}, torch {torch.__version__}"

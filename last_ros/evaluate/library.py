@@ -1,0 +1,106 @@
+"""A skill library a person can read: what each kept skill of a checkpoint does on the demonstrations.
+
+ROS-free. q decodes every demonstration under the constraint (as pruning
+does); a segment is a stretch under one skill. For each kept skill: how often
+it starts a segment, how long its segments are, the actions it takes, and the
+LLM annotations of the steps it covers ("go to the red ball", "open the
+door"), counted without their step numbers. The annotations come from the
+stored initial segmentation even where the method never saw them (LOVE and
+the no-initial-segmentation ablation), so the effect of language shows.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def skill_library(checkpoint: str | Path, bags, segmentation: str = "rules", max_episodes: int = 0) -> dict:
+    """{"method", "skills": [{skill, segments, share, steps, length_median, length_mean, actions (Counter),
+    annotations [(text, share)]}], "episodes", "segments_per_episode"} over the demonstrations in `bags`."""
+    from ..agent import Checkpoint
+    from ..data import load_trajectories
+    from ..plots import kind
+    from ..tvi.data import Vocabulary, collate, episodes
+    from ..tvi.train import q_skills
+
+    ckpt = Checkpoint(checkpoint)
+    if not ckpt.method.skills:
+        raise ValueError(f"{checkpoint}: a {ckpt.name} checkpoint has no skills")
+    trajs = sorted(load_trajectories(bags, segmentation=segmentation), key=lambda t: t.key)
+    if max_episodes:
+        trajs = trajs[:max_episodes]
+    # What q reads: G, and g where the method trains with the initial segmentation.
+    strings = sorted({t.goal for t in trajs} | ({x for t in trajs for x in t.g} if ckpt.method.initial_segmentation
+                                                 else set()))
+    vocab = Vocabulary(strings, np.stack([ckpt.goals(s).cpu().numpy() for s in strings]))
+    eps = episodes(trajs, vocab, ckpt.method.initial_segmentation)
+    table = torch.from_numpy(vocab.vectors)
+    starts, steps, lengths, actions, notes = Counter(), Counter(), defaultdict(list), defaultdict(Counter), \
+        defaultdict(Counter)
+    with torch.no_grad():
+        for i in range(0, len(eps), 64):
+            chunk = eps[i:i + 64]
+            _, k = q_skills(ckpt.models, collate(chunk, table), ckpt.method)
+            for j, (e, traj) in enumerate(zip(chunk, trajs[i:i + 64])):
+                ks = k[j, :len(e)].tolist()
+                run = 0
+                for t, skill in enumerate(ks):
+                    steps[skill] += 1
+                    actions[skill][int(e.actions[t])] += 1
+                    notes[skill][kind(traj.g[t])] += 1
+                    if t == 0 or skill != ks[t - 1]:
+                        starts[skill] += 1
+                        if t:
+                            lengths[ks[t - 1]].append(run)
+                        run = 0
+                    run += 1
+                lengths[ks[-1]].append(run)
+    total = sum(starts.values()) or 1
+    overall = sum(notes.values(), Counter())
+    N = sum(overall.values()) or 1
+    kept = ckpt.kept or sorted(starts, key=lambda s: -starts[s])
+    rows = []
+    for s in sorted(kept, key=lambda s: -starts[s]):
+        covered = sum(notes[s].values()) or 1
+        # The annotation this skill over-represents most (its share here over its share everywhere),
+        # among those it covers at least 20 steps of: what tells it apart, where the commonest may not.
+        lift = {text: (n / covered) / (overall[text] / N) for text, n in notes[s].items() if n >= 20}
+        rows.append({"skill": s, "segments": starts[s], "share": starts[s] / total, "steps": steps[s],
+                     "length_median": float(np.median(lengths[s])) if lengths[s] else 0.0,
+                     "length_mean": float(np.mean(lengths[s])) if lengths[s] else 0.0, "actions": actions[s],
+                     "annotations": [(text, n / covered) for text, n in notes[s].most_common(3)],
+                     "distinctive": max(lift.items(), key=lambda kv: kv[1]) if lift else None})
+    return {"method": ckpt.name, "skills": rows, "episodes": len(eps), "segments_per_episode": total / max(len(eps), 1)}
+
+
+def library_markdown(lib: dict) -> str:
+    from ..envs import ACTION_NAMES
+
+    lines = [f"**{lib['method']}**: {len(lib['skills'])} kept skills, {lib['segments_per_episode']:.1f} segments per "
+             f"demonstration over {lib['episodes']} demonstrations.", "",
+             "| skill | segments | share | median length | actions (most used) | annotations it covers most | "
+             "most over-represented |", "|---|---|---|---|---|---|---|"]
+    for r in lib["skills"]:
+        n = sum(r["actions"].values()) or 1
+        acts = ", ".join(f"{ACTION_NAMES[a]} {c / n:.0%}" for a, c in r["actions"].most_common(3))
+        notes = "; ".join(f"\"{text}\" {share:.0%}" for text, share in r["annotations"])
+        odd = f"\"{r['distinctive'][0]}\" x{r['distinctive'][1]:.1f}" if r["distinctive"] else ""
+        lines.append(f"| {r['skill']} | {r['segments']} | {r['share']:.0%} | {r['length_median']:g} | {acts} | {notes} "
+                     f"| {odd} |")
+    return "\n".join(lines)
+
+
+def library_picture(lib: dict, path: str | Path) -> Path:
+    """plot_skill_actions of the kept skills, each titled with the annotation it covers most."""
+    from ..plots import plot_skill_actions
+
+    per_skill = {r["skill"]: r["actions"] for r in lib["skills"]}
+    titles = {r["skill"]: (r["distinctive"] or r["annotations"][0] if r["annotations"] else ("",))[0]
+              for r in lib["skills"]}
+    return plot_skill_actions(per_skill, path, top=12, titles=titles,
+                              title=f"{lib['method']}: actions under each kept skill, and the annotation it "
+                                    "over-represents most")
