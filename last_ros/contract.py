@@ -25,11 +25,14 @@ _INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
 
 
 def qos(topic: str) -> dict:
-    """The QoS every publisher of `topic` offers, in rosbag2's metadata (v9) form."""
-    latched = topic == MISSION  # the mission is latched for late joiners
+    """The QoS every publisher of `topic` offers, in rosbag2's metadata (v9) form.
+
+    The mission is latched for late joiners, and keeps all: with a depth of 1 a mission published
+    before the last one was acknowledged replaced it, and a fast run lost most of them (22 of 30)."""
+    latched = topic == MISSION
     return {
-        "history": "keep_last" if latched else "keep_all",
-        "depth": 1 if latched else 0,
+        "history": "keep_all",
+        "depth": 0,
         "reliability": "reliable",
         "durability": "transient_local" if latched else "volatile",
         "deadline": dict(_INFINITE),

@@ -107,3 +107,21 @@ def checkpoints(segmented, tmp_path_factory):
                           epochs=25, lr=3e-3, batch_size=6, val_fraction=0.0, warmup=0.5)
         paths[method] = Path(train(cfg, progress=False, log=lambda *_: None)["checkpoint"])
     return paths
+
+
+def assert_replays(traj, max_steps=None):
+    """Re-run a recorded episode in the simulator from its level, seed and actions: every recorded
+    observation must come back (the bag holds what was executed, and only that)."""
+    import numpy as np
+
+    from last_ros.envs import Episode
+
+    env = Episode(traj.provenance.level, max_steps)
+    view = env.reset(traj.provenance.seed)
+    for t, action in enumerate(traj.actions.tolist()):
+        assert np.array_equal(view.image, traj.images[t]) and view.direction == traj.directions[t], \
+            f"{traj.provenance}: step {t} differs from the simulator's"
+        view = env.step(action)
+    assert np.array_equal(view.image, traj.final_image), f"{traj.provenance}: final observation differs"
+    assert view.terminated == traj.terminated and (view.reward > 0) == traj.success
+    env.close()

@@ -14,7 +14,7 @@ import threading
 
 import pytest
 
-from conftest import EVAL_LEVEL, ROOT, run_node, wait_for
+from conftest import EVAL_LEVEL, ROOT, assert_replays, run_node, wait_for
 from last_ros.agent import Checkpoint
 from last_ros.cli.procs import RECORDED, NodeProcess
 from last_ros.data import load_trajectories
@@ -52,6 +52,7 @@ def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills
         assert t.actions.tolist() == r.actions and t.skills.tolist() == r.skills
         assert t.betas.astype(int).tolist() == r.betas and t.success == r.success
         assert t.source == "policy" and set(r.skills) <= set(ckpt.kept)
+        assert_replays(t)
     assert any(t.success for t in trajs)
     for name in ("skill_node", "policy_node"):
         assert any(f"answered {sum(len(t) for t in trajs)} steps of 3 episodes; ignored: none" in line
@@ -87,6 +88,8 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
     assert cut.truncated and not cut.success and 5 <= len(cut) < want[0].steps
     assert cut.actions.tolist() == want[0].actions[:len(cut)]  # until the kill it was the real policy
     assert [t.actions.tolist() for t in trajs[1:]] == [r.actions for r in want[1:]]
+    for t in trajs:
+        assert_replays(t, max_steps)
     finished = next(x for x in team["env_bridge"].lines if "finished:" in x)
     assert "3 episodes" in finished and "1 truncated for want of an action" in finished
     assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: no action within 20 s", x)

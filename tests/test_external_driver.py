@@ -4,8 +4,9 @@ it steps on the answer to the current (episode, step) and ignores the rest."""
 import re
 import threading
 
-from conftest import SEED, wait_for
+from conftest import SEED, assert_replays, wait_for
 from last_ros.cli.procs import NodeProcess
+from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
 
 LEVEL = "BabyAI-GoToLocal-v0"
@@ -33,6 +34,10 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
         if msg.step == 1 and episode == 0:
             pub.publish(Action(episode_id=episode + 7, step=msg.step, action=0, source="policy"))
             sent["stale"] += 1
+            # an answer to a step that has not come yet: ignored, and not what the bag holds for step 2
+            wrong = (expected[episode][2] + 1) % 3
+            pub.publish(Action(episode_id=episode, step=2, action=wrong, source="policy"))
+            sent["future"] = 1
         pub.publish(answer)
         if msg.step == 0:
             pub.publish(Action(episode_id=episode, step=0, action=1, source="policy"))  # late duplicate
@@ -44,19 +49,28 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
     stop = threading.Event()
     spinner = threading.Thread(target=lambda: [executor.spin_once(0.05) for _ in iter(stop.is_set, True)])
     spinner.start()
-    bridge = NodeProcess("env_bridge", "/ext", {"driver": "external", "level": LEVEL, "episodes": 2, "seed": SEED})
+    rec = NodeProcess("recorder", "/ext", {"bag": str(tmp_path / "bag"), "episodes": 2})
+    bridge = NodeProcess("env_bridge", "/ext", {"driver": "external", "level": LEVEL, "episodes": 2, "seed": SEED,
+                                                "wait_for_subscribers": 2})
     try:
         assert bridge.wait(60) == 0, "\n".join(bridge.lines)
         wait_for(lambda: sum(done for *_, done in seen) == 2, 10, "both terminal observations")
+        assert rec.wait(60) == 0, "\n".join(rec.lines)
     finally:
         bridge.stop()
+        rec.stop()
         stop.set()
         spinner.join()
         node.destroy_node()
         rclpy.shutdown()
-    ignored = sent["stale"] + sent["duplicate"]
+    ignored = sent["stale"] + sent["duplicate"] + sent["future"]
     finished = next(line for line in bridge.lines if "finished:" in line)
     assert re.search(rf"{ignored} stale or duplicate actions ignored", finished), finished
     assert f"{sum(map(len, expected))} steps" in finished and "2 successes" in finished
     # every step was answered exactly once, in order
     assert [(e, s) for e, s, _ in seen] == [(e, s) for e in range(2) for s in range(len(expected[e]) + 1)]
+    # the bag holds what the environment executed, and replays
+    trajs = load_trajectories(tmp_path / "bag")
+    assert [t.actions.tolist() for t in trajs] == expected
+    for t in trajs:
+        assert_replays(t)

@@ -30,3 +30,21 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
                            capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "never overwritten" in again.stderr
     assert len(load_trajectories(out)) == 6
+
+
+def test_bad_flags_leave_nothing_and_a_run_that_recorded_nothing_does_not_block_the_next(tmp_path):
+    out = tmp_path / "demos"
+    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "1", "--expert-budget", "-1",
+                        "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--expert-budget -1" in r.stderr and not out.exists()
+    (out / "logs").mkdir(parents=True)  # what a run whose nodes failed to start leaves: its logs only
+    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "1", "--out", str(out),
+                        "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert len(load_trajectories(out)) == 1
+
+
+def test_recording_an_evaluation_level_warns(tmp_path):
+    r = subprocess.run(["last-record", "--levels", "BabyAI-SynthLoc-v0", "--episodes", "1", "--out",
+                        str(tmp_path / "d"), "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "BabyAI-SynthLoc-v0 is held out for zero-shot evaluation" in r.stderr

@@ -6,7 +6,7 @@ from collections import defaultdict
 import numpy as np
 import yaml
 
-from conftest import LEVELS, SEED
+from conftest import LEVELS, SEED, assert_replays
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
 
@@ -26,6 +26,7 @@ def test_bag_decodes_to_the_bots_actions_with_our_reader(recorded):
         assert np.array_equal(t.final_image, steps[-1].image)
         assert t.success and t.terminated and not t.truncated
         assert t.rewards[-1] == np.float32(steps[-1].reward)
+        assert_replays(t)
 
 
 def test_bag_decodes_identically_with_rosbags(recorded):
@@ -90,5 +91,17 @@ def test_bag_is_a_rosbag2_folder_with_full_schemas_qos_and_statistics(recorded):
     trajs = load_trajectories(bag)
     assert counts["/t/action"] == sum(len(t) for t in trajs)
     assert counts["/t/observation"] == sum(len(t) + 1 for t in trajs)
-    # The mission is latched with depth 1: a slow recorder may see only the latest of a quick run.
-    assert 1 <= counts["/t/mission"] <= 6
+    assert counts["/t/mission"] == 6  # latched and kept: every episode's mission, however fast the run
+
+
+def test_every_mission_of_a_fast_run_is_recorded(tmp_path):
+    """30 one-step-ish episodes as fast as the bot goes: the latched mission topic keeps all 30."""
+    from mcap.reader import make_reader
+
+    from conftest import record_pair
+
+    record_pair(tmp_path / "bag", levels=("BabyAI-GoToObjS4-v0",), episodes=30, namespace="/m")
+    (path,) = (tmp_path / "bag").glob("*.mcap")
+    with open(path, "rb") as f:
+        missions = [m for _, channel, m in make_reader(f).iter_messages() if channel.topic == "/m/mission"]
+    assert len(missions) == 30 == len(load_trajectories(tmp_path / "bag"))

@@ -102,3 +102,37 @@ def test_unsegmented_bags_and_bad_devices_are_clear_errors(recorded, tmp_path):
         r = subprocess.run(["last-train", str(recorded[0]), "--device", "cuda"], capture_output=True, text=True,
                            timeout=120)
         assert r.returncode == 2 and "CUDA is not available" in r.stderr
+
+
+def test_impossible_settings_are_one_line_errors(segmented, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for flags, says in [(["--epochs", "-3"], "--epochs -3: must be >= 1"), (["--batch-size", "-4"], "--batch-size -4"),
+                        (["--max-episodes", "-2"], "--max-episodes -2: must be >= 0"), (["--K", "0"], "--K 0"),
+                        (["--out", str(afile)], f"--out {afile}: a file, not a folder"),
+                        (["--snapshots", "5", "--epochs", "2"], "--snapshots [5]")]:
+        out = ["--out", str(tmp_path / "o")] if "--out" not in flags else []
+        r = subprocess.run(["last-train", str(segmented), *out, *flags], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (flags, r.stderr[-500:])
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, recorded, tmp_path):
+    out = tmp_path / "run"
+    base = ["last-train", str(segmented), "--out", str(out), *FAST]
+    assert subprocess.run(base, capture_output=True, text=True, timeout=300).returncode == 0
+    before = _weights(out)
+    for change, says in [(["--lr", "0.01"], "lr 0.0003 there, 0.01 now"), (["--seed", "3"], "seed 0 there, 3 now"),
+                         (["--K", "12"], "K 8 there, 12 now"), (["--size", "paper"], "size 'default' there"),
+                         (["--max-episodes", "4"], "data: ")]:
+        r = subprocess.run(base + change, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 2 and says in r.stderr and "--no-resume" in r.stderr, (change, r.stderr[-800:])
+        assert "Traceback" not in r.stderr
+    assert all(torch.equal(before[n], _weights(out)[n]) for n in before)  # nothing was touched
+    # the same settings resume (here: finished, so nothing more to do), wherever the data is read from
+    moved = tmp_path / "moved"
+    import shutil
+    shutil.copytree(segmented, moved)
+    r = subprocess.run(["last-train", str(moved), "--out", str(out), *FAST], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-1000:]

@@ -209,8 +209,11 @@ def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):
 
     evil = tmp_path / "evil.pt"
     torch.save({"format": "last_ros.tvi/1", "x": Evil()}, evil)
-    with pytest.raises(CheckpointError, match="not a loadable checkpoint"):
+    with pytest.raises(CheckpointError) as refused:
         load_checkpoint(evil)  # weights_only=True refuses arbitrary objects
+    text = str(refused.value)
+    assert text.startswith(f"{evil}: not a last_ros checkpoint") and "will not be loaded" in text
+    assert "weights_only=False" not in text  # not torch's advice to load it anyway
 
 
 def _episode_queue_through_slots(net, eps, table, n_slots, k_of):

@@ -62,10 +62,17 @@ def main(argv=None) -> int:
         check_train_seed(args.seed_start)
         if args.episodes < 1 or args.workers < 1:
             raise ValueError("--episodes and --workers must be >= 1")
+        if not args.expert_budget > 0:
+            raise ValueError(f"--expert-budget {args.expert_budget}: must be > 0 seconds")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
-    if args.out.exists() and any(args.out.iterdir()):
+    # Only the logs of a run that recorded nothing may be there already (they are appended to).
+    if args.out.exists() and (not args.out.is_dir() or any(p.name != "logs" for p in args.out.iterdir())):
         ap.error(f"--out {args.out} exists and is not empty; recorded data is never overwritten")
+    held_out = [lv for lv in levels if lv in EVAL_LEVELS or EXCLUDED_LEVELS.get(lv) == "variant of an evaluation level"]
+    if held_out:
+        print(f"last-record: warning: {', '.join(held_out)} {'is' if len(held_out) == 1 else 'are'} held out for "
+              "zero-shot evaluation; demonstrations of it in training data leak the test tasks", file=sys.stderr)
     return record(levels, args.episodes, args.workers, args.out, args.seed_start, args.expert_budget,
                   progress=not args.no_progress)
 

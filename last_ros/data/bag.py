@@ -21,6 +21,7 @@ import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import yaml
@@ -252,7 +253,10 @@ class _BagFile:
         if ep is None:
             ep = self.open[key] = _Episode(namespace, msg.episode_id)
         table = getattr(ep, kind)
-        table.setdefault(msg.step, msg)  # the bridge acts on the first answer to a step
+        if kind == "act":  # every answer: the one executed is told by the next observation
+            table.setdefault(msg.step, []).append(msg)
+        else:
+            table.setdefault(msg.step, msg)
         if kind == "obs" and (msg.terminated or msg.truncated):
             ep.last = msg.step
             table[msg.step] = msg  # a bridge that gave up on a step repeats it, ended: the end wins
@@ -267,7 +271,7 @@ class _BagFile:
     def trajectory(self, ep: _Episode) -> Trajectory:
         T = ep.last
         obs = [ep.obs[s] for s in range(T + 1)]
-        acts = [ep.act[s] for s in range(T)]
+        acts = [self.executed(ep.act[s], obs[s + 1]) for s in range(T)]
         image = lambda o: np.frombuffer(bytes(o.image), np.uint8).reshape(7, 7, 3)  # noqa: E731
         first, final = obs[0], obs[T]
         return Trajectory(
@@ -285,6 +289,19 @@ class _BagFile:
             source=acts[0].source if acts else "",
             **(self.skills(ep) if ep.skill else {}),
         )
+
+    @staticmethod
+    def executed(answers: list, after):
+        """The answer the bridge executed: the observation after it states the action applied (bags of
+        this version); an action for a step that was not the current one is ignored by the bridge but
+        recorded all the same. Older bags: the first answer, which the bridge acts on."""
+        applied = getattr(after, "last_action", -1)
+        if applied >= 0:
+            match = next((a for a in answers if a.action == applied), None)
+            if match is None:  # the executed action's message is lost: keep what the environment did
+                match = SimpleNamespace(action=applied, source=answers[0].source, subgoal="")
+            return match
+        return answers[0]
 
     @staticmethod
     def skills(ep: _Episode) -> dict:

@@ -49,7 +49,13 @@ def load_checkpoint(path: str | Path, device="cpu") -> dict:
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:
-        raise CheckpointError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+        text = str(exc)
+        if "Unsupported global" in text:  # torch's advice to load it anyway is not ours to give
+            raise CheckpointError(f"{path}: not a last_ros checkpoint: it holds Python objects besides tensors and "
+                                  "plain data, and will not be loaded (that could run code)") from None
+        why = text.rsplit("WeightsUnpickler error:", 1)[-1].strip().splitlines()[0] if "WeightsUnpickler" in text \
+            else text.splitlines()[0] if text else type(exc).__name__
+        raise CheckpointError(f"{path}: not a loadable checkpoint (damaged, or not a torch file: {why[:160]})") from None
     found = state.get("format") if isinstance(state, dict) else type(state).__name__
     if isinstance(found, str) and found.startswith("last_ros.tvi/") and found != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: made by another version of last_ros (format {found!r}, this one reads "

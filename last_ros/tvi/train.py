@@ -68,6 +68,21 @@ class TrainConfig:
     device: str = option("cpu", "cpu, cuda, cuda:1, ...")
     max_episodes: int = option(0, "use only the first N episodes (0: all)")
 
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot work (as its command-line flag)."""
+        flag = lambda name: {"lam": "--lambda", "K": "--K"}.get(name, "--" + name.replace("_", "-"))  # noqa: E731
+        rules = [(n, lambda v: v >= 1, "must be >= 1") for n in ("epochs", "batch_size", "K", "eval_episodes")]
+        rules += [(n, lambda v: v >= 0, "must be >= 0") for n in ("max_episodes", "lam", "kl_weight")]
+        rules += [(n, lambda v: v > 0, "must be > 0") for n in ("lr", "tau")]
+        rules += [(n, lambda v: 0 <= v < 1, "must be in [0, 1)") for n in ("val_fraction", "prune_threshold")]
+        rules += [("warmup", lambda v: 0 <= v <= 1, "must be in [0, 1]"),
+                  ("snapshots", lambda v: all(1 <= e <= self.epochs for e in v), f"each must be in 1..{self.epochs}")]
+        for name, ok, why in rules:
+            if not ok(getattr(self, name)):
+                raise ValueError(f"{flag(name)} {getattr(self, name)}: {why}")
+        if Path(self.out).exists() and not Path(self.out).is_dir():
+            raise ValueError(f"--out {self.out}: a file, not a folder")
+
 
 # ----------------------------------------------------------------------------- the loss
 
@@ -256,6 +271,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     """Train; returns the result on rank 0 (None on the other ranks of a DDP run)."""
     from ..data import load_trajectories
 
+    cfg.check()
     rank, world, joined = distributed(cfg)
     if rank:
         log, progress = (lambda *_: None), False
@@ -275,15 +291,16 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         raise ValueError(f"no complete episodes in {', '.join(map(str, cfg.bags))}")
     texts = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}  # every G and g to embed
     state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
+    train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
     if state is not None:
+        differs = resume_mismatch(state, cfg, train_keys, val_keys)
+        if differs:
+            raise CheckpointError(f"{ckpt_path}: made with other settings or data ({'; '.join(differs)}); to keep it, "
+                                  "use another --out; to start this one over, --no-resume")
         vocab = Vocabulary(state["vocab"]["strings"], state["vocab"]["vectors"].numpy())
-        if not texts <= set(vocab.strings):
-            raise CheckpointError(f"{ckpt_path}: made from other data (its vocabulary lacks some goals or "
-                                  f"annotations); use another --out")
     else:
         vocab = Vocabulary.build(texts)
     table = torch.from_numpy(vocab.vectors).to(cfg.device)
-    train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
     all_eps = episodes(trajs, vocab, method.initial_segmentation)
     train_eps = [e for e in all_eps if e.key in train_keys]
     val_eps = [e for e in all_eps if e.key in val_keys][:cfg.eval_episodes] or train_eps[:cfg.eval_episodes]
@@ -298,8 +315,6 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     opt = torch.optim.AdamW(models.parameters(), lr=cfg.lr)
     start_epoch, history = 0, []
     if state is not None:
-        if state["config"]["method"] != cfg.method or state["method"]["segmentation"] != method.segmentation:
-            raise CheckpointError(f"{ckpt_path}: a {state['config']['method']} run; use another --out")
         models.load_state_dict(state["models"])
         opt.load_state_dict(state["optimizer"])
         _restore_rng(state["rng"], rank, world, cfg.device, log)
@@ -388,6 +403,35 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             save_checkpoint(out / f"checkpoint_e{cfg.epochs}.pt", state)
     return {"checkpoint": str(ckpt_path), "history": history, "final": final, "kept_skills": kept, "usage": usage,
             "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
+
+
+# Settings a run may resume under with other values: where it runs and what it reports, not what it learns
+# (and the number of epochs, as long as the epochs done were trained as the new total would train them).
+RESUME_FREE = ("bags", "out", "device", "eval_episodes", "snapshots", "epochs")
+
+
+def resume_mismatch(state: dict, cfg: TrainConfig, train_keys, val_keys) -> list[str]:
+    """What differs between a checkpoint's settings and data and this run's (empty: it may resume)."""
+    saved = state["config"]
+    differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
+               if k not in RESUME_FREE and saved.get(k) != v]
+    # The warm-up is a share of the epochs: the epochs done must fall on the same side of it.
+    before, now = math.ceil(saved["warmup"] * saved["epochs"]), math.ceil(cfg.warmup * cfg.epochs)
+    if any((e >= before) != (e >= now) for e in range(state["epoch"])):
+        differs.append(f"epochs {saved['epochs']} there, {cfg.epochs} now, and the warm-up would have ended after "
+                       f"epoch {now}, not {before}")
+
+    def where(keys):  # episodes by their bag's path below the bags' common folder: moving the data is fine
+        keys = [tuple(k) for k in keys]
+        root = os.path.commonpath([b for b, _ in keys]) if len(keys) > 1 else ""
+        return sorted((os.path.relpath(b, root) if root else Path(b).name, e) for b, e in keys)
+
+    prov = state["provenance"]
+    if where(prov["train_episodes"]) != where(train_keys) or where(prov["val_episodes"]) != where(val_keys):
+        differs.append(f"data: {len(prov['train_episodes'])} training and {len(prov['val_episodes'])} validation "
+                       f"episodes there, {len(train_keys)} and {len(val_keys)} now"
+                       + (", not the same ones" if len(prov["train_episodes"]) == len(train_keys) else ""))
+    return differs
 
 
 def prune(models, eps, table, method, cfg: TrainConfig) -> tuple[dict, dict, dict]:
