@@ -39,8 +39,10 @@ def segment_like_an_llm(request, size=3, python=True) -> str:
 
 
 class ChatServer:
-    def __init__(self, script, delay_s: float = 0.0):
-        self.script, self.delay_s = script, delay_s
+    """`trickle_s`: send the reply one byte at a time, this far apart (a hostile endpoint)."""
+
+    def __init__(self, script, delay_s: float = 0.0, trickle_s: float = 0.0):
+        self.script, self.delay_s, self.trickle_s = script, delay_s, trickle_s
         self.requests: list[dict] = []
         self.headers: list[dict] = []
         self.in_flight = self.max_in_flight = 0
@@ -72,13 +74,22 @@ class ChatServer:
                                     "choices": [{"index": 0, "finish_reason": "stop",
                                                  "message": {"role": "assistant", "content": text}}]})
                         if status == 200 else json.dumps({"error": {"message": text}})).encode()
-                self.send_response(status)
-                for k, v in (headers or {}).items():
-                    self.send_header(k, v)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(body)))
-                self.end_headers()
-                self.wfile.write(body)
+                try:
+                    self.send_response(status)
+                    for k, v in (headers or {}).items():
+                        self.send_header(k, v)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(body)))
+                    self.end_headers()
+                    if server.trickle_s:
+                        for i in range(len(body)):
+                            self.wfile.write(body[i:i + 1])
+                            self.wfile.flush()
+                            time.sleep(server.trickle_s)
+                    else:
+                        self.wfile.write(body)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass  # the client gave up on this reply, as it should on a hostile one
 
         class Server(ThreadingHTTPServer):
             # http.server listens with a queue of 5: eight clients connecting at once now and

@@ -157,3 +157,37 @@ def test_a_real_sentence_embedding():
     assert np.allclose(np.linalg.norm(v, axis=1), 1, atol=1e-5)
     assert v[0] @ v[1] > v[0] @ v[2] + 0.2  # meaning, not noise
     assert np.array_equal(v[0], v[3]) and len(enc.cache) == 3
+
+
+def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(recorded, tmp_path):
+    import shutil
+    import subprocess
+
+    from last_ros.data import BagWriter
+
+    shutil.copytree(recorded[0], tmp_path / "good")
+    w = BagWriter(tmp_path / "foreign", {"/x/chatter": "std_msgs/msg/String"})
+    w.write("/x/chatter", b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00")
+    w.close()
+    r = subprocess.run(["last-segment", str(tmp_path), "--no-progress"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "foreign" in r.stderr and "not a last_ros" in r.stderr
+    assert not list(tmp_path.rglob("segmentation"))  # no header-only files that a rerun would trip over
+
+
+def test_a_hand_edited_segmentation_must_cover_the_episode(segmented, tmp_path):
+    import json
+    import shutil
+
+    from last_ros.data import load_trajectories
+    from last_ros.segment.store import SegmentationMismatch
+
+    bag = tmp_path / "bag"
+    shutil.copytree(segmented, bag)
+    (path,) = bag.rglob("segmentation/rules.jsonl")
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[1])
+    record["pieces"][0][1] += 1  # one action more than the episode has
+    lines[1] = json.dumps(record)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(SegmentationMismatch, match=rf"episode {record['episode_id']} .*do not cover its"):
+        load_trajectories(bag, segmentation="rules")

@@ -18,8 +18,8 @@ def demos(recorded):
 
 
 def run(server, trajs, tmp_path, **config):
-    cfg = LLMConfig(base_url=server.base_url, model="stand-in", cache_dir=tmp_path / "cache", backoff_s=0.01,
-                    max_retries=2, **config)
+    cfg = LLMConfig(**{"base_url": server.base_url, "model": "stand-in", "cache_dir": tmp_path / "cache",
+                       "backoff_s": 0.01, "max_retries": 2, **config})
     seg = Segmenter("llm", cfg)
     return seg, {t.key: r for t, r in seg.segment_all(trajs)}
 
@@ -147,3 +147,98 @@ def test_last_segment_cli_with_an_llm_endpoint(recorded, tmp_path):
         other = subprocess.run(cmd[:-1] + ["--model", "another", "--no-progress"], capture_output=True, text=True)
         assert other.returncode == 2 and "other settings" in other.stderr and "'stand-in' there" in other.stderr
         assert len(server.requests) == 6
+
+
+# -- a hostile endpoint cannot crash, hang or steal (issue 9, points 6 to 11) ---------------------------------
+
+@pytest.mark.parametrize("reply", ["{**{'a': ['turn left']}}", None, 7, "[" * 100_000 + "]" * 100_000],
+                         ids=["dict unpacking", "null content", "a number", "100,000 brackets"])
+def test_replies_that_crashed_the_run_are_failures_that_fall_back(demos, tmp_path, reply):
+    with ChatServer(lambda req, n: (200, reply, None)) as server:
+        for _ in range(2):  # and again, from whatever the first run cached
+            _, results = run(server, demos[:1], tmp_path)
+            r = results[demos[0].key]
+            assert r.fallback and r.failures and r.pieces == rules.segment(demos[0].goal, demos[0].actions)
+
+
+def test_a_huge_reply_and_a_trickled_one_end_in_bounded_time(demos, tmp_path):
+    import time
+
+    many = "{" + ",".join(f'"piece {i}": ["turn left"]' for i in range(60_000)) + "}"  # 1.5 MB, many keys
+    with ChatServer(lambda req, n: (200, many, None)) as server:
+        t0 = time.monotonic()
+        _, results = run(server, demos[:1], tmp_path, max_retries=0)
+        assert time.monotonic() - t0 < 10
+    assert results[demos[0].key].fallback and results[demos[0].key].failures == ["reply too large"]
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None), trickle_s=0.2) as server:
+        t0 = time.monotonic()
+        _, results = run(server, demos[:1], tmp_path / "b", timeout_s=1.0, max_retries=0)
+        took = time.monotonic() - t0
+    assert results[demos[0].key].fallback and results[demos[0].key].failures == ["timeout or connection"]
+    assert took < 4  # the whole request's deadline (1 s), not a per-read timeout that a trickle renews
+
+
+def test_a_redirect_never_carries_the_key_elsewhere(demos, tmp_path, monkeypatch):
+    monkeypatch.setenv("LAST_ROS_TEST_KEY", "sk-test-very-secret")
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None)) as elsewhere:
+        to = elsewhere.base_url + "/chat/completions"
+        with ChatServer(lambda req, n: (302, "moved", {"Location": to})) as server:
+            _, results = run(server, demos[:1], tmp_path, api_key_env="LAST_ROS_TEST_KEY")
+    assert elsewhere.requests == [] and elsewhere.headers == []
+    assert results[demos[0].key].fallback and results[demos[0].key].failures == ["redirect"]
+
+
+def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path):
+    import shutil
+    import signal
+    import time
+
+    from conftest import wait_for
+
+    bag = tmp_path / "bag"
+    shutil.copytree(recorded[0], bag)
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None), delay_s=30) as server:
+        proc = subprocess.Popen(["last-segment", str(bag), "--backend", "llm", "--base-url", server.base_url,
+                                 "--concurrency", "2", "--no-cache", "--no-progress"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        wait_for(lambda: server.in_flight == 2, 60, "two requests in flight")
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(10)
+        took = time.monotonic() - t0
+        sent = len(server.requests)
+    assert proc.returncode == 130 and took < 3 and sent == 2, (proc.returncode, took, sent)
+    assert "interrupted" in proc.stderr.read()
+
+
+def test_fallbacks_are_asked_again_by_a_later_run(recorded, tmp_path):
+    import shutil
+
+    bag = tmp_path / "bag"
+    shutil.copytree(recorded[0], bag)
+    base = ["last-segment", str(bag), "--backend", "llm", "--cache", str(tmp_path / "cache"), "--max-retries", "0",
+            "--no-progress"]
+    down = [True]  # one endpoint (the settings name it), down for the first run, up after
+    with ChatServer(lambda req, n: (500, "down", None) if down[0] else (200, segment_like_an_llm(req), None)) as server:
+        base += ["--base-url", server.base_url]
+        r = subprocess.run(base, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and "fallbacks to rules: 6" in r.stdout
+        down[0], failed = False, len(server.requests)
+        kept = subprocess.run(base + ["--keep-fallbacks"], capture_output=True, text=True, timeout=120)
+        assert kept.returncode == 0 and len(server.requests) == failed and "fallbacks to rules: 6" in kept.stdout
+        again = subprocess.run(base, capture_output=True, text=True, timeout=120)
+        assert again.returncode == 0, again.stderr
+        assert len(server.requests) == failed + 6 and "6 earlier fallback(s) asked again" in again.stdout
+        assert "fallbacks to rules: 0" in again.stdout
+    assert all(t.segmentation == "llm" for t in load_trajectories(bag, segmentation="llm"))
+
+
+def test_flags_are_checked_before_any_request_and_the_cache_is_bounded(recorded, demos, tmp_path):
+    for flags, says in [(["--timeout", "-1"], "--timeout -1"), (["--base-url", "localhost:8000/v1"], "--base-url")]:
+        r = subprocess.run(["last-segment", str(recorded[0]), "--backend", "llm", *flags], capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req) + " " * 60_000, None)) as server:
+        run(server, demos, tmp_path, cache_max_mb=0.2)  # six replies of about 60 kB
+    total = sum(f.stat().st_size for f in (tmp_path / "cache").rglob("*.json"))
+    assert 0 < total <= 200_000

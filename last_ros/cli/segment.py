@@ -37,6 +37,10 @@ def parse_args(argv=None):
     llm.add_argument("--max-retries", type=int, default=d.max_retries, help="on 429, 5xx and timeouts")
     llm.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="reply cache (default %(default)s)")
     llm.add_argument("--no-cache", action="store_true")
+    llm.add_argument("--cache-max-mb", type=float, default=d.cache_max_mb,
+                     help="cache size bound; the oldest replies go first (default %(default)s)")
+    llm.add_argument("--keep-fallbacks", action="store_true",
+                     help="leave episodes that fell back to rules as they are (by default a run asks again)")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
 
@@ -50,20 +54,30 @@ def main(argv=None) -> int:
     from ..segment.store import SegmentationMismatch, Writer
 
     ap, args = parse_args(argv)
-    if args.concurrency < 1 or args.max_retries < 0:
-        ap.error("--concurrency must be >= 1 and --max-retries >= 0")
     config = LLMConfig(base_url=args.base_url, model=args.model, api_key_env=args.api_key_env,
                        concurrency=args.concurrency, timeout_s=args.timeout, max_retries=args.max_retries,
-                       cache_dir=None if args.no_cache else args.cache)
+                       cache_dir=None if args.no_cache else args.cache, cache_max_mb=args.cache_max_mb)
+    if args.backend == "llm":
+        try:
+            config.check()  # before any bag is read or any request sent
+        except ValueError as exc:
+            ap.error(str(exc))
     segmenter = Segmenter(args.backend, config)
     name = args.name or args.backend
     try:
         files = find_bags(args.bags)
-        writers, todo, already = {}, [], 0
+        # Every bag is read before anything is written: a foreign or unreadable one stops the run with
+        # nothing stored, rather than leaving headers without episodes beside the good ones.
+        episodes = {path: load_trajectories(path) for path in files}
+        writers, todo, already, retried = {}, [], 0, set()
         for path in files:
             writers[path] = writer = Writer(path, name, segmenter.settings)
-            for traj in load_trajectories(path):
-                if traj.provenance.episode_id in writer.done:
+            for traj in episodes[path]:
+                record = writer.done.get(traj.provenance.episode_id)
+                if record is not None and record.get("fallback") and args.backend == "llm" and not args.keep_fallbacks:
+                    retried.add((path, traj.provenance.episode_id))  # the LLM failed last time: ask again
+                    todo.append(traj)
+                elif record is not None:
                     already += 1
                 else:
                     todo.append(traj)
@@ -72,9 +86,10 @@ def main(argv=None) -> int:
         return 2
 
     summary = Summary()  # of the whole stored segmentation: earlier runs' episodes too
-    for w in writers.values():
-        for record in w.done.values():
-            summary.add_stored(record)
+    for path, w in writers.items():
+        for episode_id, record in w.done.items():
+            if (path, episode_id) not in retried:
+                summary.add_stored(record)
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), unit="ep", desc=f"segmenting ({args.backend})",
                disable=args.no_progress or not todo, file=sys.stderr)
@@ -86,6 +101,7 @@ def main(argv=None) -> int:
             if result.fallback:
                 bar.set_postfix(fallbacks=summary.fallbacks)
     except KeyboardInterrupt:
+        segmenter.cancel()
         print("\ninterrupted: the episodes done so far are kept; run again to resume", file=sys.stderr)
         return 130
     finally:
@@ -102,7 +118,8 @@ def main(argv=None) -> int:
         line += f"; {s.requests} requests ({s.retries} retries), {s.cache_hits} cache hits"
     print(line)
     print(f"stored     '{name}' beside {len(files)} bag file(s)" + (f"; {already} episode(s) were already done"
-                                                                    if already else ""))
+                                                                    if already else "")
+          + (f"; {len(retried)} earlier fallback(s) asked again" if retried else ""))
     return 0
 
 

@@ -1,11 +1,23 @@
 """An OpenAI-compatible chat-completions client: GPT-4, vLLM, Ollama, llama.cpp.
 
-POST {base_url}/chat/completions with the standard body. Requests retry with
-exponential backoff on 429, 5xx, timeouts and dropped connections (a
-Retry-After header is honoured), and every successful reply is cached on disk
-under a key of endpoint, model, temperature and messages, so a second run
-sends nothing. The API key is read from an environment variable at request
-time and never logged or written anywhere.
+POST {base_url}/chat/completions with the standard body, on httpx (a pooled,
+well-kept HTTP client). Requests retry with exponential backoff on 429, 5xx,
+timeouts and dropped connections (a Retry-After header is honoured), and every
+successful reply is cached on disk under a key of endpoint, model, temperature
+and messages, so a second run sends nothing. The API key is read from an
+environment variable at request time, sent to the configured endpoint only
+(a redirect is an error, never followed: it would carry the key elsewhere) and
+never logged or written anywhere. A hostile or broken endpoint cannot hang or
+flood a run: a reply is read as a stream and given up past `max_reply_bytes`
+or past its deadline (`timeout_s` for the whole request; a read that waits
+longer than that ends it too), and `cancel()` (Ctrl-C) stops every request
+within a second, sending nothing new. The cache keeps its size under
+`cache_max_mb`, dropping the oldest replies first.
+
+Why httpx and not the `openai` package: openai's client sits on httpx and
+would add its own retries and timeouts, but no bound on a reply's size or
+total time; streaming on httpx gives both, with its redirect and connection
+handling, and nothing more to install than httpx.
 """
 
 from __future__ import annotations
@@ -14,13 +26,11 @@ import hashlib
 import json
 import os
 import random
-import socket
 import threading
 import time
-import urllib.error
-import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import urlsplit
 
 DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "last_ros" / "llm"
 
@@ -33,22 +43,43 @@ class LLMError(RuntimeError):
         self.kind = kind
 
 
+class _Retry(Exception):
+    """A failure worth another attempt (429, 5xx, a timeout, a dropped connection)."""
+
+    def __init__(self, why: str, wait: float = 0.0):
+        super().__init__(why)
+        self.why, self.wait = why, wait
+
+
 @dataclass
 class LLMConfig:
     base_url: str = "http://localhost:8000/v1"
     model: str = "gpt-4"
     api_key_env: str = "OPENAI_API_KEY"  # the variable's name; its value is never stored
     concurrency: int = 8
-    timeout_s: float = 120.0
+    timeout_s: float = 120.0  # the whole of one request, first byte to last
     max_retries: int = 5
     backoff_s: float = 1.0
     temperature: float = 0.0
     cache_dir: Path | None = DEFAULT_CACHE
+    max_reply_bytes: int = 1 << 18  # 256 KiB: a segmentation of a 300-step demonstration is a few KiB
+    cache_max_mb: float = 256.0
 
     @property
     def endpoint(self) -> str:
         return self.base_url.rstrip("/") + "/chat/completions"
 
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot work, before any request."""
+        url = urlsplit(self.base_url)
+        if url.scheme not in ("http", "https") or not url.hostname:
+            raise ValueError(f"--base-url {self.base_url!r}: expected http(s)://host[:port]/path")
+        if not self.timeout_s > 0:
+            raise ValueError(f"--timeout {self.timeout_s}: must be > 0 seconds")
+        if self.concurrency < 1 or self.max_retries < 0:
+            raise ValueError("--concurrency must be >= 1 and --max-retries >= 0")
+        if not self.cache_max_mb > 0 or self.max_reply_bytes < 1:
+            raise ValueError("--cache-max-mb must be > 0")
 
 @dataclass
 class ClientStats:
@@ -65,8 +96,22 @@ class ClientStats:
 
 class ChatClient:
     def __init__(self, config: LLMConfig):
+        import httpx
+
+        config.check()
         self.config = config
         self.stats = ClientStats()
+        self._cancel = threading.Event()
+        self._cache_bytes: int | None = None
+        self._http = httpx.Client(timeout=httpx.Timeout(config.timeout_s), follow_redirects=False,
+                                  limits=httpx.Limits(max_connections=config.concurrency))
+
+    def cancel(self) -> None:
+        """Stop: requests in flight end at their next read (within a second), none is sent after."""
+        self._cancel.set()
+
+    def close(self) -> None:
+        self._http.close()
 
     def _cache_file(self, messages) -> Path | None:
         if self.config.cache_dir is None:
@@ -82,17 +127,39 @@ class ChatClient:
         if cached is not None and cached.is_file():
             try:
                 reply = json.loads(cached.read_text())["reply"]
-                self.stats.add(cache_hits=1)
-                return reply
-            except (ValueError, KeyError):
-                pass  # a damaged cache entry is re-fetched
+                if isinstance(reply, str) and len(reply) <= self.config.max_reply_bytes:
+                    self.stats.add(cache_hits=1)
+                    return reply
+            except (ValueError, KeyError, TypeError):
+                pass  # a damaged or foreign cache entry is fetched again
         reply = self._post(messages)
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             tmp = cached.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
             tmp.write_text(json.dumps({"model": self.config.model, "reply": reply}))
             tmp.replace(cached)  # atomic: concurrent runs never read half an entry
+            self._bound_cache(cached.stat().st_size)
         return reply
+
+    def _bound_cache(self, added: int) -> None:
+        """Keep the cache under cache_max_mb, the oldest replies out first: its size is read once, then
+        counted as replies are written."""
+        limit = self.config.cache_max_mb * 1e6
+        with self.stats.lock:
+            if self._cache_bytes is None:
+                self._cache_bytes = sum(f.stat().st_size for f in Path(self.config.cache_dir).glob("*/*.json"))
+            else:
+                self._cache_bytes += added
+            if self._cache_bytes <= limit:
+                return
+            files = sorted((f.stat().st_mtime, f.stat().st_size, f) for f in Path(self.config.cache_dir).glob("*/*.json"))
+            total = sum(size for _, size, _ in files)
+            for _, size, f in files:
+                if total <= limit * 0.9:  # some room, so that the next writes do not each scan
+                    break
+                f.unlink(missing_ok=True)
+                total -= size
+            self._cache_bytes = total
 
     def _post(self, messages) -> str:
         cfg = self.config
@@ -103,28 +170,61 @@ class ChatClient:
             headers["Authorization"] = f"Bearer {key}"
         last = "no attempt"
         for attempt in range(cfg.max_retries + 1):
+            if self._cancel.is_set():
+                raise LLMError("cancelled", f"{cfg.endpoint}: cancelled")
             if attempt:
                 self.stats.add(retries=1)
             self.stats.add(requests=1)
             wait = cfg.backoff_s * 2 ** attempt * (0.5 + random.random() / 2)
             try:
-                request = urllib.request.Request(cfg.endpoint, data=body, headers=headers, method="POST")
-                with urllib.request.urlopen(request, timeout=cfg.timeout_s) as response:
-                    payload = json.loads(response.read())
-                return payload["choices"][0]["message"]["content"]
-            except urllib.error.HTTPError as exc:
-                last = f"HTTP {exc.code}"
-                if exc.code != 429 and exc.code < 500:
-                    detail = exc.read()[:200].decode(errors="replace")
-                    raise LLMError(f"http {exc.code}", f"{cfg.endpoint}: HTTP {exc.code}: {detail}") from None
-                retry_after = exc.headers.get("Retry-After") if exc.headers else None
-                if retry_after and retry_after.replace(".", "", 1).isdigit():
-                    wait = max(wait, float(retry_after))
-            except (urllib.error.URLError, socket.timeout, TimeoutError, ConnectionError) as exc:
-                last = f"{type(exc).__name__}: {getattr(exc, 'reason', exc)}"
-            except (ValueError, KeyError, IndexError, TypeError) as exc:
-                raise LLMError("bad response", f"{cfg.endpoint}: not a chat-completions response ({exc})") from None
-            if attempt < cfg.max_retries:
-                time.sleep(wait)
+                return self._content(self._request(body, headers))
+            except _Retry as exc:
+                last, wait = exc.why, max(wait, exc.wait)
+            if attempt < cfg.max_retries and self._cancel.wait(wait):
+                raise LLMError("cancelled", f"{cfg.endpoint}: cancelled")
         kind = "http " + last.split()[1] if last.startswith("HTTP") else "timeout or connection"
         raise LLMError(kind, f"{cfg.endpoint}: gave up after {cfg.max_retries + 1} attempts ({last})")
+
+    def _request(self, body: bytes, headers: dict) -> bytes:
+        """One POST, its reply read as a stream within the size bound and the deadline."""
+        import httpx
+
+        cfg = self.config
+        deadline = time.monotonic() + cfg.timeout_s
+        try:
+            with self._http.stream("POST", cfg.endpoint, content=body, headers=headers) as response:
+                code = response.status_code
+                if response.is_redirect:
+                    raise LLMError("redirect", f"{cfg.endpoint}: HTTP {code} to {response.headers.get('location')!r}, "
+                                               "not followed (the API key goes to the configured endpoint only)")
+                if code == 429 or code >= 500:
+                    after = response.headers.get("Retry-After", "")
+                    raise _Retry(f"HTTP {code}", float(after) if after.replace(".", "", 1).isdigit() else 0.0)
+                data, size = [], 0
+                for chunk in response.iter_bytes():
+                    size += len(chunk)
+                    if size > cfg.max_reply_bytes:
+                        raise LLMError("reply too large", f"{cfg.endpoint}: reply larger than {cfg.max_reply_bytes} "
+                                                          "bytes; not read further")
+                    if self._cancel.is_set():
+                        raise LLMError("cancelled", f"{cfg.endpoint}: cancelled")
+                    if time.monotonic() > deadline:
+                        raise _Retry(f"no whole reply within {cfg.timeout_s:g} s")
+                    data.append(chunk)
+        except (httpx.TimeoutException, httpx.TransportError) as exc:
+            raise _Retry(f"{type(exc).__name__}: {exc}") from None
+        if code >= 400:
+            detail = b"".join(data)[:200].decode(errors="replace")
+            raise LLMError(f"http {code}", f"{cfg.endpoint}: HTTP {code}: {detail}")
+        return b"".join(data)
+
+    def _content(self, data: bytes) -> str:
+        try:
+            content = json.loads(data)["choices"][0]["message"]["content"]
+        except (ValueError, KeyError, IndexError, TypeError, RecursionError) as exc:
+            raise LLMError("bad response", f"{self.config.endpoint}: not a chat-completions response "
+                                           f"({type(exc).__name__})") from None
+        if not isinstance(content, str):
+            raise LLMError("bad response", f"{self.config.endpoint}: the reply's content is "
+                                           f"{type(content).__name__}, not text")
+        return content

@@ -65,6 +65,8 @@ def _pairs_python(text):
 
     def lit(n):
         if isinstance(n, ast.Dict):
+            if any(k is None for k in n.keys):
+                raise InvalidSegmentation("not a dict", "dict unpacking (**) is not a literal; write each piece out")
             return _Object((lit(k), lit(v)) for k, v in zip(n.keys, n.values))
         if isinstance(n, (ast.List, ast.Tuple)):
             return [lit(e) for e in n.elts]
@@ -82,7 +84,14 @@ def _normalise(obj) -> list[tuple[str, list]]:
         if "actions" in keys:  # {"description": ..., "actions": [...]}
             d = dict(obj)
             return [(d.get("description", d.get("summary", d.get("skill", ""))), d["actions"])]
-        dup = next((k for k in keys if keys.count(k) > 1), None)
+        seen, dup = set(), None  # linear: a reply of many keys must not take quadratic time
+        for k in keys:
+            if not isinstance(k, str):
+                raise InvalidSegmentation("not a dict", f"description {k!r} is not a string")
+            if k in seen:
+                dup = k
+                break
+            seen.add(k)
         if dup is not None:
             raise InvalidSegmentation("duplicate description", f"description {dup!r} appears twice; "
                                       "make each one unique (add 'step 1', 'step 2')")
@@ -100,9 +109,42 @@ def _normalise(obj) -> list[tuple[str, list]]:
     raise InvalidSegmentation("not a dict", f"expected {{description: [actions], ...}}, got {type(obj).__name__}")
 
 
+MAX_REPLY = 1 << 18  # characters: far above any segmentation, far below what takes seconds to parse
+MAX_DEPTH = 16  # brackets: a segmentation needs 3
+
+
+def _depth(text: str) -> int:
+    """The deepest bracket nesting, outside quotes (a linear scan, before any recursive parser)."""
+    depth = deepest = 0
+    quote = None
+    escaped = False
+    for ch in text:
+        if quote:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == quote:
+                quote = None
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]})":
+            depth -= 1
+    return deepest
+
+
 def parse_reply(text: str) -> list[Piece]:
     """Pieces from a reply; InvalidSegmentation (with `.kind`) if the format is not the requested one."""
+    if not isinstance(text, str):
+        raise InvalidSegmentation("not a dict", f"the reply is {type(text).__name__}, not text")
+    if len(text) > MAX_REPLY:
+        raise InvalidSegmentation("too long", f"the reply has {len(text)} characters; a segmentation needs far fewer")
     body = _outermost(text)
+    if _depth(body) > MAX_DEPTH:
+        raise InvalidSegmentation("not a dict", "the reply nests brackets too deeply to be a segmentation")
     try:
         pairs = _pairs_json(body)
     except json.JSONDecodeError:

@@ -12,9 +12,10 @@ episode falls back to `rules` and is marked so.
 
 from __future__ import annotations
 
+import queue
+import threading
 from collections import Counter
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 from . import prompt, rules, subgoals
@@ -39,6 +40,11 @@ class Segmenter:
         self.backend = backend
         self.llm = (llm or LLMConfig()) if backend == "llm" else None
         self.client = ChatClient(self.llm) if self.llm else None
+
+    def cancel(self) -> None:
+        """Stop every request in flight (Ctrl-C); nothing more is sent."""
+        if self.client is not None:
+            self.client.cancel()
 
     @property
     def settings(self) -> dict:
@@ -74,9 +80,13 @@ class Segmenter:
                 check(pieces, traj.actions)
                 return Result(pieces, failures=failures)
             except InvalidSegmentation as exc:
-                failures.append(exc.kind)
-                messages = messages + [{"role": "assistant", "content": reply},
-                                       {"role": "user", "content": prompt.RETRY.format(error=exc)}]
+                error = exc
+            except Exception as exc:  # noqa: BLE001 - no reply may crash the run: it is a failure like the rest
+                error = InvalidSegmentation(f"unparsable ({type(exc).__name__})",
+                                            "the reply could not be read; answer with the dictionary only")
+            failures.append(error.kind)
+            messages = messages + [{"role": "assistant", "content": reply},
+                                   {"role": "user", "content": prompt.RETRY.format(error=error)}]
         return Result(rules.segment(traj.goal, traj.actions), fallback=True, failures=failures)
 
     def segment_all(self, trajs: Iterable) -> Iterator[tuple[object, Result]]:
@@ -85,10 +95,34 @@ class Segmenter:
             for traj in trajs:
                 yield traj, self.segment(traj)
             return
-        with ThreadPoolExecutor(max_workers=self.llm.concurrency) as pool:
-            futures = {pool.submit(self.segment, t): t for t in trajs}
-            for future in as_completed(futures):
-                yield futures[future], future.result()
+        # Daemon workers, not a ThreadPoolExecutor (whose threads the interpreter joins at exit): on
+        # Ctrl-C the client is cancelled, requests in flight end within a second and nothing new goes out.
+        todo, done = queue.Queue(), queue.Queue()
+        trajs = list(trajs)
+        for t in trajs:
+            todo.put(t)
+
+        def work():
+            while True:
+                try:
+                    t = todo.get_nowait()
+                except queue.Empty:
+                    return
+                try:
+                    done.put((t, self.segment(t), None))
+                except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+                    done.put((t, None, exc))
+
+        for _ in range(min(self.llm.concurrency, len(trajs))):
+            threading.Thread(target=work, daemon=True).start()
+        try:
+            for _ in trajs:
+                t, result, exc = done.get()
+                if exc is not None:
+                    raise exc
+                yield t, result
+        finally:
+            self.client.cancel()  # interrupted or not, no request outlives the run
 
 
 @dataclass

@@ -112,6 +112,12 @@ def attach(trajs: list, mcap: str | Path, name: str, settings_seen: dict) -> Non
                                                                    traj.provenance.seed):
             raise SegmentationMismatch(f"{path}: episode {traj.provenance.episode_id} does not match the bag "
                                        f"(stored {entry['level']} seed {entry['seed']}, {entry['n_actions']} actions)")
+        lengths = [n for _, n in entry["pieces"]]
+        if any(not isinstance(n, int) or n < 1 for n in lengths) or sum(lengths) != len(traj.actions):
+            raise SegmentationMismatch(f"{path}: episode {traj.provenance.episode_id} ({traj.provenance.level} seed "
+                                       f"{traj.provenance.seed}): its pieces, of lengths {lengths[:8]}"
+                                       f"{' ...' if len(lengths) > 8 else ''}, do not cover its {len(traj.actions)} "
+                                       "actions; segment it again (last-segment) or mend the file")
         pieces, t = [], 0
         for desc, n in entry["pieces"]:
             pieces.append(Piece(desc, tuple(int(a) for a in traj.actions[t:t + n])))
