@@ -2,6 +2,8 @@
 
 import subprocess
 
+import pytest
+
 from conftest import SEED
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
@@ -48,3 +50,44 @@ def test_recording_an_evaluation_level_warns(tmp_path):
     r = subprocess.run(["last-record", "--levels", "BabyAI-SynthLoc-v0", "--episodes", "1", "--out",
                         str(tmp_path / "d"), "--no-progress"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "BabyAI-SynthLoc-v0 is held out for zero-shot evaluation" in r.stderr
+
+
+def _start_recording(out):
+    from conftest import wait_for
+
+    proc = subprocess.Popen(["last-record", "--levels", "BabyAI-BossLevel-v0", "--episodes", "200", "--out", str(out),
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "logs" / "recorder_w0.log"
+    wait_for(lambda: log.exists() and "recorded 3/" in log.read_text(), 120, "three recorded episodes")
+    return proc
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_a_service_managers_signal_ends_the_run_like_ctrl_c(tmp_path, sig):
+    import signal
+
+    out = tmp_path / "demos"
+    proc = _start_recording(out)
+    proc.send_signal(getattr(signal, sig))
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "interrupted: closing the bags" in stderr, stderr
+    assert "episodes   " in stdout and "of the 200 episodes asked for" in stderr  # the summary, and the shortfall
+    assert "bag closed" in (out / "logs" / "recorder_w0.log").read_text()
+    assert "finished:" not in (out / "logs" / "env_bridge_w0.log").read_text()  # stopped, not left to play on
+    left = subprocess.run(["pgrep", "-f", f"--ros-args .*{out}"], capture_output=True, text=True).stdout.split()
+    assert left == []  # no child runs on unwatched
+    assert 3 <= len(load_trajectories(out)) < 200
+
+
+def test_a_recorder_stopped_on_its_own_makes_the_run_fail(tmp_path):
+    import os
+    import signal
+
+    out = tmp_path / "demos"
+    proc = _start_recording(out)
+    pids = subprocess.run(["pgrep", "-f", f"recorder --ros-args .*{out}"], capture_output=True, text=True).stdout.split()
+    assert len(pids) == 1
+    os.kill(int(pids[0]), signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=90)
+    assert proc.returncode != 0 and "of the 200 episodes asked for" in stderr, (proc.returncode, stderr[-1500:])
+    assert 3 <= len(load_trajectories(out)) < 200

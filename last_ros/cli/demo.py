@@ -40,7 +40,7 @@ def main(argv=None) -> int:
         from .record import summary
 
         print(f"reusing the recording in {bags} (delete it to record anew)")
-        print(summary(bags, 0.0, []).split("\nspeed")[0])
+        print(summary(bags, 0.0, [])[0].split("\nspeed")[0])
     else:
         from .record import record
 

@@ -145,10 +145,26 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
     return status
 
 
+_signalled: list[int] = []  # the signal that ended the run, as stop_on_signals() saw it
+
+
+def stop_on_signals():
+    """SIGTERM and SIGHUP (what a service manager sends) end a run as Ctrl-C does: a KeyboardInterrupt
+    in the main thread, so its children are stopped, its bags closed and its summary printed."""
+    def handler(signum, frame):
+        _signalled.append(signum)
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, handler)
+
+
 def stop_after_interrupt(nodes) -> None:
     """After Ctrl-C. Typed in a terminal, it already reached the nodes (one process group), and a
-    second SIGINT would cut a recorder's bag close short: give them 5 s, then stop what is left."""
-    deadline = time.monotonic() + (5 if typed_in_terminal() else 0)
+    second SIGINT would cut a recorder's bag close short: give them 5 s, then stop what is left. A
+    SIGTERM or SIGHUP reached this process alone: they are stopped at once."""
+    from_terminal = not _signalled and typed_in_terminal()
+    deadline = time.monotonic() + (5 if from_terminal else 0)
     while time.monotonic() < deadline and any(n.poll() is None for n in nodes):
         time.sleep(0.05)
     for node in nodes:

@@ -80,7 +80,7 @@ def main(argv=None) -> int:
 def record(levels, episodes, workers, out: Path, seed_start, expert_budget, progress=True) -> int:
     from tqdm import tqdm
 
-    from .procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
+    from .procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
     workers = min(workers, episodes)
     logs = out / "logs"
@@ -120,6 +120,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
         pairs.append((bridge, rec))
 
     status = 0
+    stop_on_signals()
     try:
         for w, (bridge, rec) in enumerate(pairs):
             say = lambda text: tqdm.write(f"{text}; logs in {logs}", file=sys.stderr)  # noqa: E731
@@ -131,11 +132,16 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    print(summary(out, wall, skipped))
+    text, recorded = summary(out, wall, skipped)
+    print(text)
+    if recorded < total:
+        print(f"last-record: recorded {recorded} of the {total} episodes asked for", file=sys.stderr)
+        status = status or 1
     return status
 
 
-def summary(out: Path, wall: float, skipped: list[str]) -> str:
+def summary(out: Path, wall: float, skipped: list[str]) -> tuple[str, int]:
+    """The closing table, read back from the bags themselves, and the number of complete episodes."""
     from ..data import BagError, ReadStats, load_trajectories
 
     stats = ReadStats()
@@ -143,7 +149,7 @@ def summary(out: Path, wall: float, skipped: list[str]) -> str:
     try:
         trajs = load_trajectories(out, stats)
     except BagError as exc:
-        return f"\nnothing recorded: {exc}"
+        return f"\nnothing recorded: {exc}", 0
     decode = time.perf_counter() - t
     steps = sum(len(tr) for tr in trajs)
     per_level = Counter(tr.provenance.level for tr in trajs)
@@ -167,7 +173,7 @@ def summary(out: Path, wall: float, skipped: list[str]) -> str:
                                                 if skipped else ""),
         f"bags       {out}/ ({stats.files} file(s), {size / 1e6:.2f} MB; read back in {decode:.2f} s)",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines), n
 
 
 if __name__ == "__main__":

@@ -96,8 +96,8 @@ def run(node_class, args=None) -> int:
 
     `-h` or `--help` before any --ros-args prints the node's parameters and
     exits, touching nothing. A ParameterError (or a level/seed error) at
-    construction is one clear line and exit status 2. SIGINT and SIGTERM only
-    set a flag that ends the spin, so no exception lands in the middle of a
+    construction is one clear line and exit status 2. SIGINT, SIGTERM and SIGHUP
+    only set a flag that ends the spin, so no exception lands in the middle of a
     callback (a bag write); then `node.finish()` runs (the recorder closes its
     bag there).
     """
@@ -112,7 +112,7 @@ def run(node_class, args=None) -> int:
 
     stop = []
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     try:
         node = node_class()
@@ -135,6 +135,6 @@ def run(node_class, args=None) -> int:
         rclpy.shutdown()
         # Finalization resets Python-function handlers to the default (kill), not SIG_IGN: a late
         # signal while the process exits must not turn a clean exit into a kill.
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_IGN)
     return status
