@@ -30,17 +30,18 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
         if msg.terminated or msg.truncated:
             return
         episode = msg.episode_id  # the bridge counts episodes from 0
-        answer = Action(episode_id=episode, step=msg.step, action=expected[episode][msg.step], source="policy")
+        answer = Action(episode_id=episode, step=msg.step, run_id=msg.run_id, action=expected[episode][msg.step],
+                        source="policy")
         if msg.step == 1 and episode == 0:
-            pub.publish(Action(episode_id=episode + 7, step=msg.step, action=0, source="policy"))
+            pub.publish(Action(episode_id=episode + 7, step=msg.step, run_id=msg.run_id, action=0, source="policy"))
             sent["stale"] += 1
             # an answer to a step that has not come yet: ignored, and not what the bag holds for step 2
             wrong = (expected[episode][2] + 1) % 3
-            pub.publish(Action(episode_id=episode, step=2, action=wrong, source="policy"))
+            pub.publish(Action(episode_id=episode, step=2, run_id=msg.run_id, action=wrong, source="policy"))
             sent["future"] = 1
         pub.publish(answer)
         if msg.step == 0:
-            pub.publish(Action(episode_id=episode, step=0, action=1, source="policy"))  # late duplicate
+            pub.publish(Action(episode_id=episode, step=0, run_id=msg.run_id, action=1, source="policy"))  # late duplicate
             sent["duplicate"] += 1
 
     node.create_subscription(Observation, "observation", on_obs, qos_profile("observation"))

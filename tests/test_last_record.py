@@ -91,3 +91,18 @@ def test_a_recorder_stopped_on_its_own_makes_the_run_fail(tmp_path):
     stdout, stderr = proc.communicate(timeout=90)
     assert proc.returncode != 0 and "of the 200 episodes asked for" in stderr, (proc.returncode, stderr[-1500:])
     assert 3 <= len(load_trajectories(out)) < 200
+
+
+def test_two_runs_on_one_ros_graph_keep_to_their_own_episodes(tmp_path):
+    """Both used /w0 and each bag held the other's episodes; now each run has its namespace and id."""
+    runs = {"a": ("BabyAI-GoToLocal-v0", 4), "b": ("BabyAI-PutNextLocal-v0", 30)}
+    procs = {k: subprocess.Popen(["last-record", "--levels", lv, "--episodes", str(n), "--out", str(tmp_path / k),
+                                  "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for k, (lv, n) in runs.items()}
+    for k, proc in procs.items():
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-2000:]
+    for k, (lv, n) in runs.items():
+        trajs = load_trajectories(tmp_path / k)
+        assert {t.provenance.level for t in trajs} == {lv} and len(trajs) == n
+        assert len({t.key for t in trajs}) == n and sorted(t.provenance.seed for t in trajs) == list(range(SEED, SEED + n))

@@ -1,7 +1,8 @@
 """last-record: expert demonstrations through the real nodes into MCAP bags.
 
 For each worker, an env_bridge (driver:=expert) and a recorder run as their
-own processes in namespace /w<i>; worker i takes seeds start+i, start+i+W, ...
+own processes in namespace /r<run>/w<i> (a run of its own, so that runs sharing a
+ROS graph never mix; the recorder keeps only its bridge's run id); worker i takes seeds start+i, start+i+W, ...
 of every level, so workers never share a seed and a skipped seed is replaced
 by the worker's next one. The same mechanism spreads over machines on one ROS
 graph. Ends with a summary read back from the bags themselves.
@@ -13,6 +14,7 @@ import argparse
 import os
 import sys
 import time
+import uuid
 from collections import Counter
 from pathlib import Path
 
@@ -108,14 +110,15 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
 
     pairs = []
     t0 = time.perf_counter()
+    run = uuid.uuid4().hex[:8]  # this run's own namespace and id: runs sharing a ROS graph never mix
     for w in range(workers):
         n = episodes // workers + (w < episodes % workers)
-        ns = f"/w{w}"
-        rec = NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels)},
+        ns, run_id = f"/r{run}/w{w}", f"{run}-w{w}"
+        rec = NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels), "run_id": run_id},
                           logs / f"recorder_w{w}.log", recorder_line(w), env)
         bridge = NodeProcess("env_bridge", ns, {
             "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
-            "seed_stride": workers, "expert_budget_s": expert_budget, "wait_for_subscribers": 1,
+            "seed_stride": workers, "expert_budget_s": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
         }, logs / f"env_bridge_w{w}.log", bridge_line, env)
         pairs.append((bridge, rec))
 

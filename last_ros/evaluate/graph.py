@@ -2,7 +2,7 @@
 
 For each worker an env_bridge (driver:=policy), a skill_node (for a method
 with skills), a policy_node and a recorder run as their own processes in
-namespace /e<i>, as `ros2 run` would start them; worker i takes seeds
+namespace /e<run>/w<i> (a run of its own), as `ros2 run` would start them; worker i takes seeds
 first+i, first+i+W, ... of every level, so the episodes are exactly those of
 the in-process evaluation with the same seeds. The recorder's bags are the
 result: the reader decodes each episode with the skills it was run under.
@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+import uuid
 from collections import Counter
 from pathlib import Path
 
@@ -26,18 +27,19 @@ class GraphRunError(RuntimeError):
 def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str], first_seeds: list[int],
                episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
-               env: dict | None = None) -> dict:
+               env: dict | None = None, run_id: str = "") -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
     env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output."""
     from ..cli.procs import NodeProcess
 
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy}
-    log = (lambda name: logs / f"{name}_{namespace.strip('/')}.log") if logs else (lambda name: None)  # noqa: E731
+    run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one its recorder keeps
+    log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}
     if bag is not None:
-        team["recorder"] = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels)},
-                                       log("recorder"), line("recorder"), env)
+        team["recorder"] = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels),
+                                                               "run_id": run_id}, log("recorder"), line("recorder"), env)
     if skills:
         team["skill_node"] = NodeProcess("skill_node", namespace, model, log("skill_node"), line("skill_node"), env)
     team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
@@ -45,7 +47,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
         "driver": "policy", "levels": list(levels), "episodes": episodes, "level_seeds": list(first_seeds),
         "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
-        "wait_for_subscribers": len(team)}, log("env_bridge"), line("env_bridge"), env)
+        "wait_for_subscribers": len(team), "run_id": run_id}, log("env_bridge"), line("env_bridge"), env)
     return team
 
 
@@ -106,7 +108,8 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
                 say(line)
         return on
 
-    teams = [start_team(f"/e{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
+    run = uuid.uuid4().hex[:8]  # namespaces of this run's own: evaluations sharing a ROS graph never mix
+    teams = [start_team(f"/e{run}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
                         episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps, greedy,
                         device, action_timeout_s, logs, on_line(w), env) for w in range(workers)]
     everyone = [p for team in teams for p in team.values()]

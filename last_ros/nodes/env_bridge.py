@@ -15,6 +15,7 @@ whose action does not come within `action_timeout_s` ends there as truncated
 from __future__ import annotations
 
 import time
+import uuid
 
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -43,6 +44,8 @@ class EnvBridge(Node):
         "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset"),
         "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
         "max_skips": (20, "consecutive skipped seeds before a level is abandoned"),
+        "run_id": ("", "this run's id, stamped on every observation (default: a new random one); only "
+                       "actions that carry it are taken"),
     }
 
     def __init__(self):
@@ -59,6 +62,7 @@ class EnvBridge(Node):
         self.wait_for = get("wait_for_subscribers")
         self.done_ends = bool(get("done_ends_episode"))
         self.max_skips = get("max_skips")
+        self.run_id = get("run_id") or uuid.uuid4().hex[:12]
         if self.driver not in ("expert", "policy", "external"):
             raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
         for name in ("episodes", "seed", "wait_for_subscribers", "max_steps"):
@@ -89,14 +93,15 @@ class EnvBridge(Node):
         self.paused = False  # driver:=policy: an episode waits for a policy to answer it
         self.last_action = -1
         self.waiting_since = 0.0  # when the current observation went out (driver:=policy's timeout)
-        self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0, "timeouts": 0}
+        self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0, "timeouts": 0,
+                      "foreign_actions": 0}
         self.skipped: list[str] = []
         self.t_start = None
         # Wait for the recorder / policy to be matched before the first reset,
         # so no observation is published into the void.
         self.timer = self.create_timer(0.01, self.tick)
         seeds = ", ".join(f"{s}+{self.stride}k" for s in dict.fromkeys(self.first_seeds))
-        self.get_logger().info(f"{self.driver} driver, levels {', '.join(self.levels)}, "
+        self.get_logger().info(f"run {self.run_id}: {self.driver} driver, levels {', '.join(self.levels)}, "
                                f"{self.episodes or 'unlimited'} episode(s) each, seeds {seeds}")
 
     # -- the loop -----------------------------------------------------------
@@ -162,13 +167,16 @@ class EnvBridge(Node):
                 action, subgoal = self.expert.act()
             except (ExpertTimeout, ExpertFailure) as exc:
                 return self.skip(exc, self.env.last.step)
-            msg = Action(episode_id=self.episode_id, step=self.env.last.step, action=action,
+            msg = Action(episode_id=self.episode_id, step=self.env.last.step, run_id=self.run_id, action=action,
                          source="expert", subgoal=subgoal)
             msg.stamp = self.get_clock().now().to_msg()
             self.action_pub.publish(msg)
             self.apply(action)
 
     def on_action(self, msg: Action):
+        if msg.run_id != self.run_id:  # another run's, sharing this graph and namespace
+            self.stats["foreign_actions"] += 1
+            return
         if not self.active or msg.episode_id != self.episode_id or msg.step != self.env.last.step:
             self.stats["ignored_actions"] += 1
             return
@@ -202,7 +210,7 @@ class EnvBridge(Node):
 
     def publish(self, step):
         env = self.env
-        msg = Observation(episode_id=self.episode_id, step=step.step, level=env.level, seed=env.seed,
+        msg = Observation(episode_id=self.episode_id, step=step.step, run_id=self.run_id, level=env.level, seed=env.seed,
                           image=step.image.reshape(-1), direction=step.direction, last_action=self.last_action,
                           mission=step.mission, reward=step.reward, terminated=step.terminated,
                           truncated=step.truncated)
@@ -238,6 +246,7 @@ class EnvBridge(Node):
         s = self.stats
         dt = time.perf_counter() - (self.t_start or time.perf_counter())
         timeouts = f", {s['timeouts']} truncated for want of an action" if self.driver == "policy" else ""
+        timeouts += f", {s['foreign_actions']} actions of other runs ignored" if s["foreign_actions"] else ""
         self.get_logger().info(
             f"finished: {s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
             f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "

@@ -87,8 +87,12 @@ class PolicyNode(Node):
         skill = self.skill.pop((obs.episode_id, obs.step), None) if self.skills else None
         if self.skills and skill is None:
             return  # its skill is still on the way
+        if skill is not None and skill.run_id != obs.run_id:
+            self.order.ignore("foreign", "skill")  # another run's skill node on this namespace
+            return
         action, _ = self.low.step(image_of(obs)[None], [obs.direction], [skill.skill] if skill else None)
-        out = Action(episode_id=obs.episode_id, step=obs.step, action=int(action[0]), source="policy")
+        out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=int(action[0]),
+                     source="policy")
         out.stamp = self.get_clock().now().to_msg()
         self.action_pub.publish(out)
         self.obs = None

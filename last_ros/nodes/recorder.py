@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import Counter
 from pathlib import Path
 
 from rclpy.node import Node
@@ -27,6 +28,7 @@ class Recorder(Node):
         "bag": ("", "output folder, new or empty (default: last_ros_bag_<date>_<time> here)"),
         "episodes": (0, "stop after this many complete episodes; 0: until interrupted"),
         "compression": ("zstd", "chunk compression: zstd, lz4 or none"),
+        "run_id": ("", "record only this run's messages (default: the run of the first observation)"),
     }
 
     def __init__(self):
@@ -57,6 +59,9 @@ class Recorder(Node):
                                           compression="" if compression == "none" else compression)
         self.pending: dict[int, list] = {}  # episode id -> [terminal step or None, action steps, skill steps]
         self.completed = 0
+        self.run_id = get("run_id")
+        self.done_ids: set[int] = set()  # episodes recorded: a second one under the same id is refused
+        self.refused = Counter()
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
                                      qos_profile(topic), raw=True)
@@ -72,18 +77,21 @@ class Recorder(Node):
                 contract.TERMINATION: Termination, contract.MISSION: String}[topic]
 
     def _callback(self, topic, name):
-        # What an episode's completion is judged by: its end, every action, and every skill if it has any.
-        kind = {contract.OBSERVATION: Observation, contract.ACTION: Action, contract.SKILL: Skill}.get(topic)
+        # Every contract message but the mission names its run; completion is judged by an episode's end,
+        # every action, and every skill if it has any.
+        kind = None if topic == contract.MISSION else self._type(topic)
 
         def store(data: bytes):
             if self.done:
                 return
+            msg = deserialize_message(data, kind) if kind is not None else None
+            if msg is not None and not self._ours(topic, msg):
+                return
             if self.bag is None:
                 self.bag = self.make_bag()
             self.bag.write(name, data)
-            if kind is None:
+            if kind not in (Observation, Action, Skill):
                 return
-            msg = deserialize_message(data, kind)
             entry = self.pending.setdefault(msg.episode_id, [None, set(), set()])
             if kind is Observation:
                 if not (msg.terminated or msg.truncated):
@@ -95,6 +103,20 @@ class Recorder(Node):
                 self._check(msg.episode_id)
         return store
 
+    def _ours(self, topic, msg) -> bool:
+        """Only this run's messages, and no second episode under a recorded id."""
+        if not self.run_id and topic == contract.OBSERVATION:
+            self.run_id = msg.run_id
+            self.get_logger().info(f"recording run {msg.run_id or '(unnamed)'}")
+        why = ("another run's" if msg.run_id != self.run_id else
+               "a recorded episode's" if topic == contract.OBSERVATION and msg.episode_id in self.done_ids else "")
+        if why:
+            if not self.refused:
+                self.get_logger().warning(f"refusing {why} messages on {topic} (run {msg.run_id!r}, episode "
+                                          f"{msg.episode_id}): they are not this recording's")
+            self.refused[why] += 1
+        return not why
+
     def _check(self, episode_id):
         last, actions, skills = self.pending[episode_id]
         if not all(s in actions for s in range(last)):
@@ -102,6 +124,7 @@ class Recorder(Node):
         if skills and not all(s in skills for s in range(last)):
             return  # driven by a skill node: its last choices are still in flight too
         del self.pending[episode_id]
+        self.done_ids.add(episode_id)
         # Older episodes still pending were abandoned (a skipped seed): forget them.
         for old in [e for e in self.pending if e < episode_id]:
             del self.pending[old]
@@ -117,8 +140,9 @@ class Recorder(Node):
             self.get_logger().info(f"nothing recorded: no bag written to {self.folder}")
             return
         info = self.bag.close()
+        refused = "".join(f", {n} of {why} messages refused" for why, n in self.refused.items())
         self.get_logger().info(f"bag closed: {self.bag.folder} ({info['message_count']} messages, "
-                               f"{self.completed} complete episodes)")
+                               f"{self.completed} complete episodes{refused})")
 
 
 def main(args=None):

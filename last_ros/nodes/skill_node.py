@@ -60,10 +60,10 @@ class SkillNode(Node):
         beta, k = bool(choice.beta[0]), int(choice.k[0])
         beta_prob = float(choice.beta_prob[0])
         stamp = self.get_clock().now().to_msg()
-        self.skill_pub.publish(Skill(stamp=stamp, episode_id=msg.episode_id, step=msg.step, skill=k, beta=beta,
-                                     skill_probs=choice.k_probs[0].tolist(), beta_prob=beta_prob))
-        self.term_pub.publish(Termination(stamp=stamp, episode_id=msg.episode_id, step=msg.step, beta=beta,
-                                          beta_prob=beta_prob))
+        key = dict(stamp=stamp, episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id)
+        self.skill_pub.publish(Skill(**key, skill=k, beta=beta, skill_probs=choice.k_probs[0].tolist(),
+                                     beta_prob=beta_prob))
+        self.term_pub.publish(Termination(**key, beta=beta, beta_prob=beta_prob))
         self.order.answered()
 
     def finish(self):

@@ -6,6 +6,8 @@ builtin_interfaces/Time stamp
 # action whose (episode_id, step) is not the current one.
 uint32 episode_id
 uint32 step
+# The run of the observation this answers (Observation.run_id).
+string run_id
 
 # minigrid's action ids.
 uint8 LEFT=0

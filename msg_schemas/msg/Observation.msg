@@ -8,6 +8,10 @@ builtin_interfaces/Time stamp
 uint32 episode_id
 uint32 step
 
+# The run this belongs to: the bridge's run id, echoed by every answer, so that runs sharing a
+# ROS graph never mix (a recorder keeps only its own run's messages).
+string run_id
+
 # Provenance: the gymnasium id and the seed passed to reset().
 string level
 int64 seed

@@ -5,6 +5,8 @@ builtin_interfaces/Time stamp
 # The observation this choice was made on.
 uint32 episode_id
 uint32 step
+# The run of the observation this answers (Observation.run_id).
+string run_id
 
 # The skill k_t in force for this step, and beta_t: 1 if a new skill was
 # chosen at this step (the previous one terminated).
