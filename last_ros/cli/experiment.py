@@ -13,11 +13,12 @@ reruns only what it affects:
 2. segment   the initial segmentation (rules; the bot's subgoals too for
              last-expert-subgoals)
 3. train     every method (LAST and BC with --seeds training seeds, the rest
-             --other-seeds), LAST at each lambda of the study, keeping the
-             --snapshots epochs; --jobs at once
+             --other-seeds), LAST at each lambda of the study and with each
+             --compressions term, keeping the --snapshots epochs; --jobs at once
 4. validate  every snapshot on the validation levels (training levels,
              held-out evaluation seeds): each method's training length and
-             LAST's lambda are chosen here, never on the evaluation levels
+             LAST's compression term and lambda are chosen here, never on the
+             evaluation levels
 5. evaluate  the chosen snapshots zero-shot on the five evaluation levels
 6. report    RESULTS.md: Table 1 with intervals over seeds and episodes, the
              paired difference LAST - BC, the ablations, the validation
@@ -49,6 +50,7 @@ VAL_LEVELS = ["BabyAI-GoTo-v0", "BabyAI-Pickup-v0", "BabyAI-PutNextS6N3-v0", "Ba
               "BabyAI-KeyCorridorS4R3-v0", "BabyAI-OpenDoorsOrderN4-v0", "BabyAI-MoveTwoAcrossS5N2-v0",
               "BabyAI-GoToSeq-v0"]
 DEFAULT_LAMBDA = 0.1
+DEFAULT_VARIANT = ("mdl", DEFAULT_LAMBDA)  # LAST as the paper writes it: App. E's MDL at lambda 0.1
 
 
 @dataclass
@@ -64,7 +66,8 @@ class ExperimentConfig:
     epochs: int = option(60, "training epochs of every run")
     snapshots: list[int] = option([20, 40, 60], "epochs kept for choosing the training length", item=int)
     lambdas: list[float] = option([1.0, 0.1, 0.01], "lambda study: LAST trained at each (seed 0)", item=float)
-    compression: str = option("", "LAST's compression term if not App. E's: mdl-prior", choices=("", "mdl", "mdl-prior"))
+    compressions: list[str] = option(["mdl"], "LAST's compression terms to choose from on validation: mdl (App. E), "
+                                              "mdl-prior (code length against fitted priors); each at every lambda")
     size: str = option("default", "model size: default or paper", choices=("default", "paper"))
     device: str = option("cpu", "training and evaluation device: cpu, cuda, ...")
     jobs: int = option(2, "trainings or evaluations at once (each gets cores / jobs threads)")
@@ -198,33 +201,38 @@ class Experiment:
         self.timed("segment", time.perf_counter() - t0)
 
     # -- 3. train ----------------------------------------------------------------------------------------
-    def runs(self, lam_last: float | None = None) -> list[dict]:
-        """Every training run: {method, seed, lam, name, folder, settings}."""
+    def runs(self, chosen: tuple | None = None) -> list[dict]:
+        """Every training run: {method, seed, lam, variant, name, folder, settings}. LAST has a variant
+        (compression term, lambda) per pair of --compressions and --lambdas, seed 0 each; the variant
+        chosen on validation (App. E at lambda 0.1 until then) gets every seed."""
         cfg, out = self.cfg, []
+        chosen = chosen or DEFAULT_VARIANT
         for method in cfg.methods:
             n = cfg.seeds if method in ("last", "bc") else cfg.other_seeds
-            lams = [DEFAULT_LAMBDA]
+            variants = [("", DEFAULT_LAMBDA)]
             if method == "last":
-                lams = sorted(set(cfg.lambdas) | {lam_last or DEFAULT_LAMBDA}, reverse=True)
-            for lam in lams:
-                seeds = range(n) if method != "last" or lam == (lam_last or DEFAULT_LAMBDA) else range(1)
-                for seed in seeds:
-                    out.append(self.run(method, seed, lam))
+                variants = sorted({(c, lam) for c in cfg.compressions for lam in cfg.lambdas} | {chosen},
+                                  key=lambda v: (v != chosen, v[0], -v[1]))
+            for variant in variants:
+                for seed in range(n) if method != "last" or variant == chosen else range(1):
+                    out.append(self.run(method, seed, variant))
         return out
 
-    def run(self, method: str, seed: int, lam: float) -> dict:
+    def run(self, method: str, seed: int, variant: tuple) -> dict:
         from ..tvi import methods as methods_
         from ..tvi.train import TrainConfig
 
-        m = methods_.get(method)
-        compression = self.cfg.compression if method == "last" else ""
+        comp, lam = variant
+        override = "" if comp in ("", "mdl") else comp  # App. E's is LAST's own term: no override
         settings = asdict(TrainConfig(method=method, size=self.cfg.size, epochs=self.cfg.epochs, lam=lam, seed=seed,
-                                      snapshots=self.cfg.snapshots, compression=compression))
+                                      snapshots=self.cfg.snapshots, compression=override))
         for key in ("bags", "out", "device"):
             settings.pop(key)
-        name = f"{method}" + (f"-lam{lam:g}" if m.compression or compression else "") + f"-s{seed}"
+        name = (f"{method}" + (f"-{override}" if override else "")
+                + (f"-lam{lam:g}" if methods_.get(method).compression or override else "") + f"-s{seed}")
         folder = self.root / "train" / f"{name}-{digest([settings, self.data_id])}"
-        return {"method": method, "seed": seed, "lam": lam, "name": name, "folder": folder, "settings": settings}
+        return {"method": method, "seed": seed, "lam": lam, "variant": variant, "name": name, "folder": folder,
+                "settings": settings}
 
     def train(self, runs: list[dict]) -> None:
         for r in runs:
@@ -271,7 +279,8 @@ class Experiment:
         self.jobs.wait()
 
     def choose(self, runs: list[dict]) -> dict:
-        """Validation success of every snapshot; the best epoch per method (LAST: per lambda), and LAST's lambda."""
+        """Validation success of every snapshot; the best epoch of each method (LAST: of each variant), and
+        LAST's variant: the one whose seed-0 run scored best at its best epoch (ties: App. E at 0.1)."""
         from ..evaluate.report import read_jsonl
 
         score = {}
@@ -282,17 +291,15 @@ class Experiment:
                 score[(r["name"], e)] = sum(x.success for x in mine) / max(len(mine), 1)
         groups = {}
         for r in runs:
-            groups.setdefault((r["method"], r["lam"]), []).append(r)
+            groups.setdefault((r["method"], r["variant"]), []).append(r)
         best = {}
         for key, members in groups.items():
             mean = {e: sum(score[(m["name"], e)] for m in members) / len(members) for e in self.cfg.snapshots}
             best[key] = (max(self.cfg.snapshots, key=lambda e: (mean[e], -e)), mean)  # ties: the shorter
-        lam = DEFAULT_LAMBDA
-        if "last" in self.cfg.methods and len(self.cfg.lambdas) > 1:
-            seed0 = {r["lam"]: max(score[(r["name"], e)] for e in self.cfg.snapshots)
-                     for r in runs if r["method"] == "last" and r["seed"] == 0}
-            lam = max(seed0, key=lambda x: (seed0[x], x == DEFAULT_LAMBDA))
-        return {"score": score, "best": best, "lambda": lam}
+        seed0 = {r["variant"]: max(score[(r["name"], e)] for e in self.cfg.snapshots)
+                 for r in runs if r["method"] == "last" and r["seed"] == 0}
+        variant = max(seed0, key=lambda v: (seed0[v], v == DEFAULT_VARIANT)) if seed0 else DEFAULT_VARIANT
+        return {"score": score, "best": best, "variant": variant}
 
     # -- the whole ---------------------------------------------------------------------------------------
     def main(self) -> int:
@@ -306,12 +313,13 @@ class Experiment:
         say(f"== 3. train: {len(runs)} runs"), self.train(runs)
         say("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
         choice = self.choose(runs)
-        if choice["lambda"] != DEFAULT_LAMBDA:  # LAST's seeds at the chosen lambda
-            runs = self.runs(choice["lambda"])
-            say(f"lambda {choice['lambda']:g} chosen on validation: training its seeds"), self.train(runs)
+        if choice["variant"] != DEFAULT_VARIANT:  # LAST's seeds for the variant chosen
+            runs = self.runs(choice["variant"])
+            say(f"LAST {choice['variant'][0]} at lambda {choice['variant'][1]:g} chosen on validation: training its "
+                "seeds"), self.train(runs)
             self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
             choice = self.choose(runs)
-        chosen = [(r, [choice["best"][(r["method"], r["lam"])][0]]) for r in runs]
+        chosen = [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
         say("== 5. evaluate"), self.evaluate("eval", chosen)
         say("== 6. report")
         from ..evaluate.experiment_report import write_results

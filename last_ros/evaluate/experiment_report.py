@@ -39,14 +39,14 @@ def write_results(exp, runs: list[dict], choice: dict) -> Path:
     out = Path(cfg.results)
     pics = out.parent / "results"
     pics.mkdir(parents=True, exist_ok=True)
-    lam, best = choice["lambda"], choice["best"]
-    main = {m: [r for r in runs if r["method"] == m and (m != "last" or r["lam"] == lam)] for m in cfg.methods}
-    epoch = {m: best[(m, rs[0]["lam"])][0] for m, rs in main.items() if rs}
+    variant, best = choice["variant"], choice["best"]
+    main = {m: [r for r in runs if r["method"] == m and (m != "last" or r["variant"] == variant)] for m in cfg.methods}
+    epoch = {m: best[(m, rs[0]["variant"])][0] for m, rs in main.items() if rs}
     results = {m: from_rows(m, [_rows(exp.evaluation("eval", r, [epoch[m]])) for r in rs], levels)
                for m, rs in main.items() if rs}
     summary = {m: summarise(res, levels) for m, res in results.items()}
 
-    md = [f"# Results: LAST on BabyAI, zero-shot (Table 1)", "",
+    md = ["# Results: LAST on BabyAI, zero-shot (Table 1)", "",
           f"Made by `last-experiment {' '.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
           f"on {platform.node()} ({_machine()}). Wall time of each stage, summed over sittings: "
           + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()) + ".", "",
@@ -59,7 +59,8 @@ def write_results(exp, runs: list[dict], choice: dict) -> Path:
           "", "## Table 1", "",
           table1([(m, results[m].seeds, summary[m]) for m in cfg.methods if m in results], levels), "",
           f"Each method at the training length chosen on validation ({', '.join(f'{m}: {e}' for m, e in epoch.items())}"
-          f" epochs); LAST at lambda {lam:g}, chosen on validation among {', '.join(f'{x:g}' for x in cfg.lambdas)}."]
+          f" epochs); LAST with {_variant(variant)}, chosen on validation among "
+          + ", ".join(_variant((c, x)) for c in cfg.compressions for x in cfg.lambdas) + "."]
     if "last" in results and "bc" in results:
         d = paired_difference(results["last"], results["bc"], levels)
         avg = d["avg"]
@@ -88,28 +89,33 @@ def write_results(exp, runs: list[dict], choice: dict) -> Path:
            f"seeds), at most {cfg.val_max_steps} steps. Success, mean over the training seeds:", "",
            "| run | " + " | ".join(f"epoch {e}" for e in cfg.snapshots) + " | chosen |",
            "|---|" + "---|" * (len(cfg.snapshots) + 1)]
-    for (m, lam_), (e_best, mean) in sorted(best.items()):
-        label = m + (f" (lambda {lam_:g})" if m == "last" else "")
+    for (m, v), (e_best, mean) in sorted(best.items()):
+        label = m + (f" ({_variant(v)})" if m == "last" else "")
         md.append(f"| {label} | " + " | ".join(f"{100 * mean[e]:.1f}" for e in cfg.snapshots) + f" | {e_best} |")
-    # the lambda study
-    study = sorted({r["lam"] for r in runs if r["method"] == "last"}, reverse=True)
-    if len(study) > 1:
+    # LAST's variants: the lambda study (App. E's MDL, as the paper's) and any other compression term
+    last0 = sorted((r for r in runs if r["method"] == "last" and r["seed"] == 0), key=lambda r: (r["variant"][0],
+                                                                                                -r["variant"][1]))
+    if len(last0) > 1:
         rows = []
-        for x in study:
-            r = next(r for r in runs if r["method"] == "last" and r["lam"] == x and r["seed"] == 0)
-            e = best[("last", x)][0]
+        for r in last0:
+            e = best[("last", r["variant"])][0]
             f = _final(r, e)
             ev = summarise(from_rows("last", [_rows(exp.evaluation("eval", r, [e]))], levels), levels)["avg"]
-            rows.append({"lambda": x, "kept": f["kept"], "segments": f.get("segments", 0),
-                         "segments_llm": f.get("segments_llm", 0), "val": best[("last", x)][1][e], "eval": ev})
-        md += ["", "## The lambda study (LAST, seed 0)", "",
-               "| lambda | skills kept | segments per demonstration | validation success | zero-shot avg |",
-               "|---|---|---|---|---|"]
-        md += [f"| {r['lambda']:g} | {r['kept']} | {r['segments']:.1f} (LLM: {r['segments_llm']:.1f}) | "
-               f"{100 * r['val']:.1f} | {cell(r['eval'])} |" for r in rows]
-        a, b = plot_lambda(rows, pics / "lambda_skills.png", pics / "lambda_success.png")
-        md += ["", f"The paper: 4-5 skills at lambda 1, 9-11 at 0.1, 15-20 at 0.01.", "",
-               f"![skills and segments against lambda](results/{a.name}) ![success against lambda](results/{b.name})"]
+            rows.append({"variant": r["variant"], "lambda": r["variant"][1], "kept": f["kept"],
+                         "segments": f.get("segments", 0), "segments_llm": f.get("segments_llm", 0),
+                         "val": best[("last", r["variant"])][1][e], "eval": ev})
+        md += ["", "## LAST's variants: the lambda study and the compression term (seed 0)", "",
+               "| compression | lambda | skills kept | segments per demonstration | validation success | zero-shot avg |",
+               "|---|---|---|---|---|---|"]
+        md += [f"| {r['variant'][0]} | {r['lambda']:g} | {r['kept']} | {r['segments']:.1f} (LLM: "
+               f"{r['segments_llm']:.1f}) | {100 * r['val']:.1f} | {cell(r['eval'])} |" for r in rows]
+        md += ["", "The paper: 4-5 skills at lambda 1, 9-11 at 0.1, 15-20 at 0.01 (App. E's MDL). The zero-shot "
+               "column is reported, not used: the variant was chosen on validation."]
+        study = [r for r in rows if r["variant"][0] == "mdl"]
+        if len(study) > 1:
+            a, b = plot_lambda(study, pics / "lambda_skills.png", pics / "lambda_success.png")
+            md += ["", f"![skills and segments against lambda](results/{a.name}) "
+                       f"![success against lambda](results/{b.name})"]
     # pictures of the main table
     plot_success([{"method": m, **{c: summary[m][c] for c in [*levels, "avg"]}} for m in results], levels,
                  pics / "success.png", "zero-shot success, 95% intervals over seeds and episodes")
@@ -130,6 +136,11 @@ def write_results(exp, runs: list[dict], choice: dict) -> Path:
         md += [f"### {m}", "", library_markdown(lib), "", f"![{m}'s skills](results/{pic.name})", ""]
     out.write_text("\n".join(md) + "\n")
     return out
+
+
+def _variant(v) -> str:
+    names = {"mdl": "App. E's MDL", "mdl-prior": "the code length against fitted priors"}
+    return f"{names.get(v[0], v[0])} at lambda {v[1]:g}"
 
 
 def _commit() -> str:
