@@ -23,6 +23,15 @@ def _rows(path: Path) -> list[dict]:
     return [r.row() for r in read_jsonl(path / "episodes.jsonl")]
 
 
+def _metrics(run: dict, epoch: int) -> dict:
+    """The run's metrics.csv row of `epoch`, numbers as floats."""
+    import csv
+
+    with open(run["folder"] / "metrics.csv") as f:
+        row = next(r for r in csv.DictReader(f) if int(r["epoch"]) == epoch)
+    return {k: float(v) for k, v in row.items() if v not in ("", None)}
+
+
 def _final(run: dict, epoch: int) -> dict:
     """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
     from ..tvi.checkpoint import load_checkpoint
@@ -74,6 +83,16 @@ def write_results(exp, runs: list[dict], choice: dict) -> Path:
                f"**{'holds' if avg[1] > 0 else 'does not hold'}**.",
                f"- LAST's average at least 65: {100 * summary['last']['avg'][0]:.1f}, "
                f"**{'holds' if summary['last']['avg'][0] >= 0.65 else 'does not hold'}**."]
+    # how each method trained, at its chosen length (seed 0; validation demonstrations of the training levels)
+    md += ["", "## Training (seed 0, at the chosen length)", "",
+           "| method | epoch | action accuracy under q | under p's rollout | compression term per step | "
+           "beta = 1 per step, q / p's rollout |", "|---|---|---|---|---|---|"]
+    for m, rs in main.items():
+        row = _metrics(rs[0], epoch[m])
+        comp = next((f"{row[k]:.4f} ({k})" for k in ("mdl", "mdl-prior", "love") if k in row), "")
+        switch = f"{row['switch_q']:.3f} / {row['switch_p']:.3f}" if "switch_p" in row else ""
+        acc_p = f"{100 * row['acc_p']:.1f}%" if "segments" in row else "(no skills)"
+        md.append(f"| {m} | {epoch[m]} | {100 * row['acc_q']:.1f}% | {acc_p} | {comp} | {switch} |")
     # the ablations (App. F) beside LAST and LAST without MDL
     names = [m for m in ["last", "last-no-mdl", *cfg.methods] if m in results and m not in ("bc", "love", "lisa")]
     names = list(dict.fromkeys(names))
