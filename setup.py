@@ -33,6 +33,7 @@ setup(
             "last-train = last_ros.cli.train:main",
             "last-eval = last_ros.cli.eval:main",
             "last-experiment = last_ros.cli.experiment:main",
+            "last-rl = last_ros.cli.rl:main",
         ],
     },
 )

@@ -187,16 +187,17 @@ class Checkpoint:
     def low_level(self, batch: int = 1, greedy: bool = True) -> LowLevel:
         return LowLevel(self.models["pi"], batch, greedy)
 
-    def agent(self, batch: int = 1, greedy: bool = True) -> "Agent":
-        return Agent(self, batch, greedy)
+    def agent(self, batch: int = 1, greedy: bool = True, p=None) -> "Agent":
+        return Agent(self, batch, greedy, p)
 
 
 class Agent:
-    """Both levels for B episodes in one process. Tracks a_t-1 itself."""
+    """Both levels for B episodes in one process. Tracks a_t-1 itself. `p` replaces the checkpoint's
+    high-level net (the RL's policy being trained, which has p's shape)."""
 
-    def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True):
+    def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True, p=None):
         self.ckpt = ckpt
-        self.high = ckpt.high_level(batch, greedy)
+        self.high = (HighLevel(p, ckpt.kept, batch, greedy) if p is not None else ckpt.high_level(batch, greedy))
         self.low = ckpt.low_level(batch, greedy)
         self.last_action = torch.full((batch,), -1, dtype=torch.long, device=ckpt.device)
 

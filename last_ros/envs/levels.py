@@ -151,3 +151,16 @@ def eval_seeds(level: str, n: int) -> range:
     block = EVAL_LEVELS.index(level) if level in EVAL_LEVELS else \
         len(EVAL_LEVELS) + zlib.crc32(level.encode()) % (blocks - len(EVAL_LEVELS))
     return range(block * EVAL_SEED_BLOCK, block * EVAL_SEED_BLOCK + n)
+
+
+# Online RL on a downstream task plays seeds of its own, above the demonstrations' (which stay below
+# 2,000,000) and far from the evaluation range, where its progress is measured on held-out seeds.
+RL_SEED_START = 2_000_000
+
+
+def rl_seeds(level: str, start: int, n: int) -> range:
+    """Training seeds of online RL on `level`: episodes start .. start + n of its own block."""
+    import zlib
+
+    block = zlib.crc32(level.encode()) % 1000
+    return range(RL_SEED_START + block * 1_000_000 + start, RL_SEED_START + block * 1_000_000 + start + n)

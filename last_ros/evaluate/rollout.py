@@ -28,6 +28,7 @@ class EpisodeResult:
     actions: list[int] = field(default_factory=list)
     skills: list[int] = field(default_factory=list)  # k_t per step (empty without skills)
     betas: list[int] = field(default_factory=list)  # beta_t per step
+    trace: dict | None = field(default=None, repr=False, compare=False)  # run_episodes(trace=True): for replay
 
     @property
     def skills_used(self) -> list[int]:
@@ -40,6 +41,7 @@ class EpisodeResult:
 
     def row(self) -> dict:
         row = asdict(self)
+        row.pop("trace")
         row["skills_used"], row["switches"] = self.skills_used, self.switches
         return row
 
@@ -49,12 +51,23 @@ def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | No
     """Episodes of `ckpt` (an agent.Checkpoint) on `level`, one per seed, in the order of `seeds`.
 
     `on_episode(result)` is called as each one ends (progress)."""
+    seeds = list(seeds)
+    agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy)
+    return run_episodes(agent, level, seeds, label or ckpt.name, max_steps, on_episode)
+
+
+def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = None, on_episode=None,
+                 trace: bool = False, make_env=None) -> list[EpisodeResult]:
+    """Episodes of an agent.Agent (as many at once as its batch) on `level`, one per seed, in order.
+
+    With `trace`, each result also keeps what the RL learner replays: `trace` = {"images" (T+1, 7, 7, 3),
+    "directions" (T+1,), "rewards" (T,), "terminated"}, the final observation included. `make_env()`
+    replaces envs.Episode(level, max_steps) (any object with its reset, step, last and close)."""
     from ..envs import Episode
 
     seeds = list(seeds)
-    B = max(1, min(batch, len(seeds)))
-    agent = ckpt.agent(B, greedy)
-    envs = [Episode(level, max_steps) for _ in range(B)]
+    B = agent.low.cache.length.shape[0]
+    envs = [(make_env or (lambda: Episode(level, max_steps)))() for _ in range(B)]
     queue = list(enumerate(seeds))
     running: list[dict | None] = [None] * B
     results: dict[int, EpisodeResult] = {}
@@ -64,7 +77,8 @@ def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | No
         index, seed = queue.pop(0)
         first = envs[i].reset(seed)
         agent.reset(i, first.mission, seed)
-        running[i] = {"index": index, "seed": seed, "mission": first.mission, "actions": [], "skills": [], "betas": []}
+        running[i] = {"index": index, "seed": seed, "mission": first.mission, "actions": [], "skills": [], "betas": [],
+                      "views": [first], "rewards": []}
 
     while queue or any(running):
         for i in range(B):
@@ -86,10 +100,17 @@ def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | No
                 run["skills"].append(ks[i])
                 run["betas"].append(int(betas[i]))
             step = envs[i].step(actions[i])
+            if trace:
+                run["views"].append(step)
+                run["rewards"].append(step.reward)
             if step.done:
-                res = EpisodeResult(label or ckpt.name, level, run["seed"], bool(step.terminated and step.reward > 0),
-                                    step.step, float(step.reward), bool(step.truncated), run["mission"],
-                                    run["actions"], run["skills"], run["betas"])
+                res = EpisodeResult(label, level, run["seed"], bool(step.terminated and step.reward > 0), step.step,
+                                    float(step.reward), bool(step.truncated), run["mission"], run["actions"],
+                                    run["skills"], run["betas"])
+                if trace:
+                    res.trace = {"images": np.stack([v.image for v in run["views"]]),
+                                 "directions": np.array([v.direction for v in run["views"]], np.int64),
+                                 "rewards": np.array(run["rewards"], np.float32), "terminated": bool(step.terminated)}
                 results[run["index"]] = res
                 running[i] = None
                 if on_episode is not None:

@@ -1,0 +1,49 @@
+"""last-rl: step 4, online hierarchical RL of the high-level policy on a downstream task (paper Sec. 4.5).
+
+    last-rl --checkpoint runs/last/checkpoint.pt --level BabyAI-BossLevel-v0 --steps 50000 --out runs/rl/boss
+
+pi stays frozen; pi_psi, started from the checkpoint's p, learns by SAC to choose skills and when to end
+them, kept near p by the KL terms. Progress, a held-out evaluation every --eval-every steps, and a
+resumable state; the result, --out/checkpoint.pt, is a checkpoint that skill_node runs as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv=None) -> int:
+    from ..options import add_dataclass_options, dataclass_from_args
+    from ..rl.loop import RLConfig, train_rl
+
+    ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    add_dataclass_options(ap, RLConfig)
+    args = ap.parse_args(argv)
+    cfg = dataclass_from_args(RLConfig, args)
+    from ..envs.babyai import UnknownLevelError, check_level
+    from ..tvi.checkpoint import CheckpointError
+
+    try:
+        check_level(cfg.level)
+        if not cfg.checkpoint:
+            raise ValueError("--checkpoint: required (a checkpoint.pt written by last-train)")
+        for name in ("steps", "envs", "batch", "replay", "eval_every", "eval_episodes", "max_steps"):
+            if getattr(cfg, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(cfg, name)}: must be >= 1")
+    except (UnknownLevelError, ValueError) as exc:
+        ap.error(str(exc))
+    try:
+        result = train_rl(cfg)
+    except (CheckpointError, ValueError) as exc:
+        print(f"last-rl: {exc}", file=sys.stderr)
+        return 2
+    first, last = result["curve"][0], result["curve"][-1]
+    print(f"\n{cfg.level}: held-out success {first['success']:.1%} at 0 steps, {last['success']:.1%} after "
+          f"{last['steps']} steps ({last['updates']} updates); policy {result['checkpoint']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""last-rl's loop (ROS-free): collect, replay, update, evaluate, checkpoint; resumable to the same result.
+
+    1. collect  `envs` episodes at once with the current pi_psi (sampled) and the frozen pi, through
+                the test-time hierarchy (agent.Agent), on training seeds of the task (envs/levels.py)
+    2. replay   keep them whole (rl/sac.py Replay)
+    3. update   `updates_per_step` gradient steps per collected step, each on `batch` replayed episodes
+    4. evaluate every `eval_every` steps: greedy, on the task's held-out evaluation seeds
+    5. save     the learner, the replay, the random state and the curve (rl_state.pt), and pi_psi as a
+                checkpoint that skill_node runs unchanged (checkpoint.pt: the offline checkpoint with
+                p replaced)
+
+Iterations are whole (every episode collected ends before the updates), so a checkpoint holds no
+episode in the middle and a killed run resumes to exactly what it would have done.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from ..options import option
+
+
+@dataclass
+class RLConfig:
+    checkpoint: str = option("", "the offline checkpoint (last-train): its p starts the policy, its pi acts")
+    level: str = option("BabyAI-BossLevel-v0", "the downstream task")
+    out: str = option("runs/rl", "output folder: rl_state.pt, checkpoint.pt, curve.csv, curve.png")
+    steps: int = option(20_000, "budget in environment steps")
+    envs: int = option(8, "episodes collected at once (vectorised in-process environments)")
+    max_steps: int = option(256, "step limit of a training episode (the level's own if smaller)")
+    batch: int = option(8, "replayed episodes per gradient step")
+    updates_per_step: float = option(0.02, "gradient steps per collected environment step")
+    replay: int = option(100_000, "replay capacity in steps")
+    eval_every: int = option(5_000, "environment steps between evaluations")
+    eval_episodes: int = option(32, "held-out evaluation episodes")
+    alpha_1: float = option(0.01, "weight of KL(pi_psi(k) || p(k)) (paper: 0.01)")
+    alpha_2: float = option(1.0, "weight of KL(pi_psi(beta) || p(beta)) (paper: 1)")
+    gamma: float = option(0.99, "discount (paper: 0.99)")
+    temperature: float = option(1.0, "SAC temperature, on both KL terms (paper: 1)")
+    lr: float = option(3e-4, "Adam learning rate of actor and critics")
+    seed: int = option(0, "random seed (updates, sampled choices)")
+    device: str = option("cpu", "cpu, cuda, ...")
+
+
+def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
+    """Run (or resume) online RL; returns {"curve": [...], "checkpoint": path}."""
+    from ..agent import Checkpoint
+    from ..envs.levels import eval_seeds, rl_seeds
+    from ..evaluate.rollout import run_episodes
+    from ..tvi.checkpoint import load_checkpoint, save_checkpoint
+    from .sac import Coefficients, HighLevelSAC, Replay, collate_episodes, episode_record
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    ckpt = Checkpoint(cfg.checkpoint, cfg.device)
+    if not ckpt.method.skills:
+        raise ValueError(f"{cfg.checkpoint}: a {ckpt.name} checkpoint has no skills to choose among")
+    coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature)
+    sac = HighLevelSAC(ckpt.models["p"], ckpt.kept, coef, cfg.lr, cfg.seed)
+    replay, done_steps, episodes, curve = Replay(cfg.replay), 0, 0, []
+    state_path = out / "rl_state.pt"
+    if state_path.exists():
+        state = torch.load(state_path, map_location=cfg.device, weights_only=True)
+        if state["config"] != asdict(cfg):
+            raise ValueError(f"{state_path}: made with other settings; use another --out")
+        sac.load(state["learner"])
+        replay = Replay.from_state(state["replay"])
+        done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
+        torch.set_rng_state(state["rng"])
+        log(f"resuming {state_path} at {done_steps} steps")
+    log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {len(ckpt.kept) or ckpt.config.K} skills, "
+        f"budget {cfg.steps} steps, {cfg.envs} episodes at once")
+    next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
+    t0, owed = time.perf_counter(), 0.0
+    while True:
+        final = done_steps >= cfg.steps
+        if done_steps >= next_eval or (final and curve[-1]["steps"] != done_steps):
+            # 4. evaluate (at 0 too: the offline policy's success; and at the end of the budget)
+            agent = ckpt.agent(min(cfg.eval_episodes, 32), greedy=True, p=sac.actor)
+            res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
+                               make_env=make_env)
+            curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
+                          "episodes": episodes, "updates": sac.updates})
+            log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
+                f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
+            next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
+            _save(out, cfg, sac, replay, done_steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint)
+        if final:
+            break
+        # 1. collect, 2. replay
+        agent = ckpt.agent(cfg.envs, greedy=False, p=sac.actor)
+        seeds = rl_seeds(cfg.level, episodes, cfg.envs)
+        for r in run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env):
+            replay.add(episode_record(r, ckpt.goals(r.mission)))
+            done_steps += r.steps
+            owed += r.steps * cfg.updates_per_step
+        episodes += cfg.envs
+        # 3. update
+        terms = {}
+        while owed >= 1:
+            batch = collate_episodes(replay.sample(cfg.batch, sac.generator), ckpt.config.K, cfg.device)
+            terms = sac.update(batch)
+            owed -= 1
+        if terms:
+            log(f"steps {done_steps}: " + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
+    _write_curve(out, curve, cfg.level)
+    return {"curve": curve, "checkpoint": str(out / "checkpoint.pt")}
+
+
+def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
+    state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
+             "episodes": episodes, "curve": curve, "rng": torch.get_rng_state()}
+    tmp = out / "rl_state.tmp"
+    torch.save(state, tmp)
+    tmp.replace(out / "rl_state.pt")
+    # pi_psi where p was: a checkpoint skill_node loads and runs unchanged
+    policy = load_checkpoint(ckpt.path)
+    actor = sac.actor.state_dict()
+    policy["models"] = {**policy["models"], **{f"p.{k}": v for k, v in actor.items()}}
+    policy["rl"] = {"from": str(ckpt.path), "level": cfg.level, "steps": steps, "updates": sac.updates,
+                    "success": curve[-1]["success"] if curve else None}
+    save_checkpoint(out / "checkpoint.pt", policy)
+    _write_curve(out, curve, cfg.level)
+
+
+def _write_curve(out: Path, curve: list[dict], level: str) -> None:
+    if not curve:
+        return
+    with open(out / "curve.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, list(curve[0]))
+        w.writeheader()
+        w.writerows(curve)

@@ -1,0 +1,191 @@
+"""Step 4: the high-level SAC. A two-skill bandit where one skill pays is learned; with no reward the policy
+stays at the prior; the targets keep the intra-option bookkeeping; a killed last-rl resumes to the same
+result, and skill_node runs its policy on the live graph unchanged."""
+
+import os
+import signal
+import subprocess
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from conftest import EVAL_LEVEL, SMALL_MODEL, wait_for
+from last_ros.envs.babyai import Step
+
+MISSION = "pull the arm that pays"
+
+
+class Bandit:
+    """One step: action 1 pays `pay`, any other action 0 (an environment with the Episode interface)."""
+
+    def __init__(self, pay: float = 1.0):
+        self.pay, self.last, self.seed = pay, None, None
+
+    def reset(self, seed):
+        self.seed = seed
+        self.last = Step(0, np.zeros((7, 7, 3), np.uint8), 0, MISSION)
+        return self.last
+
+    def step(self, action):
+        self.last = Step(1, np.zeros((7, 7, 3), np.uint8), 0, MISSION, self.pay * (action == 1), True)
+        return self.last
+
+    def close(self):
+        pass
+
+
+@pytest.fixture(scope="module")
+def bandit_checkpoint(tmp_path_factory):
+    """Two skills; a frozen pi trained so that skill k takes action k, and a p that prefers neither."""
+    from last_ros.models.transformers import ModelConfig
+    from last_ros.tvi import methods
+    from last_ros.tvi.checkpoint import CHECKPOINT_FORMAT, build_models
+    from last_ros.tvi.train import TrainConfig
+
+    torch.manual_seed(0)
+    mcfg = ModelConfig(**SMALL_MODEL, K=2, window=8)
+    models = build_models(methods.get("last"), mcfg)
+    G = F.normalize(torch.randn(1, mcfg.lang_dim), dim=-1)
+    batch = {"images": torch.zeros(2, 1, 7, 7, 3, dtype=torch.long), "directions": torch.zeros(2, 1, dtype=torch.long),
+             "actions": torch.zeros(2, 1, dtype=torch.long), "G": G.expand(2, -1), "mask": torch.ones(2, 1, dtype=torch.bool)}
+    k = F.one_hot(torch.tensor([[0], [1]]), 2).float()
+    opt = torch.optim.Adam(models["pi"].parameters(), lr=1e-2)
+    for _ in range(200):
+        loss = F.cross_entropy(models["pi"](batch, k)[:, 0], torch.tensor([0, 1]))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():  # p: no preference between the two skills
+        models["p"].k_head[-1].weight.zero_()
+        models["p"].k_head[-1].bias.zero_()
+    path = tmp_path_factory.mktemp("bandit") / "checkpoint.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(TrainConfig(method="last", K=2)),
+                "method": methods.get("last").to_dict(), "model_config": mcfg.to_dict(), "models": models.state_dict(),
+                "vocab": {"strings": [MISSION], "vectors": G}, "kept_skills": {0: 1, 1: 1}, "epoch": 1}, path)
+    return path
+
+
+def _train(ckpt, tmp_path, pay, steps=480):
+    from last_ros.rl.loop import RLConfig, train_rl
+
+    cfg = RLConfig(checkpoint=str(ckpt), level=EVAL_LEVEL, out=str(tmp_path / "rl"), steps=steps, envs=8, batch=16,
+                   updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3)
+    return train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(pay)), cfg
+
+
+def _choice(path):
+    """pi_psi(k | the bandit's first step) of a checkpoint."""
+    from last_ros.agent import Checkpoint
+
+    ckpt = Checkpoint(path)
+    high = ckpt.high_level()
+    high.reset(0, ckpt.goals(MISSION))
+    return high.step(np.zeros((1, 7, 7, 3), np.uint8), [0], [-1]).k_probs[0]
+
+
+def test_the_skill_that_pays_is_learned(bandit_checkpoint, tmp_path):
+    before = _choice(bandit_checkpoint)
+    assert abs(before[1] - 0.5) < 0.05  # p prefers neither
+    result, _ = _train(bandit_checkpoint, tmp_path, pay=1.0)
+    after = _choice(result["checkpoint"])
+    assert after[1] > 0.95, after
+    assert result["curve"][0]["success"] < 1 and result["curve"][-1]["success"] == 1.0
+
+
+def test_without_reward_the_policy_stays_at_the_prior(bandit_checkpoint, tmp_path):
+    result, _ = _train(bandit_checkpoint, tmp_path, pay=0.0)
+    after = _choice(result["checkpoint"])
+    assert torch.allclose(after, _choice(bandit_checkpoint), atol=0.02), after
+
+
+def test_targets_keep_the_intra_option_bookkeeping():
+    """y_t = r_t + gamma U(h_t+1, k_t) by hand, from the networks' own outputs: the skill of step t is the one
+    in force on arrival at t+1; the first step must choose; a terminated episode stops, a time limit does not."""
+    from last_ros.models.transformers import CausalEncoder, ModelConfig
+    from last_ros.rl.sac import Coefficients, HighLevelSAC, collate_episodes
+    from last_ros.tvi.train import previous_skill
+
+    torch.manual_seed(1)
+    p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
+    sac = HighLevelSAC(p, kept=[0, 2], coef=Coefficients(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0))
+    for t in sac.targets:  # Q heads away from 0, so every term counts
+        torch.nn.init.normal_(t.k_head[-1].bias)
+    with torch.no_grad():
+        sac.actor.k_head[-1].bias.add_(torch.tensor([0.5, 0.0, -0.5]))
+    G = F.normalize(torch.randn(384), dim=0)
+    ep = lambda n, term: {"images": torch.randint(0, 3, (n + 1, 7, 7, 3), dtype=torch.uint8),  # noqa: E731
+                          "directions": torch.randint(0, 4, (n + 1,)), "actions": torch.randint(0, 7, (n,)),
+                          "skills": torch.tensor([0, 0, 2, 2, 0][:n]), "rewards": torch.arange(n).float(),
+                          "terminated": term, "goal": G}
+    batch = collate_episodes([ep(5, True), ep(3, False)], 3, "cpu")
+    y = sac.targets_of(batch)
+    inputs = {k: batch[k] for k in ("images", "directions", "actions", "G")} | {"mask": batch["net_mask"]}
+    k_prev = previous_skill(F.one_hot(batch["k"], 3).float())
+    allowed = torch.tensor([True, False, True])
+    with torch.no_grad():
+        ab, ak = sac.actor(inputs, k_prev)
+        pb, pk = sac.prior(inputs, k_prev)
+        q = torch.min(*[t(inputs, k_prev)[1] for t in sac.targets])
+    c = sac.coef
+    for b, (n, term) in enumerate([(5, True), (3, False)]):
+        for t in range(n):
+            s = t + 1  # arriving at step t+1 with the skill of step t in force
+            pi_b, pr_b = ab[b, s].softmax(-1), pb[b, s].softmax(-1)
+            pi_k = ak[b, s].masked_fill(~allowed, -1e9).softmax(-1)
+            pr_k = pk[b, s].masked_fill(~allowed, -1e9).softmax(-1)
+            kl_k = sum(pi_k[j] * (pi_k[j] / pr_k[j]).log() for j in (0, 2))
+            kl_b = (pi_b * (pi_b / pr_b).log()).sum()
+            switch = pi_k[0] * q[b, s, 0] + pi_k[2] * q[b, s, 2] - c.temperature * c.alpha_1 * kl_k
+            k_t = int(batch["k"][b, t])
+            u = pi_b[0] * q[b, s, k_t] + pi_b[1] * switch - c.temperature * c.alpha_2 * kl_b
+            cut = term and t == n - 1
+            want = float(t) + (0.0 if cut else c.gamma * float(u))
+            assert abs(y[b, t].item() - want) < 1e-5, (b, t, y[b, t].item(), want)
+
+
+def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(checkpoints, tmp_path):
+    from last_ros.agent import Checkpoint
+    from last_ros.cli.procs import RECORDED
+    from last_ros.data import load_trajectories
+    from last_ros.envs.levels import eval_seeds
+    from last_ros.evaluate import run_in_process
+    from last_ros.evaluate.graph import finish_team, start_team
+
+    base = ["last-rl", "--checkpoint", str(checkpoints["last"]), "--level", EVAL_LEVEL, "--steps", "360", "--envs",
+            "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "4"]
+    whole = subprocess.run(base + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=600)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(base + ["--out", str(cut)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: (cut / "rl_state.pt").exists() and torch.load(cut / "rl_state.pt", weights_only=True)
+                 ["steps"] >= 120, 300, "the first saved state after the start", interval=0.2)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    again = subprocess.run(base + ["--out", str(cut)], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "resuming" in again.stdout, again.stderr[-2000:]
+    a, b = (torch.load(d / "rl_state.pt", weights_only=True) for d in (tmp_path / "whole", cut))
+    assert a["curve"] == b["curve"] and a["steps"] == b["steps"] >= 360
+    assert all(torch.equal(a["learner"]["actor"][n], b["learner"]["actor"][n]) for n in a["learner"]["actor"])
+
+    policy = Path(again.stdout.strip().rsplit("policy ", 1)[1])
+    seeds = eval_seeds(EVAL_LEVEL, 3)
+    want = run_in_process(Checkpoint(policy), EVAL_LEVEL, seeds)
+    got = [0]
+    team = start_team("/rl", policy, True, [EVAL_LEVEL], [seeds.start], 3, tmp_path / "bag",
+                      on_line=lambda node, line: got.__setitem__(0, int(RECORDED.search(line).group(1)))
+                      if node == "recorder" and RECORDED.search(line) else None)
+    try:
+        assert finish_team(team, lambda: got[0]) == 0
+    finally:
+        for p in team.values():
+            p.stop()
+    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.seed)
+    assert [t.actions.tolist() for t in trajs] == [r.actions for r in want]
+    assert [t.skills.tolist() for t in trajs] == [r.skills for r in want]
