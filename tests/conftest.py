@@ -125,3 +125,32 @@ def assert_replays(traj, max_steps=None):
     assert np.array_equal(view.image, traj.final_image), f"{traj.provenance}: final observation differs"
     assert view.terminated == traj.terminated and (view.reward > 0) == traj.success
     env.close()
+
+
+def recorded_counter():
+    """(count, on_line): the recorder's count of recorded episodes, kept up from its output lines."""
+    from last_ros.cli.procs import RECORDED
+
+    got = [0]
+
+    def on_line(node, line):
+        m = RECORDED.search(line) if node == "recorder" else None
+        if m:
+            got[0] = int(m.group(1))
+    return got, on_line
+
+
+def play_team(namespace, checkpoint, skills, level, first_seed, episodes, bag, **options):
+    """A closed loop of real node processes (evaluate.graph.start_team) through its episodes; returns the
+    team (its processes ended) and the recorded trajectories, by seed."""
+    from last_ros.data import load_trajectories
+    from last_ros.evaluate.graph import finish_team, start_team
+
+    got, on_line = recorded_counter()
+    team = start_team(namespace, checkpoint, skills, [level], [first_seed], episodes, bag, on_line=on_line, **options)
+    try:
+        assert finish_team(team, lambda: got[0]) == 0
+    finally:
+        for p in team.values():
+            p.stop()
+    return team, sorted(load_trajectories(bag), key=lambda t: t.provenance.seed)

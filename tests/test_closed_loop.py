@@ -14,9 +14,9 @@ import threading
 
 import pytest
 
-from conftest import EVAL_LEVEL, ROOT, assert_replays, run_node, wait_for
+from conftest import EVAL_LEVEL, ROOT, assert_replays, play_team, recorded_counter, run_node, wait_for
 from last_ros.agent import Checkpoint
-from last_ros.cli.procs import RECORDED, NodeProcess
+from last_ros.cli.procs import NodeProcess
 from last_ros.data import load_trajectories
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate import run_in_process
@@ -25,26 +25,8 @@ from last_ros.evaluate.graph import GraphRunError, finish_team, start_team
 SEEDS = eval_seeds(EVAL_LEVEL, 3)
 
 
-def _recorded_counter():
-    got = [0]
-
-    def on_line(node, line):
-        m = RECORDED.search(line) if node == "recorder" else None
-        if m:
-            got[0] = int(m.group(1))
-    return got, on_line
-
-
 def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills(checkpoints, tmp_path):
-    got, on_line = _recorded_counter()
-    team = start_team("/cl", checkpoints["last"], True, [EVAL_LEVEL], [SEEDS.start], len(SEEDS), tmp_path / "bag",
-                      on_line=on_line)
-    try:
-        assert finish_team(team, lambda: got[0]) == 0
-    finally:
-        for p in team.values():
-            p.stop()
-    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.seed)
+    team, trajs = play_team("/cl", checkpoints["last"], True, EVAL_LEVEL, SEEDS.start, len(SEEDS), tmp_path / "bag")
     ckpt = Checkpoint(checkpoints["last"])
     want = run_in_process(ckpt, EVAL_LEVEL, SEEDS)
     assert [t.provenance.seed for t in trajs] == list(SEEDS)
@@ -66,7 +48,7 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
     ckpt = Checkpoint(checkpoints["bc"])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
     assert want[0].steps > 20  # long enough to be killed in the middle
-    got, on_line = _recorded_counter()
+    got, on_line = recorded_counter()
     watch = _Driver("/kill")
     team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
                       action_timeout_s=timeout, on_line=on_line)

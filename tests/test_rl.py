@@ -13,7 +13,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from conftest import EVAL_LEVEL, SMALL_MODEL, wait_for
+from conftest import EVAL_LEVEL, SMALL_MODEL, play_team, wait_for
 from last_ros.envs.babyai import Step
 
 MISSION = "pull the arm that pays"
@@ -149,11 +149,8 @@ def test_targets_keep_the_intra_option_bookkeeping():
 
 def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(checkpoints, tmp_path):
     from last_ros.agent import Checkpoint
-    from last_ros.cli.procs import RECORDED
-    from last_ros.data import load_trajectories
     from last_ros.envs.levels import eval_seeds
     from last_ros.evaluate import run_in_process
-    from last_ros.evaluate.graph import finish_team, start_team
 
     base = ["last-rl", "--checkpoint", str(checkpoints["last"]), "--level", EVAL_LEVEL, "--steps", "360", "--envs",
             "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "4"]
@@ -177,15 +174,6 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     policy = Path(again.stdout.strip().rsplit("policy ", 1)[1])
     seeds = eval_seeds(EVAL_LEVEL, 3)
     want = run_in_process(Checkpoint(policy), EVAL_LEVEL, seeds)
-    got = [0]
-    team = start_team("/rl", policy, True, [EVAL_LEVEL], [seeds.start], 3, tmp_path / "bag",
-                      on_line=lambda node, line: got.__setitem__(0, int(RECORDED.search(line).group(1)))
-                      if node == "recorder" and RECORDED.search(line) else None)
-    try:
-        assert finish_team(team, lambda: got[0]) == 0
-    finally:
-        for p in team.values():
-            p.stop()
-    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.seed)
+    _, trajs = play_team("/rl", policy, True, EVAL_LEVEL, seeds.start, 3, tmp_path / "bag")
     assert [t.actions.tolist() for t in trajs] == [r.actions for r in want]
     assert [t.skills.tolist() for t in trajs] == [r.skills for r in want]
