@@ -231,3 +231,17 @@ def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | P
     ax.legend(fontsize=8)
     ax.set_title("LAST: success against lambda", fontsize=9)
     return a, _save(fig, success_path)
+
+
+def plot_rl_curves(curves: dict, path: str | Path, title: str = "") -> Path:
+    """Held-out success against environment steps: {label: [{"steps", "success"}, ...]} (one line each)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for label, curve in curves.items():
+        ax.plot([c["steps"] for c in curve], [100 * c["success"] for c in curve], marker=".", label=label)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("held-out success (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "online RL", fontsize=9)
+    return _save(fig, path)

@@ -130,9 +130,13 @@ def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, 
 
 
 def _write_curve(out: Path, curve: list[dict], level: str) -> None:
+    """curve.csv and curve.png: held-out success against environment steps."""
+    from ..plots import plot_rl_curves
+
     if not curve:
         return
     with open(out / "curve.csv", "w", newline="") as f:
         w = csv.DictWriter(f, list(curve[0]))
         w.writeheader()
         w.writerows(curve)
+    plot_rl_curves({"pi_psi": curve}, out / "curve.png", f"{level}: held-out success during online RL")
