@@ -153,51 +153,56 @@ class HighLevelSAC:
         p_end = log_beta[..., 1].exp()
         return torch.where(first, switch, (1 - p_end) * stay + p_end * switch - c.temperature * c.alpha_2 * kl_beta)
 
-    def targets_of(self, batch) -> torch.Tensor:
+    def _first(self, batch) -> torch.Tensor:
+        B, T1 = batch["k"].shape
+        first = torch.zeros(B, T1, dtype=torch.bool, device=batch["k"].device)
+        first[:, 0] = True
+        return first
+
+    def _targets(self, batch, log_beta, log_k, prior_beta, prior_k, q_target) -> torch.Tensor:
         """y_t = r_t + gamma (1 - terminated) U_target(h_t+1, k_t) for every real step (B, T)."""
+        u = self.value(log_beta, log_k, prior_beta, prior_k, q_target, batch["k"].roll(1, 1), self._first(batch))
+        nxt = u[:, 1:]  # U(h_t+1, k_t): the skill of step t is in force on arrival at t+1
+        steps = torch.arange(nxt.shape[1], device=nxt.device)
+        end = steps.unsqueeze(0) == (batch["last"] - 1).unsqueeze(1)  # the step whose action ended the episode
+        cut = end & batch["terminated"].unsqueeze(1)  # terminated: nothing after it; a time limit bootstraps
+        return batch["rewards"] + self.coef.gamma * (~cut).float() * nxt
+
+    def targets_of(self, batch) -> torch.Tensor:
+        """The critics' regression targets for a batch, from the actor, the prior and the target critics."""
         with torch.no_grad():
-            log_beta, log_k = self._policy(self.actor, batch)
-            prior_beta, prior_k = self._policy(self.prior, batch)
             q = torch.min(*[self._q(t, batch) for t in self.targets])
-            B, T1 = batch["k"].shape
-            first = torch.zeros(B, T1, dtype=torch.bool, device=q.device)
-            first[:, 0] = True
-            u = self.value(log_beta, log_k, prior_beta, prior_k, q, batch["k"].roll(1, 1), first)
-            nxt = u[:, 1:]  # U(h_t+1, k_t): the skill of step t is in force on arrival at t+1
-            steps = torch.arange(T1 - 1, device=q.device)
-            end = steps.unsqueeze(0) == (batch["last"] - 1).unsqueeze(1)  # the step whose action ended the episode
-            cut = end & batch["terminated"].unsqueeze(1)  # terminated: nothing after it; a time limit bootstraps
-            return batch["rewards"] + self.coef.gamma * (~cut).float() * nxt
+            return self._targets(batch, *self._policy(self.actor, batch), *self._policy(self.prior, batch), q)
 
     def update(self, batch) -> dict:
-        """One gradient step of the critics, then of the actor, then the targets follow."""
+        """One gradient step of the critics, then of the actor, then the targets follow. Each network runs
+        once: the actor's distributions (detached) and the critics' values from before their step serve
+        the other's loss."""
         mask = batch["mask"].float()
         n = mask.sum().clamp_min(1)
-        y = self.targets_of(batch)
+        log_beta, log_k = self._policy(self.actor, batch)
+        with torch.no_grad():
+            prior_beta, prior_k = self._policy(self.prior, batch)
+            q_target = torch.min(*[self._q(t, batch) for t in self.targets])
+            y = self._targets(batch, log_beta.detach(), log_k.detach(), prior_beta, prior_k, q_target)
+        qs = [self._q(q, batch) for q in self.critics]
         k_t = batch["k"][:, :-1].unsqueeze(-1)
-        q_loss = sum((((self._q(q, batch)[:, :-1].gather(-1, k_t).squeeze(-1) - y) ** 2) * mask).sum() / n
-                     for q in self.critics)
+        q_loss = sum((((q[:, :-1].gather(-1, k_t).squeeze(-1) - y) ** 2) * mask).sum() / n for q in qs)
         self.opt_critic.zero_grad(set_to_none=True)
         q_loss.backward()
         self.opt_critic.step()
 
-        log_beta, log_k = self._policy(self.actor, batch)
-        with torch.no_grad():
-            prior_beta, prior_k = self._policy(self.prior, batch)
-            q = torch.min(*[self._q(c, batch) for c in self.critics])
-        B, T1 = batch["k"].shape
-        first = torch.zeros(B, T1, dtype=torch.bool, device=q.device)
-        first[:, 0] = True
         # the actor chooses at step t with k_t-1 in force (the skill it may keep)
-        j = self.value(log_beta, log_k, prior_beta, prior_k, q, batch["k"].roll(1, 1), first)[:, :-1]
+        q = torch.min(*qs).detach()
+        j = self.value(log_beta, log_k, prior_beta, prior_k, q, batch["k"].roll(1, 1), self._first(batch))[:, :-1]
         pi_loss = -(j * mask).sum() / n
         self.opt_actor.zero_grad(set_to_none=True)
         pi_loss.backward()
         self.opt_actor.step()
 
         with torch.no_grad():
-            for q, t in zip(self.critics, self.targets):
-                for w, wt in zip(q.parameters(), t.parameters()):
+            for q_net, t in zip(self.critics, self.targets):
+                for w, wt in zip(q_net.parameters(), t.parameters()):
                     wt.lerp_(w, self.coef.polyak)
             kl_beta = (categorical_kl(log_beta, prior_beta)[:, :-1] * mask).sum() / n
         self.updates += 1
