@@ -177,3 +177,47 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     _, trajs = play_team("/rl", policy, True, EVAL_LEVEL, seeds.start, 3, tmp_path / "bag")
     assert [t.actions.tolist() for t in trajs] == [r.actions for r in want]
     assert [t.skills.tolist() for t in trajs] == [r.skills for r in want]
+
+
+@pytest.fixture(scope="module")
+def bc_bandit_checkpoint(tmp_path_factory):
+    """A BC checkpoint (pi over actions, no skills) for the bandit, indifferent between actions 0 and 1."""
+    from last_ros.models.transformers import ModelConfig
+    from last_ros.tvi import methods
+    from last_ros.tvi.checkpoint import CHECKPOINT_FORMAT, build_models
+    from last_ros.tvi.train import TrainConfig
+
+    torch.manual_seed(0)
+    mcfg = ModelConfig(**SMALL_MODEL, K=2, window=8)
+    models = build_models(methods.get("bc"), mcfg)
+    with torch.no_grad():
+        models["pi"].action_head[-1].weight.zero_()
+        models["pi"].action_head[-1].bias.copy_(torch.tensor([2.0, 2.0, -2, -2, -2, -2, -2]))
+    G = F.normalize(torch.randn(1, mcfg.lang_dim), dim=-1)
+    path = tmp_path_factory.mktemp("bc_bandit") / "checkpoint.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(TrainConfig(method="bc", K=2)),
+                "method": methods.get("bc").to_dict(), "model_config": mcfg.to_dict(), "models": models.state_dict(),
+                "vocab": {"strings": [MISSION], "vectors": G}, "kept_skills": {}, "epoch": 1}, path)
+    return path
+
+
+def _action_probs(path):
+    from last_ros.agent import Checkpoint
+
+    ckpt = Checkpoint(path)
+    low = ckpt.low_level()
+    low.reset(0, ckpt.goals(MISSION))
+    return low.step(np.zeros((1, 7, 7, 3), np.uint8), [0])[1][0]
+
+
+@pytest.mark.parametrize("method", ["bc", "flat"])
+def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_path, method):
+    """BC fine-tuned with SAC (kept near BC) and SAC from scratch learn the paying action; the result is a BC
+    checkpoint that policy_node runs."""
+    from last_ros.rl.loop import RLConfig, train_rl
+
+    cfg = RLConfig(checkpoint=str(bc_bandit_checkpoint), method=method, level=EVAL_LEVEL, out=str(tmp_path / "rl"),
+                   steps=480, envs=8, batch=16, updates_per_step=0.25, eval_every=480, eval_episodes=8, lr=1e-3)
+    result = train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(1.0))
+    assert result["curve"][-1]["success"] == 1.0
+    assert _action_probs(result["checkpoint"])[1] > 0.9

@@ -129,6 +129,20 @@ class LowLevel:
         return self.sampler.pick(logits), logits.softmax(-1)
 
 
+class Primitive:
+    """A low level whose skill k is action k: what a flat policy over actions runs under."""
+
+    def __init__(self, batch: int = 1):
+        self.skills, self.batch = True, batch
+
+    def reset(self, i: int, goal: torch.Tensor, seed: int = 0) -> None:
+        pass
+
+    def step(self, image, direction, k=None) -> tuple[torch.Tensor, torch.Tensor]:
+        k = torch.as_tensor(k)
+        return k, F.one_hot(k, 7).float()
+
+
 class Goals:
     """Mission strings -> embedded G: the checkpoint's vocabulary first, the frozen sentence encoder
     (loaded on first need) for goals training never saw, as on the evaluation levels."""
@@ -193,12 +207,14 @@ class Checkpoint:
 
 class Agent:
     """Both levels for B episodes in one process. Tracks a_t-1 itself. `p` replaces the checkpoint's
-    high-level net (the RL's policy being trained, which has p's shape)."""
+    high-level net (the RL's policy being trained, which has p's shape), and `primitive` makes the skills
+    the actions themselves (flat RL: rl/sac.py ActionChoice), skill k taking action k."""
 
-    def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True, p=None):
-        self.ckpt = ckpt
-        self.high = (HighLevel(p, ckpt.kept, batch, greedy) if p is not None else ckpt.high_level(batch, greedy))
-        self.low = ckpt.low_level(batch, greedy)
+    def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True, p=None, primitive: bool = False):
+        self.ckpt, self.batch = ckpt, batch
+        kept = None if primitive else ckpt.kept
+        self.high = (HighLevel(p, kept, batch, greedy) if p is not None else ckpt.high_level(batch, greedy))
+        self.low = Primitive(batch) if primitive else ckpt.low_level(batch, greedy)
         self.last_action = torch.full((batch,), -1, dtype=torch.long, device=ckpt.device)
 
     def reset(self, i: int, mission: str, seed: int = 0) -> None:

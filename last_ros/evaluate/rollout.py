@@ -66,7 +66,7 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
     from ..envs import Episode
 
     seeds = list(seeds)
-    B = agent.low.cache.length.shape[0]
+    B = agent.batch
     envs = [(make_env or (lambda: Episode(level, max_steps)))() for _ in range(B)]
     queue = list(enumerate(seeds))
     running: list[dict | None] = [None] * B

@@ -28,6 +28,10 @@ from ..options import option
 @dataclass
 class RLConfig:
     checkpoint: str = option("", "the offline checkpoint (last-train): its p starts the policy, its pi acts")
+    method: str = option("hierarchical", "hierarchical: pi_psi over the checkpoint's skills; bc: a BC checkpoint's "
+                                         "policy fine-tuned over actions, kept near itself; flat: SAC over actions "
+                                         "from scratch (the checkpoint gives only its shape and goal table)",
+                         choices=("hierarchical", "bc", "flat"))
     level: str = option("BabyAI-BossLevel-v0", "the downstream task")
     out: str = option("runs/rl", "output folder: rl_state.pt, checkpoint.pt, curve.csv, curve.png")
     steps: int = option(20_000, "budget in environment steps")
@@ -49,7 +53,7 @@ class RLConfig:
 
 def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     """Run (or resume) online RL; returns {"curve": [...], "checkpoint": path}."""
-    from ..agent import Checkpoint
+    from ..agent import Agent, Checkpoint
     from ..envs.levels import eval_seeds, rl_seeds
     from ..evaluate.rollout import run_episodes
     from ..tvi.checkpoint import load_checkpoint, save_checkpoint
@@ -59,10 +63,10 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device)
-    if not ckpt.method.skills:
-        raise ValueError(f"{cfg.checkpoint}: a {ckpt.name} checkpoint has no skills to choose among")
     coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature)
-    sac = HighLevelSAC(ckpt.models["p"], ckpt.kept, coef, cfg.lr, cfg.seed)
+    start, kept, prior = _policy_and_prior(cfg, ckpt)
+    sac = HighLevelSAC(start, kept, coef, cfg.lr, cfg.seed, prior=prior)
+    flat = cfg.method != "hierarchical"
     replay, done_steps, episodes, curve = Replay(cfg.replay), 0, 0, []
     state_path = out / "rl_state.pt"
     if state_path.exists():
@@ -82,7 +86,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         final = done_steps >= cfg.steps
         if done_steps >= next_eval or (final and curve[-1]["steps"] != done_steps):
             # 4. evaluate (at 0 too: the offline policy's success; and at the end of the budget)
-            agent = ckpt.agent(min(cfg.eval_episodes, 32), greedy=True, p=sac.actor)
+            agent = Agent(ckpt, min(cfg.eval_episodes, 32), True, sac.actor, primitive=flat)
             res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
                                make_env=make_env)
             curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
@@ -94,7 +98,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         if final:
             break
         # 1. collect, 2. replay
-        agent = ckpt.agent(cfg.envs, greedy=False, p=sac.actor)
+        agent = Agent(ckpt, cfg.envs, False, sac.actor, primitive=flat)
         seeds = rl_seeds(cfg.level, episodes, cfg.envs)
         for r in run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env):
             replay.add(episode_record(r, ckpt.goals(r.mission)))
@@ -104,7 +108,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         # 3. update
         terms = {}
         while owed >= 1:
-            batch = collate_episodes(replay.sample(cfg.batch, sac.generator), ckpt.config.K, cfg.device)
+            batch = collate_episodes(replay.sample(cfg.batch, sac.generator), sac.actor.cfg.K, cfg.device)
             terms = sac.update(batch)
             owed -= 1
         if terms:
@@ -113,16 +117,45 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     return {"curve": curve, "checkpoint": str(out / "checkpoint.pt")}
 
 
+def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
+    """(the policy pi_psi starts from, the skills it chooses among, the prior it is kept near)."""
+    import copy
+
+    from .sac import ActionChoice
+
+    if cfg.method == "hierarchical":
+        if not ckpt.method.skills:
+            raise ValueError(f"{cfg.checkpoint}: a {ckpt.name} checkpoint has no skills to choose among; "
+                             "--method bc fine-tunes its policy")
+        return ckpt.models["p"], ckpt.kept, None
+    pi = ckpt.models["pi"]
+    if pi.use_skills:
+        raise ValueError(f"{cfg.checkpoint}: --method {cfg.method} needs a checkpoint without skills (BC)")
+    if cfg.method == "bc":
+        return ActionChoice(pi), None, None
+    fresh = copy.deepcopy(pi)
+    for m in fresh.modules():  # from scratch: new weights, the checkpoint's shape
+        if hasattr(m, "reset_parameters") and m is not fresh:
+            m.reset_parameters()
+    uniform = copy.deepcopy(fresh)
+    torch.nn.init.zeros_(uniform.action_head[-1].weight)
+    torch.nn.init.zeros_(uniform.action_head[-1].bias)
+    return ActionChoice(fresh), None, ActionChoice(uniform)
+
+
 def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
              "episodes": episodes, "curve": curve, "rng": torch.get_rng_state()}
     tmp = out / "rl_state.tmp"
     torch.save(state, tmp)
     tmp.replace(out / "rl_state.pt")
-    # pi_psi where p was: a checkpoint skill_node loads and runs unchanged
+    # a checkpoint skill_node (or, flat, policy_node) loads and runs unchanged
     policy = load_checkpoint(ckpt.path)
-    actor = sac.actor.state_dict()
-    policy["models"] = {**policy["models"], **{f"p.{k}": v for k, v in actor.items()}}
+    if cfg.method == "hierarchical":  # pi_psi where p was
+        replaced = {f"p.{k}": v for k, v in sac.actor.state_dict().items()}
+    else:  # the flat policy where BC's pi was
+        replaced = {f"pi.{k}": v for k, v in sac.actor.policy.state_dict().items()}
+    policy["models"] = {**policy["models"], **replaced}
     policy["rl"] = {"from": str(ckpt.path), "level": cfg.level, "steps": steps, "updates": sac.updates,
                     "success": curve[-1]["success"] if curve else None}
     save_checkpoint(out / "checkpoint.pt", policy)

@@ -103,12 +103,41 @@ def collate_episodes(eps: list[dict], K: int, device) -> dict:
     return batch
 
 
-class HighLevelSAC:
-    """The learner: pi_psi (actor), the frozen prior p, twin critics and their targets."""
+class ActionChoice(torch.nn.Module):
+    """A flat policy over primitive actions (a Policy without skills: BC's pi) seen as a high level whose
+    skills are the actions and which ends the one in force at every step (beta = 1): with it, and
+    agent.Primitive below it, the SAC here is flat SAC over actions, with a KL to whatever prior it is
+    given (the pretrained BC policy; a uniform one for SAC from scratch)."""
 
-    def __init__(self, p, kept, coef: Coefficients | None = None, lr: float = 3e-4, seed: int = 0):
+    def __init__(self, policy):
+        super().__init__()
+        import dataclasses
+
+        self.policy = policy
+        self.cfg = dataclasses.replace(policy.cfg, K=policy.cfg.n_actions)
+        self.trunk, self.k_head = policy.trunk, policy.action_head  # what the cache and the critics use
+
+    @staticmethod
+    def _ends(logits):
+        beta = torch.tensor([-30.0, 30.0], device=logits.device, dtype=logits.dtype)  # beta = 1, every step
+        return beta.expand(*logits.shape[:-1], 2)
+
+    def forward(self, batch, k_prev=None):
+        logits = self.policy(batch, None)
+        return self._ends(logits), logits
+
+    def step(self, cache, image, direction, a_prev, k_prev, G):
+        logits = self.policy.step(cache, image, direction, G)
+        return self._ends(logits), logits
+
+
+class HighLevelSAC:
+    """The learner: pi_psi (actor, a copy of p), the frozen prior (p, unless another is given), twin
+    critics and their targets."""
+
+    def __init__(self, p, kept, coef: Coefficients | None = None, lr: float = 3e-4, seed: int = 0, prior=None):
         self.coef = coef or Coefficients()
-        self.prior = copy.deepcopy(p).eval().requires_grad_(False)
+        self.prior = copy.deepcopy(prior if prior is not None else p).eval().requires_grad_(False)
         self.actor = copy.deepcopy(p).train()
         K = p.cfg.K
         self.allowed = torch.zeros(K, dtype=torch.bool)
@@ -239,4 +268,5 @@ def kl_to_prior(sac: HighLevelSAC, batch) -> float:
         return float(((kb + kk) * m).sum() / m.sum().clamp_min(1))
 
 
-__all__ = ["Coefficients", "Replay", "HighLevelSAC", "collate_episodes", "episode_record", "kl_to_prior"]
+__all__ = ["ActionChoice", "Coefficients", "Replay", "HighLevelSAC", "collate_episodes", "episode_record",
+           "kl_to_prior"]
