@@ -36,7 +36,7 @@ class RLConfig:
     out: str = option("runs/rl", "output folder: rl_state.pt, checkpoint.pt, curve.csv, curve.png")
     steps: int = option(20_000, "budget in environment steps")
     envs: int = option(8, "episodes collected at once (vectorised in-process environments)")
-    max_steps: int = option(256, "step limit of a training episode (the level's own if smaller)")
+    max_steps: int = option(256, "step limit of every episode, training and held-out (the level's own if smaller)")
     batch: int = option(8, "replayed episodes per gradient step")
     updates_per_step: float = option(0.02, "gradient steps per collected environment step")
     replay: int = option(100_000, "replay capacity in steps")
