@@ -232,6 +232,17 @@ class Agent:
         return actions, choice
 
 
+def load_high_level(path, net) -> None:
+    """p's weights from the checkpoint at `path` into `net` (a running HighLevel's p); CheckpointError
+    if the file is not a checkpoint, or its p does not fit."""
+    state = load_checkpoint(path, next(net.parameters()).device)
+    weights = {k[2:]: v for k, v in state["models"].items() if k.startswith("p.")}
+    try:
+        net.load_state_dict(weights)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: its p does not fit ({str(exc)[:200]})") from None
+
+
 @torch.no_grad()
 def replay_high_level(p, batch: dict, kept=None) -> tuple[torch.Tensor, torch.Tensor]:
     """p run on its own choices along recorded episodes (their observations and actions): beta, k (B, T).

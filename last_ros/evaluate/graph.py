@@ -27,9 +27,10 @@ class GraphRunError(RuntimeError):
 def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str], first_seeds: list[int],
                episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
-               env: dict | None = None, run_id: str = "") -> dict:
+               env: dict | None = None, run_id: str = "", reload: bool = False) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
-    env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output."""
+    env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output. With
+    `episodes` 0 the bridge plays until stopped; with `reload` the skill node follows the checkpoint file."""
     from ..cli.procs import NodeProcess
 
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy}
@@ -41,7 +42,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
         team["recorder"] = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels),
                                                                "run_id": run_id}, log("recorder"), line("recorder"), env)
     if skills:
-        team["skill_node"] = NodeProcess("skill_node", namespace, model, log("skill_node"), line("skill_node"), env)
+        team["skill_node"] = NodeProcess("skill_node", namespace, {**model, "reload": reload}, log("skill_node"),
+                                         line("skill_node"), env)
     team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
     # The bridge starts its first episode once the recorder, skill_node and policy_node are matched.
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {

@@ -26,12 +26,16 @@ class SkillNode(Node):
         "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
         "greedy": (True, "the most likely beta and k; false samples them (seeded by each episode's seed)"),
         "window": (0, "causal attention span in steps; 0: the checkpoint's"),
+        "reload": (False, "read the checkpoint's p again at an episode's start when the file has changed "
+                          "(how online RL over the graph hands its policy to the skill nodes)"),
     }
 
     def __init__(self):
         super().__init__("skill_node")
         get = declare(self, self.PARAMETERS)
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
+        self.reload, self.path = bool(get("reload")), ckpt.path
+        self.version, self.reloads = self.path.stat().st_mtime_ns, 0
         self.high = ckpt.high_level(1, bool(get("greedy")))
         if self.high is None:
             raise ParameterError(f"parameter checkpoint={get('checkpoint')!r}: a {ckpt.name} checkpoint has no "
@@ -52,6 +56,8 @@ class SkillNode(Node):
             return  # the episode ends here: nothing to choose
         where = self.order.where(msg.episode_id, msg.step)
         if where == NEW:
+            if self.reload:
+                self.refresh()
             self.order.begin(msg.episode_id)
             self.high.reset(0, self.goals(msg.mission), msg.seed)
         elif where != CURRENT:
@@ -66,8 +72,23 @@ class SkillNode(Node):
         self.term_pub.publish(Termination(**key, beta=beta, beta_prob=beta_prob))
         self.order.answered()
 
+    def refresh(self):
+        """p's weights from the checkpoint file, if it changed since they were read."""
+        from ..agent import load_high_level
+
+        version = self.path.stat().st_mtime_ns
+        if version == self.version:
+            return
+        try:
+            load_high_level(self.path, self.high.p)
+        except ValueError as exc:  # keep acting with what it has
+            self.get_logger().warning(f"could not reload {self.path}: {exc}")
+            return
+        self.version, self.reloads = version, self.reloads + 1
+
     def finish(self):
-        self.get_logger().info(self.order.summary())
+        reloads = f"; {self.reloads} reloads of {self.path}" if self.reload else ""
+        self.get_logger().info(self.order.summary() + reloads)
 
 
 def main(args=None):

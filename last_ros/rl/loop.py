@@ -49,6 +49,9 @@ class RLConfig:
     lr: float = option(3e-4, "Adam learning rate of actor and critics")
     seed: int = option(0, "random seed (updates, sampled choices)")
     device: str = option("cpu", "cpu, cuda, ...")
+    graph: bool = option(False, "collect through node teams (env_bridge, skill_node, policy_node, recorder) on the "
+                                "ROS graph instead of in-process; the skill nodes follow the policy as it learns")
+    workers: int = option(2, "--graph: node teams side by side")
 
 
 def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
@@ -64,6 +67,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     torch.manual_seed(cfg.seed)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device)
     coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature)
+    if cfg.graph and cfg.method != "hierarchical":
+        raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
     start, kept, prior = _policy_and_prior(cfg, ckpt)
     sac = HighLevelSAC(start, kept, coef, cfg.lr, cfg.seed, prior=prior)
     flat = cfg.method != "hierarchical"
@@ -81,38 +86,50 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {len(ckpt.kept) or ckpt.config.K} skills, "
         f"budget {cfg.steps} steps, {cfg.envs} episodes at once")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
-    t0, owed = time.perf_counter(), 0.0
-    while True:
-        final = done_steps >= cfg.steps
-        if done_steps >= next_eval or (final and curve[-1]["steps"] != done_steps):
-            # 4. evaluate (at 0 too: the offline policy's success; and at the end of the budget)
-            agent = Agent(ckpt, min(cfg.eval_episodes, 32), True, sac.actor, primitive=flat)
-            res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
-                               make_env=make_env)
-            curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
-                          "episodes": episodes, "updates": sac.updates})
-            log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
-                f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
-            next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
-            _save(out, cfg, sac, replay, done_steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint)
-        if final:
-            break
-        # 1. collect, 2. replay
-        agent = Agent(ckpt, cfg.envs, False, sac.actor, primitive=flat)
-        seeds = rl_seeds(cfg.level, episodes, cfg.envs)
-        for r in run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env):
-            replay.add(episode_record(r, ckpt.goals(r.mission)))
-            done_steps += r.steps
-            owed += r.steps * cfg.updates_per_step
-        episodes += cfg.envs
-        # 3. update
-        terms = {}
-        while owed >= 1:
-            batch = collate_episodes(replay.sample(cfg.batch, sac.generator), sac.actor.cfg.K, cfg.device)
-            terms = sac.update(batch)
-            owed -= 1
-        if terms:
-            log(f"steps {done_steps}: " + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
+    t0, owed, collector = time.perf_counter(), 0.0, None
+    try:
+        while True:
+            final = done_steps >= cfg.steps
+            if done_steps >= next_eval or (final and curve[-1]["steps"] != done_steps):
+                # 4. evaluate (at 0 too: the offline policy's success; and at the end of the budget)
+                agent = Agent(ckpt, min(cfg.eval_episodes, 32), True, sac.actor, primitive=flat)
+                res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
+                                   make_env=make_env)
+                curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
+                              "episodes": episodes, "updates": sac.updates})
+                log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
+                    f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
+                next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
+                _save(out, cfg, sac, replay, done_steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint)
+            if final:
+                break
+            # 1. collect, 2. replay
+            if cfg.graph:
+                collector = collector or GraphCollector(cfg, out, episodes)
+                records = collector.collect(cfg.envs, ckpt.goals)
+            else:
+                agent = Agent(ckpt, cfg.envs, False, sac.actor, primitive=flat)
+                seeds = rl_seeds(cfg.level, episodes, cfg.envs)
+                records = [episode_record(r, ckpt.goals(r.mission))
+                           for r in run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env)]
+            for record in records:
+                replay.add(record)
+                done_steps += len(record["actions"])
+                owed += len(record["actions"]) * cfg.updates_per_step
+            episodes += len(records)
+            # 3. update
+            terms = {}
+            while owed >= 1:
+                batch = collate_episodes(replay.sample(cfg.batch, sac.generator), sac.actor.cfg.K, cfg.device)
+                terms = sac.update(batch)
+                owed -= 1
+            if terms:
+                log(f"steps {done_steps}: " + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
+                if cfg.graph:  # the skill nodes take it up at their next episode
+                    _save_policy(out, cfg, sac, done_steps, curve, ckpt, load_checkpoint, save_checkpoint)
+    finally:
+        if collector is not None:
+            collector.close()
     _write_curve(out, curve, cfg.level)
     return {"curve": curve, "checkpoint": str(out / "checkpoint.pt")}
 
@@ -143,13 +160,82 @@ def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
     return ActionChoice(fresh), None, ActionChoice(uniform)
 
 
+class GraphCollector:
+    """Experience from node teams on the ROS graph: per worker an env_bridge (driver:=policy, playing
+    training seeds of the task until stopped), a skill_node that samples and reads the policy file again
+    whenever the learner rewrites it, a policy_node and a recorder. The learner takes the completed
+    episodes from the recorders' bags. Which weights played which episode depends on timing, so a run
+    over the graph resumes, but not to the identical result."""
+
+    def __init__(self, cfg: RLConfig, out: Path, episodes_done: int):
+        import uuid
+
+        from ..envs.levels import rl_seeds
+        from ..evaluate.graph import start_team
+
+        run = uuid.uuid4().hex[:8]
+        self.bags = out / "bags" / run
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        self.teams = [start_team(f"/rl{run}/w{w}", out / "checkpoint.pt", True, [cfg.level],
+                                 [rl_seeds(cfg.level, episodes_done + w, 1).start], 0, self.bags / f"w{w}",
+                                 seed_stride=cfg.workers, max_steps=cfg.max_steps, greedy=False, reload=True,
+                                 logs=out / "logs", action_timeout_s=60.0) for w in range(cfg.workers)]
+        self.taken: set = set()
+
+    def collect(self, n: int, goals) -> list[dict]:
+        """At least `n` episodes completed since the last call, as replay records."""
+        import warnings
+
+        from ..data import BagError, DamagedBagWarning, load_trajectories
+
+        while True:
+            for team in self.teams:
+                for name, proc in team.items():
+                    if proc.poll() is not None:
+                        raise RuntimeError(f"{proc.name} exited with status {proc.proc.returncode}: "
+                                           + " | ".join(proc.lines[-3:]))
+            new = []
+            if self.bags.exists() and any(self.bags.rglob("*.mcap")):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DamagedBagWarning)  # the bags are still being written
+                    try:
+                        new = [t for t in load_trajectories(self.bags) if t.key not in self.taken
+                               and t.skills is not None and (t.skills >= 0).all()]
+                    except BagError:
+                        new = []
+            if len(new) >= n:
+                self.taken |= {t.key for t in new}
+                return [_record(t, goals(t.goal)) for t in new]
+            time.sleep(0.2)
+
+    def close(self) -> None:
+        for team in self.teams:
+            for proc in team.values():
+                proc.stop()
+
+
+def _record(traj, goal: torch.Tensor) -> dict:
+    """A recorded episode (a bag's Trajectory) as the replay stores it, its final observation included."""
+    import numpy as np
+
+    return {"images": torch.as_tensor(np.concatenate([traj.images, traj.final_image[None]]), dtype=torch.uint8),
+            "directions": torch.as_tensor(np.append(traj.directions, traj.final_direction).astype(np.int64)),
+            "actions": torch.as_tensor(traj.actions), "skills": torch.as_tensor(traj.skills),
+            "rewards": torch.as_tensor(traj.rewards), "terminated": bool(traj.terminated), "goal": goal.cpu()}
+
+
 def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
              "episodes": episodes, "curve": curve, "rng": torch.get_rng_state()}
     tmp = out / "rl_state.tmp"
     torch.save(state, tmp)
     tmp.replace(out / "rl_state.pt")
-    # a checkpoint skill_node (or, flat, policy_node) loads and runs unchanged
+    _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkpoint)
+    _write_curve(out, curve, cfg.level)
+
+
+def _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
+    """The policy as a checkpoint skill_node (or, flat, policy_node) loads and runs unchanged."""
     policy = load_checkpoint(ckpt.path)
     if cfg.method == "hierarchical":  # pi_psi where p was
         replaced = {f"p.{k}": v for k, v in sac.actor.state_dict().items()}
@@ -159,7 +245,6 @@ def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, 
     policy["rl"] = {"from": str(ckpt.path), "level": cfg.level, "steps": steps, "updates": sac.updates,
                     "success": curve[-1]["success"] if curve else None}
     save_checkpoint(out / "checkpoint.pt", policy)
-    _write_curve(out, curve, cfg.level)
 
 
 def _write_curve(out: Path, curve: list[dict], level: str) -> None:
