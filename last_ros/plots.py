@@ -234,11 +234,16 @@ def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | P
 
 
 def plot_rl_curves(curves: dict, path: str | Path, title: str = "") -> Path:
-    """Held-out success against environment steps: {label: [{"steps", "success"}, ...]} (one line each)."""
+    """Held-out success against environment steps, a line per label: {label: [{"steps", "success"}, ...]};
+    points that also carry "low" and "high" (an interval over seeds) draw a band."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.4))
     for label, curve in curves.items():
-        ax.plot([c["steps"] for c in curve], [100 * c["success"] for c in curve], marker=".", label=label)
+        x = [c["steps"] for c in curve]
+        line, = ax.plot(x, [100 * c["success"] for c in curve], marker=".", label=label)
+        if curve and "low" in curve[0]:
+            ax.fill_between(x, [100 * c["low"] for c in curve], [100 * c["high"] for c in curve],
+                            color=line.get_color(), alpha=0.2)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("held-out success (%)")
     ax.set_ylim(0, 100)

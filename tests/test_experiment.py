@@ -1,7 +1,11 @@
 """last-experiment end to end on its --quick setting: every stage through to RESULTS.md, then a rerun
-that reuses every stage, and a changed evaluation setting that reruns the evaluation only."""
+that reuses every stage, a changed evaluation setting that reruns the evaluation only, and online RL
+added on top of the trained checkpoints."""
 
+import csv
 import subprocess
+
+import torch
 
 
 def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
@@ -25,3 +29,24 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     more = subprocess.run(cmd + ["--eval-episodes", "4"], capture_output=True, text=True, timeout=600)
     assert more.returncode == 0, more.stdout[-3000:]
     assert "start eval" in more.stdout and "start train" not in more.stdout and "start val" not in more.stdout
+
+    rl_flags = ["--rl-tasks", "BabyAI-GoToLocal-v0", "--rl-methods", "last,flat"]
+    rl = subprocess.run(cmd + ["--eval-episodes", "4", *rl_flags],
+                        capture_output=True, text=True, timeout=600)
+    assert rl.returncode == 0, rl.stdout[-3000:] + rl.stderr[-3000:]
+    assert "start rl GoToLocal-v0 last-s1" in rl.stdout and "start eval" not in rl.stdout
+    text = results.read_text()
+    assert "## Online RL on downstream tasks (step 4)" in text and "| GoToLocal | flat | " in text
+    assert (results.parent / "results" / "rl_GoToLocal.png").read_bytes()[:4] == b"\x89PNG"
+    # the band is the mean over the seeds' own curves
+    rows = list(csv.DictReader(open(results.parent / "results" / "rl_curves.csv")))
+    for method in ("last", "flat"):
+        curves = [torch.load(p, weights_only=True)["curve"]
+                  for p in sorted(root.glob(f"rl-*/GoToLocal-v0/{method}-s*/rl_state.pt"))]
+        assert len(curves) == 2, method
+        mine = [r for r in rows if r["method"] == method]
+        assert len(mine) == min(len(c) for c in curves) >= 2
+        for r in mine:
+            i = int(r["evaluation"])
+            assert abs(float(r["success"]) - sum(c[i]["success"] for c in curves) / 2) < 1e-4
+            assert float(r["low95"]) <= float(r["success"]) <= float(r["high95"]) and r["seeds"] == "2"

@@ -20,10 +20,12 @@ reruns only what it affects:
              LAST's compression term and lambda are chosen here, never on the
              evaluation levels
 5. evaluate  the chosen snapshots zero-shot on the five evaluation levels
-6. report    RESULTS.md: Table 1 with intervals over seeds and episodes, the
+6. rl        with --rl-tasks: online RL of LAST's and the baselines' chosen
+             checkpoints on downstream tasks, --rl-seeds each (last-rl)
+7. report    RESULTS.md: Table 1 with intervals over seeds and episodes, the
              paired difference LAST - BC, the ablations, the validation
              choices, the lambda study, the skill libraries, the command,
-             commit and wall time; pictures beside it
+             commit and wall time; the RL curves; pictures beside it
 """
 
 from __future__ import annotations
@@ -75,6 +77,15 @@ class ExperimentConfig:
     val_episodes: int = option(30, "episodes per validation level")
     val_max_steps: int = option(384, "step limit of a validation episode (the bot needs at most about 330)")
     eval_episodes: int = option(100, "episodes per evaluation level")
+    rl_tasks: list[str] = option([], "online RL on these downstream tasks (step 4), after Table 1: e.g. "
+                                     "BabyAI-SynthLoc-v0 (none by default: hours per task)")
+    rl_methods: list[str] = option(["last", "bc", "flat", "last-no-mdl", "love", "lisa"],
+                                   "RL methods: a trained method's chosen checkpoint fine-tuned (bc: over actions), "
+                                   "or flat SAC from scratch")
+    rl_seeds: int = option(3, "RL seeds per method and task")
+    rl_steps: int = option(20_000, "RL budget in environment steps")
+    rl_eval_every: int = option(2_000, "RL: environment steps between held-out evaluations")
+    rl_eval_episodes: int = option(32, "RL: held-out evaluation episodes")
     quick: bool = option(False, "a smoke run: 3 levels x 6 demonstrations, 2 epochs, tiny evaluations")
 
 
@@ -83,7 +94,8 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
     explicitly (not at their defaults) are kept."""
     levels = cfg.levels or ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0"]
     small = {"levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2,
-             "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3}
+             "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3,
+             "rl_seeds": 2, "rl_steps": 120, "rl_eval_every": 60, "rl_eval_episodes": 3}
     default = ExperimentConfig()
     for name, value in small.items():
         if getattr(cfg, name) == getattr(default, name):
@@ -301,6 +313,44 @@ class Experiment:
         variant = max(seed0, key=lambda v: (seed0[v], v == DEFAULT_VARIANT)) if seed0 else DEFAULT_VARIANT
         return {"score": score, "best": best, "variant": variant}
 
+    # -- 6. online RL -------------------------------------------------------------------------------------
+    def rl_runs(self, runs: list[dict], choice: dict) -> list[dict]:
+        """{task, method, seed, checkpoint, rl_method, folder} for each RL run: a method's seed-0 checkpoint
+        at its chosen length (flat SAC takes BC's only for its shape and goal table)."""
+        cfg = self.cfg
+        start = {}
+        for r in runs:
+            if r["seed"] == 0 and (r["method"] != "last" or r["variant"] == choice["variant"]):
+                start[r["method"]] = r["folder"] / f"checkpoint_e{choice['best'][(r['method'], r['variant'])][0]}.pt"
+        settings = {"steps": cfg.rl_steps, "eval_every": cfg.rl_eval_every, "eval_episodes": cfg.rl_eval_episodes}
+        out = []
+        for task in cfg.rl_tasks:
+            for m in cfg.rl_methods:
+                source = "bc" if m in ("bc", "flat") else m
+                if source not in start:
+                    continue
+                rl_method = m if m in ("bc", "flat") else "hierarchical"
+                for seed in range(cfg.rl_seeds):
+                    folder = (self.root / f"rl-{digest([settings, str(start[source])])}" / task.removeprefix("BabyAI-")
+                              / f"{m}-s{seed}")
+                    out.append({"task": task, "method": m, "seed": seed, "checkpoint": start[source],
+                                "rl_method": rl_method, "folder": folder})
+        return out
+
+    def rl(self, todo: list[dict]) -> None:
+        cfg = self.cfg
+        for r in todo:
+            if (r["folder"] / "DONE").exists():
+                continue
+            argv = [self.py, "-m", "last_ros.cli.rl", "--checkpoint", str(r["checkpoint"]), "--method", r["rl_method"],
+                    "--level", r["task"], "--steps", str(cfg.rl_steps), "--eval-every", str(cfg.rl_eval_every),
+                    "--eval-episodes", str(cfg.rl_eval_episodes), "--seed", str(r["seed"]), "--device", cfg.device,
+                    "--out", str(r["folder"])]
+            self.jobs.run(f"rl {r['task'].removeprefix('BabyAI-')} {r['method']}-s{r['seed']}", argv,
+                          r["folder"] / "rl.log", done=lambda dt, r=r: ((r["folder"] / "DONE").write_text(f"{dt:.0f}\n"),
+                                                                          self.timed("rl", dt)))
+        self.jobs.wait()
+
     # -- the whole ---------------------------------------------------------------------------------------
     def main(self) -> int:
         t0 = time.perf_counter()
@@ -321,11 +371,14 @@ class Experiment:
             choice = self.choose(runs)
         chosen = [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
         say("== 5. evaluate"), self.evaluate("eval", chosen)
-        say("== 6. report")
+        rl = self.rl_runs(runs, choice)
+        if rl:
+            say(f"== 6. online RL: {len(rl)} runs"), self.rl(rl)
+        say("== 7. report")
         from ..evaluate.experiment_report import write_results
 
         self.timed("total", time.perf_counter() - t0)
-        path = write_results(self, runs, choice)
+        path = write_results(self, runs, choice, rl)
         say(f"written {path}")
         return 0
 

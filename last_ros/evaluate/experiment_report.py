@@ -40,7 +40,65 @@ def _final(run: dict, epoch: int) -> dict:
     return {"kept": len(state.get("kept_skills", {})), **state.get("final", {})}
 
 
-def write_results(exp, runs: list[dict], choice: dict) -> Path:
+def _t95(n: int) -> float:
+    """Student's t, 97.5% quantile, for n - 1 degrees of freedom (n seeds)."""
+    table = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
+    return table.get(n, 1.96)
+
+
+def _pct(point: dict) -> str:
+    return f"{100 * point['success']:.0f} [{100 * point['low']:.0f}, {100 * point['high']:.0f}]"
+
+
+def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
+    """Online RL: success against environment steps per task, mean and 95% interval over seeds."""
+    import csv
+
+    import numpy as np
+    import torch
+
+    from ..plots import plot_rl_curves
+    from ..rl.loop import RLConfig
+
+    cfg = exp.cfg
+    md = ["", "## Online RL on downstream tasks (step 4)", "",
+          f"`last-rl` from each method's seed-0 checkpoint at its chosen length (a budget of {cfg.rl_steps} "
+          f"environment steps, whose last round of episodes runs to its end; {cfg.rl_seeds} seeds, held-out "
+          f"success over {cfg.rl_eval_episodes} episodes every {cfg.rl_eval_every} steps, episodes capped at "
+          f"{RLConfig().max_steps} steps); `bc` fine-tunes BC over actions near itself, `flat` is SAC from "
+          "scratch. Mean and a 95% t-interval over the seeds.", "",
+          "| task | method | at 0 steps | at the end of the budget |", "|---|---|---|---|"]
+    rows_csv = []
+    for task in dict.fromkeys(r["task"] for r in rl):
+        bands = {}
+        for m in dict.fromkeys(r["method"] for r in rl if r["task"] == task):
+            curves = [torch.load(r["folder"] / "rl_state.pt", weights_only=True)["curve"]
+                      for r in rl if r["task"] == task and r["method"] == m]
+            n = min(len(c) for c in curves)
+            band = []
+            for i in range(n):
+                v = np.array([c[i]["success"] for c in curves])
+                half = _t95(len(v)) * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+                steps = float(np.mean([c[i]["steps"] for c in curves]))
+                band.append({"steps": steps, "success": v.mean(), "low": max(0.0, v.mean() - half),
+                             "high": min(1.0, v.mean() + half)})
+                rows_csv.append([task, m, i, round(steps), f"{v.mean():.4f}", f"{band[-1]['low']:.4f}",
+                                 f"{band[-1]['high']:.4f}", len(v)])
+            bands[m] = band
+            md.append(f"| {short(task)} | {m} | {_pct(band[0])} | {_pct(band[-1])} after {band[-1]['steps']:.0f} "
+                      "steps |")
+        pic = plot_rl_curves(bands, pics / f"rl_{short(task)}.png", f"{short(task)}: held-out success, "
+                                                                    f"mean and 95% over {cfg.rl_seeds} seeds")
+        md += ["", f"![online RL on {short(task)}](results/{pic.name})", ""]
+    with open(pics / "rl_curves.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["task", "method", "evaluation", "steps", "success", "low95", "high95", "seeds"])
+        w.writerows(rows_csv)
+    md.append("Curves as CSV: [results/rl_curves.csv](results/rl_curves.csv).")
+    return md
+
+
+def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = None) -> Path:
     from ..plots import plot_lambda, plot_success
     from .library import library_markdown, library_picture, skill_library
 
@@ -153,6 +211,8 @@ def write_results(exp, runs: list[dict], choice: dict) -> Path:
         lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", exp.bags())
         pic = library_picture(lib, pics / f"{m}_library.png")
         md += [f"### {m}", "", library_markdown(lib), "", f"![{m}'s skills](results/{pic.name})", ""]
+    if rl:
+        md += rl_section(exp, rl, pics)
     out.write_text("\n".join(md) + "\n")
     return out
 
