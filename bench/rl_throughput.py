@@ -11,6 +11,13 @@ over `--iterations` iterations after one warm-up iteration:
 The figure is collected environment steps over the wall time of collection and updates; each phase's
 share is given beside it. Repeats are medians.
 
+Then, with `--loop-steps N` (0 skips it), the whole of last-rl's loop (rl.loop.train_rl) in-process and
+over the graph (`--graph`: `--workers` node teams of env_bridge, skill_node, policy_node and recorder in
+their own processes, the learner here), alternately, `--loop-repeats` times each, on the same budget. Its
+figure is environment steps per second between the first held-out evaluation and the end of the budget
+(the evaluations themselves are left out: both run them in-process), and the ratio graph / in-process of
+runs next to each other.
+
     ./last run python bench/rl_throughput.py --checkpoint runs/last/checkpoint.pt [--level BabyAI-SynthLoc-v0]
 """
 
@@ -35,6 +42,9 @@ def main() -> int:
     ap.add_argument("--updates-per-step", type=float, default=0.02)
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--loop-steps", type=int, default=3000, help="budget of each whole-loop run (0: skip them)")
+    ap.add_argument("--loop-repeats", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2, help="--graph: node teams side by side")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
@@ -87,9 +97,51 @@ def main() -> int:
           f"{args.envs} envs, {args.updates_per_step:g} updates per step of {args.batch} episodes); collection "
           f"{summary['collect_steps_per_s']:.0f} steps/s alone. Time: collection {summary['share_collect']:.0%} "
           f"(the frozen pi {summary['share_pi']:.0%}), updates {summary['share_update']:.0%}")
+    if args.loop_steps:
+        summary["loop"] = loops(args)
     if args.json:
         args.json.write_text(json.dumps(summary, indent=1))
     return 0
+
+
+def loops(args) -> dict:
+    """last-rl's whole loop in-process and over the graph, alternately, on the same budget."""
+    import tempfile
+
+    from last_ros.rl.loop import RLConfig, train_rl
+
+    rows = []
+    for rep in range(args.loop_repeats):
+        pair = {}
+        for graph in (False, True):
+            with tempfile.TemporaryDirectory() as out:
+                stamps = []  # (time, message) of each log line
+                cfg = RLConfig(checkpoint=str(args.checkpoint), level=args.level, out=out, steps=args.loop_steps,
+                               envs=args.envs, max_steps=args.max_steps, batch=args.batch,
+                               updates_per_step=args.updates_per_step, eval_every=10 * args.loop_steps,
+                               eval_episodes=1, graph=graph, workers=args.workers, seed=rep)
+                train_rl(cfg, log=lambda m: stamps.append((time.perf_counter(), m)))
+            evals = [t for t, m in stamps if "held-out" in m]
+            updates = [(t, int(m.split()[1].rstrip(":"))) for t, m in stamps if m.startswith("steps ")
+                       and "held-out" not in m]
+            # whole: from the end of the first evaluation to the last update (collection and updates, the
+            # graph's process start included); steady: from the first update on, start-up left out
+            key = "graph" if graph else "in_process"
+            pair[key] = updates[-1][1] / (updates[-1][0] - evals[0])
+            pair[key + "_steady"] = (updates[-1][1] - updates[0][1]) / (updates[-1][0] - updates[0][0])
+            pair[key + "_first_batch_s"] = updates[0][0] - evals[0]
+        pair["ratio"] = pair["graph"] / pair["in_process"]
+        pair["ratio_steady"] = pair["graph_steady"] / pair["in_process_steady"]
+        rows.append(pair)
+        print(f"loop {rep}: in-process {pair['in_process']:.0f} steps/s (steady {pair['in_process_steady']:.0f}, "
+              f"first batch after {pair['in_process_first_batch_s']:.1f} s), graph ({args.workers} teams) "
+              f"{pair['graph']:.0f} steps/s (steady {pair['graph_steady']:.0f}, first batch after "
+              f"{pair['graph_first_batch_s']:.1f} s), ratio {pair['ratio']:.2f} (steady {pair['ratio_steady']:.2f})")
+    med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
+    print(f"loop summary: median in-process {med['in_process']:.0f}, graph {med['graph']:.0f} steps/s, ratio "
+          f"{med['ratio']:.2f} ({min(r['ratio'] for r in rows):.2f}-{max(r['ratio'] for r in rows):.2f}); steady "
+          f"{med['in_process_steady']:.0f} and {med['graph_steady']:.0f} steps/s, ratio {med['ratio_steady']:.2f}")
+    return {**med, "rows": rows}
 
 
 if __name__ == "__main__":

@@ -40,7 +40,12 @@ class Bandit:
 
 @pytest.fixture(scope="module")
 def bandit_checkpoint(tmp_path_factory):
-    """Two skills; a frozen pi trained so that skill k takes action k, and a p that prefers neither."""
+    return _bandit("last", tmp_path_factory.mktemp("bandit"))
+
+
+def _bandit(method: str, folder: Path) -> Path:
+    """A `method` checkpoint with two skills; a frozen pi trained so that skill k takes action k, and a p
+    that prefers neither."""
     from last_ros.models.transformers import ModelConfig
     from last_ros.tvi import methods
     from last_ros.tvi.checkpoint import CHECKPOINT_FORMAT, build_models
@@ -48,7 +53,7 @@ def bandit_checkpoint(tmp_path_factory):
 
     torch.manual_seed(0)
     mcfg = ModelConfig(**SMALL_MODEL, K=2, window=8)
-    models = build_models(methods.get("last"), mcfg)
+    models = build_models(methods.get(method), mcfg)
     G = F.normalize(torch.randn(1, mcfg.lang_dim), dim=-1)
     batch = {"images": torch.zeros(2, 1, 7, 7, 3, dtype=torch.long), "directions": torch.zeros(2, 1, dtype=torch.long),
              "actions": torch.zeros(2, 1, dtype=torch.long), "G": G.expand(2, -1), "mask": torch.ones(2, 1, dtype=torch.bool)}
@@ -62,9 +67,9 @@ def bandit_checkpoint(tmp_path_factory):
     with torch.no_grad():  # p: no preference between the two skills
         models["p"].k_head[-1].weight.zero_()
         models["p"].k_head[-1].bias.zero_()
-    path = tmp_path_factory.mktemp("bandit") / "checkpoint.pt"
-    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(TrainConfig(method="last", K=2)),
-                "method": methods.get("last").to_dict(), "model_config": mcfg.to_dict(), "models": models.state_dict(),
+    path = folder / "checkpoint.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(TrainConfig(method=method, K=2)),
+                "method": methods.get(method).to_dict(), "model_config": mcfg.to_dict(), "models": models.state_dict(),
                 "vocab": {"strings": [MISSION], "vectors": G}, "kept_skills": {0: 1, 1: 1}, "epoch": 1}, path)
     return path
 
@@ -94,6 +99,14 @@ def test_the_skill_that_pays_is_learned(bandit_checkpoint, tmp_path):
     after = _choice(result["checkpoint"])
     assert after[1] > 0.95, after
     assert result["curve"][0]["success"] < 1 and result["curve"][-1]["success"] == 1.0
+
+
+@pytest.mark.parametrize("method", ["last-no-mdl", "love", "lisa"])
+def test_the_other_skill_methods_fine_tune_the_same_way(tmp_path, method):
+    """Step 4's baselines with skills: LAST without MDL, LOVE and LISA checkpoints load into the same SAC."""
+    result, _ = _train(_bandit(method, tmp_path), tmp_path, 1.0)
+    assert result["curve"][-1]["success"] == 1.0
+    assert _choice(result["checkpoint"])[1] > 0.9
 
 
 def test_without_reward_the_policy_stays_at_the_prior(bandit_checkpoint, tmp_path):

@@ -36,11 +36,24 @@ def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
 
 
 def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
+    """Killed during its first checkpoint write, then after its first epoch, a run resumes bit for bit."""
     cmd = ["last-train", str(segmented), *FAST[:-1]]
     whole = subprocess.run(cmd + ["--out", str(tmp_path / "whole"), "--no-progress"], capture_output=True, text=True,
                            timeout=300)
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
+    # First a kill -9 while the first checkpoint is being written: the rerun starts over from nothing.
+    proc = subprocess.Popen(cmd + ["--out", str(cut), "--no-progress"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: (cut / "checkpoint.tmp").exists() or proc.poll() is not None, 120, "the first write",
+                 interval=0.0005)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not (cut / "checkpoint.pt").exists()
+    # Then a kill -9 after the first epoch's checkpoint.
     proc = subprocess.Popen(cmd + ["--out", str(cut), "--epochs", "40", "--no-progress"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines = []

@@ -130,6 +130,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     finally:
         if collector is not None:
             collector.close()
+            log(f"graph: {episodes} episodes learned from, {collector.passed_over} older ones passed over")
     _write_curve(out, curve, cfg.level)
     return {"curve": curve, "checkpoint": str(out / "checkpoint.pt")}
 
@@ -181,9 +182,12 @@ class GraphCollector:
                                  seed_stride=cfg.workers, max_steps=cfg.max_steps, greedy=False, reload=True,
                                  logs=out / "logs", action_timeout_s=60.0) for w in range(cfg.workers)]
         self.taken: set = set()
+        self.passed_over = 0
 
     def collect(self, n: int, goals) -> list[dict]:
-        """At least `n` episodes completed since the last call, as replay records."""
+        """The `n` newest episodes completed since the last call, as replay records. The teams play on while
+        the learner updates, faster than it learns at its updates per step: older episodes, played by older
+        policies, are passed over, so that the budget and the update ratio count what the learner used."""
         import warnings
 
         from ..data import BagError, DamagedBagWarning, load_trajectories
@@ -205,7 +209,9 @@ class GraphCollector:
                         new = []
             if len(new) >= n:
                 self.taken |= {t.key for t in new}
-                return [_record(t, goals(t.goal)) for t in new]
+                self.passed_over += len(new) - n
+                newest = sorted(new, key=lambda t: t.provenance.episode_id)[-n:]  # the teams keep pace
+                return [_record(t, goals(t.goal)) for t in newest]
             time.sleep(0.2)
 
     def close(self) -> None:
