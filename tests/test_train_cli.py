@@ -36,15 +36,17 @@ def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
 
 
 def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
-    """Killed during its first checkpoint write, then after its first epoch, a run resumes bit for bit."""
+    """Killed during its first checkpoint write, then after its first epoch, a run resumes bit for bit, even
+    where the rerun's environment gives it another number of CPU threads."""
     cmd = ["last-train", str(segmented), *FAST[:-1]]
+    one = {**os.environ, "OMP_NUM_THREADS": "1"}  # as torchrun and last-experiment's jobs set it
     whole = subprocess.run(cmd + ["--out", str(tmp_path / "whole"), "--no-progress"], capture_output=True, text=True,
-                           timeout=300)
+                           timeout=300, env=one)
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
     # First a kill -9 while the first checkpoint is being written: the rerun starts over from nothing.
     proc = subprocess.Popen(cmd + ["--out", str(cut), "--no-progress"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, env=one)
     try:
         wait_for(lambda: (cut / "checkpoint.tmp").exists() or proc.poll() is not None, 120, "the first write",
                  interval=0.0005)
@@ -55,7 +57,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
     assert not (cut / "checkpoint.pt").exists()
     # Then a kill -9 after the first epoch's checkpoint.
     proc = subprocess.Popen(cmd + ["--out", str(cut), "--epochs", "40", "--no-progress"], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+                            stderr=subprocess.STDOUT, text=True, env=one)
     lines = []
     try:
         for line in proc.stdout:  # wait for the first epoch's checkpoint, then kill -9
@@ -68,8 +70,11 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
         proc.kill()
         proc.wait()
     assert load_checkpoint(cut / "checkpoint.pt")["epoch"] in (1, 2)
-    again = subprocess.run(cmd + ["--out", str(cut), "--no-progress"], capture_output=True, text=True, timeout=300)
+    two = {**os.environ, "OMP_NUM_THREADS": "2"}
+    again = subprocess.run(cmd + ["--out", str(cut), "--no-progress"], capture_output=True, text=True, timeout=300,
+                           env=two)
     assert again.returncode == 0 and "resuming" in again.stdout + again.stderr
+    assert "resuming on 1 CPU thread(s) as the run began, not this environment's 2" in again.stdout
     a, b = _weights(tmp_path / "whole"), _weights(cut)
     assert all(torch.equal(a[n], b[n]) for n in a)
 

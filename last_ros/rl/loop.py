@@ -60,6 +60,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     from ..envs.levels import eval_seeds, rl_seeds
     from ..evaluate.rollout import run_episodes
     from ..tvi.checkpoint import load_checkpoint, save_checkpoint
+    from ..tvi.train import restore_threads
     from .sac import Coefficients, HighLevelSAC, Replay, collate_episodes, episode_record
 
     out = Path(cfg.out)
@@ -82,6 +83,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         replay = Replay.from_state(state["replay"])
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
         torch.set_rng_state(state["rng"])
+        restore_threads(state.get("threads"), log)
         log(f"resuming {state_path} at {done_steps} steps")
     log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {len(ckpt.kept) or ckpt.config.K} skills, "
         f"budget {cfg.steps} steps, {cfg.envs} episodes at once")
@@ -232,7 +234,8 @@ def _record(traj, goal: torch.Tensor) -> dict:
 
 def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
-             "episodes": episodes, "curve": curve, "rng": torch.get_rng_state()}
+             "episodes": episodes, "curve": curve, "rng": torch.get_rng_state(),
+             "threads": torch.get_num_threads()}
     tmp = out / "rl_state.tmp"
     torch.save(state, tmp)
     tmp.replace(out / "rl_state.pt")

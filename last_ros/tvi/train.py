@@ -318,6 +318,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         models.load_state_dict(state["models"])
         opt.load_state_dict(state["optimizer"])
         _restore_rng(state["rng"], rank, world, cfg.device, log)
+        restore_threads(state.get("threads"), log)
         start_epoch, history = state["epoch"], state["history"]
         log(f"resuming {ckpt_path} after epoch {start_epoch}")
     n_params = sum(p.numel() for p in models.parameters())
@@ -469,11 +470,21 @@ def _restore_rng(states: list[dict], rank: int, world: int, device: str, log) ->
         torch.cuda.set_rng_state(mine["cuda"], device)
 
 
+def restore_threads(threads: int | None, log) -> None:
+    """Run on as many CPU threads as the run began with: a matrix product's sums are split by thread, so
+    another count (torchrun sets OMP_NUM_THREADS=1; last-experiment gives each job its share) changes
+    the last bits of every weight, and the resumed run would no longer be the uninterrupted one."""
+    if threads and threads != torch.get_num_threads():
+        log(f"resuming on {threads} CPU thread(s) as the run began, not this environment's "
+            f"{torch.get_num_threads()}: results depend on the count")
+        torch.set_num_threads(threads)
+
+
 def _state(cfg, method, mcfg, models, opt, rng, epoch, history, vocab, trajs, train_keys, val_keys, usage, kept=None,
            final=None):
     return {
         "format": CHECKPOINT_FORMAT, "config": asdict(cfg), "method": method.to_dict(), "model_config": mcfg.to_dict(),
-        "models": models.state_dict(), "optimizer": opt.state_dict(), "rng": rng,
+        "models": models.state_dict(), "optimizer": opt.state_dict(), "rng": rng, "threads": torch.get_num_threads(),
         "epoch": epoch, "history": history,
         "vocab": {"strings": vocab.strings, "vectors": torch.from_numpy(vocab.vectors)},
         "skill_usage": {int(k): int(v) for k, v in usage.items()},
