@@ -4,6 +4,7 @@ on 429 and 5xx, the concurrency limit, the cache, and the API key's privacy."""
 
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -188,7 +189,17 @@ def test_a_redirect_never_carries_the_key_elsewhere(demos, tmp_path, monkeypatch
     assert results[demos[0].key].fallback and results[demos[0].key].failures == ["redirect"]
 
 
-def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path):
+def _tgkill(pid: int, tid: int, sig: int) -> None:
+    """A signal to one thread of another process (Linux tgkill): where a Ctrl-C can land."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    assert libc.syscall(234, pid, tid, sig) == 0, ctypes.get_errno()  # 234: SYS_tgkill on x86-64
+
+
+@pytest.mark.parametrize("to", ["process", "worker threads"])
+def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path, to):
+    """Ctrl-C ends the run within seconds whichever thread the kernel hands the signal to."""
     import shutil
     import signal
     import time
@@ -203,7 +214,12 @@ def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path):
                                 stderr=subprocess.PIPE, text=True)
         wait_for(lambda: server.in_flight == 2, 60, "two requests in flight")
         t0 = time.monotonic()
-        proc.send_signal(signal.SIGINT)
+        if to == "process":
+            proc.send_signal(signal.SIGINT)
+        else:
+            for tid in [int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()]:
+                if tid != proc.pid:
+                    _tgkill(proc.pid, tid, signal.SIGINT)
         proc.wait(10)
         took = time.monotonic() - t0
         sent = len(server.requests)

@@ -117,7 +117,12 @@ class Segmenter:
             threading.Thread(target=work, daemon=True).start()
         try:
             for _ in trajs:
-                t, result, exc = done.get()
+                while True:
+                    try:  # a timed wait: a Ctrl-C that the kernel hands to a worker thread is still seen here
+                        t, result, exc = done.get(timeout=0.2)
+                        break
+                    except queue.Empty:
+                        continue
                 if exc is not None:
                     raise exc
                 yield t, result
