@@ -7,6 +7,7 @@ here before anything imports rclpy, so concurrent runs never see each other.
 import os
 import random
 import shutil
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -15,6 +16,10 @@ import pytest
 
 os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid() ^ time.time_ns()).randint(1, 101))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# A suite started in the background (`cmd &` in a script, nohup) inherits SIGINT ignored, and so would every
+# process it starts: Ctrl-C tests would then test nothing. Handled here, it is default again in the children.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 os.environ.setdefault("ROS_LOG_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_logs_{os.getpid()}"))
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,6 +2,7 @@
 it steps on the answer to the current (episode, step) and ignores the rest."""
 
 import re
+import subprocess
 import threading
 
 from conftest import SEED, assert_replays, wait_for
@@ -51,12 +52,18 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
     spinner = threading.Thread(target=lambda: [executor.spin_once(0.05) for _ in iter(stop.is_set, True)])
     spinner.start()
     rec = NodeProcess("recorder", "/ext", {"bag": str(tmp_path / "bag"), "episodes": 2})
+    # The bridge starts once its observation has both subscribers; the recorder must hear our actions
+    # from the first one on too, which a loaded machine may match later than its observation.
+    wait_for(lambda: pub.get_subscription_count() >= 1, 60, "the recorder's action subscription")
     bridge = NodeProcess("env_bridge", "/ext", {"driver": "external", "level": LEVEL, "episodes": 2, "seed": SEED,
                                                 "wait_for_subscribers": 2})
     try:
         assert bridge.wait(60) == 0, "\n".join(bridge.lines)
         wait_for(lambda: sum(done for *_, done in seen) == 2, 10, "both terminal observations")
-        assert rec.wait(60) == 0, "\n".join(rec.lines)
+        try:
+            assert rec.wait(60) == 0, "\n".join(rec.lines)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("the recorder never completed both episodes:\n" + "\n".join(rec.lines)) from None
     finally:
         bridge.stop()
         rec.stop()
