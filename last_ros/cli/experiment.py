@@ -172,6 +172,14 @@ class Experiment:
         self.jobs = Jobs(cfg.jobs)
         self.py = sys.executable
 
+    def stage(self, text: str) -> None:
+        """Say that a stage starts, and add the wall time since the last one to timings["wall"] (summed over
+        sittings: a sitting killed later keeps what it had done)."""
+        now = time.perf_counter()
+        self.timed("wall", now - self._mark)
+        self._mark = now
+        say(text)
+
     def timed(self, key: str, seconds: float) -> None:
         self.timings[key] = round(self.timings.get(key, 0) + seconds, 1)
         self.timings_file.write_text(json.dumps(self.timings, indent=1))
@@ -353,15 +361,15 @@ class Experiment:
 
     # -- the whole ---------------------------------------------------------------------------------------
     def main(self) -> int:
-        t0 = time.perf_counter()
+        self._mark = time.perf_counter()
         say(f"experiment in {self.root}: {len(self.levels)} training levels x {self.cfg.demos_per_level}, "
             f"methods {', '.join(self.cfg.methods)}, {self.cfg.epochs} epochs (snapshots "
             f"{', '.join(map(str, self.cfg.snapshots))}), size {self.cfg.size}, device {self.cfg.device}")
-        say("== 1. record"), self.record()
-        say("== 2. segment"), self.segment()
+        self.stage("== 1. record"), self.record()
+        self.stage("== 2. segment"), self.segment()
         runs = self.runs()
-        say(f"== 3. train: {len(runs)} runs"), self.train(runs)
-        say("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
+        self.stage(f"== 3. train: {len(runs)} runs"), self.train(runs)
+        self.stage("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
         choice = self.choose(runs)
         if choice["variant"] != DEFAULT_VARIANT:  # LAST's seeds for the variant chosen
             runs = self.runs(choice["variant"])
@@ -370,14 +378,13 @@ class Experiment:
             self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
             choice = self.choose(runs)
         chosen = [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
-        say("== 5. evaluate"), self.evaluate("eval", chosen)
+        self.stage("== 5. evaluate"), self.evaluate("eval", chosen)
         rl = self.rl_runs(runs, choice)
         if rl:
-            say(f"== 6. online RL: {len(rl)} runs"), self.rl(rl)
-        say("== 7. report")
+            self.stage(f"== 6. online RL: {len(rl)} runs"), self.rl(rl)
+        self.stage("== 7. report")
         from ..evaluate.experiment_report import write_results
 
-        self.timed("total", time.perf_counter() - t0)
         path = write_results(self, runs, choice, rl)
         say(f"written {path}")
         return 0

@@ -115,8 +115,10 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
 
     md = ["# Results: LAST on BabyAI, zero-shot (Table 1)", "",
           f"Made by `last-experiment {' '.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
-          f"on {platform.node()} ({_machine()}). Wall time of each stage, summed over sittings: "
-          + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()) + ".", "",
+          f"on {platform.node()} ({_machine()}). Time of each stage, its jobs added up ({cfg.jobs} run side by side) "
+          "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()
+                                             if k not in ("wall", "total"))
+          + f"; wall time of the sittings: {exp.timings.get('wall', exp.timings.get('total', 0)) / 60:.0f} min.", "",
           f"Training: {len(exp.levels)} training levels x {cfg.demos_per_level} demonstrations (recorded through the "
           f"nodes; seeds from 1,000,000), initial segmentation `rules`, model size {cfg.size}, {cfg.epochs} epochs "
           f"with snapshots at {', '.join(map(str, cfg.snapshots))}. LAST and BC: {cfg.seeds} training seeds; the "
