@@ -46,6 +46,16 @@ def _t95(n: int) -> float:
     return table.get(n, 1.96)
 
 
+def _over_seeds(points: list[dict]) -> dict:
+    """Mean held-out success of one evaluation per seed, with a 95% t-interval, at their mean step."""
+    import numpy as np
+
+    v = np.array([p["success"] for p in points])
+    half = _t95(len(v)) * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+    return {"steps": float(np.mean([p["steps"] for p in points])), "success": float(v.mean()),
+            "low": max(0.0, v.mean() - half), "high": min(1.0, v.mean() + half)}
+
+
 def _pct(point: dict) -> str:
     return f"{100 * point['success']:.0f} [{100 * point['low']:.0f}, {100 * point['high']:.0f}]"
 
@@ -54,7 +64,6 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
     """Online RL: success against environment steps per task, mean and 95% interval over seeds."""
     import csv
 
-    import numpy as np
     import torch
 
     from ..plots import plot_rl_curves
@@ -66,7 +75,8 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
           f"environment steps, whose last round of episodes runs to its end; {cfg.rl_seeds} seeds, held-out "
           f"success over {cfg.rl_eval_episodes} episodes every {cfg.rl_eval_every} steps, episodes capped at "
           f"{RLConfig().max_steps} steps); `bc` fine-tunes BC over actions near itself, `flat` is SAC from "
-          "scratch. Mean and a 95% t-interval over the seeds.", "",
+          "scratch. Mean and a 95% t-interval over the seeds. Held-out episodes stop at that cap, so the success "
+          "at 0 steps is below Table 1's, where each level has its own step limit.", "",
           "| task | method | at 0 steps | at the end of the budget |", "|---|---|---|---|"]
     rows_csv = []
     for task in dict.fromkeys(r["task"] for r in rl):
@@ -74,19 +84,15 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
         for m in dict.fromkeys(r["method"] for r in rl if r["task"] == task):
             curves = [torch.load(r["folder"] / "rl_state.pt", weights_only=True)["curve"]
                       for r in rl if r["task"] == task and r["method"] == m]
-            n = min(len(c) for c in curves)
-            band = []
-            for i in range(n):
-                v = np.array([c[i]["success"] for c in curves])
-                half = _t95(len(v)) * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
-                steps = float(np.mean([c[i]["steps"] for c in curves]))
-                band.append({"steps": steps, "success": v.mean(), "low": max(0.0, v.mean() - half),
-                             "high": min(1.0, v.mean() + half)})
-                rows_csv.append([task, m, i, round(steps), f"{v.mean():.4f}", f"{band[-1]['low']:.4f}",
-                                 f"{band[-1]['high']:.4f}", len(v)])
+            # The i-th evaluations of the seeds, side by side (a seed's rounds end at slightly other steps);
+            # the table's end is each seed's own last evaluation.
+            band = [_over_seeds([c[i] for c in curves]) for i in range(min(len(c) for c in curves))]
+            for i, b in enumerate(band):
+                rows_csv.append([task, m, i, round(b["steps"]), f"{b['success']:.4f}", f"{b['low']:.4f}",
+                                 f"{b['high']:.4f}", len(curves)])
             bands[m] = band
-            md.append(f"| {short(task)} | {m} | {_pct(band[0])} | {_pct(band[-1])} after {band[-1]['steps']:.0f} "
-                      "steps |")
+            end = _over_seeds([c[-1] for c in curves])
+            md.append(f"| {short(task)} | {m} | {_pct(band[0])} | {_pct(end)} after {end['steps']:.0f} steps |")
         pic = plot_rl_curves(bands, pics / f"rl_{short(task)}.png", f"{short(task)}: held-out success, "
                                                                     f"mean and 95% over {cfg.rl_seeds} seeds")
         md += ["", f"![online RL on {short(task)}](results/{pic.name})", ""]
