@@ -91,6 +91,17 @@ def test_rules_sequence_order_after_you():
     assert events == [("toggle", "the yellow door"), ("goto", "the blue box"), ("pickup", "the blue key")]
 
 
+def test_expert_backend_fills_actions_the_bot_named_no_subgoal_for():
+    """The default set holds a one-action GoToObjDoor demonstration with no subgoal named; it is one piece."""
+    from last_ros.segment import subgoals
+
+    assert subgoals.segment([2], [""], "expert", "go to the door") == [subgoals.Piece("go to the door", (2,))]
+    assert subgoals.segment([1, 2, 5], ["", "GoNextTo(red ball)", ""]) == [
+        subgoals.Piece("go next to the red ball", (1, 2, 5))]
+    with pytest.raises(ValueError, match="driver:=expert"):
+        subgoals.segment([1, 2], ["", ""], "policy", "go to the door")
+
+
 def test_expert_backend_uses_recorded_subgoals(demos):
     seg = Segmenter("expert")
     for t in demos:

@@ -61,7 +61,7 @@ class Segmenter:
         if self.backend == "rules":
             return Result(rules.segment(traj.goal, traj.actions))
         if self.backend == "expert":
-            pieces = subgoals.segment(traj.actions, traj.subgoals)
+            pieces = subgoals.segment(traj.actions, traj.subgoals, traj.source, traj.goal)
             check(pieces, traj.actions, max_len=None)
             return Result(pieces)
         return self._ask(traj)

@@ -28,10 +28,21 @@ def describe(subgoal: str) -> str:
     return f"{words} cell {arg}" if re.fullmatch(r"-?\d+, -?\d+", arg) else f"{words} the {arg}"
 
 
-def segment(actions, subgoals: list[str]) -> list[Piece]:
-    if len(subgoals) != len(actions) or not all(subgoals):
+def segment(actions, subgoals: list[str], source: str = "expert", goal: str = "") -> list[Piece]:
+    """Runs of actions under one subgoal. An action the bot took with no subgoal named (an episode it
+    ends in one step from where it starts: 1 in 4,100 of the default set) joins its neighbour's run, or
+    where no action has one, the episode is one piece described by its mission."""
+    if source != "expert" or len(subgoals) != len(actions):
         raise ValueError("the expert backend needs the bot's subgoal for every action "
                          "(demonstrations recorded with driver:=expert)")
+    first = next((sg for sg in subgoals if sg), None)
+    if first is None:
+        return [Piece(goal, tuple(int(a) for a in actions))] if len(actions) else []
+    filled, last = [], first  # each unnamed action takes the subgoal before it (the first one, at the start)
+    for sg in subgoals:
+        last = sg or last
+        filled.append(last)
+    subgoals = filled
     pieces: list[tuple[str, list[int]]] = []
     for a, sg in zip(actions, subgoals):
         if pieces and pieces[-1][0] == sg:
