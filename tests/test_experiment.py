@@ -50,3 +50,26 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
             i = int(r["evaluation"])
             assert abs(float(r["success"]) - sum(c[i]["success"] for c in curves) / 2) < 1e-4
             assert float(r["low95"]) <= float(r["success"]) <= float(r["high95"]) and r["seeds"] == "2"
+
+
+def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
+    """A second last-experiment on a root (a second terminal, a resumed sitting while one still runs) waits
+    for the first's jobs instead of running them again or deleting them half-written."""
+    import subprocess as sp
+
+    root = tmp_path / "x"
+    cmd = ["last-experiment", "--quick", "--root", str(root), "--methods", "last", "--lambdas", "0.1",
+           "--jobs", "1"]
+    procs = [sp.Popen(cmd + ["--results", str(tmp_path / name / "RESULTS.md")], stdout=sp.PIPE, stderr=sp.STDOUT,
+                      text=True) for name in ("a", "b")]
+    outs = [p.communicate(timeout=900)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs[0][-3000:] + outs[1][-3000:]
+    both = outs[0] + outs[1]
+    assert both.count("] record 3 levels") == 1
+    for job in ("train last-lam0.1-s0", "train last-lam0.1-s1", "val last-lam0.1-s0 ", "val last-lam0.1-s1 ",
+                "eval last-lam0.1-s0 ", "eval last-lam0.1-s1 "):
+        assert both.count(f"start {job}") == 1, job
+    # one log per evaluation (the seeds' names hold a "."; they once shared "last-lam0.log")
+    assert len(list(root.glob("val-*/*.log"))) == 2 and len(list(root.glob("eval-*/*.log"))) == 2
+    table = [(tmp_path / n / "RESULTS.md").read_text().split("## Table 1")[1].split("##")[0] for n in "ab"]
+    assert table[0] == table[1] and "| **last** | 2 |" in table[0]

@@ -31,6 +31,7 @@ reruns only what it affects:
 from __future__ import annotations
 
 import argparse
+import fcntl
 import hashlib
 import json
 import os
@@ -38,6 +39,7 @@ import shutil
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -112,27 +114,72 @@ def say(text: str) -> None:
 
 
 class Jobs:
-    """Up to `n` subprocesses at once, each with cores / n threads; the output of each goes to its log."""
+    """Up to `n` subprocesses at once, each with cores / n threads; the output of each goes to its log.
+
+    Each job holds a lock beside its log (an flock the subprocess inherits, so it is held until the job
+    ends even if this process is killed). A second last-experiment on the same root therefore never runs
+    a job twice or deletes one in progress: it waits for the holder, then runs the job itself only if
+    it is still unfinished.
+    """
 
     def __init__(self, n: int):
         self.n = max(1, n)
         self.threads = str(max(1, (os.cpu_count() or 2) // self.n))
         self.running: list[tuple] = []
+        self.waiting: list[tuple] = []
         self.failed: list[str] = []
 
-    def run(self, name: str, argv: list[str], log: Path, done=None) -> None:
+    def run(self, name: str, argv: list[str], log: Path, done=None, finished=None, prepare=None) -> None:
+        """Run `argv` as job `name` unless `finished()` says it is done; `prepare()` runs first, under the
+        job's lock (clearing what an interrupted run left); `done(seconds)` after it succeeds."""
         while len(self.running) >= self.n:
             self._reap()
         log.parent.mkdir(parents=True, exist_ok=True)
+        job = (name, argv, log, done, finished or (lambda: False), prepare)
+        lock = self._lock(log)
+        if lock is None:
+            say(f"wait  {name}: another last-experiment on this root is running it")
+            self.waiting.append(job)
+        else:
+            self._start(job, lock)
+
+    @staticmethod
+    def _lock(log: Path):
+        f = open(log.with_name(log.name + ".lock"), "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            return None
+        return f
+
+    def _start(self, job: tuple, lock) -> None:
+        name, argv, log, done, finished, prepare = job
+        if finished():  # done by another process since it was asked for
+            lock.close()
+            say(f"done  {name} (by another last-experiment)")
+            return
+        if prepare is not None:
+            prepare()
         env = {**os.environ, "OMP_NUM_THREADS": self.threads, "MKL_NUM_THREADS": self.threads}
         say(f"start {name}")
-        proc = subprocess.Popen(argv, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env)
-        self.running.append((name, proc, time.perf_counter(), log, done))
+        proc = subprocess.Popen(argv, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env,
+                                pass_fds=(lock.fileno(),))
+        self.running.append((name, proc, time.perf_counter(), log, done, lock))
 
     def _reap(self, block: bool = True) -> None:
+        """Wait until a running job ends or a waited-for one is free (not at all with block=False)."""
         while True:
+            for job in list(self.waiting):
+                if len(self.running) >= self.n:
+                    break
+                lock = self._lock(job[2])
+                if lock is not None:
+                    self.waiting.remove(job)
+                    self._start(job, lock)
+                    return
             for item in list(self.running):
-                name, proc, t0, log, done = item
+                name, proc, t0, log, done, lock = item
                 if proc.poll() is not None:
                     self.running.remove(item)
                     dt = time.perf_counter() - t0
@@ -144,13 +191,14 @@ class Jobs:
                         say(f"done  {name} ({dt:.0f} s)")
                         if done is not None:
                             done(dt)
+                    lock.close()  # after `done`: whoever takes the lock next sees the job finished
                     return
             if not block:
                 return
             time.sleep(0.5)
 
     def wait(self) -> None:
-        while self.running:
+        while self.running or self.waiting:
             self._reap()
         if self.failed:
             raise RuntimeError(f"{len(self.failed)} job(s) failed: {', '.join(self.failed)}")
@@ -181,8 +229,22 @@ class Experiment:
         say(text)
 
     def timed(self, key: str, seconds: float) -> None:
-        self.timings[key] = round(self.timings.get(key, 0) + seconds, 1)
-        self.timings_file.write_text(json.dumps(self.timings, indent=1))
+        with self.exclusive("timings", quiet=True):  # another last-experiment on this root may add its own
+            self.timings = json.loads(self.timings_file.read_text()) if self.timings_file.exists() else {}
+            self.timings[key] = round(self.timings.get(key, 0) + seconds, 1)
+            self.timings_file.write_text(json.dumps(self.timings, indent=1))
+
+    @contextmanager
+    def exclusive(self, what: str, quiet: bool = False):
+        """Hold the root's lock `what` (waiting for another last-experiment that holds it)."""
+        with open(self.root / f".{what}.lock", "w") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if not quiet:
+                    say(f"waiting for another last-experiment on {self.root} to finish its {what}")
+                fcntl.flock(f, fcntl.LOCK_EX)
+            yield
 
     # -- 1. record ---------------------------------------------------------------------------------------
     def record(self) -> None:
@@ -235,7 +297,7 @@ class Experiment:
                                   key=lambda v: (v != chosen, v[0], -v[1]))
             for variant in variants:
                 for seed in range(n) if method != "last" or variant == chosen else range(1):
-                    out.append(self.run(method, seed, variant))
+                    out.append(self.run(method, seed, variant) | {"study": method == "last" and variant != chosen})
         return out
 
     def run(self, method: str, seed: int, variant: tuple) -> dict:
@@ -255,7 +317,8 @@ class Experiment:
                 "settings": settings}
 
     def train(self, runs: list[dict]) -> None:
-        for r in runs:
+        # Table 1's runs first, then the lambda and compression study's: a run cut short has its table
+        for r in sorted(runs, key=lambda r: r.get("study", False)):
             if (r["folder"] / "DONE").exists():
                 continue
             s = r["settings"]
@@ -267,7 +330,8 @@ class Experiment:
                 argv += ["--compression", s["compression"]]
             self.jobs.run(f"train {r['name']}", argv, r["folder"] / "train.log",
                           done=lambda dt, r=r: ((r["folder"] / "DONE").write_text(f"{dt:.0f}\n"),
-                                                self.timed("train", dt)))
+                                                self.timed("train", dt)),
+                          finished=(r["folder"] / "DONE").exists)
         self.jobs.wait()
 
     # -- 4. validate, 5. evaluate --------------------------------------------------------------------------
@@ -284,8 +348,6 @@ class Experiment:
             out = self.evaluation(kind, run, epochs)
             if (out / "episodes.jsonl").exists():
                 continue
-            if out.exists():
-                shutil.rmtree(out)  # an interrupted evaluation: derived data, made again
             ckpts = [str(run["folder"] / f"checkpoint_e{e}.pt") for e in epochs]
             argv = [self.py, "-m", "last_ros.cli.eval", *ckpts, "--in-process", "--out", str(out), "--no-progress",
                     "--labels", ",".join(f"e{e}" for e in epochs), "--device", cfg.device]
@@ -294,8 +356,12 @@ class Experiment:
                          "--max-steps", str(cfg.val_max_steps)]
             else:
                 argv += ["--episodes", str(cfg.eval_episodes)]
-            self.jobs.run(f"{kind} {run['name']} (epochs {', '.join(map(str, epochs))})", argv, out.with_suffix(".log"),
-                          done=lambda dt, kind=kind: self.timed(kind, dt))
+            # (not with_suffix: "last-lam0.1-s0-..." would be "last-lam0.log", one log for every seed)
+            self.jobs.run(f"{kind} {run['name']} (epochs {', '.join(map(str, epochs))})", argv,
+                          out.with_name(out.name + ".log"), done=lambda dt, kind=kind: self.timed(kind, dt),
+                          finished=(out / "episodes.jsonl").exists,
+                          # an interrupted evaluation: derived data, made again (under the job's lock)
+                          prepare=lambda out=out: out.exists() and shutil.rmtree(out))
         self.jobs.wait()
 
     def choose(self, runs: list[dict]) -> dict:
@@ -356,7 +422,8 @@ class Experiment:
                     "--out", str(r["folder"])]
             self.jobs.run(f"rl {r['task'].removeprefix('BabyAI-')} {r['method']}-s{r['seed']}", argv,
                           r["folder"] / "rl.log", done=lambda dt, r=r: ((r["folder"] / "DONE").write_text(f"{dt:.0f}\n"),
-                                                                          self.timed("rl", dt)))
+                                                                          self.timed("rl", dt)),
+                          finished=(r["folder"] / "DONE").exists)
         self.jobs.wait()
 
     # -- the whole ---------------------------------------------------------------------------------------
@@ -365,8 +432,9 @@ class Experiment:
         say(f"experiment in {self.root}: {len(self.levels)} training levels x {self.cfg.demos_per_level}, "
             f"methods {', '.join(self.cfg.methods)}, {self.cfg.epochs} epochs (snapshots "
             f"{', '.join(map(str, self.cfg.snapshots))}), size {self.cfg.size}, device {self.cfg.device}")
-        self.stage("== 1. record"), self.record()
-        self.stage("== 2. segment"), self.segment()
+        with self.exclusive("data"):  # one recorder and segmenter per root
+            self.stage("== 1. record"), self.record()
+            self.stage("== 2. segment"), self.segment()
         runs = self.runs()
         self.stage(f"== 3. train: {len(runs)} runs"), self.train(runs)
         self.stage("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
