@@ -11,12 +11,19 @@ import torch
 def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     root, results = tmp_path / "x", tmp_path / "docs" / "RESULTS.md"
     cmd = ["last-experiment", "--quick", "--root", str(root), "--results", str(results), "--methods", "last,bc",
-           "--seeds", "1", "--lambdas", "0.1"]
+           "--seeds", "1", "--lambdas", "0.1", "--studies", "tau_final=0.5"]
+    bad = subprocess.run(cmd[:-1] + ["tau_finale=0.5"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--studies 'tau_finale=0.5': give setting=value" in bad.stderr
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
-    for stage in ("start train last-lam0.1-s0", "start train bc-s0", "start val bc-s0", "start eval bc-s0"):
+    for stage in ("start train last-lam0.1-s0", "start train bc-s0", "start val bc-s0", "start eval bc-s0",
+                  "start train last-lam0.1-tau-final0.5-s0", "start eval last-lam0.1-tau-final0.5-s0"):
         assert stage in first.stdout, stage
+    tau = [float(r["tau"]) for r in csv.DictReader(open(next(root.glob("train/last-lam0.1-tau-final0.5-s0-*"))
+                                                            / "metrics.csv"))]
+    assert tau == [1.0, 0.5]  # annealed from --tau to --tau-final over the epochs
     text = results.read_text()
+    assert "| mdl | 0.1 | tau_final=0.5 |" in text
     assert "| LAST (paper) | | 36 | 34 | 48 | 66 | 32 | 43 |" in text and "| **last** | 1 |" in text
     assert "## LAST - BC, paired by level and evaluation seed" in text and "The claims, checked:" in text
     assert "## Validation (the choices)" in text and "## The skill libraries" in text

@@ -54,7 +54,12 @@ VAL_LEVELS = ["BabyAI-GoTo-v0", "BabyAI-Pickup-v0", "BabyAI-PutNextS6N3-v0", "Ba
               "BabyAI-KeyCorridorS4R3-v0", "BabyAI-OpenDoorsOrderN4-v0", "BabyAI-MoveTwoAcrossS5N2-v0",
               "BabyAI-GoToSeq-v0"]
 DEFAULT_LAMBDA = 0.1
-DEFAULT_VARIANT = ("mdl", DEFAULT_LAMBDA)  # LAST as the paper writes it: App. E's MDL at lambda 0.1
+DEFAULT_VARIANT = ("mdl", DEFAULT_LAMBDA, "")  # LAST as the paper writes it: App. E's MDL at lambda 0.1
+# What might make TVI merge pieces and share skills (issue 8): a shorter warm-up before the compression
+# term acts, the Gumbel temperature annealed 1 -> 0.1, and q's beta logits scaled down (q(beta) stays soft,
+# so App. E's entropy is not 0), each on its own on top of the default variant.
+STUDIES = ["warmup=0.1", "tau_final=0.1", "beta_logit_scale=0.1"]
+MODEL_STUDIES = {"beta_logit_scale": "--beta-logit-scale"}  # ModelConfig settings last-train has a flag for
 
 
 @dataclass
@@ -72,6 +77,8 @@ class ExperimentConfig:
     lambdas: list[float] = option([1.0, 0.1, 0.01], "lambda study: LAST trained at each (seed 0)", item=float)
     compressions: list[str] = option(["mdl"], "LAST's compression terms to choose from on validation: mdl (App. E), "
                                               "mdl-prior (code length against fitted priors); each at every lambda")
+    studies: list[str] = option(STUDIES, "further LAST variants to choose from on validation, each one last-train "
+                                         "setting=value on top of App. E's MDL at lambda 0.1 (seed 0 each)")
     size: str = option("default", "model size: default or paper", choices=("default", "paper"))
     device: str = option("cpu", "training and evaluation device: cpu, cuda, ...")
     jobs: int = option(2, "trainings or evaluations at once (each gets cores / jobs threads)")
@@ -95,7 +102,7 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
     """--quick: the whole pipeline in minutes, for checking it works, not for numbers. Settings given
     explicitly (not at their defaults) are kept."""
     levels = cfg.levels or ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0"]
-    small = {"levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2,
+    small = {"levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2, "studies": [],
              "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3,
              "rl_seeds": 2, "rl_steps": 120, "rl_eval_every": 60, "rl_eval_episodes": 3}
     default = ExperimentConfig()
@@ -103,6 +110,28 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
         if getattr(cfg, name) == getattr(default, name):
             setattr(cfg, name, value)
     return cfg
+
+
+LATER_SETTINGS = {"tau_final": 0.0}  # last-train settings added after the first cached runs, at their defaults
+
+
+def parse_study(text: str) -> tuple[str, object]:
+    """"warmup=0.1" -> ("warmup", 0.1): a last-train setting (or a ModelConfig one it has a flag for) and
+    its value, of the setting's own type. ValueError naming the study otherwise."""
+    from ..models.transformers import ModelConfig
+    from ..tvi.train import TrainConfig
+
+    key, sep, raw = text.partition("=")
+    fields = {**{f: getattr(TrainConfig(), f) for f in TrainConfig.__dataclass_fields__
+                 if f not in ("bags", "out", "device", "method", "seed", "epochs", "snapshots", "lam", "model",
+                              "compression", "size")},
+              **{f: getattr(ModelConfig(), f) for f in MODEL_STUDIES}}
+    if not sep or key not in fields:
+        raise ValueError(f"--studies {text!r}: give setting=value, the setting one of {', '.join(sorted(fields))}")
+    try:
+        return key, type(fields[key])(raw)
+    except ValueError:
+        raise ValueError(f"--studies {text!r}: {raw!r} is not a {type(fields[key]).__name__}") from None
 
 
 def digest(obj) -> str:
@@ -285,16 +314,18 @@ class Experiment:
     # -- 3. train ----------------------------------------------------------------------------------------
     def runs(self, chosen: tuple | None = None) -> list[dict]:
         """Every training run: {method, seed, lam, variant, name, folder, settings}. LAST has a variant
-        (compression term, lambda) per pair of --compressions and --lambdas, seed 0 each; the variant
-        chosen on validation (App. E at lambda 0.1 until then) gets every seed."""
+        (compression term, lambda, study) per pair of --compressions and --lambdas and per --studies
+        setting, seed 0 each; the variant chosen on validation (App. E at lambda 0.1 until then) gets
+        every seed."""
         cfg, out = self.cfg, []
         chosen = chosen or DEFAULT_VARIANT
         for method in cfg.methods:
             n = cfg.seeds if method in ("last", "bc") else cfg.other_seeds
-            variants = [("", DEFAULT_LAMBDA)]
+            variants = [("", DEFAULT_LAMBDA, "")]
             if method == "last":
-                variants = sorted({(c, lam) for c in cfg.compressions for lam in cfg.lambdas} | {chosen},
-                                  key=lambda v: (v != chosen, v[0], -v[1]))
+                variants = sorted({(c, lam, "") for c in cfg.compressions for lam in cfg.lambdas}
+                                  | {(*DEFAULT_VARIANT[:2], study) for study in cfg.studies} | {chosen},
+                                  key=lambda v: (v != chosen, v[2], v[0], -v[1]))
             for variant in variants:
                 for seed in range(n) if method != "last" or variant == chosen else range(1):
                     out.append(self.run(method, seed, variant) | {"study": method == "last" and variant != chosen})
@@ -304,17 +335,30 @@ class Experiment:
         from ..tvi import methods as methods_
         from ..tvi.train import TrainConfig
 
-        comp, lam = variant
+        comp, lam, study = variant
         override = "" if comp in ("", "mdl") else comp  # App. E's is LAST's own term: no override
-        settings = asdict(TrainConfig(method=method, size=self.cfg.size, epochs=self.cfg.epochs, lam=lam, seed=seed,
-                                      snapshots=self.cfg.snapshots, compression=override))
+        tc = TrainConfig(method=method, size=self.cfg.size, epochs=self.cfg.epochs, lam=lam, seed=seed,
+                         snapshots=self.cfg.snapshots, compression=override)
+        flags = []
+        if study:
+            key, value = parse_study(study)
+            if key in MODEL_STUDIES:
+                tc.model, flags = {key: value}, [MODEL_STUDIES[key], str(value)]
+            else:
+                setattr(tc, key, value)
+                flags = ["--" + key.replace("_", "-"), str(value)]
+        settings = asdict(tc)
         for key in ("bags", "out", "device"):
             settings.pop(key)
+        for key, default in LATER_SETTINGS.items():  # added since runs were cached: hashed only when set
+            if settings[key] == default:
+                settings.pop(key)
         name = (f"{method}" + (f"-{override}" if override else "")
-                + (f"-lam{lam:g}" if methods_.get(method).compression or override else "") + f"-s{seed}")
+                + (f"-lam{lam:g}" if methods_.get(method).compression or override else "")
+                + (f"-{study.replace('=', '').replace('_', '-')}" if study else "") + f"-s{seed}")
         folder = self.root / "train" / f"{name}-{digest([settings, self.data_id])}"
         return {"method": method, "seed": seed, "lam": lam, "variant": variant, "name": name, "folder": folder,
-                "settings": settings}
+                "settings": settings, "flags": flags}
 
     def train(self, runs: list[dict]) -> None:
         # Table 1's runs first, then the lambda and compression study's: a run cut short has its table
@@ -328,6 +372,7 @@ class Experiment:
                     "--device", self.cfg.device, "--no-progress"]
             if s["compression"]:
                 argv += ["--compression", s["compression"]]
+            argv += r["flags"]
             self.jobs.run(f"train {r['name']}", argv, r["folder"] / "train.log",
                           done=lambda dt, r=r: ((r["folder"] / "DONE").write_text(f"{dt:.0f}\n"),
                                                 self.timed("train", dt)),
@@ -441,8 +486,9 @@ class Experiment:
         choice = self.choose(runs)
         if choice["variant"] != DEFAULT_VARIANT:  # LAST's seeds for the variant chosen
             runs = self.runs(choice["variant"])
-            say(f"LAST {choice['variant'][0]} at lambda {choice['variant'][1]:g} chosen on validation: training its "
-                "seeds"), self.train(runs)
+            from ..evaluate.experiment_report import variant_text
+
+            say(f"LAST with {variant_text(choice['variant'])} chosen on validation: training its seeds"), self.train(runs)
             self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
             choice = self.choose(runs)
         chosen = [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
@@ -477,6 +523,11 @@ def main(argv=None) -> int:
     unknown = [m for m in cfg.methods if m not in METHODS]
     if unknown:
         ap.error(f"--methods: unknown {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+    for study in cfg.studies:
+        try:
+            parse_study(study)
+        except ValueError as exc:
+            ap.error(str(exc))
     if cfg.epochs not in cfg.snapshots:
         cfg.snapshots = sorted(set(cfg.snapshots) | {cfg.epochs})
     if any(e > cfg.epochs or e < 1 for e in cfg.snapshots):

@@ -134,8 +134,9 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
           "", "## Table 1", "",
           table1([(m, results[m].seeds, summary[m]) for m in cfg.methods if m in results], levels), "",
           f"Each method at the training length chosen on validation ({', '.join(f'{m}: {e}' for m, e in epoch.items())}"
-          f" epochs); LAST with {_variant(variant)}, chosen on validation among "
-          + ", ".join(_variant((c, x)) for c in cfg.compressions for x in cfg.lambdas) + "."]
+          f" epochs); LAST with {variant_text(variant)}, chosen on validation among "
+          + ", ".join(variant_text(v) for v in sorted({r["variant"] for r in runs if r["method"] == "last"},
+                                                       key=lambda v: (v[2], v[0], -v[1]))) + "."]
     if "last" in results and "bc" in results:
         d = paired_difference(results["last"], results["bc"], levels)
         avg = d["avg"]
@@ -175,11 +176,11 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
            "| run | " + " | ".join(f"epoch {e}" for e in cfg.snapshots) + " | chosen |",
            "|---|" + "---|" * (len(cfg.snapshots) + 1)]
     for (m, v), (e_best, mean) in sorted(best.items()):
-        label = m + (f" ({_variant(v)})" if m == "last" else "")
+        label = m + (f" ({variant_text(v)})" if m == "last" else "")
         md.append(f"| {label} | " + " | ".join(f"{100 * mean[e]:.1f}" for e in cfg.snapshots) + f" | {e_best} |")
-    # LAST's variants: the lambda study (App. E's MDL, as the paper's) and any other compression term
-    last0 = sorted((r for r in runs if r["method"] == "last" and r["seed"] == 0), key=lambda r: (r["variant"][0],
-                                                                                                -r["variant"][1]))
+    # LAST's variants: the lambda study (App. E's MDL, as the paper's), any other compression term, the studies
+    last0 = sorted((r for r in runs if r["method"] == "last" and r["seed"] == 0),
+                   key=lambda r: (r["variant"][2], r["variant"][0], -r["variant"][1]))
     if len(last0) > 1:
         rows = []
         for r in last0:
@@ -189,14 +190,15 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
             rows.append({"variant": r["variant"], "lambda": r["variant"][1], "kept": f["kept"],
                          "segments": f.get("segments", 0), "segments_llm": f.get("segments_llm", 0),
                          "val": best[("last", r["variant"])][1][e], "eval": ev})
-        md += ["", "## LAST's variants: the lambda study and the compression term (seed 0)", "",
-               "| compression | lambda | skills kept | segments per demonstration | validation success | zero-shot avg |",
-               "|---|---|---|---|---|---|"]
-        md += [f"| {r['variant'][0]} | {r['lambda']:g} | {r['kept']} | {r['segments']:.1f} (LLM: "
-               f"{r['segments_llm']:.1f}) | {100 * r['val']:.1f} | {cell(r['eval'])} |" for r in rows]
+        md += ["", "## LAST's variants: the lambda study, the compression term and the studies (seed 0)", "",
+               "| compression | lambda | setting | skills kept | segments per demonstration | validation success | "
+               "zero-shot avg |", "|---|---|---|---|---|---|---|"]
+        md += [f"| {r['variant'][0]} | {r['lambda']:g} | {r['variant'][2] or 'default'} | {r['kept']} | "
+               f"{r['segments']:.1f} (LLM: {r['segments_llm']:.1f}) | {100 * r['val']:.1f} | {cell(r['eval'])} |"
+               for r in rows]
         md += ["", "The paper: 4-5 skills at lambda 1, 9-11 at 0.1, 15-20 at 0.01 (App. E's MDL). The zero-shot "
                "column is reported, not used: the variant was chosen on validation."]
-        study = [r for r in rows if r["variant"][0] == "mdl"]
+        study = [r for r in rows if r["variant"][0] == "mdl" and not r["variant"][2]]
         if len(study) > 1:
             a, b = plot_lambda(study, pics / "lambda_skills.png", pics / "lambda_success.png")
             md += ["", f"![skills and segments against lambda](results/{a.name}) "
@@ -225,9 +227,10 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
     return out
 
 
-def _variant(v) -> str:
+def variant_text(v) -> str:
+    """A LAST variant in words: "App. E's MDL at lambda 0.1", "... with warmup=0.1"."""
     names = {"mdl": "App. E's MDL", "mdl-prior": "the code length against fitted priors"}
-    return f"{names.get(v[0], v[0])} at lambda {v[1]:g}"
+    return f"{names.get(v[0], v[0])} at lambda {v[1]:g}" + (f" with {v[2]}" if len(v) > 2 and v[2] else "")
 
 
 def _commit() -> str:

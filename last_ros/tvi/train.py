@@ -59,6 +59,8 @@ class TrainConfig:
     compression: str = option("", "override the method's compression term: mdl (App. E), mdl-prior (code length "
                                 "against fitted priors), love", choices=("", "mdl", "mdl-prior", "love"))
     tau: float = option(1.0, "Gumbel-softmax temperature")
+    tau_final: float = option(0.0, "anneal the Gumbel temperature geometrically from --tau at the first epoch to "
+                                   "this at the last (0: constant)")
     K: int = option(100, "size of the skill library (paper: 100)")
     val_fraction: float = option(0.1, "share of the episodes held out for validation")
     eval_episodes: int = option(64, "validation episodes scored after each epoch")
@@ -72,7 +74,7 @@ class TrainConfig:
         """ValueError naming the first setting that cannot work (as its command-line flag)."""
         flag = lambda name: {"lam": "--lambda", "K": "--K"}.get(name, "--" + name.replace("_", "-"))  # noqa: E731
         rules = [(n, lambda v: v >= 1, "must be >= 1") for n in ("epochs", "batch_size", "K", "eval_episodes")]
-        rules += [(n, lambda v: v >= 0, "must be >= 0") for n in ("max_episodes", "lam", "kl_weight")]
+        rules += [(n, lambda v: v >= 0, "must be >= 0") for n in ("max_episodes", "lam", "kl_weight", "tau_final")]
         rules += [(n, lambda v: v > 0, "must be > 0") for n in ("lr", "tau")]
         rules += [(n, lambda v: 0 <= v < 1, "must be in [0, 1)") for n in ("val_fraction", "prune_threshold")]
         rules += [("warmup", lambda v: 0 <= v <= 1, "must be in [0, 1]"),
@@ -105,8 +107,18 @@ def previous_skill(k: torch.Tensor) -> torch.Tensor:
     return torch.cat([none, F.pad(k[:, :-1], (0, 1))], 1)
 
 
-def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[torch.Tensor, dict]:
-    """The training loss of one batch, normalised per step, and its terms for the logs."""
+def gumbel_temperature(cfg: TrainConfig, epoch: int) -> float:
+    """The Gumbel-softmax temperature of `epoch` (0-based): --tau, or with --tau-final the geometric
+    schedule from --tau to --tau-final (Jang et al., 2017, anneal it so the relaxed samples approach the
+    discrete ones as training settles)."""
+    if not cfg.tau_final or cfg.epochs == 1:
+        return cfg.tau
+    return cfg.tau * (cfg.tau_final / cfg.tau) ** (epoch / (cfg.epochs - 1))
+
+
+def losses(models, batch, method, cfg: TrainConfig, compress: bool, tau: float | None = None) -> tuple[torch.Tensor, dict]:
+    """The training loss of one batch, normalised per step, and its terms for the logs; `tau` is this
+    epoch's Gumbel temperature (default --tau)."""
     mask, actions = batch["mask"], batch["actions"]
     n = mask.sum().clamp_min(1)
     if not method.skills:  # BC: the same policy network, no skills
@@ -115,7 +127,7 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool) -> tuple[tor
     beta_bar = batch["beta_bar"]
     if method.variational:
         q_beta, q_k = models["q"](batch)
-        beta, k = sample_skills(q_beta, q_k, beta_bar, mask, cfg.tau, method.constraint)
+        beta, k = sample_skills(q_beta, q_k, beta_bar, mask, cfg.tau if tau is None else tau, method.constraint)
         switch_p = switch_probability(q_beta, beta_bar, mask, method.constraint)
     else:  # LISA: the LLM's segments are the skills, each quantised to its nearest skill vector
         beta = llm_starts(beta_bar, mask)
@@ -245,8 +257,8 @@ class Objective(nn.Module):
         super().__init__()
         self.models, self.method, self.cfg = models, method, cfg
 
-    def forward(self, batch, compress: bool):
-        return losses(self.models, batch, self.method, self.cfg, compress)
+    def forward(self, batch, compress: bool, tau: float):
+        return losses(self.models, batch, self.method, self.cfg, compress, tau)
 
 
 def distributed(cfg: TrainConfig) -> tuple[int, int, bool]:
@@ -336,7 +348,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     warmup_epochs = math.ceil(cfg.warmup * cfg.epochs)
     rng = state["rng"] if state is not None else _rng_states(world, cfg.device)
     for epoch in range(start_epoch, cfg.epochs):
-        compress = epoch >= warmup_epochs
+        compress, tau = epoch >= warmup_epochs, gumbel_temperature(cfg, epoch)
         plan = batches([len(e) for e in train_eps], cfg.batch_size, cfg.seed * 100003 + epoch)
         if world > 1:  # every rank takes a share of each batch: one smaller than the world would leave some empty
             plan = [idx for idx in plan if len(idx) >= world]
@@ -345,7 +357,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         for idx in plan:
             # Each rank takes its share of the same global batch; DDP averages the gradients.
             batch = collate([train_eps[i] for i in idx[rank::world]], table, cfg.device)
-            loss, terms = objective(batch, compress)
+            loss, terms = objective(batch, compress, tau)
             if world > 1:
                 terms = _mean_over_ranks(terms, cfg.device)
             opt.zero_grad(set_to_none=True)
@@ -365,6 +377,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         metrics = evaluate(models, val_eps, table, method, cfg, cfg.K)
         row = {"epoch": epoch + 1, "seconds": round(time.perf_counter() - t0, 2),
                "lambda": cfg.lam * compress if (cfg.compression or method.compression) else 0.0,
+               **({"tau": round(tau, 4)} if cfg.tau_final else {}),
                **{k: round(v / n_batches, 5) for k, v in sums.items()},
                **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in metrics.items() if k != "usage"}}
         history.append(row)
