@@ -154,3 +154,12 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, re
     r = subprocess.run(["last-train", str(moved), "--out", str(out), *FAST], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr[-1000:]
+    # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
+    from last_ros.tvi.checkpoint import load_checkpoint, save_checkpoint
+    state = load_checkpoint(out / "checkpoint.pt")
+    del state["config"]["tau_final"]
+    save_checkpoint(out / "checkpoint.pt", state)
+    r = subprocess.run(base, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-1000:]
+    r = subprocess.run(base + ["--tau-final", "0.5"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "tau_final 0.0 there, 0.5 now" in r.stderr, r.stderr[-800:]

@@ -426,7 +426,8 @@ RESUME_FREE = ("bags", "out", "device", "eval_episodes", "snapshots", "epochs")
 
 def resume_mismatch(state: dict, cfg: TrainConfig, train_keys, val_keys) -> list[str]:
     """What differs between a checkpoint's settings and data and this run's (empty: it may resume)."""
-    saved = state["config"]
+    # A setting the checkpoint predates was at its default there.
+    saved = {**asdict(TrainConfig()), **state["config"]}
     differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
                if k not in RESUME_FREE and saved.get(k) != v]
     # The warm-up is a share of the epochs: the epochs done must fall on the same side of it.
