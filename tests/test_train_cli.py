@@ -163,3 +163,19 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, re
     assert r.returncode == 0, r.stderr[-1000:]
     r = subprocess.run(base + ["--tau-final", "0.5"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "tau_final 0.0 there, 0.5 now" in r.stderr, r.stderr[-800:]
+
+
+def test_the_papers_model_size_trains_and_its_checkpoint_runs(segmented, tmp_path):
+    """--size paper (App. C's 256/512-d, 3 layers, 8 heads): what last-experiment --size paper trains."""
+    from last_ros.agent.hierarchy import Checkpoint
+
+    out = tmp_path / "paper"
+    r = subprocess.run(["last-train", str(segmented), "--out", str(out), "--size", "paper", "--epochs", "1",
+                        "--batch-size", "4", "--K", "8", "--max-episodes", "6", "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    state = load_checkpoint(out / "checkpoint.pt")
+    assert state["config"]["size"] == "paper"
+    assert (state["model_config"]["d_model"], state["model_config"]["n_layers"], state["model_config"]["n_heads"]) \
+        == (512, 3, 8)
+    assert Checkpoint(out / "checkpoint.pt").high_level() is not None  # the test-time hierarchy loads it
