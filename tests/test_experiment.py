@@ -80,3 +80,11 @@ def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
     assert len(list(root.glob("val-*/*.log"))) == 2 and len(list(root.glob("eval-*/*.log"))) == 2
     table = [(tmp_path / n / "RESULTS.md").read_text().split("## Table 1")[1].split("##")[0] for n in "ab"]
     assert table[0] == table[1] and "| **last** | 2 |" in table[0]
+    # the report's wall time is the union of the sittings' intervals: the two ran at once and count once
+    import json
+
+    from last_ros.evaluate.experiment_report import wall_time
+    timings = json.loads((root / "timings.json").read_text())
+    spans = list(timings["sittings"].values())
+    assert len(spans) == 2 and wall_time(timings) < sum(b - a for a, b in spans)
+    assert wall_time({"sittings": {"a": [0, 10], "b": [5, 20], "c": [30, 31]}, "total": 4}) == 25

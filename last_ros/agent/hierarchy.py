@@ -180,7 +180,7 @@ class Checkpoint:
 
     def __init__(self, path: str | Path, device: str = "cpu", window: int | None = None):
         self.path = Path(path)
-        state = load_checkpoint(self.path, device)
+        state = load_checkpoint(self.path)  # on the CPU: only the nets go to `device`, not the optimiser state
         overrides = {"window": int(window)} if window else {}
         self.models, self.method, self.config = models_from_checkpoint(state, device, self.path, **overrides)
         self.models.eval()

@@ -151,8 +151,9 @@ class Jobs:
     it is still unfinished.
     """
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, tick=None):
         self.n = max(1, n)
+        self.tick, self.ticked = tick, time.monotonic()  # tick(): called about once a minute while waiting
         self.threads = str(max(1, (os.cpu_count() or 2) // self.n))
         self.running: list[tuple] = []
         self.waiting: list[tuple] = []
@@ -224,6 +225,9 @@ class Jobs:
                     return
             if not block:
                 return
+            if self.tick is not None and time.monotonic() - self.ticked > 60:
+                self.tick()
+                self.ticked = time.monotonic()
             time.sleep(0.5)
 
     def wait(self) -> None:
@@ -246,21 +250,24 @@ class Experiment:
         rec = {"levels": self.levels, "episodes": cfg.demos_per_level}
         self.demos = self.root / f"demos-{digest(rec)}"
         self.data_id = digest(rec)
-        self.jobs = Jobs(cfg.jobs)
+        self.jobs = Jobs(cfg.jobs, tick=self.timed)
         self.py = sys.executable
+        self.started = round(time.time())
+        self.sitting_id = f"{self.started}-{os.getpid()}"
 
     def stage(self, text: str) -> None:
-        """Say that a stage starts, and add the wall time since the last one to timings["wall"] (summed over
-        sittings: a sitting killed later keeps what it had done)."""
-        now = time.perf_counter()
-        self.timed("wall", now - self._mark)
-        self._mark = now
+        self.timed()
         say(text)
 
-    def timed(self, key: str, seconds: float) -> None:
+    def timed(self, key: str = "", seconds: float = 0.0) -> None:
+        """Add `seconds` to stage `key`'s job time, and bring this sitting's interval in timings["sittings"]
+        up to now (the report's wall time is the union of the sittings', so that two at once count once,
+        and a sitting killed later keeps what it had done)."""
         with self.exclusive("timings", quiet=True):  # another last-experiment on this root may add its own
             self.timings = json.loads(self.timings_file.read_text()) if self.timings_file.exists() else {}
-            self.timings[key] = round(self.timings.get(key, 0) + seconds, 1)
+            if key:
+                self.timings[key] = round(self.timings.get(key, 0) + seconds, 1)
+            self.timings.setdefault("sittings", {})[self.sitting_id] = [self.started, round(time.time())]
             self.timings_file.write_text(json.dumps(self.timings, indent=1))
 
     @contextmanager
@@ -473,7 +480,6 @@ class Experiment:
 
     # -- the whole ---------------------------------------------------------------------------------------
     def main(self) -> int:
-        self._mark = time.perf_counter()
         say(f"experiment in {self.root}: {len(self.levels)} training levels x {self.cfg.demos_per_level}, "
             f"methods {', '.join(self.cfg.methods)}, {self.cfg.epochs} epochs (snapshots "
             f"{', '.join(map(str, self.cfg.snapshots))}), size {self.cfg.size}, device {self.cfg.device}")

@@ -82,7 +82,7 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
     for task in dict.fromkeys(r["task"] for r in rl):
         bands = {}
         for m in dict.fromkeys(r["method"] for r in rl if r["task"] == task):
-            curves = [torch.load(r["folder"] / "rl_state.pt", weights_only=True)["curve"]
+            curves = [torch.load(r["folder"] / "rl_state.pt", map_location="cpu", weights_only=True)["curve"]
                       for r in rl if r["task"] == task and r["method"] == m]
             # The i-th evaluations of the seeds, side by side (a seed's rounds end at slightly other steps);
             # the table's end is each seed's own last evaluation.
@@ -123,8 +123,10 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
           f"Made by `last-experiment {' '.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
           f"on {platform.node()} ({_machine()}). Time of each stage, its jobs added up ({cfg.jobs} run side by side) "
           "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()
-                                             if k not in ("wall", "total"))
-          + f"; wall time of the sittings: {exp.timings.get('wall', exp.timings.get('total', 0)) / 60:.0f} min.", "",
+                                             if k not in ("wall", "total", "sittings"))
+          + f"; wall time: {wall_time(exp.timings) / 60:.0f} min over {len(exp.timings.get('sittings', {}))} "
+            "sitting(s)" + (" and earlier ones whose times were kept as totals" if "wall" in exp.timings
+                            or "total" in exp.timings else "") + ".", "",
           f"Training: {len(exp.levels)} training levels x {cfg.demos_per_level} demonstrations (recorded through the "
           f"nodes; seeds from 1,000,000), initial segmentation `rules`, model size {cfg.size}, {cfg.epochs} epochs "
           f"with snapshots at {', '.join(map(str, cfg.snapshots))}. LAST and BC: {cfg.seeds} training seeds; the "
@@ -231,6 +233,17 @@ def variant_text(v) -> str:
     """A LAST variant in words: "App. E's MDL at lambda 0.1", "... with warmup=0.1"."""
     names = {"mdl": "App. E's MDL", "mdl-prior": "the code length against fitted priors"}
     return f"{names.get(v[0], v[0])} at lambda {v[1]:g}" + (f" with {v[2]}" if len(v) > 2 and v[2] else "")
+
+
+def wall_time(timings: dict) -> float:
+    """Seconds during which at least one sitting ran (the union of their intervals: two sittings at once
+    count once), plus the totals that sittings before the intervals were kept left behind."""
+    total, end = 0.0, float("-inf")
+    for a, b in sorted(timings.get("sittings", {}).values()):
+        if b > end:
+            total += b - max(a, end)
+            end = b
+    return total + timings.get("wall", 0) + timings.get("total", 0)
 
 
 def _commit() -> str:

@@ -76,7 +76,9 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     replay, done_steps, episodes, curve = Replay(cfg.replay), 0, 0, []
     state_path = out / "rl_state.pt"
     if state_path.exists():
-        state = torch.load(state_path, map_location=cfg.device, weights_only=True)
+        # on the CPU: the RNG states must be CPU tensors, the replay stays on the CPU as new episodes do,
+        # and load_state_dict puts the weights on the learner's device
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
         if state["config"] != asdict(cfg):
             raise ValueError(f"{state_path}: made with other settings; use another --out")
         sac.load(state["learner"])
@@ -182,7 +184,8 @@ class GraphCollector:
         self.teams = [start_team(f"/rl{run}/w{w}", out / "checkpoint.pt", True, [cfg.level],
                                  [rl_seeds(cfg.level, episodes_done + w, 1).start], 0, self.bags / f"w{w}",
                                  seed_stride=cfg.workers, max_steps=cfg.max_steps, greedy=False, reload=True,
-                                 logs=out / "logs", action_timeout_s=60.0) for w in range(cfg.workers)]
+                                 logs=out / "logs", action_timeout_s=60.0, device=cfg.device)
+                      for w in range(cfg.workers)]
         self.taken: set = set()
         self.passed_over = 0
 

@@ -209,6 +209,8 @@ class HighLevelSAC:
         the other's loss."""
         mask = batch["mask"].float()
         n = mask.sum().clamp_min(1)
+        for net in (self.actor, *self.critics):  # acting through the test-time hierarchy set eval mode
+            net.train()
         log_beta, log_k = self._policy(self.actor, batch)
         with torch.no_grad():
             prior_beta, prior_k = self._policy(self.prior, batch)

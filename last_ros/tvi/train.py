@@ -479,6 +479,9 @@ def _restore_rng(states: list[dict], rank: int, world: int, device: str, log) ->
     if len(states) != world:  # the draws of another world size cannot be replayed
         log(f"resuming with {world} process(es) a run of {len(states)}: random draws differ from an uninterrupted run")
     mine = states[rank % len(states)]
+    if ("cuda" in mine) != str(device).startswith("cuda"):  # the Gumbel noise comes from another generator
+        log(f"resuming on {device} a run that began on {'a GPU' if 'cuda' in mine else 'the CPU'}: random draws "
+            "differ from an uninterrupted run")
     torch.set_rng_state(mine["cpu"])
     if "cuda" in mine and str(device).startswith("cuda"):
         torch.cuda.set_rng_state(mine["cuda"], device)
@@ -548,8 +551,10 @@ def _bar(total, desc, enabled):
 
 
 @torch.no_grad()
-def infer_skills(models, eps, table, method, K: int, device="cpu") -> list[tuple]:
-    """Per episode, q's most likely (beta, k) under the constraint, as numpy arrays."""
+def infer_skills(models, eps, table, method, K: int, device=None) -> list[tuple]:
+    """Per episode, q's most likely (beta, k) under the constraint, as numpy arrays (on the models' and
+    the table's device unless told)."""
+    device = device or table.device
     models.eval()
     out = []
     for i in range(0, len(eps), 32):
