@@ -190,3 +190,26 @@ def test_skills_stored_after_their_episode_ended_still_join_it(tmp_path):
     (t,) = load_trajectories(tmp_path / "bag", stats)
     assert t.skills.tolist() == [4, 4] and t.betas.tolist() == [True, False] and t.actions.tolist() == [2, 1]
     assert stats.incomplete == 0 and t.success
+
+
+def test_a_growing_bag_read_as_it_grows_gives_each_episode_once_when_it_is_complete(recorded, tmp_path):
+    """BagTail (what last-rl --graph reads the recorders' bags with) on a bag that grows a few bytes at a
+    time, cut anywhere, even inside a record: every episode comes back once, as soon as its chunk is
+    whole, the same as reading the finished file."""
+    from last_ros.data import BagTail
+
+    full = load_trajectories(recorded[0])
+    data = _mcap(recorded[0]).read_bytes()
+    ends = [c.chunk_start_offset + c.chunk_length for c in _chunks(_mcap(recorded[0]))]
+    growing = tmp_path / "growing.mcap"
+    growing.write_bytes(b"")
+    tail, got, when = BagTail(growing), [], []
+    for size in sorted(set(range(0, len(data), 211)) | {len(data)} | {e - 1 for e in ends} | set(ends)):
+        growing.write_bytes(data[:size])
+        new = tail.new_episodes()
+        got += new
+        when += [size] * len(new)
+    assert len(got) == len(full) and all(_same(g, f) for g, f in zip(got, full))
+    assert all(g.actions.tolist() == f.actions.tolist() and (g.images == f.images).all() for g, f in zip(got, full))
+    # episode i is whole at the end of the i-th episode's chunk (the first chunks hold the schemas)
+    assert when == sorted(when) and all(w in ends for w in when)

@@ -386,6 +386,48 @@ class _BagFile:
                 self._handle(record)
 
 
+class BagTail:
+    """A bag a recorder is still writing, read as it grows: each call decodes only the records appended
+    since the last one and returns the episodes completed since (the recorder ends a chunk at each
+    completed episode). For a learner taking episodes as they are recorded (rl/loop.py): reading the
+    whole file at every look would cost more and more as it grows."""
+
+    def __init__(self, path: str | Path):
+        self.bag, self.offset = _BagFile(Path(path)), 0
+
+    def new_episodes(self, skills: bool = False) -> list[Trajectory]:
+        """Episodes completed since the last call, in recording order; with `skills`, only once skill_node's
+        choice of every step is in too (the recorder waits for them as well)."""
+        from mcap.records import Chunk
+        from mcap.stream_reader import StreamReader, breakup_chunk
+        from mcap.writer import MCAP0_MAGIC
+
+        with open(self.bag.path, "rb") as f:
+            if self.offset == 0:
+                magic = f.read(len(MCAP0_MAGIC))
+                if len(magic) < len(MCAP0_MAGIC):
+                    return []
+                if magic != MCAP0_MAGIC:
+                    raise BagError(f"{self.bag.path}: not an MCAP file")
+                self.offset = f.tell()
+            f.seek(self.offset)
+            records = StreamReader(f, skip_magic=True, emit_chunks=True).records
+            while True:
+                try:
+                    record = next(records)
+                    inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
+                except StopIteration:  # the footer: the recorder has finished the file
+                    break
+                except Exception:  # a record still being written: read it at the next call
+                    break
+                for r in inner:
+                    self.bag._handle(r)
+                self.offset = f.tell()
+        ready = [key for key, ep in self.bag.open.items()
+                 if ep.complete() and (not skills or all(s in ep.skill for s in range(ep.last)))]
+        return [self.bag.trajectory(self.bag.open.pop(key)) for key in ready]
+
+
 @dataclass
 class ReadStats:
     """What reading found: complete episodes, partial ones dropped, damage seen."""
@@ -433,5 +475,5 @@ def load_trajectories(paths, stats: ReadStats | None = None, segmentation: str |
     return list(read_trajectories(paths, stats, segmentation))
 
 
-__all__ = ["BagWriter", "BagError", "ForeignBagError", "DamagedBagWarning", "ReadStats",
+__all__ = ["BagWriter", "BagTail", "BagError", "ForeignBagError", "DamagedBagWarning", "ReadStats",
            "find_bags", "read_trajectories", "load_trajectories"]

@@ -186,16 +186,15 @@ class GraphCollector:
                                  seed_stride=cfg.workers, max_steps=cfg.max_steps, greedy=False, reload=True,
                                  logs=out / "logs", action_timeout_s=60.0, device=cfg.device)
                       for w in range(cfg.workers)]
-        self.taken: set = set()
+        self.tails: dict = {}  # bag file -> BagTail: each look reads only what was appended
+        self.pending: list = []  # complete episodes not yet handed to the learner
         self.passed_over = 0
 
     def collect(self, n: int, goals) -> list[dict]:
         """The `n` newest episodes completed since the last call, as replay records. The teams play on while
         the learner updates, faster than it learns at its updates per step: older episodes, played by older
         policies, are passed over, so that the budget and the update ratio count what the learner used."""
-        import warnings
-
-        from ..data import BagError, DamagedBagWarning, load_trajectories
+        from ..data import BagTail
 
         while True:
             for team in self.teams:
@@ -203,17 +202,12 @@ class GraphCollector:
                     if proc.poll() is not None:
                         raise RuntimeError(f"{proc.name} exited with status {proc.proc.returncode}: "
                                            + " | ".join(proc.lines[-3:]))
-            new = []
-            if self.bags.exists() and any(self.bags.rglob("*.mcap")):
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", DamagedBagWarning)  # the bags are still being written
-                    try:
-                        new = [t for t in load_trajectories(self.bags) if t.key not in self.taken
-                               and t.skills is not None and (t.skills >= 0).all()]
-                    except BagError:
-                        new = []
-            if len(new) >= n:
-                self.taken |= {t.key for t in new}
+            for path in sorted(self.bags.rglob("*.mcap")) if self.bags.exists() else []:
+                tail = self.tails.setdefault(path, BagTail(path))
+                self.pending += [t for t in tail.new_episodes(skills=True)
+                                 if t.skills is not None and (t.skills >= 0).all()]
+            if len(self.pending) >= n:
+                new, self.pending = self.pending, []
                 self.passed_over += len(new) - n
                 newest = sorted(new, key=lambda t: t.provenance.episode_id)[-n:]  # the teams keep pace
                 return [_record(t, goals(t.goal)) for t in newest]
