@@ -19,6 +19,8 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     for stage in ("start train last-lam0.1-s0", "start train bc-s0", "start val bc-s0", "start eval bc-s0",
                   "start train last-lam0.1-tau-final0.5-s0", "start eval last-lam0.1-tau-final0.5-s0"):
         assert stage in first.stdout, stage
+    # Table 1 with App. E's LAST is written before the variant study trains
+    assert first.stdout.index("Table 1 so far") < first.stdout.index("start train last-lam0.1-tau-final0.5-s0")
     tau = [float(r["tau"]) for r in csv.DictReader(open(next(root.glob("train/last-lam0.1-tau-final0.5-s0-*"))
                                                             / "metrics.csv"))]
     assert tau == [1.0, 0.5]  # annealed from --tau to --tau-final over the epochs

@@ -487,6 +487,12 @@ class Experiment:
             self.stage("== 1. record"), self.record()
             self.stage("== 2. segment"), self.segment()
         runs = self.runs()
+        table1, study = [r for r in runs if not r["study"]], [r for r in runs if r["study"]]
+        if study:  # Table 1 with App. E's LAST first: a run stopped during the variant study has its table
+            self.stage(f"== 3. train: Table 1's {len(table1)} runs, then the variant study's {len(study)}")
+            self.train(table1)
+            self.stage("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in table1])
+            self.table(table1, self.choose(table1), pending=study)
         self.stage(f"== 3. train: {len(runs)} runs"), self.train(runs)
         self.stage("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
         choice = self.choose(runs)
@@ -497,17 +503,21 @@ class Experiment:
             say(f"LAST with {variant_text(choice['variant'])} chosen on validation: training its seeds"), self.train(runs)
             self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
             choice = self.choose(runs)
+        self.table(runs, choice, self.rl_runs(runs, choice))
+        return 0
+
+    def table(self, runs: list[dict], choice: dict, rl: list[dict] = (), pending: list[dict] = ()) -> None:
+        """Evaluate the chosen snapshots, run RL, write the report (`pending`: runs still to come)."""
         chosen = [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
         self.stage("== 5. evaluate"), self.evaluate("eval", chosen)
-        rl = self.rl_runs(runs, choice)
         if rl:
             self.stage(f"== 6. online RL: {len(rl)} runs"), self.rl(rl)
         self.stage("== 7. report")
         from ..evaluate.experiment_report import write_results
 
-        path = write_results(self, runs, choice, rl)
-        say(f"written {path}")
-        return 0
+        path = write_results(self, runs, choice, list(rl), list(pending))
+        say(f"written {path}" + (f": Table 1 so far, the {len(pending)} runs of LAST's variant study to come"
+                                 if pending else ""))
 
 
 def parse_args(argv=None):

@@ -104,7 +104,8 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
     return md
 
 
-def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = None) -> Path:
+def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = None,
+                  pending: list[dict] | None = None) -> Path:
     from ..plots import plot_lambda, plot_success
     from .library import library_markdown, library_picture, skill_library
 
@@ -133,6 +134,9 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
           f"others: {cfg.other_seeds}. Evaluation: {cfg.eval_episodes} episodes per level, each level its own seed "
           "block, greedy, each level's own step limit, in-process (the same episodes as through the nodes: "
           "tests/test_eval_cli.py). Every interval is 95%, a bootstrap over training seeds and evaluation episodes.",
+          *(["", f"**So far.** LAST's variant study ({', '.join(r['name'] for r in pending)}) is still to train "
+                 "and be validated; until then LAST is App. E's MDL at lambda 0.1, and the online RL runs after "
+                 "it."] if pending else []),
           "", "## Table 1", "",
           table1([(m, results[m].seeds, summary[m]) for m in cfg.methods if m in results], levels), "",
           f"Each method at the training length chosen on validation ({', '.join(f'{m}: {e}' for m, e in epoch.items())}"
