@@ -336,3 +336,22 @@ def test_code_length_against_fitted_priors():
     assert mdl_prior(sure, many, mask) > mdl_prior(sure, few, mask) > 0
     prev = F.pad(sure[:, :-1], (0, 0, 1, 0))
     assert mdl_loss(sure, many, prev, mask).item() == pytest.approx(0, abs=1e-6)
+
+
+def test_lisas_codebook_restarts_codes_no_segment_picks():
+    """Segment encodings in 4 clusters that share a large common part, far from the codes' start (as the
+    trunk's features are): without restarts one code takes every segment (LISA's codebook collapsed onto
+    one skill in the Table 1 run); with them each cluster gets its own code."""
+    from last_ros.models.transformers import SkillCodebook
+
+    torch.manual_seed(0)
+    centres = 8 * torch.ones(16) + torch.randn(4, 16)
+    used = {}
+    for restart_below in (0.0, 0.1):
+        book = SkillCodebook(10, 16, restart_below=restart_below).train()
+        for _ in range(600):
+            z = centres[torch.randint(4, (64,))] + 0.1 * torch.randn(64, 16)
+            book(z, torch.ones(64, dtype=torch.bool))
+        idx, _, _ = book.eval()(centres, torch.ones(4, dtype=torch.bool))
+        used[restart_below] = len(set(idx.tolist()))
+    assert used == {0.0: 1, 0.1: 4}
