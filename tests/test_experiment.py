@@ -78,6 +78,8 @@ def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
     for job in ("train last-lam0.1-s0", "train last-lam0.1-s1", "val last-lam0.1-s0 ", "val last-lam0.1-s1 ",
                 "eval last-lam0.1-s0 ", "eval last-lam0.1-s1 "):
         assert both.count(f"start {job}") == 1, job
+    # a job's log keeps every sitting's run of it, each under a heading
+    assert all(p.read_text().startswith("== ") for p in root.glob("train/*/train.log"))
     # one log per evaluation (the seeds' names hold a "."; they once shared "last-lam0.log")
     assert len(list(root.glob("val-*/*.log"))) == 2 and len(list(root.glob("eval-*/*.log"))) == 2
     table = [(tmp_path / n / "RESULTS.md").read_text().split("## Table 1")[1].split("##")[0] for n in "ab"]

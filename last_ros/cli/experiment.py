@@ -193,8 +193,11 @@ class Jobs:
             prepare()
         env = {**os.environ, "OMP_NUM_THREADS": self.threads, "MKL_NUM_THREADS": self.threads}
         say(f"start {name}")
-        proc = subprocess.Popen(argv, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=env,
-                                pass_fds=(lock.fileno(),))
+        out = open(log, "a")  # appended: what an earlier sitting's run of the job printed is kept
+        out.write(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} last-experiment: {name}\n")
+        out.flush()
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env, pass_fds=(lock.fileno(),))
+        out.close()  # the child has its own
         self.running.append((name, proc, time.perf_counter(), log, done, lock))
 
     def _reap(self, block: bool = True) -> None:
