@@ -7,6 +7,7 @@ episodes); computes nothing that the stages did not store but statistics.
 from __future__ import annotations
 
 import platform
+import shlex
 import shutil
 import subprocess
 import time
@@ -121,7 +122,7 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
     summary = {m: summarise(res, levels) for m, res in results.items()}
 
     md = ["# Results: LAST on BabyAI, zero-shot (Table 1)", "",
-          f"Made by `last-experiment {' '.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
+          f"Made by `last-experiment {shlex.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
           f"on {platform.node()} ({_machine()}). Time of each stage, its jobs added up ({cfg.jobs} run side by side) "
           "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()
                                              if k not in ("wall", "total", "sittings"))
