@@ -142,6 +142,17 @@ def say(text: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {text}", flush=True)
 
 
+def try_lock(path: Path):
+    """The open file `path` holding an exclusive flock, or None if another process holds it."""
+    f = open(path, "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        return None
+    return f
+
+
 class Jobs:
     """Up to `n` subprocesses at once, each with cores / n threads; the output of each goes to its log.
 
@@ -175,13 +186,7 @@ class Jobs:
 
     @staticmethod
     def _lock(log: Path):
-        f = open(log.with_name(log.name + ".lock"), "w")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.close()
-            return None
-        return f
+        return try_lock(log.with_name(log.name + ".lock"))
 
     def _start(self, job: tuple, lock) -> None:
         name, argv, log, done, finished, prepare = job
@@ -276,13 +281,14 @@ class Experiment:
     @contextmanager
     def exclusive(self, what: str, quiet: bool = False):
         """Hold the root's lock `what` (waiting for another last-experiment that holds it)."""
-        with open(self.root / f".{what}.lock", "w") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                if not quiet:
-                    say(f"waiting for another last-experiment on {self.root} to finish its {what}")
-                fcntl.flock(f, fcntl.LOCK_EX)
+        path = self.root / f".{what}.lock"
+        f = try_lock(path)
+        if f is None:
+            if not quiet:
+                say(f"waiting for another last-experiment on {self.root} to finish its {what}")
+            f = open(path, "w")
+            fcntl.flock(f, fcntl.LOCK_EX)
+        with f:
             yield
 
     # -- 1. record ---------------------------------------------------------------------------------------
@@ -327,6 +333,8 @@ class Experiment:
         (compression term, lambda, study) per pair of --compressions and --lambdas and per --studies
         setting, seed 0 each; the variant chosen on validation (App. E at lambda 0.1 until then) gets
         every seed."""
+        from ..evaluate.experiment_report import variant_order
+
         cfg, out = self.cfg, []
         chosen = chosen or DEFAULT_VARIANT
         for method in cfg.methods:
@@ -335,7 +343,7 @@ class Experiment:
             if method == "last":
                 variants = sorted({(c, lam, "") for c in cfg.compressions for lam in cfg.lambdas}
                                   | {(*DEFAULT_VARIANT[:2], study) for study in cfg.studies} | {chosen},
-                                  key=lambda v: (v != chosen, v[2], v[0], -v[1]))
+                                  key=lambda v: (v != chosen, *variant_order(v)))
             for variant in variants:
                 for seed in range(n) if method != "last" or variant == chosen else range(1):
                     out.append(self.run(method, seed, variant) | {"study": method == "last" and variant != chosen})
@@ -371,8 +379,7 @@ class Experiment:
                 "settings": settings, "flags": flags}
 
     def train(self, runs: list[dict]) -> None:
-        # Table 1's runs first, then the lambda and compression study's: a run cut short has its table
-        for r in sorted(runs, key=lambda r: r.get("study", False)):
+        for r in runs:
             if (r["folder"] / "DONE").exists():
                 continue
             s = r["settings"]

@@ -143,7 +143,7 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
           f"Each method at the training length chosen on validation ({', '.join(f'{m}: {e}' for m, e in epoch.items())}"
           f" epochs); LAST with {variant_text(variant)}, chosen on validation among "
           + ", ".join(variant_text(v) for v in sorted({r["variant"] for r in runs if r["method"] == "last"},
-                                                       key=lambda v: (v[2], v[0], -v[1]))) + "."]
+                                                       key=variant_order)) + "."]
     if "last" in results and "bc" in results:
         d = paired_difference(results["last"], results["bc"], levels)
         avg = d["avg"]
@@ -187,7 +187,7 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
         md.append(f"| {label} | " + " | ".join(f"{100 * mean[e]:.1f}" for e in cfg.snapshots) + f" | {e_best} |")
     # LAST's variants: the lambda study (App. E's MDL, as the paper's), any other compression term, the studies
     last0 = sorted((r for r in runs if r["method"] == "last" and r["seed"] == 0),
-                   key=lambda r: (r["variant"][2], r["variant"][0], -r["variant"][1]))
+                   key=lambda r: variant_order(r["variant"]))
     if len(last0) > 1:
         rows = []
         for r in last0:
@@ -249,6 +249,11 @@ def wall_time(timings: dict) -> float:
             total += b - max(a, end)
             end = b
     return total + timings.get("wall", 0) + timings.get("total", 0)
+
+
+def variant_order(v) -> tuple:
+    """How LAST's variants are listed: the studies after the plain ones, by term, lambda from large to small."""
+    return v[2], v[0], -v[1]
 
 
 def _commit() -> str:
