@@ -38,6 +38,17 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
+def exits(proc, timeout: float, when: str, context=()) -> int:
+    """A node process's exit status; one still running after `timeout` s fails the test with its output
+    (stopped first: a recorder's closing lines say which episodes it still waits for)."""
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.stop()
+        raise AssertionError(f"{proc.name} still running {timeout:.0f} s {when}:\n"
+                             + "\n".join([*context, *proc.lines])) from None
+
+
 def record_pair(bag: Path, levels=LEVELS, episodes=3, namespace="/t", seed=SEED, timeout=90, **bridge_params):
     """Run env_bridge (expert) and recorder as their own processes until the bag is closed."""
     from last_ros.cli.procs import NodeProcess
@@ -47,7 +58,7 @@ def record_pair(bag: Path, levels=LEVELS, episodes=3, namespace="/t", seed=SEED,
                                                    "episodes": episodes, "seed": seed, **bridge_params})
     try:
         assert bridge.wait(timeout) == 0, "\n".join(bridge.lines)
-        assert rec.wait(timeout) == 0, "\n".join(rec.lines)
+        assert exits(rec, timeout, "after the bridge finished", bridge.lines) == 0, "\n".join(rec.lines)
     finally:
         bridge.stop()
         rec.stop()

@@ -2,10 +2,9 @@
 it steps on the answer to the current (episode, step) and ignores the rest."""
 
 import re
-import subprocess
 import threading
 
-from conftest import SEED, assert_replays, wait_for
+from conftest import SEED, assert_replays, exits, wait_for
 from last_ros.cli.procs import NodeProcess
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
@@ -60,10 +59,7 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
     try:
         assert bridge.wait(60) == 0, "\n".join(bridge.lines)
         wait_for(lambda: sum(done for *_, done in seen) == 2, 10, "both terminal observations")
-        try:
-            assert rec.wait(60) == 0, "\n".join(rec.lines)
-        except subprocess.TimeoutExpired:
-            raise AssertionError("the recorder never completed both episodes:\n" + "\n".join(rec.lines)) from None
+        assert exits(rec, 60, "after both terminal observations") == 0, "\n".join(rec.lines)
     finally:
         bridge.stop()
         rec.stop()

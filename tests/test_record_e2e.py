@@ -105,3 +105,46 @@ def test_every_mission_of_a_fast_run_is_recorded(tmp_path):
     with open(path, "rb") as f:
         missions = [m for _, channel, m in make_reader(f).iter_messages() if channel.topic == "/m/mission"]
     assert len(missions) == 30 == len(load_trajectories(tmp_path / "bag"))
+
+
+def test_actions_that_arrive_before_the_first_observation_are_kept(tmp_path):
+    """Topics are not ordered among themselves: a whole episode's actions may reach the recorder before
+    the observation that names their run (a first observation resent late). They were refused, the
+    episode never completed, and the recording hung; they are held until the run is known."""
+    import rclpy
+    from std_msgs.msg import String
+
+    from conftest import exits, wait_for
+    from last_ros.cli.procs import NodeProcess
+    from last_ros.nodes._common import qos_profile
+    from last_ros_msgs.msg import Action, Observation
+
+    level, seed = "BabyAI-GoToObjS4-v0", SEED
+    steps, actions, subgoals = demonstrate(level, seed)
+    rclpy.init()
+    node = rclpy.create_node("test_publisher", namespace="/early")
+    pubs = {t: node.create_publisher(kind, t, qos_profile(t))
+            for t, kind in (("action", Action), ("observation", Observation), ("mission", String))}
+    rec = NodeProcess("recorder", "/early", {"bag": str(tmp_path / "bag"), "episodes": 1})
+    try:
+        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), 60,
+                 "the recorder's subscriptions")
+        pubs["mission"].publish(String(data=steps[0].mission))
+        for i, (action, subgoal) in enumerate(zip(actions, subgoals)):
+            pubs["action"].publish(Action(episode_id=0, step=i, run_id="r1", action=action, source="expert",
+                                          subgoal=subgoal))
+        # In the recorder's queue before any observation: acknowledged means received.
+        assert pubs["action"].wait_for_all_acked(rclpy.duration.Duration(seconds=30))
+        for i, step in enumerate(steps):
+            pubs["observation"].publish(Observation(
+                episode_id=0, step=i, run_id="r1", level=level, seed=seed, image=step.image.reshape(-1),
+                direction=step.direction, last_action=actions[i - 1] if i else -1, mission=step.mission,
+                reward=step.reward, terminated=step.terminated, truncated=step.truncated))
+        assert exits(rec, 30, "after the episode's last observation") == 0, "\n".join(rec.lines)
+    finally:
+        rec.stop()
+        node.destroy_node()
+        rclpy.shutdown()
+    assert not any("refusing" in line for line in rec.lines), "\n".join(rec.lines)
+    (traj,) = load_trajectories(tmp_path / "bag")
+    assert traj.actions.tolist() == actions and traj.subgoals == subgoals

@@ -31,6 +31,8 @@ class Recorder(Node):
         "run_id": ("", "record only this run's messages (default: the run of the first observation)"),
     }
 
+    MAX_EARLY = 100_000  # held messages while no observation has come (a bridge that never starts)
+
     def __init__(self):
         super().__init__("recorder")
         get = declare(self, self.PARAMETERS)
@@ -59,9 +61,10 @@ class Recorder(Node):
                                           compression="" if compression == "none" else compression)
         self.pending: dict[int, list] = {}  # episode id -> [terminal step or None, action steps, skill steps]
         self.completed = 0
-        self.run_id = get("run_id")
+        self.run_id: str | None = get("run_id") or None  # None: the first observation's run, once it comes
         self.done_ids: set[int] = set()  # episodes recorded: a second one under the same id is refused
         self.refused = Counter()
+        self.early: list[tuple] = []  # messages that came before the first observation named the run
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
                                      qos_profile(topic), raw=True)
@@ -85,27 +88,42 @@ class Recorder(Node):
             if self.done:
                 return
             msg = deserialize_message(data, kind) if kind is not None else None
-            if msg is not None and not self._ours(topic, msg):
+            if msg is not None and self.run_id is None and topic != contract.OBSERVATION:
+                # The run is the first observation's, and topics are not ordered among themselves: an
+                # action can arrive first (its observation resent late). Refused, it lost its episode.
+                if len(self.early) < self.MAX_EARLY:
+                    self.early.append((topic, name, kind, data, msg, time.time_ns()))
+                else:
+                    self.refused["a run without observations'"] += 1
                 return
-            if self.bag is None:
-                self.bag = self.make_bag()
-            self.bag.write(name, data)
-            if kind not in (Observation, Action, Skill):
-                return
-            entry = self.pending.setdefault(msg.episode_id, [None, set(), set()])
-            if kind is Observation:
-                if not (msg.terminated or msg.truncated):
-                    return
-                entry[0] = msg.step
-            else:
-                entry[1 if kind is Action else 2].add(msg.step)
-            if entry[0] is not None:
-                self._check(msg.episode_id)
+            self._store(topic, name, kind, data, msg, time.time_ns())
+            if self.run_id is not None and self.early:
+                early, self.early = self.early, []
+                for held in early:
+                    self._store(*held)
         return store
+
+    def _store(self, topic, name, kind, data, msg, t_ns):
+        if self.done or (msg is not None and not self._ours(topic, msg)):
+            return
+        if self.bag is None:
+            self.bag = self.make_bag()
+        self.bag.write(name, data, log_time_ns=t_ns)
+        if kind not in (Observation, Action, Skill):
+            return
+        entry = self.pending.setdefault(msg.episode_id, [None, set(), set()])
+        if kind is Observation:
+            if not (msg.terminated or msg.truncated):
+                return
+            entry[0] = msg.step
+        else:
+            entry[1 if kind is Action else 2].add(msg.step)
+        if entry[0] is not None:
+            self._check(msg.episode_id)
 
     def _ours(self, topic, msg) -> bool:
         """Only this run's messages, and no second episode under a recorded id."""
-        if not self.run_id and topic == contract.OBSERVATION:
+        if self.run_id is None and topic == contract.OBSERVATION:
             self.run_id = msg.run_id
             self.get_logger().info(f"recording run {msg.run_id or '(unnamed)'}")
         why = ("another run's" if msg.run_id != self.run_id else
@@ -136,10 +154,23 @@ class Recorder(Node):
             self.done = True
 
     def finish(self):
+        if self.early:  # no observation ever named the run: kept as they came, none is anyone's episode
+            for topic, name, kind, data, msg, t_ns in self.early:
+                self.bag = self.bag or self.make_bag()
+                self.bag.write(name, data, log_time_ns=t_ns)
+            self.get_logger().warning(f"{len(self.early)} messages came before any observation of their run; "
+                                      "written, but they complete no episode")
+            self.early = []
         if self.bag is None:
             self.get_logger().info(f"nothing recorded: no bag written to {self.folder}")
             return
         info = self.bag.close()
+        for episode_id, (last, actions, skills) in sorted(self.pending.items()):
+            gaps = [] if last is None else [s for s in range(last) if s not in actions]
+            missing = ("its end" if last is None else f"actions at steps {gaps}" if gaps else
+                       f"skill choices at steps {[s for s in range(last) if s not in skills]}")
+            self.get_logger().warning(f"episode {episode_id} incomplete, not counted: {len(actions)} actions, "
+                                      f"waiting for {missing}")
         refused = "".join(f", {n} of {why} messages refused" for why, n in self.refused.items())
         self.get_logger().info(f"bag closed: {self.bag.folder} ({info['message_count']} messages, "
                                f"{self.completed} complete episodes{refused})")
