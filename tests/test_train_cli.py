@@ -179,3 +179,17 @@ def test_the_papers_model_size_trains_and_its_checkpoint_runs(segmented, tmp_pat
     assert (state["model_config"]["d_model"], state["model_config"]["n_layers"], state["model_config"]["n_heads"]) \
         == (512, 3, 8)
     assert Checkpoint(out / "checkpoint.pt").high_level() is not None  # the test-time hierarchy loads it
+
+
+def test_a_skill_library_reads_the_segmentation_its_run_trained_with(segmented, tmp_path):
+    """last-expert-subgoals trains q on the expert's subgoals: its library decodes under them (under the
+    LLM's pieces q would read boundaries and g it never saw), and says so."""
+    from last_ros.evaluate.library import library_markdown, skill_library
+
+    out = tmp_path / "run"
+    r = subprocess.run(["last-train", str(segmented), "--out", str(out), "--method", "last-expert-subgoals",
+                        *FAST[2:], "--epochs", "1"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lib = skill_library(out / "checkpoint.pt", segmented)
+    assert lib["segmentation"] == "expert" and lib == skill_library(out / "checkpoint.pt", segmented, "expert")
+    assert "annotations of the `expert` segmentation" in library_markdown(lib)

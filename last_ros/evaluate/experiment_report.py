@@ -222,8 +222,9 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
         md.append(f"- {m}: [learning curves](results/{m}_curves.png)")
     # the skill libraries
     md += ["", "## The skill libraries", "", "q's segmentation of every demonstration by each method's seed-0 run "
-           "at its chosen length; annotations are the LLM's (`rules`) pieces the skill covers, step numbers "
-           "dropped.", ""]
+           "at its chosen length; annotations are the pieces of its initial segmentation the skill covers (the "
+           "LLM's, `rules`, where the method trains without one; the expert's subgoals for last-expert-subgoals), "
+           "step numbers dropped.", ""]
     for m in names + [x for x in ("love", "lisa") if x in results]:
         lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", exp.bags())
         pic = library_picture(lib, pics / f"{m}_library.png")

@@ -3,10 +3,12 @@
 ROS-free. q decodes every demonstration under the constraint (as pruning
 does); a segment is a stretch under one skill. For each kept skill: how often
 it starts a segment, how long its segments are, the actions it takes, and the
-LLM annotations of the steps it covers ("go to the red ball", "open the
-door"), counted without their step numbers. The annotations come from the
-stored initial segmentation even where the method never saw them (LOVE and
-the no-initial-segmentation ablation), so the effect of language shows.
+annotations of the steps it covers ("go to the red ball", "open the door"),
+counted without their step numbers. q reads the initial segmentation its run
+trained with (the expert's subgoals for last-expert-subgoals), and the
+annotations are that segmentation's. A method that never saw one (LOVE, the
+no-initial-segmentation ablation) is annotated with the stored LLM (`rules`)
+pieces all the same, so the effect of language shows.
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ import numpy as np
 import torch
 
 
-def skill_library(checkpoint: str | Path, bags, segmentation: str = "rules", max_episodes: int = 0) -> dict:
-    """{"method", "skills": [{skill, segments, share, steps, length_median, length_mean, actions (Counter),
-    annotations [(text, share)]}], "episodes", "segments_per_episode"} over the demonstrations in `bags`."""
+def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None, max_episodes: int = 0) -> dict:
+    """{"method", "segmentation", "skills": [{skill, segments, share, steps, length_median, length_mean,
+    actions (Counter), annotations [(text, share)]}], "episodes", "segments_per_episode"} over the
+    demonstrations in `bags`; `segmentation`: the stored one to read (default: the run's own, else rules)."""
     from ..agent import Checkpoint
     from ..data import load_trajectories
     from ..plots import kind
@@ -30,6 +33,8 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str = "rules", max
     ckpt = Checkpoint(checkpoint)
     if not ckpt.method.skills:
         raise ValueError(f"{checkpoint}: a {ckpt.name} checkpoint has no skills")
+    # Under another segmentation than its run's, q would decode inputs it never trained on.
+    segmentation = segmentation or (ckpt.method.segmentation if ckpt.method.initial_segmentation else "rules")
     trajs = sorted(load_trajectories(bags, segmentation=segmentation), key=lambda t: t.key)
     if max_episodes:
         trajs = trajs[:max_episodes]
@@ -74,14 +79,16 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str = "rules", max
                      "length_mean": float(np.mean(lengths[s])) if lengths[s] else 0.0, "actions": actions[s],
                      "annotations": [(text, n / covered) for text, n in notes[s].most_common(3)],
                      "distinctive": max(lift.items(), key=lambda kv: kv[1]) if lift else None})
-    return {"method": ckpt.name, "skills": rows, "episodes": len(eps), "segments_per_episode": total / max(len(eps), 1)}
+    return {"method": ckpt.name, "segmentation": segmentation, "skills": rows, "episodes": len(eps),
+            "segments_per_episode": total / max(len(eps), 1)}
 
 
 def library_markdown(lib: dict) -> str:
     from ..envs import ACTION_NAMES
 
     lines = [f"**{lib['method']}**: {len(lib['skills'])} kept skills, {lib['segments_per_episode']:.1f} segments per "
-             f"demonstration over {lib['episodes']} demonstrations.", "",
+             f"demonstration over {lib['episodes']} demonstrations; annotations of the `{lib['segmentation']}` "
+             "segmentation.", "",
              "| skill | segments | share | median length | actions (most used) | annotations it covers most | "
              "most over-represented |", "|---|---|---|---|---|---|---|"]
     for r in lib["skills"]:
