@@ -14,6 +14,10 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
            "--seeds", "1", "--lambdas", "0.1", "--studies", "tau_final=0.5"]
     bad = subprocess.run(cmd[:-1] + ["tau_finale=0.5"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--studies 'tau_finale=0.5': give setting=value" in bad.stderr
+    before = subprocess.run(cmd + ["--status"], capture_output=True, text=True, timeout=120)
+    assert before.returncode == 0, before.stderr[-2000:]
+    assert "record    0 of 1 chunks" in before.stdout and "train     3 jobs: 3 to do" in before.stdout
+    assert "evaluate  after validation" in before.stdout and not list(root.glob("demos-*"))
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     for stage in ("start train last-lam0.1-s0", "start train bc-s0", "start val bc-s0", "start eval bc-s0",
@@ -44,6 +48,11 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
                         capture_output=True, text=True, timeout=600)
     assert rl.returncode == 0, rl.stdout[-3000:] + rl.stderr[-3000:]
     assert "start rl GoToLocal-v0 last-s1" in rl.stdout and "start eval" not in rl.stdout
+    status = subprocess.run(cmd + ["--eval-episodes", "4", *rl_flags, "--status"], capture_output=True, text=True,
+                            timeout=120).stdout
+    for line in ("record    1 of 1 chunks", "train     3 jobs: 3 done", "validate  3 jobs: 3 done",
+                 "chosen    LAST with", "evaluate  3 jobs: 3 done", "rl        4 jobs: 4 done", "report    "):
+        assert line in status, status
     text = results.read_text()
     assert "## Online RL on downstream tasks (step 4)" in text and "| GoToLocal | flat | " in text
     assert (results.parent / "results" / "rl_GoToLocal.png").read_bytes()[:4] == b"\x89PNG"

@@ -96,6 +96,8 @@ class ExperimentConfig:
     rl_eval_every: int = option(2_000, "RL: environment steps between held-out evaluations")
     rl_eval_episodes: int = option(32, "RL: held-out evaluation episodes")
     quick: bool = option(False, "a smoke run: 3 levels x 6 demonstrations, 2 epochs, tiny evaluations")
+    status: bool = option(False, "print what is done, running (in another last-experiment) and still to do, "
+                                 "stage by stage, and exit: runs nothing")
 
 
 def quick(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -488,6 +490,82 @@ class Experiment:
                           finished=(r["folder"] / "DONE").exists)
         self.jobs.wait()
 
+    # -- where it stands ---------------------------------------------------------------------------------
+    def status(self) -> int:
+        """--status: each stage's jobs, done, running (their lock held by another last-experiment) or to do,
+        in the order main() takes them. Runs nothing; what follows validation is listed once it is done."""
+        def running(log: Path) -> bool:
+            lock = log.with_name(log.name + ".lock")
+            if not lock.exists():
+                return False
+            f = try_lock(lock)
+            if f is not None:
+                f.close()
+            return f is None
+
+        def epoch(r: dict) -> str:
+            try:
+                rows = (r["folder"] / "metrics.csv").read_text().strip().splitlines()[1:]
+            except OSError:
+                return ""
+            return f"epoch {rows[-1].split(',', 1)[0]} of {r['settings']['epochs']}" if rows else ""
+
+        def show(stage: str, jobs: list[tuple[str, bool, Path, str]]) -> None:
+            """jobs: (name, finished, log, progress)."""
+            states = [("done" if done else "running" if running(log) else "started" if log.exists() else "to do",
+                       name, progress) for name, done, log, progress in jobs]
+            counts = {k: sum(st == k for st, *_ in states) for k in ("done", "running", "started", "to do")}
+            print(f"{stage:<9} {len(jobs)} jobs: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n))
+            for st, name, progress in states:
+                if st != "done":
+                    print(f"  {st:<8} {name}" + (f" ({progress})" if progress and st != "to do" else ""))
+
+        def trained(rs):
+            return [(r["name"], (r["folder"] / "DONE").exists(), r["folder"] / "train.log", epoch(r)) for r in rs]
+
+        def evaluated(pairs):
+            return [(r["name"], (out / "episodes.jsonl").exists(), out.with_name(out.name + ".log"), "")
+                    for r, out in pairs]
+
+        cfg = self.cfg
+        print(f"experiment in {self.root}: methods {', '.join(cfg.methods)}")
+        chunks = -(-len(self.levels) // 12)
+        print(f"record    {len(self.bags())} of {chunks} chunks of training levels recorded")
+        runs = self.runs()
+        show("train", trained(runs))
+        val = [(r, self.evaluation("val", r, cfg.snapshots)) for r in runs]
+        show("validate", evaluated(val))
+        if not all((out / "episodes.jsonl").exists() for _, out in val):
+            print("evaluate  after validation: it chooses each method's training length and LAST's variant")
+            print("rl        after validation" if cfg.rl_tasks else "rl        none (no --rl-tasks)")
+        else:
+            from ..evaluate.experiment_report import variant_text
+
+            choice = self.choose(runs)
+            print(f"chosen    LAST with {variant_text(choice['variant'])}")
+            if choice["variant"] != DEFAULT_VARIANT:
+                runs = self.runs(choice["variant"])
+                show("train", trained([r for r in runs if r["method"] == "last" and r["variant"] == choice["variant"]]))
+            best = {(r["method"], r["variant"]): choice["best"].get((r["method"], r["variant"])) for r in runs}
+            chosen = [(r, self.evaluation("eval", r, [best[(r["method"], r["variant"])][0]])) for r in runs
+                      if best[(r["method"], r["variant"])]]
+            show("evaluate", evaluated(chosen))
+            rl = self.rl_runs(runs, choice) if cfg.rl_tasks else []
+            if rl:
+                show("rl", [(f"{r['task'].removeprefix('BabyAI-')} {r['method']}-s{r['seed']}",
+                             (r["folder"] / "DONE").exists(), r["folder"] / "rl.log", "") for r in rl])
+            else:
+                print("rl        none (no --rl-tasks)")
+        results = Path(cfg.results)
+        written = results.exists() and time.strftime("written %Y-%m-%d %H:%M", time.localtime(results.stat().st_mtime))
+        print(f"report    {results}: {written or 'not written yet'}")
+        from ..evaluate.experiment_report import wall_time
+
+        if self.timings:
+            print(f"time      {wall_time(self.timings) / 60:.0f} min of wall time so far, over "
+                  f"{len(self.timings.get('sittings', {}))} sitting(s)")
+        return 0
+
     # -- the whole ---------------------------------------------------------------------------------------
     def main(self) -> int:
         say(f"experiment in {self.root}: {len(self.levels)} training levels x {self.cfg.demos_per_level}, "
@@ -559,7 +637,8 @@ def main(argv=None) -> int:
     if any(e > cfg.epochs or e < 1 for e in cfg.snapshots):
         ap.error(f"--snapshots {cfg.snapshots}: each between 1 and --epochs {cfg.epochs}")
     try:
-        return Experiment(cfg, argv).main()
+        exp = Experiment(cfg, argv)
+        return exp.status() if cfg.status else exp.main()
     except (RuntimeError, ValueError) as exc:
         print(f"last-experiment: {exc}", file=sys.stderr)
         return 1
