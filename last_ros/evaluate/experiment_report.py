@@ -170,8 +170,10 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
     # the ablations (App. F) beside LAST and LAST without MDL
     names = [m for m in ["last", "last-no-mdl", *cfg.methods] if m in results and m not in ("bc", "love", "lisa")]
     names = list(dict.fromkeys(names))
-    md += ["", "## Ablations (App. F)", "", "| method | avg | skills kept | segments per demonstration (LLM's) |",
-           "|---|---|---|---|"]
+    md += ["", "## Ablations (App. F)", "", "Skills kept and q's segments per demonstration at the chosen length, "
+           "beside those of the initial segmentation the method trained with (the LLM's, `rules`; the expert's "
+           "subgoals for last-expert-subgoals; every step where there is none).", "",
+           "| method | avg | skills kept | segments per demonstration (initial segmentation's) |", "|---|---|---|---|"]
     for m in names:
         f = _final(main[m][0], epoch[m])
         segs = f"{f.get('segments', 0):.1f} ({f.get('segments_llm', 0):.1f})" if "segments" in f else ""
