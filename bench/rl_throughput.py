@@ -115,15 +115,16 @@ def loops(args) -> dict:
         pair = {}
         for graph in (False, True):
             with tempfile.TemporaryDirectory() as out:
-                stamps = []  # (time, message) of each log line
                 cfg = RLConfig(checkpoint=str(args.checkpoint), level=args.level, out=out, steps=args.loop_steps,
                                envs=args.envs, max_steps=args.max_steps, batch=args.batch,
                                updates_per_step=args.updates_per_step, eval_every=10 * args.loop_steps,
                                eval_episodes=1, graph=graph, workers=args.workers, seed=rep)
-                train_rl(cfg, log=lambda m: stamps.append((time.perf_counter(), m)))
-            evals = [t for t, m in stamps if "held-out" in m]
-            updates = [(t, int(m.split()[1].rstrip(":"))) for t, m in stamps if m.startswith("steps ")
-                       and "held-out" not in m]
+                timeline = train_rl(cfg, log=lambda m: None)["timeline"]
+            evals = [t for t, kind, _ in timeline if kind == "eval"]
+            updates = [(t, steps) for t, kind, steps in timeline if kind == "update"]
+            if len(updates) < 2:
+                raise SystemExit(f"--loop-steps {args.loop_steps}: {len(updates)} round(s) of updates, too few to "
+                                 "time a steady rate; give a larger budget")
             # whole: from the end of the first evaluation to the last update (collection and updates, the
             # graph's process start included); steady: from the first update on, start-up left out
             key = "graph" if graph else "in_process"

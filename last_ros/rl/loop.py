@@ -55,7 +55,8 @@ class RLConfig:
 
 
 def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
-    """Run (or resume) online RL; returns {"curve": [...], "checkpoint": path}."""
+    """Run (or resume) online RL; returns {"curve": [...], "checkpoint": path, "timeline": this sitting's
+    [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark times}."""
     from ..agent import Agent, Checkpoint
     from ..envs.levels import eval_seeds, rl_seeds
     from ..evaluate.rollout import run_episodes
@@ -90,7 +91,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {len(ckpt.kept) or ckpt.config.K} skills, "
         f"budget {cfg.steps} steps, {cfg.envs} episodes at once")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
-    t0, owed, collector = time.perf_counter(), 0.0, None
+    t0, owed, collector, timeline = time.perf_counter(), 0.0, None, []
     try:
         while True:
             final = done_steps >= cfg.steps
@@ -101,6 +102,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
                                    make_env=make_env)
                 curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
                               "episodes": episodes, "updates": sac.updates})
+                timeline.append((time.perf_counter(), "eval", done_steps))
                 log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
                     f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
@@ -128,6 +130,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
                 terms = sac.update(batch)
                 owed -= 1
             if terms:
+                timeline.append((time.perf_counter(), "update", done_steps))
                 log(f"steps {done_steps}: " + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
                 if cfg.graph:  # the skill nodes take it up at their next episode
                     _save_policy(out, cfg, sac, done_steps, curve, ckpt, load_checkpoint, save_checkpoint)
@@ -136,7 +139,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
             collector.close()
             log(f"graph: {episodes} episodes learned from, {collector.passed_over} older ones passed over")
     _write_curve(out, curve, cfg.level)
-    return {"curve": curve, "checkpoint": str(out / "checkpoint.pt")}
+    return {"curve": curve, "checkpoint": str(out / "checkpoint.pt"), "timeline": timeline}
 
 
 def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
