@@ -3,6 +3,7 @@
     last-experiment                                  # the default size, on this machine (hours)
     last-experiment --size paper --device cuda       # the paper's model size on a GPU
     last-experiment --quick --root /tmp/x --results /tmp/x/RESULTS.md   # a smoke run (minutes)
+    last-experiment ... --status                     # where a run stands: done, running, to do
 
 Stages, each cached under --root (a folder named by a hash of the settings
 it depends on), so the run resumes where it stopped and a changed setting
