@@ -206,29 +206,34 @@ def plot_success(rows: list[dict], levels: list[str], path: str | Path, title: s
 
 def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | Path) -> tuple[Path, Path]:
     """The lambda study: skills kept and segments per demonstration against lambda; and validation and
-    zero-shot success against lambda. rows: {"lambda", "kept", "segments", "segments_llm", "val",
-    "eval": (mean, low, high)}."""
+    zero-shot success against lambda; a line per compression term. rows: {"compression", "lambda", "kept",
+    "segments", "segments_llm", "val", "eval": (mean, low, high)}."""
     plt = _pyplot()
-    rows = sorted(rows, key=lambda r: r["lambda"])
-    x = [r["lambda"] for r in rows]
+    terms = list(dict.fromkeys(r["compression"] for r in rows))
+    series = {c: sorted((r for r in rows if r["compression"] == c), key=lambda r: r["lambda"]) for c in terms}
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    ax.plot(x, [r["kept"] for r in rows], marker="o", label="skills kept")
-    ax.plot(x, [r["segments"] for r in rows], marker="s", label="segments per demonstration")
+    for i, (c, rs) in enumerate(series.items()):
+        x, ls = [r["lambda"] for r in rs], "-" if i == 0 else "--"
+        ax.plot(x, [r["kept"] for r in rs], marker="o", ls=ls, color="C0", label=f"skills kept ({c})")
+        ax.plot(x, [r["segments"] for r in rs], marker="s", ls=ls, color="C1",
+                label=f"segments per demonstration ({c})")
     ax.axhline(rows[0]["segments_llm"], ls=":", color="grey", label="the LLM's pieces")
     ax.set_xscale("log")
     ax.set_xlabel("lambda")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     ax.set_title("LAST: skills and segments against lambda (paper: 4-5, 9-11, 15-20 skills)", fontsize=8)
     a = _save(fig, skills_path)
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    ax.plot(x, [100 * r["val"] for r in rows], marker="o", label="validation")
-    ev = [r["eval"] for r in rows]
-    ax.errorbar(x, [100 * e[0] for e in ev], yerr=[[100 * (e[0] - e[1]) for e in ev], [100 * (e[2] - e[0]) for e in ev]],
-                marker="s", capsize=3, label="zero-shot average (95%)")
+    for i, (c, rs) in enumerate(series.items()):
+        x, ls, ev = [r["lambda"] for r in rs], "-" if i == 0 else "--", [r["eval"] for r in rs]
+        ax.plot(x, [100 * r["val"] for r in rs], marker="o", ls=ls, color="C0", label=f"validation ({c})")
+        ax.errorbar(x, [100 * e[0] for e in ev], yerr=[[100 * (e[0] - e[1]) for e in ev],
+                                                        [100 * (e[2] - e[0]) for e in ev]],
+                    marker="s", ls=ls, color="C1", capsize=3, label=f"zero-shot average, 95% ({c})")
     ax.set_xscale("log")
     ax.set_xlabel("lambda")
     ax.set_ylabel("success (%)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     ax.set_title("LAST: success against lambda", fontsize=9)
     return a, _save(fig, success_path)
 

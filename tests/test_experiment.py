@@ -101,3 +101,17 @@ def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
     spans = list(timings["sittings"].values())
     assert len(spans) == 2 and wall_time(timings) < sum(b - a for a, b in spans)
     assert wall_time({"sittings": {"a": [0, 10], "b": [5, 20], "c": [30, 31]}, "total": 4}) == 25
+
+
+def test_the_lambda_study_draws_a_line_per_compression_term(tmp_path):
+    """App. E's term and the code length against fitted priors, each at three lambdas: the second term's
+    lines are in both pictures (each differs from the one of App. E's term alone)."""
+    from last_ros.plots import plot_lambda
+
+    terms = (("mdl", (13, 13, 7), 0.5), ("mdl-prior", (15, 9, 4), 0.6))  # (term, skills kept per lambda, success)
+    rows = [{"compression": c, "lambda": lam, "kept": k, "segments": 6.0 + lam, "segments_llm": 6.9, "val": v,
+             "eval": (v, v - 0.05, v + 0.05)} for c, ks, v in terms for lam, k in zip((0.01, 0.1, 1.0), ks)]
+    both = plot_lambda(rows, tmp_path / "skills.png", tmp_path / "success.png")
+    alone = plot_lambda(rows[:3], tmp_path / "skills_mdl.png", tmp_path / "success_mdl.png")
+    for a, b in zip(both, alone):
+        assert a.read_bytes()[:4] == b.read_bytes()[:4] == b"\x89PNG" and a.read_bytes() != b.read_bytes()

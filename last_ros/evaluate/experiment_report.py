@@ -196,7 +196,8 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
             e = best[("last", r["variant"])][0]
             f = _final(r, e)
             ev = summarise(from_rows("last", [_rows(exp.evaluation("eval", r, [e]))], levels), levels)["avg"]
-            rows.append({"variant": r["variant"], "lambda": r["variant"][1], "kept": f["kept"],
+            rows.append({"variant": r["variant"], "compression": r["variant"][0], "lambda": r["variant"][1],
+                         "kept": f["kept"],
                          "segments": f.get("segments", 0), "segments_llm": f.get("segments_llm", 0),
                          "val": best[("last", r["variant"])][1][e], "eval": ev})
         md += ["", "## LAST's variants: the lambda study, the compression term and the studies (seed 0)", "",
@@ -207,8 +208,10 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
                for r in rows]
         md += ["", "The paper: 4-5 skills at lambda 1, 9-11 at 0.1, 15-20 at 0.01 (App. E's MDL). The zero-shot "
                "column is reported, not used: the variant was chosen on validation."]
-        study = [r for r in rows if r["variant"][0] == "mdl" and not r["variant"][2]]
-        if len(study) > 1:
+        # App. E's term (the paper's study) and any other compression term given at several lambdas
+        study = [r for r in rows if not r["variant"][2]
+                 and sum(x["compression"] == r["compression"] and not x["variant"][2] for x in rows) > 1]
+        if study:
             a, b = plot_lambda(study, pics / "lambda_skills.png", pics / "lambda_success.png")
             md += ["", f"![skills and segments against lambda](results/{a.name}) "
                        f"![success against lambda](results/{b.name})"]
