@@ -545,8 +545,10 @@ class Experiment:
             choice = self.choose(runs)
             print(f"chosen    LAST with {variant_text(choice['variant'])}")
             if choice["variant"] != DEFAULT_VARIANT:
-                runs = self.runs(choice["variant"])
-                show("train", trained([r for r in runs if r["method"] == "last" and r["variant"] == choice["variant"]]))
+                runs = self.runs(choice["variant"])  # its seeds, trained and validated after the choice
+                seeds = [r for r in runs if r["method"] == "last" and r["variant"] == choice["variant"]]
+                show("train", trained(seeds))
+                show("validate", evaluated([(r, self.evaluation("val", r, cfg.snapshots)) for r in seeds]))
             best = {(r["method"], r["variant"]): choice["best"].get((r["method"], r["variant"])) for r in runs}
             chosen = [(r, self.evaluation("eval", r, [best[(r["method"], r["variant"])][0]])) for r in runs
                       if best[(r["method"], r["variant"])]]
