@@ -407,6 +407,16 @@ class Experiment:
                     if kind == "val" else {"levels": "eval", "episodes": cfg.eval_episodes})
         return self.root / f"{kind}-{digest(settings)}" / (run["folder"].name + "-e" + "_".join(map(str, epochs)))
 
+    @staticmethod
+    def log_of(out: Path) -> Path:
+        """An evaluation's log, beside its folder (not with_suffix: "last-lam0.1-s0-..." would be
+        "last-lam0.log", one log for every seed)."""
+        return out.with_name(out.name + ".log")
+
+    def chosen(self, runs: list[dict], choice: dict) -> list[tuple[dict, list[int]]]:
+        """Each run with its snapshot chosen on validation: what stage 5 evaluates."""
+        return [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
+
     def evaluate(self, kind: str, todo: list[tuple[dict, list[int]]]) -> None:
         cfg = self.cfg
         for run, epochs in todo:
@@ -421,9 +431,8 @@ class Experiment:
                          "--max-steps", str(cfg.val_max_steps)]
             else:
                 argv += ["--episodes", str(cfg.eval_episodes)]
-            # (not with_suffix: "last-lam0.1-s0-..." would be "last-lam0.log", one log for every seed)
             self.jobs.run(f"{kind} {run['name']} (epochs {', '.join(map(str, epochs))})", argv,
-                          out.with_name(out.name + ".log"), done=lambda dt, kind=kind: self.timed(kind, dt),
+                          self.log_of(out), done=lambda dt, kind=kind: self.timed(kind, dt),
                           finished=(out / "episodes.jsonl").exists,
                           # an interrupted evaluation: derived data, made again (under the job's lock)
                           prepare=lambda out=out: out.exists() and shutil.rmtree(out))
@@ -525,7 +534,7 @@ class Experiment:
             return [(r["name"], (r["folder"] / "DONE").exists(), r["folder"] / "train.log", epoch(r)) for r in rs]
 
         def evaluated(pairs):
-            return [(r["name"], (out / "episodes.jsonl").exists(), out.with_name(out.name + ".log"), "")
+            return [(r["name"], (out / "episodes.jsonl").exists(), self.log_of(out), "")
                     for r, out in pairs]
 
         cfg = self.cfg
@@ -549,10 +558,7 @@ class Experiment:
                 seeds = [r for r in runs if r["method"] == "last" and r["variant"] == choice["variant"]]
                 show("train", trained(seeds))
                 show("validate", evaluated([(r, self.evaluation("val", r, cfg.snapshots)) for r in seeds]))
-            best = {(r["method"], r["variant"]): choice["best"].get((r["method"], r["variant"])) for r in runs}
-            chosen = [(r, self.evaluation("eval", r, [best[(r["method"], r["variant"])][0]])) for r in runs
-                      if best[(r["method"], r["variant"])]]
-            show("evaluate", evaluated(chosen))
+            show("evaluate", evaluated([(r, self.evaluation("eval", r, e)) for r, e in self.chosen(runs, choice)]))
             rl = self.rl_runs(runs, choice) if cfg.rl_tasks else []
             if rl:
                 show("rl", [(f"{r['task'].removeprefix('BabyAI-')} {r['method']}-s{r['seed']}",
@@ -599,8 +605,7 @@ class Experiment:
 
     def table(self, runs: list[dict], choice: dict, rl: list[dict] = (), pending: list[dict] = ()) -> None:
         """Evaluate the chosen snapshots, run RL, write the report (`pending`: runs still to come)."""
-        chosen = [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
-        self.stage("== 5. evaluate"), self.evaluate("eval", chosen)
+        self.stage("== 5. evaluate"), self.evaluate("eval", self.chosen(runs, choice))
         if rl:
             self.stage(f"== 6. online RL: {len(rl)} runs"), self.rl(rl)
         self.stage("== 7. report")
