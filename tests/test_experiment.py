@@ -54,7 +54,8 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
                  "chosen    LAST with", "evaluate  3 jobs: 3 done", "rl        4 jobs: 4 done", "report    "):
         assert line in status, status
     text = results.read_text()
-    assert "## Online RL on downstream tasks (step 4)" in text and "| GoToLocal | flat | " in text
+    assert "## Online RL on downstream tasks (step 4)" in text and "| method | GoToLocal | avg |" in text
+    assert "\n| flat | " in text and "\n| last | " in text
     assert (results.parent / "results" / "rl_GoToLocal.png").read_bytes()[:4] == b"\x89PNG"
     # the band is the mean over the seeds' own curves
     rows = list(csv.DictReader(open(results.parent / "results" / "rl_curves.csv")))
@@ -115,3 +116,23 @@ def test_the_lambda_study_draws_a_line_per_compression_term(tmp_path):
     alone = plot_lambda(rows[:3], tmp_path / "skills_mdl.png", tmp_path / "success_mdl.png")
     for a, b in zip(both, alone):
         assert a.read_bytes()[:4] == b.read_bytes()[:4] == b"\x89PNG" and a.read_bytes() != b.read_bytes()
+
+
+def test_the_rl_table_is_one_table_a_row_per_method_a_column_per_task():
+    """Its rows stay together under one header (a picture between them once cut the table after the first
+    task), a missing run leaves its cell and the average empty, and the average is over the per-seed means."""
+    from last_ros.evaluate.experiment_report import rl_table
+
+    def curve(start, end):
+        return [{"steps": 0, "success": start}, {"steps": 10_000, "success": end}]
+
+    curves = {("BabyAI-Synth-v0", "last"): [curve(0.3, 0.5), curve(0.3, 0.7)],
+              ("BabyAI-Synth-v0", "flat"): [curve(0.0, 0.1), curve(0.0, 0.0)],
+              ("BabyAI-BossLevel-v0", "last"): [curve(0.2, 0.3), curve(0.2, 0.5)]}
+    md = rl_table(curves)
+    assert md[0] == "| method | Synth | Boss | avg |" and md[1] == "|---|---|---|---|"
+    assert len(md) == 4 and all(line.startswith("| ") and line.count("|") == 5 for line in md[2:])
+    last, flat = md[2].split(" | "), md[3].split(" | ")
+    assert last[1].startswith("30 → 60 [") and last[2].startswith("20 → 40 [")
+    assert last[3].startswith("50 [") and last[3] != "50 [50, 50] |"  # per seed: 0.4 and 0.6
+    assert flat[1].startswith("0 → 5 [0, ") and flat[2] == "" and flat[3] == " |"

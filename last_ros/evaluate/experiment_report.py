@@ -61,6 +61,30 @@ def _pct(point: dict) -> str:
     return f"{100 * point['success']:.0f} [{100 * point['low']:.0f}, {100 * point['high']:.0f}]"
 
 
+def rl_table(curves: dict) -> list[str]:
+    """The markdown table of online RL: a row per method, a column per task and their average. A cell is the
+    held-out success at 0 steps, then at the end of the budget with a 95% t-interval over the seeds.
+    `curves[(task, method)]` is the list of the seeds' curves (each a list of evaluations)."""
+    tasks, methods = list(dict.fromkeys(t for t, _ in curves)), list(dict.fromkeys(m for _, m in curves))
+    md = ["| method | " + " | ".join(short(t) for t in tasks) + " | avg |", "|---" * (len(tasks) + 2) + "|"]
+    for m in methods:
+        cells, ends = [], []
+        for t in tasks:
+            seeds = curves.get((t, m))
+            if not seeds:
+                cells.append("")
+                continue
+            start = sum(c[0]["success"] for c in seeds) / len(seeds)
+            cells.append(f"{100 * start:.0f} → {_pct(_over_seeds([c[-1] for c in seeds]))}")
+            ends.append([c[-1] for c in seeds])
+        n = min(map(len, ends)) if ends and len(ends) == len(tasks) else 0
+        # the average over the tasks, per seed; its interval is over those per-seed averages
+        avg = _over_seeds([{"steps": 0, "success": sum(e[s]["success"] for e in ends) / len(ends)}
+                           for s in range(n)]) if n else None
+        md.append(f"| {m} | " + " | ".join(cells) + f" | {_pct(avg) if avg else ''} |")
+    return md
+
+
 def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
     """Online RL: success against environment steps per task, mean and 95% interval over seeds."""
     import csv
@@ -71,32 +95,33 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
     from ..rl.loop import RLConfig
 
     cfg = exp.cfg
+    curves = {(r["task"], r["method"]): [] for r in rl}
+    for r in rl:
+        curves[r["task"], r["method"]].append(
+            torch.load(r["folder"] / "rl_state.pt", map_location="cpu", weights_only=True)["curve"])
+    steps = [c[-1]["steps"] for seeds in curves.values() for c in seeds]
     md = ["", "## Online RL on downstream tasks (step 4)", "",
           f"`last-rl` from each method's seed-0 checkpoint at its chosen length (a budget of {cfg.rl_steps} "
-          f"environment steps, whose last round of episodes runs to its end; {cfg.rl_seeds} seeds, held-out "
-          f"success over {cfg.rl_eval_episodes} episodes every {cfg.rl_eval_every} steps, episodes capped at "
-          f"{RLConfig().max_steps} steps); `bc` fine-tunes BC over actions near itself, `flat` is SAC from "
-          "scratch. Mean and a 95% t-interval over the seeds. Held-out episodes stop at that cap, so the success "
-          "at 0 steps is below Table 1's, where each level has its own step limit.", "",
-          "| task | method | at 0 steps | at the end of the budget |", "|---|---|---|---|"]
+          f"environment steps, whose last round of episodes runs to its end: {min(steps)} to {max(steps)} steps; "
+          f"{cfg.rl_seeds} seeds, held-out success over {cfg.rl_eval_episodes} episodes every {cfg.rl_eval_every} "
+          f"steps, episodes capped at {RLConfig().max_steps} steps); `bc` fine-tunes BC over actions near itself, "
+          "`flat` is SAC from scratch. Each cell: success at 0 steps (mean over the seeds) → at the "
+          "end of the budget, mean and a 95% t-interval over the seeds; `avg` averages the tasks per seed. "
+          "Held-out episodes stop at that cap, so the success at 0 steps is below Table 1's, where each level has "
+          "its own step limit.", "", *rl_table(curves), ""]
     rows_csv = []
-    for task in dict.fromkeys(r["task"] for r in rl):
+    for task in dict.fromkeys(t for t, _ in curves):
         bands = {}
-        for m in dict.fromkeys(r["method"] for r in rl if r["task"] == task):
-            curves = [torch.load(r["folder"] / "rl_state.pt", map_location="cpu", weights_only=True)["curve"]
-                      for r in rl if r["task"] == task and r["method"] == m]
-            # The i-th evaluations of the seeds, side by side (a seed's rounds end at slightly other steps);
-            # the table's end is each seed's own last evaluation.
-            band = [_over_seeds([c[i] for c in curves]) for i in range(min(len(c) for c in curves))]
-            for i, b in enumerate(band):
-                rows_csv.append([task, m, i, round(b["steps"]), f"{b['success']:.4f}", f"{b['low']:.4f}",
-                                 f"{b['high']:.4f}", len(curves)])
-            bands[m] = band
-            end = _over_seeds([c[-1] for c in curves])
-            md.append(f"| {short(task)} | {m} | {_pct(band[0])} | {_pct(end)} after {end['steps']:.0f} steps |")
+        for (t, m), seeds in curves.items():
+            if t != task:
+                continue
+            # The i-th evaluations of the seeds, side by side (a seed's rounds end at slightly other steps)
+            bands[m] = [_over_seeds([c[i] for c in seeds]) for i in range(min(len(c) for c in seeds))]
+            rows_csv += [[task, m, i, round(b["steps"]), f"{b['success']:.4f}", f"{b['low']:.4f}",
+                          f"{b['high']:.4f}", len(seeds)] for i, b in enumerate(bands[m])]
         pic = plot_rl_curves(bands, pics / f"rl_{short(task)}.png", f"{short(task)}: held-out success, "
                                                                     f"mean and 95% over {cfg.rl_seeds} seeds")
-        md += ["", f"![online RL on {short(task)}](results/{pic.name})", ""]
+        md += [f"![online RL on {short(task)}](results/{pic.name})", ""]
     with open(pics / "rl_curves.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["task", "method", "evaluation", "steps", "success", "low95", "high95", "seeds"])
