@@ -147,7 +147,7 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
     summary = {m: summarise(res, levels) for m, res in results.items()}
 
     md = ["# Results: LAST on BabyAI, zero-shot (Table 1)", "",
-          f"Made by `last-experiment {shlex.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit()}, "
+          f"Made by `last-experiment {shlex.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit(out)}, "
           f"on {platform.node()} ({_machine()}). Time of each stage, its jobs added up ({cfg.jobs} run side by side) "
           "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()
                                              if k not in ("wall", "total", "sittings"))
@@ -287,13 +287,17 @@ def variant_order(v) -> tuple:
     return v[2], v[0], -v[1]
 
 
-def _commit() -> str:
+def _commit(report: Path) -> str:
+    """HEAD, and whether the code differs from it: the report's own file and pictures (written by an earlier
+    report of this run, or the one before) are not the code that made it."""
     repo = Path(__file__).resolve().parents[2]
+    ours = [":(exclude)" + str(p.resolve().relative_to(repo)) for p in (report, report.parent / "results")
+            if p.resolve().is_relative_to(repo)]
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                               cwd=repo).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, cwd=repo).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *ours],
+                               capture_output=True, text=True, cwd=repo).stdout.strip()
         return head + (" (with uncommitted changes)" if dirty else "") if head else "unknown"
     except OSError:
         return "unknown"
