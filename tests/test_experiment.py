@@ -136,3 +136,23 @@ def test_the_rl_table_is_one_table_a_row_per_method_a_column_per_task():
     assert last[1].startswith("30 → 60 [") and last[2].startswith("20 → 40 [")
     assert last[3].startswith("50 [") and last[3] != "50 [50, 50] |"  # per seed: 0.4 and 0.6
     assert flat[1].startswith("0 → 5 [0, ") and flat[2] == "" and flat[3] == " |"
+
+
+def test_the_reports_commit_is_dirty_for_code_not_for_the_report_itself(tmp_path):
+    """last-experiment writes RESULTS.md twice (Table 1 before the variant study, then all): the second must
+    not call the code uncommitted because of the first."""
+    from last_ros.evaluate.experiment_report import _commit
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    report, picture, code = tmp_path / "docs" / "RESULTS.md", tmp_path / "docs" / "results" / "a.png", tmp_path / "x.py"
+    for f in (report, picture, code):
+        f.write_text("1")
+    git("init", "-q"), git("add", "."), git("commit", "-qm", "one")
+    report.write_text("2"), picture.write_text("2")
+    assert not _commit(report, tmp_path).endswith("(with uncommitted changes)")
+    code.write_text("2")
+    assert _commit(report, tmp_path).endswith("(with uncommitted changes)")

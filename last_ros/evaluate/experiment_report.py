@@ -287,10 +287,10 @@ def variant_order(v) -> tuple:
     return v[2], v[0], -v[1]
 
 
-def _commit(report: Path) -> str:
+def _commit(report: Path, repo: Path | None = None) -> str:
     """HEAD, and whether the code differs from it: the report's own file and pictures (written by an earlier
     report of this run, or the one before) are not the code that made it."""
-    repo = Path(__file__).resolve().parents[2]
+    repo = (repo or Path(__file__).resolve().parents[2]).resolve()
     ours = [":(exclude)" + str(p.resolve().relative_to(repo)) for p in (report, report.parent / "results")
             if p.resolve().is_relative_to(repo)]
     try:
