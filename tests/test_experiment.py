@@ -153,6 +153,6 @@ def test_the_reports_commit_is_dirty_for_code_not_for_the_report_itself(tmp_path
         f.write_text("1")
     git("init", "-q"), git("add", "."), git("commit", "-qm", "one")
     report.write_text("2"), picture.write_text("2")
-    assert not _commit(report, tmp_path).endswith("(with uncommitted changes)")
+    assert not _commit((report, picture.parent), tmp_path).endswith("(with uncommitted changes)")
     code.write_text("2")
-    assert _commit(report, tmp_path).endswith("(with uncommitted changes)")
+    assert _commit((report, picture.parent), tmp_path).endswith("(with uncommitted changes)")

@@ -147,8 +147,9 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
     summary = {m: summarise(res, levels) for m, res in results.items()}
 
     md = ["# Results: LAST on BabyAI, zero-shot (Table 1)", "",
-          f"Made by `last-experiment {shlex.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, commit {_commit(out)}, "
-          f"on {platform.node()} ({_machine()}). Time of each stage, its jobs added up ({cfg.jobs} run side by side) "
+          f"Made by `last-experiment {shlex.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, "
+          f"commit {_commit((out, pics))}, on {platform.node()} ({_machine()}). Time of each stage, its jobs added "
+          f"up ({cfg.jobs} run side by side) "
           "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()
                                              if k not in ("wall", "total", "sittings"))
           + f"; wall time: {wall_time(exp.timings) / 60:.0f} min over {len(exp.timings.get('sittings', {}))} "
@@ -287,12 +288,11 @@ def variant_order(v) -> tuple:
     return v[2], v[0], -v[1]
 
 
-def _commit(report: Path, repo: Path | None = None) -> str:
-    """HEAD, and whether the code differs from it: the report's own file and pictures (written by an earlier
-    report of this run, or the one before) are not the code that made it."""
+def _commit(own: tuple[Path, ...], repo: Path | None = None) -> str:
+    """HEAD, and whether the code differs from it: the report's `own` files (RESULTS.md and its pictures
+    folder, written by an earlier report of this run, or the one before) are not the code that made it."""
     repo = (repo or Path(__file__).resolve().parents[2]).resolve()
-    ours = [":(exclude)" + str(p.resolve().relative_to(repo)) for p in (report, report.parent / "results")
-            if p.resolve().is_relative_to(repo)]
+    ours = [":(exclude)" + str(p.resolve().relative_to(repo)) for p in own if p.resolve().is_relative_to(repo)]
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                               cwd=repo).stdout.strip()
