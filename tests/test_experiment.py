@@ -57,18 +57,18 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     assert "## Online RL on downstream tasks (step 4)" in text and "| method | GoToLocal | avg |" in text
     assert "\n| flat | " in text and "\n| last | " in text
     assert (results.parent / "results" / "rl_GoToLocal.png").read_bytes()[:4] == b"\x89PNG"
-    # the band is the mean over the seeds' own curves
+    # the band is the mean over the seeds' own curves: it starts at their first evaluation and ends at their last
     rows = list(csv.DictReader(open(results.parent / "results" / "rl_curves.csv")))
     for method in ("last", "flat"):
         curves = [torch.load(p, weights_only=True)["curve"]
                   for p in sorted(root.glob(f"rl-*/GoToLocal-v0/{method}-s*/rl_state.pt"))]
         assert len(curves) == 2, method
         mine = [r for r in rows if r["method"] == method]
-        assert len(mine) == min(len(c) for c in curves) >= 2
-        for r in mine:
-            i = int(r["evaluation"])
+        assert len(mine) >= 2 and [int(r["steps"]) for r in mine] == sorted(int(r["steps"]) for r in mine)
+        for r, i in ((mine[0], 0), (mine[-1], -1)):
             assert abs(float(r["success"]) - sum(c[i]["success"] for c in curves) / 2) < 1e-4
-            assert float(r["low95"]) <= float(r["success"]) <= float(r["high95"]) and r["seeds"] == "2"
+        assert all(float(r["low95"]) <= float(r["success"]) <= float(r["high95"]) and r["seeds"] == "2"
+                   for r in mine)
 
 
 def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
@@ -156,3 +156,17 @@ def test_the_reports_commit_is_dirty_for_code_not_for_the_report_itself(tmp_path
     assert not _commit((report, picture.parent), tmp_path).endswith("(with uncommitted changes)")
     code.write_text("2")
     assert _commit((report, picture.parent), tmp_path).endswith("(with uncommitted changes)")
+
+
+def test_the_rl_band_aligns_seeds_that_evaluate_at_other_steps():
+    """A seed evaluates after its rounds of episodes, so seeds differ in where and how often: the band is
+    interpolated to a common grid and ends at every seed's final evaluation, the table's end of the budget
+    (it once paired the seeds' i-th evaluations, so a seed's last one met another's second-last)."""
+    from last_ros.evaluate.experiment_report import rl_band
+
+    s0 = [{"steps": 0, "success": 0.4}, {"steps": 1500, "success": 0.2}, {"steps": 3000, "success": 0.6}]
+    s1 = [{"steps": 0, "success": 0.2}, {"steps": 2500, "success": 0.4}]
+    band = rl_band([s0, s1], every=1000, budget=2000)
+    assert [round(b["steps"]) for b in band] == [0, 1000, 2750]
+    assert [round(b["success"], 4) for b in band] == [0.3, round((0.4 - 0.2 / 1.5 + 0.2 + 0.2 / 2.5) / 2, 4), 0.5]
+    assert all(b["low"] <= b["success"] <= b["high"] for b in band)

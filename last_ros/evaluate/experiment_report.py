@@ -61,6 +61,19 @@ def _pct(point: dict) -> str:
     return f"{100 * point['success']:.0f} [{100 * point['low']:.0f}, {100 * point['high']:.0f}]"
 
 
+def rl_band(seeds: list[list[dict]], every: int, budget: int) -> list[dict]:
+    """One method's curve on one task, mean and 95% t-interval over the seeds. Each seed evaluates after its
+    rounds of episodes, so at its own steps: those are interpolated linearly to every `every` steps below the
+    budget, and the last point is each seed's final evaluation (the table's end of the budget)."""
+    import numpy as np
+
+    def at(g: int, c: list[dict]) -> dict:
+        return {"steps": g, "success": float(np.interp(g, [p["steps"] for p in c], [p["success"] for p in c]))}
+
+    grid = range(0, min(budget, min(c[-1]["steps"] for c in seeds) + 1), every)  # where every seed has been
+    return [_over_seeds([at(g, c) for c in seeds]) for g in grid] + [_over_seeds([c[-1] for c in seeds])]
+
+
 def rl_table(curves: dict) -> list[str]:
     """The markdown table of online RL: a row per method, a column per task and their average. A cell is the
     held-out success at 0 steps, then at the end of the budget with a 95% t-interval over the seeds.
@@ -108,23 +121,24 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
           "`flat` is SAC from scratch. Each cell: success at 0 steps (mean over the seeds) → at the "
           "end of the budget, mean and a 95% t-interval over the seeds; `avg` averages the tasks per seed. "
           "Held-out episodes stop at that cap, so the success at 0 steps is below Table 1's, where each level has "
-          "its own step limit.", "", *rl_table(curves), ""]
+          "its own step limit. In the pictures and the CSV, the seeds' evaluations, which fall after their rounds "
+          f"of episodes at slightly other steps, are interpolated to every {cfg.rl_eval_every} steps; the last "
+          "point is each seed's final evaluation, as in the table.", "", *rl_table(curves), ""]
     rows_csv = []
     for task in dict.fromkeys(t for t, _ in curves):
         bands = {}
         for (t, m), seeds in curves.items():
             if t != task:
                 continue
-            # The i-th evaluations of the seeds, side by side (a seed's rounds end at slightly other steps)
-            bands[m] = [_over_seeds([c[i] for c in seeds]) for i in range(min(len(c) for c in seeds))]
-            rows_csv += [[task, m, i, round(b["steps"]), f"{b['success']:.4f}", f"{b['low']:.4f}",
-                          f"{b['high']:.4f}", len(seeds)] for i, b in enumerate(bands[m])]
+            bands[m] = rl_band(seeds, cfg.rl_eval_every, cfg.rl_steps)
+            rows_csv += [[task, m, round(b["steps"]), f"{b['success']:.4f}", f"{b['low']:.4f}",
+                          f"{b['high']:.4f}", len(seeds)] for b in bands[m]]
         pic = plot_rl_curves(bands, pics / f"rl_{short(task)}.png", f"{short(task)}: held-out success, "
                                                                     f"mean and 95% over {cfg.rl_seeds} seeds")
         md += [f"![online RL on {short(task)}](results/{pic.name})", ""]
     with open(pics / "rl_curves.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["task", "method", "evaluation", "steps", "success", "low95", "high95", "seeds"])
+        w.writerow(["task", "method", "steps", "success", "low95", "high95", "seeds"])
         w.writerows(rows_csv)
     md.append("Curves as CSV: [results/rl_curves.csv](results/rl_curves.csv).")
     return md
