@@ -61,6 +61,11 @@ def _pct(point: dict) -> str:
     return f"{100 * point['success']:.0f} [{100 * point['low']:.0f}, {100 * point['high']:.0f}]"
 
 
+def _end(seeds: list[list[dict]]) -> dict:
+    """The end of the budget: each seed's final evaluation, mean and 95% t-interval over the seeds."""
+    return _over_seeds([c[-1] for c in seeds])
+
+
 def rl_band(seeds: list[list[dict]], every: int, budget: int) -> list[dict]:
     """One method's curve on one task, mean and 95% t-interval over the seeds. Each seed evaluates after its
     rounds of episodes, so at its own steps: those are interpolated linearly to every `every` steps below the
@@ -71,7 +76,7 @@ def rl_band(seeds: list[list[dict]], every: int, budget: int) -> list[dict]:
         return {"steps": g, "success": float(np.interp(g, [p["steps"] for p in c], [p["success"] for p in c]))}
 
     grid = range(0, min(budget, min(c[-1]["steps"] for c in seeds) + 1), every)  # where every seed has been
-    return [_over_seeds([at(g, c) for c in seeds]) for g in grid] + [_over_seeds([c[-1] for c in seeds])]
+    return [_over_seeds([at(g, c) for c in seeds]) for g in grid] + [_end(seeds)]
 
 
 def rl_table(curves: dict) -> list[str]:
@@ -88,7 +93,7 @@ def rl_table(curves: dict) -> list[str]:
                 cells.append("")
                 continue
             start = sum(c[0]["success"] for c in seeds) / len(seeds)
-            cells.append(f"{100 * start:.0f} → {_pct(_over_seeds([c[-1] for c in seeds]))}")
+            cells.append(f"{100 * start:.0f} → {_pct(_end(seeds))}")
             ends.append([c[-1] for c in seeds])
         n = min(map(len, ends)) if ends and len(ends) == len(tasks) else 0
         # the average over the tasks, per seed; its interval is over those per-seed averages
