@@ -15,7 +15,7 @@ levels on the same seeds two ways:
               excluded), and end to end, from launching the processes to the
               recorder's exit (start-up, discovery and bag closing included).
 
-A seed on which the bot fails or overruns its time budget is skipped and the
+A seed on which the bot fails or overruns its planning budget is skipped and the
 next one taken, in both paths alike, so both run the same episodes; steps are
 every env step taken, a skipped seed's partial episode included. The bag is
 read back with `load_trajectories` and must hold the in-process episodes
@@ -46,7 +46,7 @@ from pathlib import Path
 
 import yaml
 
-from last_ros.envs import Episode, Expert, ExpertFailure, ExpertTimeout, check_level
+from last_ros.envs import PLANNING_BUDGET, Episode, Expert, ExpertFailure, ExpertOverBudget, ExpertStalled, check_level
 from last_ros.envs.levels import TRAIN_SEED_START
 
 DEFAULT_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PutNextLocal-v0", "BabyAI-BossLevel-v0")
@@ -62,12 +62,12 @@ class BenchError(RuntimeError):
 # --------------------------------------------------------------------------- in-process
 
 
-def in_process(levels, episodes: int, seed_start: int, budget_s: float) -> dict:
+def in_process(levels, episodes: int, seed_start: int, budget: int) -> dict:
     """The bot on one env per level, as the bridge runs it, minus ROS."""
     seconds, steps, skipped, recorded = 0.0, 0, [], []
     for level in levels:
         env = Episode(level)  # constructed outside the timed loop
-        expert = Expert(env, budget_s)
+        expert = Expert(env, budget)
         done, seed, skips = 0, seed_start, 0
         t0 = time.perf_counter()
         while done < episodes and skips < MAX_SKIPS:
@@ -79,7 +79,7 @@ def in_process(levels, episodes: int, seed_start: int, budget_s: float) -> dict:
                     action, _ = expert.act()
                     step = env.step(action)
                     actions.append(action)
-            except (ExpertTimeout, ExpertFailure) as exc:
+            except (ExpertOverBudget, ExpertStalled, ExpertFailure) as exc:
                 skipped.append(f"{level} seed {seed} ({type(exc).__name__})")
                 skips += 1
             else:
@@ -96,7 +96,7 @@ def in_process(levels, episodes: int, seed_start: int, budget_s: float) -> dict:
 # --------------------------------------------------------------------------- ROS graph
 
 
-def through_ros(levels, episodes: int, seed_start: int, budget_s: float, work: Path, tag: str,
+def through_ros(levels, episodes: int, seed_start: int, budget: int, work: Path, tag: str,
                 timeout_s: float) -> dict:
     """A recorder and an env_bridge as processes; returns the figures and the bag read back."""
     from last_ros.cli.procs import NodeProcess
@@ -111,7 +111,7 @@ def through_ros(levels, episodes: int, seed_start: int, budget_s: float, work: P
                            work / f"{tag}_recorder.log", env=env)
     bridge = NodeProcess("env_bridge", namespace, {
         "driver": "expert", "levels": list(levels), "episodes": episodes, "seed": seed_start, "seed_stride": 1,
-        "expert_budget_s": budget_s, "wait_for_subscribers": 1,
+        "expert_budget": budget, "wait_for_subscribers": 1,
     }, work / f"{tag}_env_bridge.log", env=env)
     procs = {"recorder": recorder, "env_bridge": bridge}
     exited: dict[str, float] = {}
@@ -179,7 +179,6 @@ def verify(base: dict, ros: dict, tag: str) -> None:
     if ros["steps"] != base["steps"]:
         problems.append(f"the bridge took {ros['steps']} steps, in-process {base['steps']}")
     if ros["bridge_skipped"] != len(base["skipped"]):
-        # The bot's budget is wall time, so on a loaded machine a seed can time out in one path only.
         problems.append(f"the bridge skipped {ros['bridge_skipped']} seed(s), in-process {len(base['skipped'])} "
                         f"({'; '.join(base['skipped']) or 'none'})")
     if ros["ignored_actions"]:
@@ -221,7 +220,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=30, help="episodes per level (default 30)")
     ap.add_argument("--repeats", type=int, default=3, help="A/B pairs (default 3)")
     ap.add_argument("--seed-start", type=int, default=TRAIN_SEED_START, help=f"first seed (default {TRAIN_SEED_START})")
-    ap.add_argument("--expert-budget", type=float, default=5.0, help="bot compute seconds per episode (both paths)")
+    ap.add_argument("--expert-budget", type=int, default=PLANNING_BUDGET,
+                    help="grid cells the bot's searches may expand per episode (both paths)")
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds one ROS run may take (default 300)")
     ap.add_argument("--json", type=Path, help="also write the figures to this file")
     ap.add_argument("--keep", action="store_true", help="keep the bags and node logs (kept anyway on failure)")
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="last_ros_bench_"))
     print(f"recording throughput: {', '.join(levels)}")
     print(f"  {args.episodes} episodes per level, seeds {args.seed_start}.., {args.repeats} repeat(s), "
-          f"expert budget {args.expert_budget:g} s")
+          f"expert budget {args.expert_budget:,} cells")
     print(f"  {os.cpu_count()} CPU(s), Python {platform.python_version()}, {get_rmw_implementation_identifier()}, "
           f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, work folder {work}")
     print()
@@ -302,7 +302,7 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "levels": levels, "episodes_per_level": args.episodes, "seed_start": args.seed_start,
-            "expert_budget_s": args.expert_budget, "repeats": rows, "medians": med,
+            "expert_budget": args.expert_budget, "repeats": rows, "medians": med,
             "cpus": os.cpu_count(), "python": platform.python_version(),
             "rmw": get_rmw_implementation_identifier(),
         }, indent=2) + "\n")

@@ -12,6 +12,7 @@ launch_scripts/record_plain.py does the same.
 import yaml
 from launch_ros.actions import Node
 
+from last_ros.envs.expert import PLANNING_BUDGET
 from last_ros.nodes.launching import description, fail_on_error
 
 ARGUMENTS = {
@@ -20,7 +21,8 @@ ARGUMENTS = {
     "episodes": ("10", "episodes per level"),
     "seed": ("1000000", "first seed (lower seeds are kept for evaluation)"),
     "bag": ("demos/w0", "output folder of the bag (must not exist or be empty)"),
-    "expert_budget_s": ("5.0", "bot compute seconds per episode; a seed that overruns it is skipped"),
+    "expert_budget": (str(PLANNING_BUDGET), "grid cells the bot's searches may expand per episode (its own work, "
+                                           "not seconds); a seed that overruns it is skipped"),
 }
 
 
@@ -31,7 +33,7 @@ def nodes(arg):
     namespace = arg("namespace")
     bridge = Node(package="last_ros", executable="env_bridge", namespace=namespace, output="screen",
                   parameters=[{"driver": "expert", "levels": levels, "episodes": episodes,
-                               "seed": int(arg("seed")), "expert_budget_s": float(arg("expert_budget_s"))}])
+                               "seed": int(arg("seed")), "expert_budget": int(arg("expert_budget"))}])
     # The recorder counts episodes over all levels.
     recorder = Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
                     parameters=[{"bag": arg("bag"), "episodes": episodes * len(levels)}])

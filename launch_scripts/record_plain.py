@@ -13,6 +13,7 @@ if either node failed. Many workers at once: last-record.
 import argparse
 import sys
 
+from last_ros.envs.expert import PLANNING_BUDGET
 from last_ros.cli.procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
 
 
@@ -23,7 +24,8 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=10, help="episodes per level")
     ap.add_argument("--seed", type=int, default=1000000, help="first seed")
     ap.add_argument("--bag", default="demos/w0", help="output folder (must not exist or be empty)")
-    ap.add_argument("--expert-budget", type=float, default=5.0, help="bot compute seconds per episode")
+    ap.add_argument("--expert-budget", type=int, default=PLANNING_BUDGET,
+                    help="grid cells the bot's searches may expand per episode (its own work, not seconds)")
     args = ap.parse_args()
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     namespace = args.namespace  # NodeProcess makes it absolute, as launch_ros does
@@ -41,7 +43,7 @@ def main() -> int:
                            {"bag": args.bag, "episodes": args.episodes * len(levels)}, on_line=show)
     bridge = NodeProcess("env_bridge", namespace, {
         "driver": "expert", "levels": levels, "episodes": args.episodes, "seed": args.seed,
-        "expert_budget_s": args.expert_budget,
+        "expert_budget": args.expert_budget,
     }, on_line=show)
     try:
         return finish_pair(bridge, recorder, lambda: recorded[0])

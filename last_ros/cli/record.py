@@ -18,6 +18,7 @@ import uuid
 from collections import Counter
 from pathlib import Path
 
+from ..envs.expert import PLANNING_BUDGET
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
@@ -31,7 +32,9 @@ def parse_args(argv=None):
     ap.add_argument("--out", type=Path, default=Path("data/demos"), help="folder for the bags (one per worker)")
     ap.add_argument("--seed-start", type=int, default=TRAIN_SEED_START,
                     help=f"first seed (default {TRAIN_SEED_START}; lower seeds are for evaluation)")
-    ap.add_argument("--expert-budget", type=float, default=5.0, help="bot compute seconds per episode")
+    ap.add_argument("--expert-budget", type=int, default=PLANNING_BUDGET,
+                    help=f"grid cells the bot's searches may expand per episode, its own work and not seconds, so "
+                         f"a seed is skipped on every machine or on none (default {PLANNING_BUDGET:,})")
     ap.add_argument("--list-levels", action="store_true", help="print the default training set and exit")
     ap.add_argument("--demo", action="store_true",
                     help=f"small default: {', '.join(DEMO_LEVELS)}, 5 each, into runs/demo/bags")
@@ -64,8 +67,8 @@ def main(argv=None) -> int:
         check_train_seed(args.seed_start)
         if args.episodes < 1 or args.workers < 1:
             raise ValueError("--episodes and --workers must be >= 1")
-        if not args.expert_budget > 0:
-            raise ValueError(f"--expert-budget {args.expert_budget}: must be > 0 seconds")
+        if args.expert_budget < 1:
+            raise ValueError(f"--expert-budget {args.expert_budget}: must be >= 1 cell")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     # Only the logs of a run that recorded nothing may be there already (they are appended to).
@@ -118,7 +121,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget, prog
                           logs / f"recorder_w{w}.log", recorder_line(w), env)
         bridge = NodeProcess("env_bridge", ns, {
             "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
-            "seed_stride": workers, "expert_budget_s": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
+            "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
         }, logs / f"env_bridge_w{w}.log", bridge_line, env)
         pairs.append((bridge, rec))
 

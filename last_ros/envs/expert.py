@@ -1,22 +1,38 @@
-"""minigrid's BabyAIBot as a demonstrator, bounded in time.
+"""minigrid's BabyAIBot as a demonstrator, bounded by its own planning work.
 
-The bot can loop forever in `replan()` on some seeds (its memory growing as it
-goes). Each episode gets a budget of bot compute time; SIGALRM interrupts a
-replan that overruns it, and the caller skips the seed. The bot is pure
-Python, so the signal is handled between bytecodes inside its loop.
+The bot can loop forever in `replan()` on some seeds, pushing subgoals and
+searching the grid again and again (its memory growing as it goes). Each
+episode gets a budget counted in the bot's own work: the grid cells its
+breadth-first searches expand (`bot.bfs_step_counter`). A search that would
+start past the budget raises ExpertOverBudget and the caller skips the seed.
+Counted in work, not seconds, the same level and seed is skipped or kept on
+any machine under any load, so a recording is a function of its command.
+
+Over the 89 levels the bot solves, 50-60 seeds each, a finished episode
+expanded at most about 74,000 cells (GoToImpUnlock, BossLevel; median 356);
+the default budget is about 14 times that, some 3-5 s of compute. A hanging
+seed passes it within seconds. A wall-clock watchdog (SIGALRM, main thread
+only) remains for a loop that would not search at all; none has been seen,
+and a seed it stops is reported apart, since that skip depends on the load.
 """
 
 from __future__ import annotations
 
 import signal
 import threading
-import time
 
 from .babyai import Episode
 
+PLANNING_BUDGET = 1_000_000  # grid cells the bot's searches may expand in one episode
+WATCHDOG_S = 120.0  # wall-clock seconds of one bot call before it counts as stalled
 
-class ExpertTimeout(RuntimeError):
-    """The bot used up its time budget for this episode (it hangs on some seeds)."""
+
+class ExpertOverBudget(RuntimeError):
+    """The bot used up its planning budget for this episode (it loops on some seeds)."""
+
+
+class ExpertStalled(RuntimeError):
+    """A bot call ran past the wall-clock watchdog without using up its planning budget."""
 
 
 class ExpertFailure(RuntimeError):
@@ -39,47 +55,59 @@ def describe_subgoal(subgoal) -> str:
         return f"{name}({datum})"
 
 
-def _raise_timeout(signum, frame):
-    raise ExpertTimeout()
+def _raise_stalled(signum, frame):
+    raise ExpertStalled()
 
 
 class Expert:
     """BabyAIBot on an `Episode`; `act()` returns the bot's action and subgoal.
 
-    `budget_s` bounds the bot's compute time per episode. The alarm needs the
-    main thread; elsewhere the budget is checked between calls only.
-    """
+    `budget` bounds the grid cells the bot's searches expand per episode (`work`
+    is what it has used so far)."""
 
-    def __init__(self, episode: Episode, budget_s: float = 5.0):
+    def __init__(self, episode: Episode, budget: int = PLANNING_BUDGET, watchdog_s: float = WATCHDOG_S):
+        if int(budget) < 1:
+            raise ValueError(f"planning budget {budget}: must be >= 1 cell")
         self.episode = episode
-        self.budget_s = float(budget_s)
+        self.budget = int(budget)
+        self.watchdog_s = float(watchdog_s)
         self.bot = None
-        self.used_s = 0.0
+
+    @property
+    def work(self) -> int:
+        """Grid cells the bot's searches expanded in this episode so far."""
+        return self.bot.bfs_step_counter if self.bot is not None else 0
 
     def start(self) -> None:
         """Call after `episode.reset()`: the bot plans from the mission at construction."""
         from minigrid.utils.baby_ai_bot import BabyAIBot
 
-        self.used_s = 0.0
-        self.bot = self._bounded(lambda: BabyAIBot(self.episode.env))
+        self.bot = None
+        bot = self._guarded(lambda: BabyAIBot(self.episode.env))
+        search = bot._breadth_first_search  # every search of the bot goes through it (minigrid 3.2)
+
+        def bounded_search(*args, **kwargs):
+            # Checked before a search, so the budget is overshot by at most one search of the grid.
+            if bot.bfs_step_counter >= self.budget:
+                raise ExpertOverBudget(f"{bot.bfs_step_counter} cells searched, budget {self.budget}")
+            return search(*args, **kwargs)
+
+        bot._breadth_first_search = bounded_search
+        self.bot = bot
 
     def act(self) -> tuple[int, str]:
-        action = self._bounded(self.bot.replan)
+        action = self._guarded(self.bot.replan)
         subgoal = describe_subgoal(self.bot.stack[-1]) if self.bot.stack else ""
         return int(action), subgoal
 
-    def _bounded(self, fn):
-        remaining = self.budget_s - self.used_s
-        if remaining <= 0:
-            raise ExpertTimeout()
+    def _guarded(self, fn):
         use_alarm = threading.current_thread() is threading.main_thread()
         if use_alarm:
-            previous = signal.signal(signal.SIGALRM, _raise_timeout)
-            signal.setitimer(signal.ITIMER_REAL, remaining)
-        t0 = time.perf_counter()
+            previous = signal.signal(signal.SIGALRM, _raise_stalled)
+            signal.setitimer(signal.ITIMER_REAL, self.watchdog_s)
         try:
             return fn()
-        except ExpertTimeout:
+        except (ExpertOverBudget, ExpertStalled):
             raise
         except Exception as exc:  # the bot's own assertion errors and the like
             raise ExpertFailure(f"{type(exc).__name__}: {exc}") from exc
@@ -87,19 +115,18 @@ class Expert:
             if use_alarm:
                 signal.setitimer(signal.ITIMER_REAL, 0)
                 signal.signal(signal.SIGALRM, previous)
-            self.used_s += time.perf_counter() - t0
 
 
-def demonstrate(level: str, seed: int, budget_s: float = 5.0, max_steps: int | None = None):
+def demonstrate(level: str, seed: int, budget: int = PLANNING_BUDGET, max_steps: int | None = None):
     """Run the bot in-process for one episode: (steps, actions, subgoals).
 
     The reference that recorded bags are checked against, and the baseline of
-    the recording benchmark. Raises ExpertTimeout or ExpertFailure.
+    the recording benchmark. Raises ExpertOverBudget, ExpertStalled or ExpertFailure.
     """
     episode = Episode(level, max_steps)
     try:
         steps = [episode.reset(seed)]
-        expert = Expert(episode, budget_s)
+        expert = Expert(episode, budget)
         expert.start()
         actions, subgoals = [], []
         while not steps[-1].done:

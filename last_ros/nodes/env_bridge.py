@@ -4,8 +4,8 @@ Publishes one Observation per step (with the action it applied to get there)
 and steps when an Action arrives for the current (episode, step); stale or
 duplicate actions are ignored and counted. With `driver:=expert` the BabyAI
 bot drives: its actions go out on the action topic exactly as a policy node's
-would, with its current subgoal, and a seed on which the bot overruns its time
-budget is skipped and reported. With `driver:=policy` a policy node drives: the
+would, with its current subgoal, and a seed on which the bot overruns its planning
+budget (counted in its own work, so the same on any machine) is skipped and reported. With `driver:=policy` a policy node drives: the
 bridge waits until an action publisher and `wait_for_subscribers` observation
 subscribers (skill node, policy node, recorder) are matched, and an episode
 whose action does not come within `action_timeout_s` ends there as truncated
@@ -24,7 +24,7 @@ from std_msgs.msg import String
 from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
-from ..envs import DONE, Episode, Expert, ExpertFailure, ExpertTimeout, check_level
+from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertFailure, ExpertOverBudget, ExpertStalled, check_level
 from ._common import ParameterError, declare, qos_profile, run
 
 
@@ -37,7 +37,8 @@ class EnvBridge(Node):
         "level_seeds": ([-1], "first seed per level, one per entry of levels (overrides seed)"),
         "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one"),
         "driver": ("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)"),
-        "expert_budget_s": (5.0, "bot compute seconds per episode; a seed that overruns it is skipped"),
+        "expert_budget": (PLANNING_BUDGET, "grid cells the bot's searches may expand per episode (its own work, not "
+                                           "seconds); a seed that overruns it is skipped"),
         "action_timeout_s": (30.0, "driver:=policy: an episode whose action does not come in this time ends "
                                    "truncated; 0 waits for ever"),
         "max_steps": (0, "step limit per episode; 0: the level's own"),
@@ -56,7 +57,7 @@ class EnvBridge(Node):
         self.episodes = get("episodes")
         self.stride = get("seed_stride")
         self.driver = get("driver")
-        self.budget_s = float(get("expert_budget_s"))
+        self.budget = get("expert_budget")
         self.timeout_s = float(get("action_timeout_s"))
         self.max_steps = get("max_steps")
         self.wait_for = get("wait_for_subscribers")
@@ -68,8 +69,8 @@ class EnvBridge(Node):
         for name in ("episodes", "seed", "wait_for_subscribers", "max_steps"):
             if get(name) < 0:
                 raise ParameterError(f"parameter {name}={get(name)}: must be >= 0")
-        if self.stride < 1 or self.max_skips < 1 or self.budget_s <= 0 or self.timeout_s < 0:
-            raise ParameterError("parameters seed_stride and max_skips must be >= 1, expert_budget_s > 0, "
+        if self.stride < 1 or self.max_skips < 1 or self.budget < 1 or self.timeout_s < 0:
+            raise ParameterError("parameters seed_stride and max_skips must be >= 1, expert_budget >= 1, "
                                  "action_timeout_s >= 0")
         firsts = [s for s in (get("level_seeds") or []) if s >= 0]
         if firsts and len(firsts) != len(self.levels):
@@ -145,7 +146,7 @@ class EnvBridge(Node):
             if self.env is not None:
                 self.env.close()
             self.env = Episode(level, self.max_steps or None)
-            self.expert = Expert(self.env, self.budget_s) if self.driver == "expert" else None
+            self.expert = Expert(self.env, self.budget) if self.driver == "expert" else None
         seed = self.first_seeds[self.level_index] + self.stride * self.seed_index
         self.seed_index += 1
         self.episode_id += 1
@@ -154,7 +155,7 @@ class EnvBridge(Node):
         if self.expert is not None:
             try:
                 self.expert.start()
-            except (ExpertTimeout, ExpertFailure) as exc:
+            except (ExpertOverBudget, ExpertStalled, ExpertFailure) as exc:
                 return self.skip(exc, 0)
         self.mission_pub.publish(String(data=first.mission))
         self.active = True
@@ -165,7 +166,7 @@ class EnvBridge(Node):
         while self.active:
             try:
                 action, subgoal = self.expert.act()
-            except (ExpertTimeout, ExpertFailure) as exc:
+            except (ExpertOverBudget, ExpertStalled, ExpertFailure) as exc:
                 return self.skip(exc, self.env.last.step)
             msg = Action(episode_id=self.episode_id, step=self.env.last.step, run_id=self.run_id, action=action,
                          source="expert", subgoal=subgoal)
@@ -227,7 +228,9 @@ class EnvBridge(Node):
 
     def skip(self, exc, step: int):
         self.active = False
-        why = "overran its time budget" if isinstance(exc, ExpertTimeout) else f"failed ({exc})"
+        why = {ExpertOverBudget: f"overran its planning budget ({exc})",
+               ExpertStalled: f"stalled past the {self.expert.watchdog_s:g} s watchdog (a skip that depends on the "
+                              "machine's load)"}.get(type(exc), f"failed ({exc})")
         where = f"{self.env.level} seed {self.env.seed}"
         self.get_logger().warning(f"skipped seed: {where}: the expert {why} at step {step} "
                                   f"(episode {self.episode_id} left unfinished)")
