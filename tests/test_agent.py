@@ -99,3 +99,29 @@ def test_p_is_taught_to_hold_a_skill_where_the_llm_put_no_boundary():
     assert torch.allclose(got, want)
     got.backward()
     assert p.grad[0, 1].abs().sum() > 0 and p.grad[0, 0].abs().sum() == 0  # t = 1 is beta_1 = 1 for both
+
+
+def test_skill_probes_replace_p_s_ids_and_keep_the_rest(checkpoints):
+    ckpt = Checkpoint(checkpoints["last"])
+    ckpt.kept = list(range(ckpt.config.K))  # this small run keeps one skill: nothing to shuffle; keep all
+    seeds = list(eval_seeds(EVAL_LEVEL, 6))
+    run = lambda skills, s=seeds: run_in_process(ckpt, EVAL_LEVEL, s, batch=3, skills=skills)  # noqa: E731
+    k = ckpt.kept[-1]
+    for r in run(f"fixed:{k}"):  # one kept skill for the whole episode, p's beta ignored
+        assert set(r.skills) == {k} and r.betas == [1] + [0] * (r.steps - 1)
+    for probe in ("random", "shuffled"):
+        results = run(probe)
+        assert results == run(probe, seeds[::-1])[::-1]  # drawn per episode: any slot, any order
+        for r in results:
+            assert set(r.skills) <= set(ckpt.kept) and r.betas[0] == 1
+            for t in range(1, r.steps):
+                assert r.betas[t] or r.skills[t] == r.skills[t - 1], (probe, r.seed, t)
+    # At the first step p sees the same inputs probed or not, so "shuffled" gives its choice's image under
+    # the episode's permutation: for these seeds, not always the choice itself
+    firsts = [(theirs.skills[0], mine.skills[0]) for mine, theirs in zip(run("shuffled"), run("p"))]
+    assert any(a != b for a, b in firsts), firsts
+    assert len({r.skills[0] for r in run("random")}) > 1  # random draws differ between episodes
+    with pytest.raises(ValueError, match="one of the kept skills"):
+        run(f"fixed:{ckpt.config.K}")
+    with pytest.raises(ValueError, match="expected p, fixed:K"):
+        run("sometimes")

@@ -6,6 +6,7 @@ import json
 import subprocess
 
 from conftest import EVAL_LEVEL
+from last_ros.agent import Checkpoint
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -55,6 +56,26 @@ def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_
     assert "| model | Boss | MiniBoss | Synth | SynthLoc | SynthSeq | avg |" in table
     seeds = sorted(json.loads(x)["seed"] for x in open(tmp_path / "e" / "episodes.jsonl"))
     assert seeds == [0, 10000, 20000, 30000, 40000]  # one seed block per level: no map shared by two levels
+
+
+def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_path):
+    base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"]), "--levels", EVAL_LEVEL, "--episodes", "2",
+            "--max-steps", "20", "--skills", "p,fixed,random,shuffled", "--no-progress"]
+    r = subprocess.run(base + ["--in-process", "--out", str(tmp_path / "e")], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    kept = Checkpoint(checkpoints["last"]).kept
+    rows = _rows(tmp_path / "e")
+    methods = {m for m, _, _ in rows}
+    assert methods == {"last [p]", "last [random]", "last [shuffled]", "bc [no skills]"} | \
+        {f"last [fixed {k}]" for k in kept}
+    assert all(set(rows[k]["skills_used"]) == {int(k[0].split()[-1][:-1])} for k in rows if "fixed" in k[0])
+    assert "| **last [random]** |" in (tmp_path / "e" / "table.md").read_text()
+    r = subprocess.run(base + ["--out", str(tmp_path / "g")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--in-process" in r.stderr and not (tmp_path / "g").exists()
+    r = subprocess.run(base[:-3] + ["--skills", "p,often", "--in-process", "--out", str(tmp_path / "h")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "'often'" in r.stderr and not (tmp_path / "h").exists()
 
 
 def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_path):

@@ -16,6 +16,14 @@ its own step. Greedy by default; sampled choices draw Gumbel noise from a
 generator seeded per episode, so the same seeds give the same episodes in one
 process or across nodes.
 
+A skill probe (`skills=`) replaces p's skill ids while keeping the rest, to
+measure how much of the agent's success the ids carry (issue 17): "fixed:K"
+holds kept skill K for the whole episode (p's beta is ignored), "random"
+takes a uniformly random kept skill at each of p's boundaries, "shuffled"
+maps p's choice through a permutation of the kept skills drawn per episode.
+p is fed the skill in force, as always. Their draws come from a stream of
+their own, seeded per episode.
+
 `HighLevel` (p) and `LowLevel` (pi) run apart in skill_node and policy_node;
 `Agent` runs both in one process (last-eval --in-process, the RL). Training's
 validation rollout of p is `replay_high_level`.
@@ -68,10 +76,24 @@ def _as(x, device, dtype=torch.long) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
 
 
-class HighLevel:
-    """p for B episodes: chooses beta_t and k_t under Eq. 4, with the skill held until beta_t = 1."""
+SKILL_PROBES = ("p", "fixed", "random", "shuffled")
 
-    def __init__(self, p, kept=None, batch: int = 1, greedy: bool = True):
+
+def check_probe(skills: str, kept) -> str:
+    """`skills` if it names a probe that fits the kept skills; ValueError naming it otherwise."""
+    mode, _, arg = skills.partition(":")
+    if mode not in SKILL_PROBES or (mode == "fixed") != bool(arg):
+        raise ValueError(f"skills {skills!r}: expected p, fixed:K, random or shuffled")
+    if mode == "fixed" and (not arg.isdigit() or (kept and int(arg) not in kept)):
+        raise ValueError(f"skills {skills!r}: K must be one of the kept skills {list(kept)}")
+    return skills
+
+
+class HighLevel:
+    """p for B episodes: chooses beta_t and k_t under Eq. 4, with the skill held until beta_t = 1.
+    `skills` is "p" or a probe that replaces p's skill ids (see the module's docstring)."""
+
+    def __init__(self, p, kept=None, batch: int = 1, greedy: bool = True, skills: str = "p"):
         self.p = p.eval()
         cfg = p.cfg
         self.K, self.none_action = cfg.K, cfg.n_actions
@@ -82,12 +104,21 @@ class HighLevel:
         self.k = torch.zeros(batch, dtype=torch.long, device=self.device)
         self.goal = torch.zeros(batch, cfg.lang_dim, device=self.device)
         self.sampler = Sampler(batch, greedy, stream=0)
+        self.probe, _, fixed = check_probe(skills, kept).partition(":")
+        self.fixed = int(fixed or 0)
+        self.kept = self.allowed.nonzero().squeeze(1)  # (n_kept,)
+        self.perm = torch.arange(cfg.K, device=self.device).repeat(batch, 1)  # (B, K): "shuffled"'s maps
+        self.draws = Sampler(batch, greedy=False, stream=2)  # the probe's own draws, never p's or pi's
 
     def reset(self, i: int, goal: torch.Tensor, seed: int = 0) -> None:
         """Episode slot i starts anew with the embedded goal G."""
         self.cache.reset(i)
         self.goal[i] = goal.to(self.device)
         self.sampler.reset(i, seed)
+        self.draws.reset(i, seed)
+        if self.probe == "shuffled":
+            order = torch.randperm(len(self.kept), generator=self.draws.gens[i]).to(self.device)
+            self.perm[i, self.kept] = self.kept[order]
 
     @torch.no_grad()
     def step(self, image, direction, a_prev) -> Choice:
@@ -99,7 +130,14 @@ class HighLevel:
         beta_logits, k_logits = self.p.step(self.cache, image, direction, a_prev, k_prev, self.goal)
         k_logits = k_logits.masked_fill(~self.allowed, float("-inf"))
         beta = (self.sampler.pick(beta_logits) == 1) | first  # beta_1 = 1
-        self.k = torch.where(beta, self.sampler.pick(k_logits), self.k)
+        k = self.sampler.pick(k_logits)
+        if self.probe == "fixed":
+            beta, k = first, torch.full_like(k, self.fixed)
+        elif self.probe == "random":
+            k = self.kept[self.draws.pick(torch.zeros(len(beta), len(self.kept), device=self.device))]
+        elif self.probe == "shuffled":
+            k = self.perm.gather(1, k[:, None]).squeeze(1)
+        self.k = torch.where(beta, k, self.k)
         return Choice(beta, self.k.clone(), k_logits.softmax(-1), beta_logits.softmax(-1)[:, 1])
 
 
@@ -195,14 +233,14 @@ class Checkpoint:
         self.name = state.get("config", {}).get("method", self.method.name)
         self.device = device
 
-    def high_level(self, batch: int = 1, greedy: bool = True) -> HighLevel | None:
-        return HighLevel(self.models["p"], self.kept, batch, greedy) if self.method.skills else None
+    def high_level(self, batch: int = 1, greedy: bool = True, skills: str = "p") -> HighLevel | None:
+        return HighLevel(self.models["p"], self.kept, batch, greedy, skills) if self.method.skills else None
 
     def low_level(self, batch: int = 1, greedy: bool = True) -> LowLevel:
         return LowLevel(self.models["pi"], batch, greedy)
 
-    def agent(self, batch: int = 1, greedy: bool = True, p=None) -> "Agent":
-        return Agent(self, batch, greedy, p)
+    def agent(self, batch: int = 1, greedy: bool = True, p=None, skills: str = "p") -> "Agent":
+        return Agent(self, batch, greedy, p, skills=skills)
 
 
 class Agent:
@@ -210,10 +248,12 @@ class Agent:
     high-level net (the RL's policy being trained, which has p's shape), and `primitive` makes the skills
     the actions themselves (flat RL: rl/sac.py ActionChoice), skill k taking action k."""
 
-    def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True, p=None, primitive: bool = False):
+    def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True, p=None, primitive: bool = False,
+                 skills: str = "p"):
         self.ckpt, self.batch = ckpt, batch
         kept = None if primitive else ckpt.kept
-        self.high = (HighLevel(p, kept, batch, greedy) if p is not None else ckpt.high_level(batch, greedy))
+        self.high = (HighLevel(p, kept, batch, greedy, skills) if p is not None
+                     else ckpt.high_level(batch, greedy, skills))
         self.low = Primitive(batch) if primitive else ckpt.low_level(batch, greedy)
         self.last_action = torch.full((batch,), -1, dtype=torch.long, device=ckpt.device)
 

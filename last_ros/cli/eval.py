@@ -3,6 +3,8 @@
     last-eval runs/last runs/bc                                # through the live nodes, 100 episodes per level
     last-eval runs/last runs/bc --in-process --episodes 30     # batched in one process (the same episodes)
     last-eval runs/last --levels BabyAI-GoTo-v0 --workers 2    # any levels; node triplets side by side
+    last-eval runs/last --in-process --skills p,fixed,random,shuffled --levels BabyAI-GoTo-v0
+                                                               # do p's skill ids carry information?
 
 Each level draws its seeds from its own block of the evaluation range (below
 the demonstrations' seeds; envs/levels.py). Writes, into --out: table.md and
@@ -41,6 +43,11 @@ def parse_args(argv=None):
                     help="torch threads in-process (default 1: a step of a small net gains nothing from more)")
     ap.add_argument("--action-timeout", type=float, default=30.0,
                     help="graph mode: an episode whose action takes longer ends truncated (seconds)")
+    ap.add_argument("--skills", default="p",
+                    help="in-process: comma-separated skill probes, each a row of the table: p (p's own choice), "
+                         "fixed (each kept skill in turn, held for the whole episode), random (a uniformly random "
+                         "kept skill at p's boundaries), shuffled (p's choice through a permutation of the kept "
+                         "skills drawn per episode); default p")
     ap.add_argument("--labels", help="comma-separated names of the checkpoints in the tables (default: their methods)")
     ap.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for the results (new or empty)")
     ap.add_argument("--no-progress", action="store_true")
@@ -50,6 +57,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     ap, args = parse_args(argv)
     from ..agent import Checkpoint
+    from ..agent.hierarchy import check_probe
     from ..envs.babyai import UnknownLevelError, check_level
     from ..envs.levels import eval_seeds
     from ..tvi.checkpoint import CheckpointError
@@ -61,6 +69,11 @@ def main(argv=None) -> int:
         seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
+        probes = [x.strip() for x in args.skills.split(",") if x.strip()]
+        for x in probes:
+            check_probe(x if x != "fixed" else "fixed:0", None)
+        if probes != ["p"] and not args.in_process:
+            raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     if args.device.startswith("cuda"):
@@ -82,7 +95,7 @@ def main(argv=None) -> int:
     labels = [x.strip() for x in args.labels.split(",")] if args.labels else _labels(ckpts)
     if len(labels) != len(ckpts) or len(set(labels)) != len(labels):
         ap.error(f"--labels: {len(ckpts)} distinct names needed, one per checkpoint")
-    return evaluate(ckpts, labels, levels, seeds, args)
+    return evaluate(ckpts, labels, levels, seeds, args, probes)
 
 
 def _labels(ckpts) -> list[str]:
@@ -91,7 +104,20 @@ def _labels(ckpts) -> list[str]:
     return [n if names.count(n) == 1 else f"{n} ({c.path.parent.name})" for n, c in zip(names, ckpts)]
 
 
-def evaluate(ckpts, labels, levels, seeds, args) -> int:
+def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
+    """(skills, label) per row: "fixed" becomes one row per kept skill; a method without skills gets its one
+    row, since there is nothing to probe."""
+    if probes == ["p"]:
+        return [("p", label)]
+    if not ckpt.method.skills:
+        return [("p", f"{label} [no skills]")]
+    kept = ckpt.kept or range(ckpt.models["p"].cfg.K)
+    runs = [(f"fixed:{k}", f"{label} [fixed {k}]") if x == "fixed" else (x, f"{label} [{x}]")
+            for x in probes for k in (kept if x == "fixed" else [None])]
+    return runs
+
+
+def evaluate(ckpts, labels, levels, seeds, args, probes=("p",)) -> int:
     from tqdm import tqdm
 
     from ..evaluate.graph import GraphRunError, run_on_graph
@@ -99,17 +125,19 @@ def evaluate(ckpts, labels, levels, seeds, args) -> int:
     from ..evaluate.rollout import run_in_process
 
     mode = "in-process" if args.in_process else f"through the nodes ({args.workers} worker(s))"
-    total = len(ckpts) * len(levels) * args.episodes
+    runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
+    total = sum(len(r) for r in runs.values()) * len(levels) * args.episodes
     bar = tqdm(total=total, unit="ep", desc="evaluating", disable=args.no_progress, file=sys.stderr)
     results, t0, steps = [], time.perf_counter(), 0
     for ckpt, label in zip(ckpts, labels):
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
         tqdm.write(f"{label}: {ckpt.path} ({kept}), {mode}", file=sys.stderr)
         if args.in_process:
-            for lv in levels:
-                bar.set_postfix(level=lv.removeprefix("BabyAI-"))
-                results += run_in_process(ckpt, lv, seeds[lv], label, args.max_steps or None, args.batch,
-                                          not args.sample, on_episode=lambda r: bar.update(1))
+            for skills, row in runs[label]:
+                for lv in levels:
+                    bar.set_postfix(level=lv.removeprefix("BabyAI-"), skills=skills)
+                    results += run_in_process(ckpt, lv, seeds[lv], row, args.max_steps or None, args.batch,
+                                              not args.sample, on_episode=lambda r: bar.update(1), skills=skills)
         else:
             try:
                 results += run_on_graph(ckpt.path, label, {lv: seeds[lv].start for lv in levels}, args.episodes,

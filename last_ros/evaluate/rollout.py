@@ -47,12 +47,13 @@ class EpisodeResult:
 
 
 def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | None = None, batch: int = 32,
-                   greedy: bool = True, on_episode=None) -> list[EpisodeResult]:
+                   greedy: bool = True, on_episode=None, skills: str = "p") -> list[EpisodeResult]:
     """Episodes of `ckpt` (an agent.Checkpoint) on `level`, one per seed, in the order of `seeds`.
 
-    `on_episode(result)` is called as each one ends (progress)."""
+    `skills` is p's own choice ("p") or a skill probe (agent.hierarchy). `on_episode(result)` is called
+    as each one ends (progress)."""
     seeds = list(seeds)
-    agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy)
+    agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy, skills=skills)
     return run_episodes(agent, level, seeds, label or ckpt.name, max_steps, on_episode)
 
 
