@@ -71,6 +71,10 @@ def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_pat
         {f"last [fixed {k}]" for k in kept}
     assert all(set(rows[k]["skills_used"]) == {int(k[0].split()[-1][:-1])} for k in rows if "fixed" in k[0])
     assert "| **last [random]** |" in (tmp_path / "e" / "table.md").read_text()
+    probes = (tmp_path / "e" / "probes.md").read_text()
+    for row in ("| last | p | ", "| last | random | ", "| last | shuffled | ", f"| last | fixed, best ({kept[0]}) | "):
+        assert row in probes, probes
+    assert "| last | random | " in r.stdout and probes.count("[+") + probes.count("[-") >= 3  # paired vs p
     r = subprocess.run(base + ["--out", str(tmp_path / "g")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--in-process" in r.stderr and not (tmp_path / "g").exists()
     r = subprocess.run(base[:-3] + ["--skills", "p,often", "--in-process", "--out", str(tmp_path / "h")],

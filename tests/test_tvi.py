@@ -216,9 +216,10 @@ def test_corrupt_or_foreign_checkpoints_are_clear_errors(tmp_path):
     assert "weights_only=False" not in text  # not torch's advice to load it anyway
 
 
-def _episode_queue_through_slots(net, eps, table, n_slots, k_of):
+def _episode_queue_through_slots(net, eps, table, n_slots, k_of, beta_of=None):
     """Run episodes back to back through `n_slots` cached slots, as the evaluator does (ragged: each slot
-    at its own step); yield (episode index, t, step outputs) for every step."""
+    at its own step); yield (episode index, t, step outputs) for every step. `beta_of(i)` (T,): where a
+    skill begins, for a skill-scoped pi."""
     from last_ros.models.transformers import KVCache
 
     batch = {i: collate([e], table) for i, e in enumerate(eps)}
@@ -243,7 +244,8 @@ def _episode_queue_through_slots(net, eps, table, n_slots, k_of):
                                       for i, t in idx])
                 out = net.step(cache, img, dirs, a_prev, torch.stack([k_of(i)[t] for i, t in idx]), G)
             else:
-                out = (net.step(cache, img, dirs, G, torch.stack([k_of(i)[t] for i, t in idx])),)
+                beta = torch.stack([beta_of(i)[t] for i, t in idx]) if beta_of else None
+                out = (net.step(cache, img, dirs, G, torch.stack([k_of(i)[t] for i, t in idx]), beta),)
         for s in live:
             i, t = running[s]
             yield i, t, [o[s] for o in out]
@@ -275,6 +277,37 @@ def test_cached_steps_equal_the_batch_forward_pass(batch_data, window):
     for i, t, (a,) in _episode_queue_through_slots(pi, eps, table, 2, lambda i: ks[i]):
         assert torch.allclose(a, want[i][2][t], atol=1e-5), (i, t)
     assert checked == sum(len(e) for e in eps)
+
+
+@pytest.mark.parametrize("window", [512, 7])
+def test_a_skill_scoped_pi_sees_only_its_skill_step_by_step_as_in_the_batch(batch_data, window):
+    """pi_history="skill": the batch pass's segment mask and the cache reset at each beta_t = 1 give the
+    same actions at every step; and the steps before a skill began change nothing after it."""
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL, window=window, pi_history="skill")
+    torch.manual_seed(6)
+    pi = Policy(cfg).eval()
+    ks = {i: F.one_hot(torch.randint(0, cfg.K, (len(e),)), cfg.K).float() for i, e in enumerate(eps)}
+    betas = {i: torch.rand(len(e)) < 0.3 for i, e in enumerate(eps)}
+    for b in betas.values():
+        b[0] = True
+    with torch.no_grad():
+        want = {i: pi(collate([e], table), ks[i][None], betas[i][None])[0] for i, e in enumerate(eps)}
+    for i, t, (a,) in _episode_queue_through_slots(pi, eps, table, 2, lambda i: ks[i], lambda i: betas[i]):
+        assert torch.allclose(a, want[i][t], atol=1e-5), (i, t)
+    # scoped: changing the observations before a skill's start leaves its steps as they were
+    i = max(range(len(eps)), key=lambda j: len(eps[j]))
+    start = int(betas[i].nonzero()[-1])
+    b = collate([eps[i]], table)
+    b["images"][0, :start] = 0
+    with torch.no_grad():
+        scoped = pi(b, ks[i][None], betas[i][None])[0]
+        full = Policy(ModelConfig(**SMALL, window=window)).eval()
+    assert start > 0 and torch.allclose(scoped[start:], want[i][start:], atol=1e-5)
+    assert not torch.allclose(scoped[:start], want[i][:start], atol=1e-5)
+    with pytest.raises(ValueError, match="needs beta"):
+        pi(b, ks[i][None])
+    assert not full.skill_scoped and pi.skill_scoped
 
 
 def test_an_episode_far_past_the_training_length_runs_at_flat_cost(batch_data):

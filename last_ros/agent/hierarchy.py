@@ -159,11 +159,13 @@ class LowLevel:
         self.sampler.reset(i, seed)
 
     @torch.no_grad()
-    def step(self, image, direction, k=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """-> actions (B,) long, pi(a_t | .) (B, n_actions). `k` (B,): the skill in force."""
+    def step(self, image, direction, k=None, beta=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> actions (B,) long, pi(a_t | .) (B, n_actions). `k` (B,): the skill in force; `beta` (B,): it
+        begins at this step (what a skill-scoped pi needs)."""
         image, direction = _as(image, self.device), _as(direction, self.device)
         onehot = F.one_hot(_as(k, self.device), self.K).float() if self.skills else None
-        logits = self.pi.step(self.cache, image, direction, self.goal, onehot)
+        beta = None if beta is None else _as(beta, self.device, torch.bool)
+        logits = self.pi.step(self.cache, image, direction, self.goal, onehot, beta)
         return self.sampler.pick(logits), logits.softmax(-1)
 
 
@@ -176,7 +178,7 @@ class Primitive:
     def reset(self, i: int, goal: torch.Tensor, seed: int = 0) -> None:
         pass
 
-    def step(self, image, direction, k=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(self, image, direction, k=None, beta=None) -> tuple[torch.Tensor, torch.Tensor]:
         k = torch.as_tensor(k)
         return k, F.one_hot(k, 7).float()
 
@@ -267,7 +269,7 @@ class Agent:
     def step(self, image, direction) -> tuple[torch.Tensor, Choice | None]:
         """-> actions (B,), p's choice (None for a method without skills)."""
         choice = self.high.step(image, direction, self.last_action) if self.high is not None else None
-        actions, _ = self.low.step(image, direction, None if choice is None else choice.k)
+        actions, _ = self.low.step(image, direction, *((None, None) if choice is None else (choice.k, choice.beta)))
         self.last_action = actions
         return actions, choice
 

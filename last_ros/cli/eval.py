@@ -158,6 +158,13 @@ def evaluate(ckpts, labels, levels, seeds, args, probes=("p",)) -> int:
             f"(envs/levels.py eval_seeds).")
     report = write_report(results, levels, args.out, note, args.max_steps or None)
     print(plain_table(report["rows"], levels))
+    if list(probes) != ["p"]:  # do the skill ids carry information? each probe against p's own choices
+        from ..evaluate.results import probe_table
+
+        table = probe_table([r.row() for r in results], levels)
+        (args.out / "probes.md").write_text(table + "\n")
+        report["paths"].append(args.out / "probes.md")
+        print("\n" + table)
     print(f"\nepisodes   {len(results)} in {wall:.0f} s ({steps / max(wall, 1e-9):.0f} episode-steps/s), {mode}"
           + (f"; {missing} missing (see the logs)" if missing else ""))
     print(f"written    {', '.join(str(p) for p in report['paths'])}")

@@ -60,7 +60,7 @@ DEFAULT_VARIANT = ("mdl", DEFAULT_LAMBDA, "")  # LAST as the paper writes it: Ap
 # term acts, the Gumbel temperature annealed 1 -> 0.1, and q's beta logits scaled down (q(beta) stays soft,
 # so App. E's entropy is not 0), each on its own on top of the default variant.
 STUDIES = ["warmup=0.1", "tau_final=0.1", "beta_logit_scale=0.1"]
-MODEL_STUDIES = {"beta_logit_scale": "--beta-logit-scale"}  # ModelConfig settings last-train has a flag for
+MODEL_STUDIES = {"beta_logit_scale": "--beta-logit-scale", "pi_history": "--pi-history"}  # ModelConfig settings last-train has a flag for
 
 
 @dataclass

@@ -29,6 +29,9 @@ def parse_args(argv=None):
     add_dataclass_options(ap, TrainConfig, skip=("bags", "model"), flags={"lam": "--lambda", "K": "--K"})
     ap.add_argument("--beta-logit-scale", type=float, default=1.0,
                     help="multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)")
+    ap.add_argument("--pi-history", choices=("episode", "skill"), default="episode",
+                    help="what pi attends to: episode (o_:t, the paper) or skill (the steps since its skill began, "
+                         "so the skill alone carries intent across a boundary)")
     ap.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
@@ -55,8 +58,10 @@ def main(argv=None) -> int:
         ap.error(f"--device {args.device}: CUDA is not available on this machine")
     if args.method not in METHODS:
         ap.error(f"--method {args.method}: choose from {', '.join(METHODS)}")
-    cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags],
-                              model={"beta_logit_scale": args.beta_logit_scale} if args.beta_logit_scale != 1.0 else {})
+    model = {"beta_logit_scale": args.beta_logit_scale} if args.beta_logit_scale != 1.0 else {}
+    if args.pi_history != "episode":  # only what differs from the default, so earlier runs' settings still match
+        model["pi_history"] = args.pi_history
+    cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags], model=model)
     t0 = time.perf_counter()
     try:
         result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)

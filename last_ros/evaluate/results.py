@@ -107,3 +107,27 @@ def from_rows(name: str, per_seed_rows: list[list[dict]], levels) -> MethodResul
         by = {lv: sorted((r for r in rows if r["level"] == lv), key=lambda r: r["seed"]) for lv in levels}
         successes.append({lv: np.array([float(r["success"]) for r in by[lv]]) for lv in levels})
     return MethodResult(name, successes)
+
+
+def probe_table(rows: list[dict], levels) -> str:
+    """Markdown: per checkpoint, each skill probe's success (last-eval --skills) beside the paired difference
+    with p's own choices on the same episodes ("<label> [p]" against "<label> [probe]"). One training seed:
+    the intervals are over episodes. "fixed, best" is the best single kept skill, chosen on these episodes,
+    so it is an upper bound, not an estimate."""
+    groups: dict[str, dict[str, MethodResult]] = {}
+    for method in dict.fromkeys(r["method"] for r in rows):
+        label, _, probe = method.rpartition(" [")
+        if label and probe.endswith("]"):
+            groups.setdefault(label, {})[probe[:-1]] = from_rows(method, [[r for r in rows if r["method"] == method]],
+                                                                 levels)
+    lines = ["| checkpoint | skills | success | - p's own choice, paired |", "|---|---|---|---|"]
+    for label, probes in groups.items():
+        base = probes.get("p")
+        fixed = {name: m for name, m in probes.items() if name.startswith("fixed ")}
+        if fixed:
+            best = max(fixed, key=lambda name: np.mean([fixed[name].successes[0][lv].mean() for lv in levels]))
+            probes = {**probes, f"fixed, best ({best.split()[1]})": fixed[best]}
+        for name, m in probes.items():
+            diff = cell(paired_difference(m, base, levels)["avg"], sign=True) if base is not None and name != "p" else ""
+            lines.append(f"| {label} | {name} | {cell(summarise(m, levels)['avg'])} | {diff} |")
+    return "\n".join(lines)

@@ -53,6 +53,10 @@ class ModelConfig:
     # q's beta logits are multiplied by this. The paper is silent; the authors' code uses 0.01,
     # which keeps q(beta) soft so that the MDL term (an entropy) keeps a gradient.
     beta_logit_scale: float = 1.0
+    # What pi attends to: "episode", o_:t (the paper's pi(a_t | o_:t, k_t, G)), or "skill", the steps
+    # since the skill in force began (beta = 1), as the option policies of CompILE and LOVE: then the skill
+    # is the only carrier of intent across its boundary (issue 17). BC has no skills: always "episode".
+    pi_history: str = "episode"
 
     @classmethod
     def paper(cls, **overrides) -> "ModelConfig":
@@ -182,17 +186,22 @@ class Trunk(nn.Module):
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(cfg.d_model)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor):  # x (B, T, n_inputs * d_modality); mask (B, T) bool
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, starts: torch.Tensor | None = None):
+        """x (B, T, n_inputs * d_modality); mask (B, T) bool; `starts` (B, T) bool (causal only): step i
+        sees only the steps since the last start at or before it (a segment), as `step` after a `reset`."""
         x = self.inp(x)
         T = x.shape[1]
         pos = torch.arange(T, device=x.device)
         if not self.causal:  # q: every real step, both directions
             attn, is_causal = mask[:, None, None, :], False  # (B, 1, 1, T)
-        elif T <= self.cfg.window:  # the whole prefix: the fused causal kernel
+        elif starts is None and T <= self.cfg.window:  # the whole prefix: the fused causal kernel
             attn, is_causal = None, True
-        else:  # a band: step i sees steps i - window + 1 .. i
+        else:  # a band: step i sees steps i - window + 1 .. i (of its own segment, with `starts`)
             i, j = pos[:, None], pos[None, :]
             attn, is_causal = (j <= i) & (j > i - self.cfg.window), False
+            if starts is not None:
+                seg = starts.long().cumsum(1)  # (B, T) segment index of each step
+                attn = attn & (seg[:, :, None] == seg[:, None, :])[:, None]  # (B, 1, T, T)
         # Padding is only ever at the end; a causal step never attends to it, so only q needs the key mask.
         rope = rotary_angles(pos, self.head_size, x.dtype)
         for block in self.blocks:
@@ -365,12 +374,26 @@ class Policy(_Net):
             parts.append(torch.tanh(self.skill(k)))
         return torch.cat(parts, -1)
 
-    def forward(self, batch, k=None):  # k (B, T, K): one-hot k_t
-        return self.action_head(self.trunk(self.embed(batch["images"], batch["directions"], batch["G"], k),
-                                           batch["mask"]))
+    @property
+    def skill_scoped(self) -> bool:
+        """pi attends only to the steps since its skill began (ModelConfig.pi_history)."""
+        return self.use_skills and self.cfg.pi_history == "skill"
 
-    def step(self, cache: KVCache, image, direction, G, k=None):
-        """One step of B episodes: k (B, K) one-hot k_t (ignored by BC) -> action logits (B, n_actions)."""
+    def forward(self, batch, k=None, beta=None):  # k (B, T, K): one-hot k_t; beta (B, T): a skill starts at t
+        if self.skill_scoped and beta is None:
+            raise ValueError("a skill-scoped pi needs beta, the steps where each skill begins")
+        starts = beta.detach().bool() if self.skill_scoped else None  # where attention restarts, no gradient
+        return self.action_head(self.trunk(self.embed(batch["images"], batch["directions"], batch["G"], k),
+                                           batch["mask"], starts))
+
+    def step(self, cache: KVCache, image, direction, G, k=None, beta=None):
+        """One step of B episodes: k (B, K) one-hot k_t (ignored by BC) -> action logits (B, n_actions).
+        A skill-scoped pi forgets the episodes whose `beta` (B,) bool starts a skill at this step: rotary
+        positions make attention depend on distances only, so this equals the batch pass's segment mask."""
+        if self.skill_scoped:
+            if beta is None:
+                raise ValueError("a skill-scoped pi needs beta, the steps where each skill begins")
+            cache.reset(beta.to(cache.length.device).bool())
         x = self.embed(image[:, None], direction[:, None], G, None if k is None else k[:, None])
         return self.action_head(self.trunk.step(x[:, 0], cache))
 

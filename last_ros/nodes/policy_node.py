@@ -90,7 +90,8 @@ class PolicyNode(Node):
         if skill is not None and skill.run_id != obs.run_id:
             self.order.ignore("foreign", "skill")  # another run's skill node on this namespace
             return
-        action, _ = self.low.step(image_of(obs)[None], [obs.direction], [skill.skill] if skill else None)
+        action, _ = self.low.step(image_of(obs)[None], [obs.direction], *(([skill.skill], [skill.beta]) if skill
+                                                                          else (None, None)))
         out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=int(action[0]),
                      source="policy")
         out.stamp = self.get_clock().now().to_msg()

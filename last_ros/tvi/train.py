@@ -135,7 +135,7 @@ def losses(models, batch, method, cfg: TrainConfig, compress: bool, tau: float |
         k, commit = models["q"].quantise_segments(batch, beta)
     k_prev = previous_skill(k)
     p_beta, p_k = models["p"](batch, k_prev)
-    nll = policy_nll(models["pi"](batch, k), actions, mask)
+    nll = policy_nll(models["pi"](batch, k, beta), actions, mask)
     if method.variational:
         klb = kl_beta(q_beta, p_beta, beta_bar, mask, method.constraint)
         klk = kl_k(q_k, p_k, switch_p, mask)
@@ -202,11 +202,12 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
             continue
         bb = batch["beta_bar"]
         beta, k = q_skills(models, batch, method)
-        right_q += ((models["pi"](batch, F.one_hot(k, K).float()).argmax(-1) == actions) & mask).sum().item()
+        right_q += ((models["pi"](batch, F.one_hot(k, K).float(), beta).argmax(-1) == actions) & mask).sum().item()
         switch_q += (beta.bool() & mask).sum().item()
         if rollout:
             beta_p, k_p = replay_high_level(models["p"], batch)
-            right_p += ((models["pi"](batch, F.one_hot(k_p, K).float()).argmax(-1) == actions) & mask).sum().item()
+            right_p += ((models["pi"](batch, F.one_hot(k_p, K).float(), beta_p).argmax(-1) == actions)
+                        & mask).sum().item()
             switch_p += (beta_p.bool() & mask).sum().item()
         # A segment starts where the skill changes: a switch back to the same skill
         # costs no code (its MDL term equals staying) and continues the segment.
