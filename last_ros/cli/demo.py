@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     else:
         from .record import record
 
-        status = record(levels, args.episodes, args.workers, bags, TRAIN_SEED_START, 5.0)
+        status = record(levels, args.episodes, args.workers, bags, TRAIN_SEED_START)
         if status:
             return status
 

@@ -310,7 +310,7 @@ class Experiment:
                 say(f"{part} was interrupted: kept as {aside}, recording it again")
             say(f"record {len(chunk)} levels x {self.cfg.demos_per_level} into {part} ({i + 1}/{len(chunks)})")
             t0 = time.perf_counter()
-            if record(chunk, self.cfg.demos_per_level, self.cfg.record_workers, part, TRAIN_SEED_START, 5.0,
+            if record(chunk, self.cfg.demos_per_level, self.cfg.record_workers, part, TRAIN_SEED_START,
                       progress=False):
                 raise RuntimeError(f"recording {part} failed; its logs are in {part / 'logs'}")
             (part / "DONE").write_text("")

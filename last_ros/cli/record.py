@@ -82,7 +82,8 @@ def main(argv=None) -> int:
                   progress=not args.no_progress)
 
 
-def record(levels, episodes, workers, out: Path, seed_start, expert_budget, progress=True) -> int:
+def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int = PLANNING_BUDGET,
+           progress=True) -> int:
     from tqdm import tqdm
 
     from .procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals

@@ -88,7 +88,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         torch.set_rng_state(state["rng"])
         restore_threads(state.get("threads"), log)
         log(f"resuming {state_path} at {done_steps} steps")
-    log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {len(ckpt.kept) or ckpt.config.K} skills, "
+    choices = f"{sac.actor.cfg.K} actions" if flat else f"{len(kept) if kept else sac.actor.cfg.K} skills"
+    log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {cfg.method} SAC over {choices}, "
         f"budget {cfg.steps} steps, {cfg.envs} episodes at once")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
     t0, owed, collector, timeline = time.perf_counter(), 0.0, None, []
