@@ -57,7 +57,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     ap, args = parse_args(argv)
     from ..agent import Checkpoint
-    from ..agent.hierarchy import check_probe
+    from ..agent.hierarchy import SKILL_PROBES
     from ..envs.babyai import UnknownLevelError, check_level
     from ..envs.levels import eval_seeds
     from ..tvi.checkpoint import CheckpointError
@@ -70,8 +70,9 @@ def main(argv=None) -> int:
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
         probes = [x.strip() for x in args.skills.split(",") if x.strip()]
-        for x in probes:
-            check_probe(x if x != "fixed" else "fixed:0", None)
+        unknown = [x for x in probes if x not in SKILL_PROBES]
+        if unknown:
+            raise ValueError(f"--skills {','.join(map(repr, unknown))}: choose from {', '.join(SKILL_PROBES)}")
         if probes != ["p"] and not args.in_process:
             raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
     except (UnknownLevelError, ValueError) as exc:
