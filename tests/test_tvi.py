@@ -308,6 +308,8 @@ def test_a_skill_scoped_pi_sees_only_its_skill_step_by_step_as_in_the_batch(batc
     with pytest.raises(ValueError, match="needs beta"):
         pi(b, ks[i][None])
     assert not full.skill_scoped and pi.skill_scoped
+    with pytest.raises(ValueError, match="pi_history 'skills'"):
+        Policy(ModelConfig(**SMALL, pi_history="skills"))
 
 
 def test_an_episode_far_past_the_training_length_runs_at_flat_cost(batch_data):

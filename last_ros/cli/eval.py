@@ -113,9 +113,8 @@ def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
     if not ckpt.method.skills:
         return [("p", f"{label} [no skills]")]
     kept = ckpt.kept or range(ckpt.models["p"].cfg.K)
-    runs = [(f"fixed:{k}", f"{label} [fixed {k}]") if x == "fixed" else (x, f"{label} [{x}]")
+    return [(f"fixed:{k}", f"{label} [fixed {k}]") if x == "fixed" else (x, f"{label} [{x}]")
             for x in probes for k in (kept if x == "fixed" else [None])]
-    return runs
 
 
 def evaluate(ckpts, labels, levels, seeds, args, probes=("p",)) -> int:

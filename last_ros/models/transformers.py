@@ -363,6 +363,8 @@ class Policy(_Net):
 
     def __init__(self, cfg: ModelConfig, use_skills: bool = True):
         super().__init__(cfg)
+        if cfg.pi_history not in ("episode", "skill"):
+            raise ValueError(f"pi_history {cfg.pi_history!r}: expected 'episode' or 'skill'")
         self.use_skills = use_skills
         self.skill = nn.Linear(cfg.K, cfg.d_modality) if use_skills else None
         self.trunk = Trunk(cfg, 2 + use_skills, causal=True)
