@@ -46,7 +46,7 @@ from pathlib import Path
 
 import yaml
 
-from last_ros.envs import PLANNING_BUDGET, Episode, Expert, ExpertFailure, ExpertOverBudget, ExpertStalled, check_level
+from last_ros.envs import PLANNING_BUDGET, Episode, Expert, ExpertError, check_level
 from last_ros.envs.levels import TRAIN_SEED_START
 
 DEFAULT_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PutNextLocal-v0", "BabyAI-BossLevel-v0")
@@ -79,7 +79,7 @@ def in_process(levels, episodes: int, seed_start: int, budget: int) -> dict:
                     action, _ = expert.act()
                     step = env.step(action)
                     actions.append(action)
-            except (ExpertOverBudget, ExpertStalled, ExpertFailure) as exc:
+            except ExpertError as exc:
                 skipped.append(f"{level} seed {seed} ({type(exc).__name__})")
                 skips += 1
             else:

@@ -27,15 +27,19 @@ PLANNING_BUDGET = 1_000_000  # grid cells the bot's searches may expand in one e
 WATCHDOG_S = 120.0  # wall-clock seconds of one bot call before it counts as stalled
 
 
-class ExpertOverBudget(RuntimeError):
+class ExpertError(RuntimeError):
+    """The bot cannot demonstrate this episode: the caller skips the seed."""
+
+
+class ExpertOverBudget(ExpertError):
     """The bot used up its planning budget for this episode (it loops on some seeds)."""
 
 
-class ExpertStalled(RuntimeError):
+class ExpertStalled(ExpertError):
     """A bot call ran past the wall-clock watchdog without using up its planning budget."""
 
 
-class ExpertFailure(RuntimeError):
+class ExpertFailure(ExpertError):
     """The bot raised: it cannot demonstrate this episode."""
 
 
@@ -107,7 +111,7 @@ class Expert:
             signal.setitimer(signal.ITIMER_REAL, self.watchdog_s)
         try:
             return fn()
-        except (ExpertOverBudget, ExpertStalled):
+        except ExpertError:
             raise
         except Exception as exc:  # the bot's own assertion errors and the like
             raise ExpertFailure(f"{type(exc).__name__}: {exc}") from exc

@@ -24,7 +24,7 @@ from std_msgs.msg import String
 from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
-from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertFailure, ExpertOverBudget, ExpertStalled, check_level
+from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
 from ._common import ParameterError, declare, qos_profile, run
 
 
@@ -155,7 +155,7 @@ class EnvBridge(Node):
         if self.expert is not None:
             try:
                 self.expert.start()
-            except (ExpertOverBudget, ExpertStalled, ExpertFailure) as exc:
+            except ExpertError as exc:
                 return self.skip(exc, 0)
         self.mission_pub.publish(String(data=first.mission))
         self.active = True
@@ -166,7 +166,7 @@ class EnvBridge(Node):
         while self.active:
             try:
                 action, subgoal = self.expert.act()
-            except (ExpertOverBudget, ExpertStalled, ExpertFailure) as exc:
+            except ExpertError as exc:
                 return self.skip(exc, self.env.last.step)
             msg = Action(episode_id=self.episode_id, step=self.env.last.step, run_id=self.run_id, action=action,
                          source="expert", subgoal=subgoal)
