@@ -147,7 +147,9 @@ def step_cost(ckpt, views, n=1100, around=(10, 1000), width=5):
             with torch.no_grad():
                 if "p" in models:
                     models["p"](batch, previous_skill(k))
-                models["pi"](batch, k if models["pi"].use_skills else None)
+                starts = torch.zeros(1, t, dtype=torch.bool)
+                starts[:, 0] = True  # one skill for the whole prefix (a skill-scoped pi needs its start)
+                models["pi"](batch, k if models["pi"].use_skills else None, starts)
             runs.append(time.perf_counter() - t0)
         prefix[t] = statistics.median(runs)
     return {"cached_s": cached, "prefix_s": prefix}

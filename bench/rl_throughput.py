@@ -6,17 +6,21 @@ over `--iterations` iterations after one warm-up iteration:
 
   collect   `--envs` episodes at once, capped at `--max-steps`: environment, pi_psi's step and pi's
             step (pi's share is timed around agent.low.step, which is what a frozen pi costs)
-  update    `updates_per_step` gradient steps per collected step, each on `--batch` replayed episodes
+  update    for each of `--configs` (TUNE:UPDATES_PER_STEP:BATCH, e.g. all:0.02:8, the loop before
+            issue 17: whole padded episodes, every weight; heads:0.25:256, single transitions on the
+            frozen trunk's stored state), its gradient steps per collected step on its own replay of the
+            same episodes; storing them (the trunk pass of --tune heads) counts as its update time
 
-The figure is collected environment steps over the wall time of collection and updates; each phase's
-share is given beside it. Repeats are medians.
+Each configuration's figure is collected environment steps over the wall time of collection and its
+updates, in the same iterations (interleaved, so the machine's load hits all alike); the ratio to the
+first configuration is given beside it. Repeats are medians.
 
-Then, with `--loop-steps N` (0 skips it), the whole of last-rl's loop (rl.loop.train_rl) in-process and
-over the graph (`--graph`: `--workers` node teams of env_bridge, skill_node, policy_node and recorder in
-their own processes, the learner here), alternately, `--loop-repeats` times each, on the same budget. Its
-figure is environment steps per second between the first held-out evaluation and the end of the budget
-(the evaluations themselves are left out: both run them in-process), and the ratio graph / in-process of
-runs next to each other.
+Then, with `--loop-steps N` (0 skips it), the whole of last-rl's loop (rl.loop.train_rl, at the last of
+`--configs`) in-process and over the graph (`--graph`: `--workers` node teams of env_bridge, skill_node,
+policy_node and recorder in their own processes, the learner here), alternately, `--loop-repeats` times
+each, on the same budget. Its figure is environment steps per second between the first held-out
+evaluation and the end of the budget (the evaluations themselves are left out: both run them
+in-process), and the ratio graph / in-process of runs next to each other.
 
     ./last run python bench/rl_throughput.py --checkpoint runs/last/checkpoint.pt [--level BabyAI-SynthLoc-v0]
 """
@@ -38,8 +42,8 @@ def main() -> int:
     ap.add_argument("--level", default="BabyAI-SynthLoc-v0")
     ap.add_argument("--envs", type=int, default=8)
     ap.add_argument("--max-steps", type=int, default=256)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--updates-per-step", type=float, default=0.02)
+    ap.add_argument("--configs", default="all:0.02:8,heads:0.25:256,heads:1:256",
+                    help="TUNE:UPDATES_PER_STEP:BATCH, comma-separated; the first is the baseline of the ratios")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--loop-steps", type=int, default=3000, help="budget of each whole-loop run (0: skip them)")
@@ -51,16 +55,17 @@ def main() -> int:
     from last_ros.agent import Checkpoint
     from last_ros.envs.levels import rl_seeds
     from last_ros.evaluate.rollout import run_episodes
-    from last_ros.rl.sac import HighLevelSAC, Replay, collate_episodes, episode_record
+    from last_ros.rl.sac import HighLevelSAC, episode_record
 
     torch.set_num_threads(args.threads)
     ckpt = Checkpoint(args.checkpoint)
     ckpt.goals.warm()
-    sac = HighLevelSAC(ckpt.models["p"], ckpt.kept)
-    replay = Replay(100_000)
+    configs = [(t, float(u), int(b)) for t, u, b in (c.split(":") for c in args.configs.split(","))]
+    learners = [HighLevelSAC(ckpt.models["p"], ckpt.kept, tune=t) for t, _, _ in configs]
+    replays = [sac.new_replay(100_000) for sac in learners]
     rows = []
     for it in range(args.iterations + 1):
-        agent = ckpt.agent(args.envs, greedy=False, p=sac.actor)
+        agent = ckpt.agent(args.envs, greedy=False, p=learners[-1].actor)
         pi_time = [0.0]
         step = agent.low.step
 
@@ -74,37 +79,49 @@ def main() -> int:
         t0 = time.perf_counter()
         results = run_episodes(agent, args.level, rl_seeds(args.level, it * args.envs, args.envs), "bench",
                                args.max_steps, trace=True)
-        t1 = time.perf_counter()
-        for r in results:
-            replay.add(episode_record(r, ckpt.goals(r.mission)))
+        collect = time.perf_counter() - t0
+        records = [episode_record(r, ckpt.goals(r.mission)) for r in results]
         steps = sum(r.steps for r in results)
-        n_updates = max(1, round(steps * args.updates_per_step))
-        for _ in range(n_updates):
-            sac.update(collate_episodes(replay.sample(args.batch, sac.generator), ckpt.config.K, "cpu"))
-        t2 = time.perf_counter()
+        row = {"steps": steps, "collect_s": collect, "pi_s": pi_time[0]}
+        for (tune, ratio, batch), sac, replay in zip(configs, learners, replays):
+            t1 = time.perf_counter()
+            sac.remember(replay, records)
+            n_updates = max(1, round(steps * ratio))
+            for _ in range(n_updates):
+                sac.update(sac.sample(replay, batch, "cpu"))
+            row[f"{tune}:{ratio:g}:{batch}"] = {"update_s": time.perf_counter() - t1, "updates": n_updates}
         if it == 0:
             continue  # warm-up
-        rows.append({"steps": steps, "collect_s": t1 - t0, "update_s": t2 - t1, "pi_s": pi_time[0],
-                     "updates": n_updates, "steps_per_s": steps / (t2 - t0)})
-        print(f"iteration {it}: {steps} steps, collection {t1 - t0:.1f} s (pi {pi_time[0]:.1f} s), "
-              f"{n_updates} updates {t2 - t1:.1f} s: {steps / (t2 - t0):.0f} steps/s")
-    med = lambda k: statistics.median(r[k] for r in rows)  # noqa: E731
-    total = med("collect_s") + med("update_s")
-    summary = {"steps_per_s": med("steps_per_s"), "collect_steps_per_s": med("steps") / med("collect_s"),
-               "share_collect": med("collect_s") / total, "share_update": med("update_s") / total,
-               "share_pi": med("pi_s") / total, "rows": rows}
-    print(f"\nsummary: {summary['steps_per_s']:.0f} environment steps/s of online training ({args.level}, "
-          f"{args.envs} envs, {args.updates_per_step:g} updates per step of {args.batch} episodes); collection "
-          f"{summary['collect_steps_per_s']:.0f} steps/s alone. Time: collection {summary['share_collect']:.0%} "
-          f"(the frozen pi {summary['share_pi']:.0%}), updates {summary['share_update']:.0%}")
+        rows.append(row)
+        print(f"iteration {it}: {steps} steps, collection {collect:.1f} s (pi {pi_time[0]:.1f} s); updates "
+              + ", ".join(f"{name} {v['updates']} in {v['update_s']:.1f} s" for name, v in row.items()
+                          if isinstance(v, dict)))
+    med = lambda f: statistics.median(f(r) for r in rows)  # noqa: E731
+    summary = {"collect_steps_per_s": med(lambda r: r["steps"] / r["collect_s"]),
+               "share_pi_of_collection": med(lambda r: r["pi_s"] / r["collect_s"]), "configs": {}, "rows": rows}
+    print(f"\nsummary ({args.level}, {args.envs} envs, {args.threads} threads): collection alone "
+          f"{summary['collect_steps_per_s']:.0f} steps/s (the frozen pi {summary['share_pi_of_collection']:.0%} of it)")
+    base = None
+    for tune, ratio, batch in configs:
+        name = f"{tune}:{ratio:g}:{batch}"
+        rate = med(lambda r: r["steps"] / (r["collect_s"] + r[name]["update_s"]))
+        per_update = med(lambda r: r[name]["update_s"] / r[name]["updates"])
+        share = med(lambda r: r[name]["update_s"] / (r["collect_s"] + r[name]["update_s"]))
+        ratios = [r["steps"] / (r["collect_s"] + r[name]["update_s"]) for r in rows]
+        base = base or ratios
+        rel = statistics.median(a / b for a, b in zip(ratios, base))
+        summary["configs"][name] = {"steps_per_s": rate, "seconds_per_update": per_update, "share_update": share,
+                                    "ratio_to_first": rel}
+        print(f"  {name:18s} {rate:6.0f} environment steps/s ({rel:.2f}x the first), {per_update * 1000:.1f} ms per "
+              f"update, updates {share:.0%} of the time")
     if args.loop_steps:
-        summary["loop"] = loops(args)
+        summary["loop"] = loops(args, configs[-1])
     if args.json:
         args.json.write_text(json.dumps(summary, indent=1))
     return 0
 
 
-def loops(args) -> dict:
+def loops(args, config) -> dict:
     """last-rl's whole loop in-process and over the graph, alternately, on the same budget."""
     import tempfile
 
@@ -115,9 +132,10 @@ def loops(args) -> dict:
         pair = {}
         for graph in (False, True):
             with tempfile.TemporaryDirectory() as out:
+                tune, ratio, batch = config
                 cfg = RLConfig(checkpoint=str(args.checkpoint), level=args.level, out=out, steps=args.loop_steps,
-                               envs=args.envs, max_steps=args.max_steps, batch=args.batch,
-                               updates_per_step=args.updates_per_step, eval_every=10 * args.loop_steps,
+                               envs=args.envs, max_steps=args.max_steps, tune=tune, batch=batch, batch_episodes=batch,
+                               updates_per_step=ratio, eval_every=10 * args.loop_steps,
                                eval_episodes=1, graph=graph, workers=args.workers, seed=rep)
                 timeline = train_rl(cfg, log=lambda m: None)["timeline"]
             evals = [t for t, kind, _ in timeline if kind == "eval"]

@@ -78,7 +78,7 @@ def _train(ckpt, tmp_path, pay, steps=480):
     from last_ros.rl.loop import RLConfig, train_rl
 
     cfg = RLConfig(checkpoint=str(ckpt), level=EVAL_LEVEL, out=str(tmp_path / "rl"), steps=steps, envs=8, batch=16,
-                   updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3)
+                   updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3, critic_lr=1e-3)
     return train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(pay)), cfg
 
 
@@ -115,26 +115,33 @@ def test_without_reward_the_policy_stays_at_the_prior(bandit_checkpoint, tmp_pat
     assert torch.allclose(after, _choice(bandit_checkpoint), atol=0.02), after
 
 
-def test_targets_keep_the_intra_option_bookkeeping():
+def _episode(n: int, terminated: bool, G) -> dict:
+    """A replay record of n random steps over skills 0 and 2 (of 3), rewards 0 .. n-1."""
+    return {"images": torch.randint(0, 3, (n + 1, 7, 7, 3), dtype=torch.uint8),
+            "directions": torch.randint(0, 4, (n + 1,)), "actions": torch.randint(0, 7, (n,)),
+            "skills": torch.tensor([0, 0, 2, 2, 0][:n]), "rewards": torch.arange(n).float(),
+            "terminated": terminated, "goal": G}
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_targets_keep_the_intra_option_bookkeeping(n_step):
     """y_t = r_t + gamma U(h_t+1, k_t) by hand, from the networks' own outputs: the skill of step t is the one
-    in force on arrival at t+1; the first step must choose; a terminated episode stops, a time limit does not."""
+    in force on arrival at t+1; the first step must choose; a terminated episode stops, a time limit does not.
+    With n steps: R_t = sum_i<n' gamma^i r_t+i, then gamma^n' U(h_t+n', k_t+n'-1), n' cut at the episode's end."""
     from last_ros.models.transformers import CausalEncoder, ModelConfig
     from last_ros.rl.sac import Coefficients, HighLevelSAC, collate_episodes
     from last_ros.tvi.train import previous_skill
 
     torch.manual_seed(1)
     p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
-    sac = HighLevelSAC(p, kept=[0, 2], coef=Coefficients(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0))
+    coef = Coefficients(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=n_step)
+    sac = HighLevelSAC(p, kept=[0, 2], coef=coef)
     for t in sac.targets:  # Q heads away from 0, so every term counts
         torch.nn.init.normal_(t.k_head[-1].bias)
     with torch.no_grad():
         sac.actor.k_head[-1].bias.add_(torch.tensor([0.5, 0.0, -0.5]))
     G = F.normalize(torch.randn(384), dim=0)
-    ep = lambda n, term: {"images": torch.randint(0, 3, (n + 1, 7, 7, 3), dtype=torch.uint8),  # noqa: E731
-                          "directions": torch.randint(0, 4, (n + 1,)), "actions": torch.randint(0, 7, (n,)),
-                          "skills": torch.tensor([0, 0, 2, 2, 0][:n]), "rewards": torch.arange(n).float(),
-                          "terminated": term, "goal": G}
-    batch = collate_episodes([ep(5, True), ep(3, False)], 3, "cpu")
+    batch = collate_episodes([_episode(5, True, G), _episode(3, False, G)], 3, "cpu")
     y = sac.targets_of(batch)
     inputs = {k: batch[k] for k in ("images", "directions", "actions", "G")} | {"mask": batch["net_mask"]}
     k_prev = previous_skill(F.one_hot(batch["k"], 3).float())
@@ -146,18 +153,56 @@ def test_targets_keep_the_intra_option_bookkeeping():
     c = sac.coef
     for b, (n, term) in enumerate([(5, True), (3, False)]):
         for t in range(n):
-            s = t + 1  # arriving at step t+1 with the skill of step t in force
+            ahead = min(n_step, n - t)
+            s = t + ahead  # arriving at step t+n' with the skill of step t+n'-1 in force
             pi_b, pr_b = ab[b, s].softmax(-1), pb[b, s].softmax(-1)
             pi_k = ak[b, s].masked_fill(~allowed, -1e9).softmax(-1)
             pr_k = pk[b, s].masked_fill(~allowed, -1e9).softmax(-1)
             kl_k = sum(pi_k[j] * (pi_k[j] / pr_k[j]).log() for j in (0, 2))
             kl_b = (pi_b * (pi_b / pr_b).log()).sum()
             switch = pi_k[0] * q[b, s, 0] + pi_k[2] * q[b, s, 2] - c.temperature * c.alpha_1 * kl_k
-            k_t = int(batch["k"][b, t])
-            u = pi_b[0] * q[b, s, k_t] + pi_b[1] * switch - c.temperature * c.alpha_2 * kl_b
-            cut = term and t == n - 1
-            want = float(t) + (0.0 if cut else c.gamma * float(u))
+            k_in = int(batch["k"][b, s - 1])
+            u = pi_b[0] * q[b, s, k_in] + pi_b[1] * switch - c.temperature * c.alpha_2 * kl_b
+            cut = term and s == n
+            rewards = sum(c.gamma ** i * float(t + i) for i in range(ahead))  # r_t = t in _episode
+            want = rewards + (0.0 if cut else c.gamma ** ahead * float(u))
             assert abs(y[b, t].item() - want) < 1e-5, (b, t, y[b, t].item(), want)
+
+
+def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
+    """--tune heads stores each step's frozen trunk state and replays single transitions: at the start, where
+    the whole-episode critics still have p's trunk, its targets equal the whole-episode ones step for step,
+    and one update moves only the heads."""
+    from last_ros.models.transformers import CausalEncoder, ModelConfig
+    from last_ros.rl.sac import Coefficients, HighLevelSAC, collate_episodes
+
+    torch.manual_seed(2)
+    p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
+    coef = Coefficients(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=2)
+    whole, heads = (HighLevelSAC(p, kept=[0, 2], coef=coef, tune=t) for t in ("all", "heads"))
+    bias = torch.randn(2, 3)
+    with torch.no_grad():
+        for i in range(2):  # the same Q heads, away from 0
+            whole.targets[i].k_head[-1].bias.copy_(bias[i])
+            heads.targets[i][-1].bias.copy_(bias[i])
+        for sac in (whole, heads):
+            sac.actor.k_head[-1].bias.add_(torch.tensor([0.5, 0.0, -0.5]))
+    G = F.normalize(torch.randn(384), dim=0)
+    records = [_episode(5, True, G), _episode(3, False, G)]
+    replay = heads.new_replay(100)
+    heads.remember(replay, records)
+    assert replay.steps == 8
+    batch = collate_episodes(records, 3, "cpu")
+    want = whole.targets_of(batch)[batch["mask"]]
+    stored = {n: v[:replay.steps] for n, v in replay.data.items()}
+    with torch.no_grad():
+        got = heads._y(heads._terms(stored))
+    assert torch.allclose(got, want, atol=1e-5), (got, want)
+
+    trunk = {n: w.clone() for n, w in heads.actor.trunk.state_dict().items()}
+    heads.update(heads.sample(replay, 16, "cpu"))
+    assert all(torch.equal(w, trunk[n]) for n, w in heads.actor.trunk.state_dict().items())
+    assert not torch.equal(heads.actor.k_head[-1].weight, heads.prior.k_head[-1].weight)
 
 
 def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(checkpoints, tmp_path):
@@ -166,7 +211,7 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     from last_ros.evaluate import run_in_process
 
     base = ["last-rl", "--checkpoint", str(checkpoints["last"]), "--level", EVAL_LEVEL, "--steps", "360", "--envs",
-            "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "4"]
+            "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "32"]
     whole = subprocess.run(base + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=600)
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
@@ -230,7 +275,8 @@ def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_
     from last_ros.rl.loop import RLConfig, train_rl
 
     cfg = RLConfig(checkpoint=str(bc_bandit_checkpoint), method=method, level=EVAL_LEVEL, out=str(tmp_path / "rl"),
-                   steps=480, envs=8, batch=16, updates_per_step=0.25, eval_every=480, eval_episodes=8, lr=1e-3)
+                   steps=480, envs=8, batch=16, updates_per_step=0.25, eval_every=480, eval_episodes=8, lr=1e-3,
+                   critic_lr=1e-3)
     result = train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(1.0))
     assert result["curve"][-1]["success"] == 1.0
     assert _action_probs(result["checkpoint"])[1] > 0.9

@@ -29,7 +29,7 @@ def main(argv=None) -> int:
         check_level(cfg.level)
         if not cfg.checkpoint:
             raise ValueError("--checkpoint: required (a checkpoint.pt written by last-train)")
-        for name in ("steps", "envs", "batch", "replay", "eval_every", "eval_episodes", "max_steps"):
+        for name in ("steps", "envs", "batch", "batch_episodes", "n_step", "replay", "eval_every", "eval_episodes", "max_steps"):
             if getattr(cfg, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(cfg, name)}: must be >= 1")
     except (UnknownLevelError, ValueError) as exc:

@@ -346,16 +346,20 @@ class CausalEncoder(_Net):
                           torch.tanh(self.prev_skill(k_prev)), self.encode_goal(G, images.shape[1])], -1)
 
     def forward(self, batch, k_prev):  # k_prev (B, T, K+1): one-hot k_t-1, (soft under straight-through)
+        return self.heads(self.features(batch, k_prev))
+
+    def features(self, batch, k_prev):  # -> (B, T, d_model): the trunk's state h_t, what the heads read
         a_prev = shift_right(batch["actions"], self.cfg.n_actions)
-        h = self.trunk(self.embed(batch["images"], batch["directions"], a_prev, k_prev, batch["G"]), batch["mask"])
+        return self.trunk(self.embed(batch["images"], batch["directions"], a_prev, k_prev, batch["G"]), batch["mask"])
+
+    def heads(self, h):  # h (..., d_model) -> beta logits (..., 2), k logits (..., K)
         return self.beta_head(h), self.k_head(h)
 
     def step(self, cache: KVCache, image, direction, a_prev, k_prev, G):
         """One step of B episodes: image (B, 7, 7, 3), direction (B,), a_prev (B,) (n_actions: none yet),
         k_prev (B, K+1), G (B, lang_dim) -> beta logits (B, 2), k logits (B, K)."""
         x = self.embed(image[:, None], direction[:, None], a_prev[:, None], k_prev[:, None], G)
-        h = self.trunk.step(x[:, 0], cache)
-        return self.beta_head(h), self.k_head(h)
+        return self.heads(self.trunk.step(x[:, 0], cache))
 
 
 class Policy(_Net):
@@ -382,11 +386,13 @@ class Policy(_Net):
         return self.use_skills and self.cfg.pi_history == "skill"
 
     def forward(self, batch, k=None, beta=None):  # k (B, T, K): one-hot k_t; beta (B, T): a skill starts at t
+        return self.action_head(self.features(batch, k, beta))
+
+    def features(self, batch, k=None, beta=None):  # -> (B, T, d_model): the trunk's state, what the head reads
         if self.skill_scoped and beta is None:
             raise ValueError("a skill-scoped pi needs beta, the steps where each skill begins")
         starts = beta.detach().bool() if self.skill_scoped else None  # where attention restarts, no gradient
-        return self.action_head(self.trunk(self.embed(batch["images"], batch["directions"], batch["G"], k),
-                                           batch["mask"], starts))
+        return self.trunk(self.embed(batch["images"], batch["directions"], batch["G"], k), batch["mask"], starts)
 
     def step(self, cache: KVCache, image, direction, G, k=None, beta=None):
         """One step of B episodes: k (B, K) one-hot k_t (ignored by BC) -> action logits (B, n_actions).

@@ -2,8 +2,10 @@
 
     1. collect  `envs` episodes at once with the current pi_psi (sampled) and the frozen pi, through
                 the test-time hierarchy (agent.Agent), on training seeds of the task (envs/levels.py)
-    2. replay   keep them whole (rl/sac.py Replay)
-    3. update   `updates_per_step` gradient steps per collected step, each on `batch` replayed episodes
+    2. replay   keep them: as transitions with the frozen trunk's state (--tune heads, rl/sac.py
+                Transitions), or whole (--tune all, Replay)
+    3. update   `updates_per_step` gradient steps per collected step, each on `batch` replayed
+                transitions (heads) or episodes (all)
     4. evaluate every `eval_every` steps: greedy, on the task's held-out evaluation seeds
     5. save     the learner, the replay, the random state and the curve (rl_state.pt), and pi_psi as a
                 checkpoint that skill_node runs unchanged (checkpoint.pt: the offline checkpoint with
@@ -37,8 +39,13 @@ class RLConfig:
     steps: int = option(20_000, "budget in environment steps")
     envs: int = option(8, "episodes collected at once (vectorised in-process environments)")
     max_steps: int = option(256, "step limit of every episode, training and held-out (the level's own if smaller)")
-    batch: int = option(8, "replayed episodes per gradient step")
-    updates_per_step: float = option(0.02, "gradient steps per collected environment step")
+    tune: str = option("auto", "what learns: heads (pi_psi's heads on the checkpoint's frozen trunk, critics as "
+                               "heads on it; updates on single transitions) or all (every weight, on whole "
+                               "episodes); auto: heads, but all for --method flat, which has no trunk to keep",
+                       choices=("auto", "heads", "all"))
+    batch: int = option(256, "replayed transitions per gradient step (--tune heads)")
+    batch_episodes: int = option(8, "replayed whole episodes per gradient step (--tune all)")
+    updates_per_step: float = option(0.25, "gradient steps per collected environment step")
     replay: int = option(100_000, "replay capacity in steps")
     eval_every: int = option(5_000, "environment steps between evaluations")
     eval_episodes: int = option(32, "held-out evaluation episodes")
@@ -46,7 +53,10 @@ class RLConfig:
     alpha_2: float = option(1.0, "weight of KL(pi_psi(beta) || p(beta)) (paper: 1)")
     gamma: float = option(0.99, "discount (paper: 0.99)")
     temperature: float = option(1.0, "SAC temperature, on both KL terms (paper: 1)")
-    lr: float = option(3e-4, "Adam learning rate of actor and critics")
+    n_step: int = option(1, "rewards summed over this many steps before the critics bootstrap (n-step return)")
+    polyak: float = option(0.005, "how fast the target critics follow the critics, per update")
+    lr: float = option(3e-4, "Adam learning rate of the actor (pi_psi)")
+    critic_lr: float = option(3e-4, "Adam learning rate of the critics")
     seed: int = option(0, "random seed (updates, sampled choices)")
     device: str = option("cpu", "cpu, cuda, ...")
     graph: bool = option(False, "collect through node teams (env_bridge, skill_node, policy_node, recorder) on the "
@@ -62,19 +72,23 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     from ..evaluate.rollout import run_episodes
     from ..tvi.checkpoint import load_checkpoint, save_checkpoint
     from ..tvi.train import restore_threads
-    from .sac import Coefficients, HighLevelSAC, Replay, collate_episodes, episode_record
+    from .sac import Coefficients, HighLevelSAC, Replay, Transitions, episode_record
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device)
-    coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature)
+    coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature, cfg.polyak, cfg.n_step)
     if cfg.graph and cfg.method != "hierarchical":
         raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
     start, kept, prior = _policy_and_prior(cfg, ckpt)
-    sac = HighLevelSAC(start, kept, coef, cfg.lr, cfg.seed, prior=prior)
+    tune = ("all" if cfg.method == "flat" else "heads") if cfg.tune == "auto" else cfg.tune
+    if cfg.method == "flat" and tune != "all":
+        raise ValueError("--method flat learns from scratch: its trunk must learn too (--tune all)")
+    sac = HighLevelSAC(start, kept, coef, cfg.lr, cfg.seed, prior=prior, tune=tune, critic_lr=cfg.critic_lr)
+    batch_size = cfg.batch if tune == "heads" else cfg.batch_episodes
     flat = cfg.method != "hierarchical"
-    replay, done_steps, episodes, curve = Replay(cfg.replay), 0, 0, []
+    replay, done_steps, episodes, curve = sac.new_replay(cfg.replay), 0, 0, []
     state_path = out / "rl_state.pt"
     if state_path.exists():
         # on the CPU: the RNG states must be CPU tensors, the replay stays on the CPU as new episodes do,
@@ -83,14 +97,15 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         if state["config"] != asdict(cfg):
             raise ValueError(f"{state_path}: made with other settings; use another --out")
         sac.load(state["learner"])
-        replay = Replay.from_state(state["replay"])
+        replay = (Transitions if tune == "heads" else Replay).from_state(state["replay"])
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
         torch.set_rng_state(state["rng"])
         restore_threads(state.get("threads"), log)
         log(f"resuming {state_path} at {done_steps} steps")
     choices = f"{sac.actor.cfg.K} actions" if flat else f"{len(kept) if kept else sac.actor.cfg.K} skills"
-    log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {cfg.method} SAC over {choices}, "
-        f"budget {cfg.steps} steps, {cfg.envs} episodes at once")
+    log(f"{cfg.level}: {ckpt.name} from {cfg.checkpoint}, {cfg.method} SAC over {choices} ({tune} learn), "
+        f"budget {cfg.steps} steps, {cfg.envs} episodes at once, {cfg.updates_per_step} updates per step on "
+        f"{batch_size} {'transitions' if tune == 'heads' else 'episodes'}")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
     t0, owed, collector, timeline = time.perf_counter(), 0.0, None, []
     try:
@@ -101,8 +116,12 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
                 agent = Agent(ckpt, min(cfg.eval_episodes, 32), True, sac.actor, primitive=flat)
                 res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
                                    make_env=make_env)
+                # per held-out seed too ("won", in seed order): two points of a curve pair up episode by episode
                 curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
-                              "episodes": episodes, "updates": sac.updates})
+                              "return": sum(r.reward for r in res) / len(res),
+                              "length": sum(r.steps for r in res) / len(res),
+                              "episodes": episodes, "updates": sac.updates,
+                              "won": "".join("1" if r.success else "0" for r in res)})
                 timeline.append((time.perf_counter(), "eval", done_steps))
                 log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
                     f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
@@ -119,16 +138,15 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
                 seeds = rl_seeds(cfg.level, episodes, cfg.envs)
                 records = [episode_record(r, ckpt.goals(r.mission))
                            for r in run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env)]
+            sac.remember(replay, records)
             for record in records:
-                replay.add(record)
                 done_steps += len(record["actions"])
                 owed += len(record["actions"]) * cfg.updates_per_step
             episodes += len(records)
             # 3. update
             terms = {}
             while owed >= 1:
-                batch = collate_episodes(replay.sample(cfg.batch, sac.generator), sac.actor.cfg.K, cfg.device)
-                terms = sac.update(batch)
+                terms = sac.update(sac.sample(replay, batch_size, cfg.device))
                 owed -= 1
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))

@@ -21,8 +21,12 @@ following copies; the actor maximises U(h_t, k_t-1) under the critics, every ste
 Both expectations over the discrete choices are taken exactly, as discrete SAC does, rather than
 estimated with Gumbel-softmax samples: the same gradient, without its variance.
 
-The networks are causal transformers over whole episodes (the critics have p's shape and start from its
-trunk), so the replay holds whole episodes and a batch is a padded set of them, as in training.
+What learns (`tune`, HighLevelSAC): "heads", the default, keeps p's causal transformer trunk frozen and
+trains pi_psi's two heads on it, with the critics as Q heads on the same trunk state h_t; the state of every
+replayed step is computed once, when its episode is stored (Transitions), and an update is SAC's usual
+one over single transitions sampled uniformly. "all" trains every weight, with whole-transformer critics
+that start from p's trunk: the replay holds whole episodes and a batch is a padded set of them, as in
+training, at about 60 times the cost of an update (docs/BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -44,6 +48,9 @@ class Coefficients:
     gamma: float = 0.99
     temperature: float = 1.0  # SAC's: scales both KL terms
     polyak: float = 0.005  # how fast the target critics follow
+    # Rewards summed over this many steps before bootstrapping (Rainbow's n-step return, uncorrected: the
+    # steps in between follow the replayed choices, and their KL terms are left out of the sum)
+    n_step: int = 1
 
 
 class Replay:
@@ -123,7 +130,13 @@ class ActionChoice(torch.nn.Module):
         return beta.expand(*logits.shape[:-1], 2)
 
     def forward(self, batch, k_prev=None):
-        logits = self.policy(batch, None)
+        return self.heads(self.features(batch, k_prev))
+
+    def features(self, batch, k_prev=None):
+        return self.policy.features(batch)
+
+    def heads(self, h):
+        logits = self.k_head(h)
         return self._ends(logits), logits
 
     def step(self, cache, image, direction, a_prev, k_prev, G):
@@ -131,114 +144,238 @@ class ActionChoice(torch.nn.Module):
         return self._ends(logits), logits
 
 
+TUNE = ("heads", "all")
+
+
+class Transitions:
+    """Single steps with the frozen trunk's state before and after (`--tune heads`): what heads-only updates
+    replay, sampled uniformly as SAC's buffer is. A ring of `capacity` steps on the CPU."""
+
+    def __init__(self, capacity: int):
+        self.capacity, self.data, self.pos, self.steps = capacity, None, 0, 0
+
+    def add(self, steps: dict) -> None:
+        n = len(steps["reward"])
+        if self.data is None:
+            self.data = {f: torch.zeros(self.capacity, *v.shape[1:], dtype=v.dtype) for f, v in steps.items()}
+        idx = (self.pos + torch.arange(n)) % self.capacity
+        for f, v in steps.items():
+            self.data[f][idx] = v[-self.capacity:] if n > self.capacity else v
+        self.pos, self.steps = (self.pos + n) % self.capacity, min(self.steps + n, self.capacity)
+
+    def sample(self, n: int, generator: torch.Generator, device) -> dict:
+        idx = torch.randint(self.steps, (n,), generator=generator)
+        return {f: v[idx].to(device) for f, v in self.data.items()}
+
+    def state(self) -> dict:
+        data = {f: v[:self.steps].clone() for f, v in self.data.items()} if self.data else {}
+        return {"capacity": self.capacity, "pos": self.pos, "data": data}
+
+    @classmethod
+    def from_state(cls, state: dict) -> "Transitions":
+        r = cls(state["capacity"])
+        if state["data"]:
+            r.add(state["data"])
+            r.pos = state["pos"]
+        return r
+
+
 class HighLevelSAC:
     """The learner: pi_psi (actor, a copy of p), the frozen prior (p, unless another is given), twin
-    critics and their targets."""
+    critics and their targets.
 
-    def __init__(self, p, kept, coef: Coefficients | None = None, lr: float = 3e-4, seed: int = 0, prior=None):
-        self.coef = coef or Coefficients()
+    `tune` says what learns. "all": every weight of pi_psi, and critics that are whole copies of p (its
+    trunk, a Q head that starts at 0), updated on padded whole episodes, as the causal networks see them
+    when acting. "heads": pi_psi's heads only, on p's trunk, which stays frozen: its state h_t at every
+    step of a replayed episode never changes, so it is computed once when the episode is stored, the
+    critics are Q heads on it, and an update replays single transitions, sampled uniformly, with no
+    transformer in it (the prior's heads read the same h_t). That is what makes SAC's usual update ratio
+    affordable on a CPU; what it gives up is fine-tuning the trunk.
+    """
+
+    def __init__(self, p, kept, coef: Coefficients | None = None, lr: float = 3e-4, seed: int = 0, prior=None,
+                 tune: str = "all", critic_lr: float | None = None):
+        if tune not in TUNE:
+            raise ValueError(f"tune {tune!r}: expected one of {', '.join(TUNE)}")
+        if tune == "heads" and prior is not None:
+            raise ValueError("tune 'heads' keeps pi_psi on the prior's own trunk: it needs prior=None")
+        self.coef, self.tune = coef or Coefficients(), tune
         self.prior = copy.deepcopy(prior if prior is not None else p).eval().requires_grad_(False)
         self.actor = copy.deepcopy(p).train()
         K = p.cfg.K
-        self.allowed = torch.zeros(K, dtype=torch.bool)
-        self.allowed[list(kept) if kept else slice(None)] = True
-        self.allowed = self.allowed.to(next(p.parameters()).device)
-        self.critics = [copy.deepcopy(p).train() for _ in range(2)]
+        # the objective lives on the kept skills only (pi_psi never chooses another): their columns of the
+        # networks' K outputs, and each skill id's place among them
+        device = next(p.parameters()).device
+        self.kept = torch.tensor(sorted(kept) if kept else range(K), device=device)
+        self.place = torch.zeros(K, dtype=torch.long, device=device)
+        self.place[self.kept] = torch.arange(len(self.kept), device=device)
+        if tune == "heads":
+            self.actor.requires_grad_(False)
+            trained = [m for m in (getattr(self.actor, "beta_head", None), self.actor.k_head) if m is not None]
+            for m in trained:
+                m.requires_grad_(True)
+            self.critics = [copy.deepcopy(p.k_head).train().requires_grad_(True) for _ in range(2)]
+            last = lambda q: q[-1]  # noqa: E731
+        else:
+            trained = [self.actor]
+            self.critics = [copy.deepcopy(p).train() for _ in range(2)]
+            last = lambda q: q.k_head[-1]  # noqa: E731
         for q in self.critics:  # p's features; a Q head that starts at 0
-            torch.nn.init.zeros_(q.k_head[-1].weight)
-            torch.nn.init.zeros_(q.k_head[-1].bias)
+            torch.nn.init.zeros_(last(q).weight)
+            torch.nn.init.zeros_(last(q).bias)
         self.targets = [copy.deepcopy(q).eval().requires_grad_(False) for q in self.critics]
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.opt_critic = torch.optim.Adam([w for q in self.critics for w in q.parameters()], lr=lr)
+        # fused: one kernel for all the weights (on the CPU too), which matters for small heads
+        self.opt_actor = torch.optim.Adam([w for m in trained for w in m.parameters()], lr=lr, fused=True)
+        self.opt_critic = torch.optim.Adam([w for q in self.critics for w in q.parameters()], lr=critic_lr or lr,
+                                           fused=True)
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
 
-    # -- the quantities of the objective, at every step of a batch --------------------------------------
+    # -- replay --------------------------------------------------------------------------------------------
+    def new_replay(self, capacity: int):
+        return Transitions(capacity) if self.tune == "heads" else Replay(capacity)
+
+    def remember(self, replay, records: list[dict]) -> None:
+        """Store collected episodes: whole ("all"), or as transitions with the frozen trunk's state ("heads")."""
+        if self.tune == "all":
+            for r in records:
+                replay.add(r)
+            return
+        batch = collate_episodes(records, self.actor.cfg.K, next(self.actor.parameters()).device)
+        inputs, k_prev = self._inputs(batch)
+        self.actor.eval()
+        with torch.no_grad():
+            h = self.actor.features(inputs, k_prev)
+        steps = self._transitions(batch)
+        now, after = steps.pop("now"), steps.pop("after")
+        steps["h"], steps["h_next"] = now(h), after(h)
+        replay.add({n: v.cpu() for n, v in steps.items()})
+
+    def sample(self, replay, n: int, device) -> dict:
+        """A batch of `n` transitions ("heads") or `n` padded whole episodes ("all")."""
+        if self.tune == "heads":
+            return replay.sample(n, self.generator, device)
+        return collate_episodes(replay.sample(n, self.generator), self.actor.cfg.K, device)
+
+    # -- the quantities of the objective ------------------------------------------------------------------
     def _inputs(self, batch):
         K = self.actor.cfg.K
         return ({"images": batch["images"], "directions": batch["directions"], "actions": batch["actions"],
                  "G": batch["G"], "mask": batch["net_mask"]}, previous_skill(F.one_hot(batch["k"], K).float()))
 
-    def _policy(self, net, batch):
-        """log pi(beta) (B, T+1, 2) and log pi(k) (B, T+1, K) over the kept skills."""
-        inputs, k_prev = self._inputs(batch)
-        beta, k = net(inputs, k_prev)
-        # a large finite logit, not -inf: no NaN reaches a gradient through the skills left out
-        return beta.log_softmax(-1), k.masked_fill(~self.allowed, -1e9).log_softmax(-1)
+    def _dist(self, logits):
+        """log pi(beta) and log pi(k) over the kept skills, from a network's (beta, k) logits."""
+        beta, k = logits
+        return beta.log_softmax(-1), k[..., self.kept].log_softmax(-1)
 
-    def _q(self, net, batch):
-        inputs, k_prev = self._inputs(batch)
-        return net(inputs, k_prev)[1]  # (B, T+1, K): the k head, read as Q(h_t, k)
+    def _transitions(self, batch) -> dict:
+        """An episode batch's real steps t as single transitions: k_t executed, k_t-1 in force before it,
+        first (t = 0: a skill must be chosen), the n-step return R_t = sum_i<n' gamma^i r_t+i with
+        n' = min(n_step, steps left), its discount gamma^n', the skill k_t+n'-1 in force on arrival at
+        t+n', and done (the episode terminated within the n' steps: nothing to bootstrap; a time limit
+        bootstraps from the final observation). "now" and "after" pick a (B, T+1, ...) tensor's values at
+        each transition's step t and at t+n'."""
+        mask, k, gamma, n = batch["mask"], batch["k"], self.coef.gamma, self.coef.n_step
+        B, T = mask.shape
+        steps = torch.arange(T, device=mask.device).expand(B, T)
+        ahead = (batch["last"].unsqueeze(1) - steps).clamp(1, n)  # n' (>= 1 at every real step)
+        r = F.pad(batch["rewards"], (0, n))  # 0 past each episode's end
+        R = sum(gamma ** i * r[:, i:i + T] * (i < ahead) for i in range(n))
+        arrive = steps + ahead  # the step bootstrapped from, 1 .. last
+        done = (arrive == batch["last"].unsqueeze(1)) & batch["terminated"].unsqueeze(1)
+        flat = (torch.arange(B, device=mask.device).unsqueeze(1) * (T + 1) + arrive)[mask]
+        return {"k": k[:, :-1][mask], "k_prev": k.roll(1, 1)[:, :-1][mask], "first": (steps == 0)[mask],
+                "reward": R[mask], "discount": (gamma ** ahead.float())[mask],
+                "k_next": k.gather(1, arrive - 1)[mask], "done": done[mask],
+                "now": lambda x: x[:, :-1][mask], "after": lambda x: x.flatten(0, 1)[flat]}
 
     def value(self, log_beta, log_k, prior_beta, prior_k, q, k_in_force, first):
-        """U(h_t, k_in_force) at every step (B, T+1): the objective's value of arriving at h_t with that
-        skill in force (`first`: the episode's first step, where a skill must be chosen)."""
+        """U(h, k_in_force) (any leading shape; distributions and q over the kept skills, k_in_force a place
+        among them): the objective's value of arriving at h with that skill in force (`first`: the episode's
+        first step, where a skill must be chosen)."""
         c = self.coef
         pk = log_k.exp()
-        kl_k = (pk * (log_k - prior_k)).sum(-1)  # off the kept skills pk is 0
+        kl_k = (pk * (log_k - prior_k)).sum(-1)
         kl_beta = categorical_kl(log_beta, prior_beta)
-        switch = (pk * q.masked_fill(~self.allowed, 0.0)).sum(-1) - c.temperature * c.alpha_1 * kl_k
+        switch = (pk * q).sum(-1) - c.temperature * c.alpha_1 * kl_k
         stay = q.gather(-1, k_in_force.unsqueeze(-1)).squeeze(-1)
         p_end = log_beta[..., 1].exp()
         return torch.where(first, switch, (1 - p_end) * stay + p_end * switch - c.temperature * c.alpha_2 * kl_beta)
 
-    def _first(self, batch) -> torch.Tensor:
-        B, T1 = batch["k"].shape
-        first = torch.zeros(B, T1, dtype=torch.bool, device=batch["k"].device)
-        first[:, 0] = True
-        return first
+    def _terms(self, batch, critics_grad: bool = True) -> dict:
+        """Per transition: the actor's distributions at h_t (with their gradient) and the prior's, the critics'
+        Q(h_t, .), and at h_t+1 ("next") the actor's and prior's distributions and the target critics'
+        min Q, beside the transition's fields (`_transitions`)."""
+        if self.tune == "heads":  # a transitions batch: the heads read the stored trunk states
+            h, h1 = batch["h"], batch["h_next"]
+            lb, lk = self._dist(self.actor.heads(h))
+            with torch.no_grad():
+                pb, pk = self._dist(self.prior.heads(h))
+                nxt = [*self._dist(self.actor.heads(h1)), *self._dist(self.prior.heads(h1)),
+                       torch.min(*[t(h1)[..., self.kept] for t in self.targets])]
+            with torch.set_grad_enabled(critics_grad):
+                qs = [q(h)[..., self.kept] for q in self.critics]
+            return {"log_beta": lb, "log_k": lk, "prior_beta": pb, "prior_k": pk, "q": qs, "next": nxt, **batch,
+                    **{f: self.place[batch[f]] for f in ("k", "k_prev", "k_next")}}
+        # an episode batch: every network runs once over the padded episodes; step t's h_t is position t,
+        # the state it bootstraps from position t+n'
+        inputs, k_prev = self._inputs(batch)
+        tr = self._transitions(batch)
+        now, after = tr.pop("now"), tr.pop("after")
+        lb, lk = self._dist(self.actor(inputs, k_prev))
+        with torch.no_grad():
+            pb, pk = self._dist(self.prior(inputs, k_prev))
+            qt = torch.min(*[t(inputs, k_prev)[1][..., self.kept] for t in self.targets])
+        with torch.set_grad_enabled(critics_grad):
+            qs = [now(q(inputs, k_prev)[1][..., self.kept]) for q in self.critics]
+        return {"log_beta": now(lb), "log_k": now(lk), "prior_beta": now(pb), "prior_k": now(pk), "q": qs,
+                "next": [after(x.detach()) for x in (lb, lk, pb, pk, qt)],
+                **tr, **{f: self.place[tr[f]] for f in ("k", "k_prev", "k_next")}}
 
-    def _targets(self, batch, log_beta, log_k, prior_beta, prior_k, q_target) -> torch.Tensor:
-        """y_t = r_t + gamma (1 - terminated) U_target(h_t+1, k_t) for every real step (B, T)."""
-        u = self.value(log_beta, log_k, prior_beta, prior_k, q_target, batch["k"].roll(1, 1), self._first(batch))
-        nxt = u[:, 1:]  # U(h_t+1, k_t): the skill of step t is in force on arrival at t+1
-        steps = torch.arange(nxt.shape[1], device=nxt.device)
-        end = steps.unsqueeze(0) == (batch["last"] - 1).unsqueeze(1)  # the step whose action ended the episode
-        cut = end & batch["terminated"].unsqueeze(1)  # terminated: nothing after it; a time limit bootstraps
-        return batch["rewards"] + self.coef.gamma * (~cut).float() * nxt
+    def _y(self, t) -> torch.Tensor:
+        """y_t = R_t + gamma^n' (1 - done_t) U_target(h_t+n', k_t+n'-1) (n' = 1: r_t + gamma U(h_t+1, k_t)): the
+        skill of the last summed step is in force on arrival, which is never an episode's first step."""
+        u = self.value(*t["next"], t["k_next"], torch.zeros_like(t["first"]))
+        return t["reward"] + t["discount"] * (~t["done"]).float() * u
 
     def targets_of(self, batch) -> torch.Tensor:
-        """The critics' regression targets for a batch, from the actor, the prior and the target critics."""
+        """The critics' regression targets for an episode batch ("all"), (B, T) with 0 past each end."""
         with torch.no_grad():
-            q = torch.min(*[self._q(t, batch) for t in self.targets])
-            return self._targets(batch, *self._policy(self.actor, batch), *self._policy(self.prior, batch), q)
+            y = self._y(self._terms(batch, critics_grad=False))
+        out = torch.zeros(batch["mask"].shape, dtype=y.dtype, device=y.device)
+        out[batch["mask"]] = y
+        return out
 
     def update(self, batch) -> dict:
         """One gradient step of the critics, then of the actor, then the targets follow. Each network runs
         once: the actor's distributions (detached) and the critics' values from before their step serve
         the other's loss."""
-        mask = batch["mask"].float()
-        n = mask.sum().clamp_min(1)
         for net in (self.actor, *self.critics):  # acting through the test-time hierarchy set eval mode
             net.train()
-        log_beta, log_k = self._policy(self.actor, batch)
+        t = self._terms(batch)
         with torch.no_grad():
-            prior_beta, prior_k = self._policy(self.prior, batch)
-            q_target = torch.min(*[self._q(t, batch) for t in self.targets])
-            y = self._targets(batch, log_beta.detach(), log_k.detach(), prior_beta, prior_k, q_target)
-        qs = [self._q(q, batch) for q in self.critics]
-        k_t = batch["k"][:, :-1].unsqueeze(-1)
-        q_loss = sum((((q[:, :-1].gather(-1, k_t).squeeze(-1) - y) ** 2) * mask).sum() / n for q in qs)
+            y = self._y(t)
+        k_t = t["k"].unsqueeze(-1)
+        q_loss = sum(((q.gather(-1, k_t).squeeze(-1) - y) ** 2).mean() for q in t["q"])
         self.opt_critic.zero_grad(set_to_none=True)
         q_loss.backward()
         self.opt_critic.step()
 
         # the actor chooses at step t with k_t-1 in force (the skill it may keep)
-        q = torch.min(*qs).detach()
-        j = self.value(log_beta, log_k, prior_beta, prior_k, q, batch["k"].roll(1, 1), self._first(batch))[:, :-1]
-        pi_loss = -(j * mask).sum() / n
+        q = torch.min(*t["q"]).detach()
+        j = self.value(t["log_beta"], t["log_k"], t["prior_beta"], t["prior_k"], q, t["k_prev"], t["first"])
+        pi_loss = -j.mean()
         self.opt_actor.zero_grad(set_to_none=True)
         pi_loss.backward()
         self.opt_actor.step()
 
         with torch.no_grad():
-            for q_net, t in zip(self.critics, self.targets):
-                for w, wt in zip(q_net.parameters(), t.parameters()):
+            for q_net, tq in zip(self.critics, self.targets):
+                for w, wt in zip(q_net.parameters(), tq.parameters()):
                     wt.lerp_(w, self.coef.polyak)
-            kl_beta = (categorical_kl(log_beta, prior_beta)[:, :-1] * mask).sum() / n
+            kl_beta = categorical_kl(t["log_beta"], t["prior_beta"]).mean()
         self.updates += 1
-        return {"q_loss": q_loss.item(), "pi_loss": pi_loss.item(), "kl_beta": kl_beta.item(),
-                "q_mean": (y * mask).sum().item() / n.item()}
+        return {"q_loss": q_loss.item(), "pi_loss": pi_loss.item(), "kl_beta": kl_beta.item(), "q_mean": y.mean().item()}
 
     # -- checkpoints --------------------------------------------------------------------------------------
     def state(self) -> dict:
@@ -259,16 +396,5 @@ class HighLevelSAC:
         self.updates = state["updates"]
 
 
-def kl_to_prior(sac: HighLevelSAC, batch) -> float:
-    """Mean KL(pi_psi || p) of both choices over a batch's real steps (how far the actor moved)."""
-    with torch.no_grad():
-        lb, lk = sac._policy(sac.actor, batch)
-        pb, pk = sac._policy(sac.prior, batch)
-        m = batch["mask"].float()
-        kb = categorical_kl(lb, pb)[:, :-1]
-        kk = (lk.exp() * (lk - pk)).sum(-1)[:, :-1]
-        return float(((kb + kk) * m).sum() / m.sum().clamp_min(1))
-
-
-__all__ = ["ActionChoice", "Coefficients", "Replay", "HighLevelSAC", "collate_episodes", "episode_record",
-           "kl_to_prior"]
+__all__ = ["ActionChoice", "Coefficients", "Replay", "TUNE", "Transitions", "HighLevelSAC", "collate_episodes",
+           "episode_record"]
