@@ -199,6 +199,14 @@ def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
         got = heads._y(heads._terms(stored))
     assert torch.allclose(got, want, atol=1e-5), (got, want)
 
+    small = heads.new_replay(5)  # a ring: the newest 5 of 8, and then of 16, in a state that reloads
+    heads.remember(small, records)
+    heads.remember(small, records)
+    again = type(small).from_state(small.state())
+    assert small.steps == again.steps == 5 and small.pos == again.pos
+    newest = sorted(replay.data["reward"][3:8].tolist())  # the last 5 transitions of the 8
+    assert sorted(small.data["reward"].tolist()) == sorted(again.data["reward"].tolist()) == newest
+
     trunk = {n: w.clone() for n, w in heads.actor.trunk.state_dict().items()}
     heads.update(heads.sample(replay, 16, "cpu"))
     assert all(torch.equal(w, trunk[n]) for n, w in heads.actor.trunk.state_dict().items())

@@ -155,12 +155,13 @@ class Transitions:
         self.capacity, self.data, self.pos, self.steps = capacity, None, 0, 0
 
     def add(self, steps: dict) -> None:
+        steps = {f: v[-self.capacity:] for f, v in steps.items()}  # more than fit: the newest
         n = len(steps["reward"])
         if self.data is None:
             self.data = {f: torch.zeros(self.capacity, *v.shape[1:], dtype=v.dtype) for f, v in steps.items()}
         idx = (self.pos + torch.arange(n)) % self.capacity
         for f, v in steps.items():
-            self.data[f][idx] = v[-self.capacity:] if n > self.capacity else v
+            self.data[f][idx] = v
         self.pos, self.steps = (self.pos + n) % self.capacity, min(self.steps + n, self.capacity)
 
     def sample(self, n: int, generator: torch.Generator, device) -> dict:
