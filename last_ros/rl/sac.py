@@ -264,10 +264,23 @@ class HighLevelSAC:
         return ({"images": batch["images"], "directions": batch["directions"], "actions": batch["actions"],
                  "G": batch["G"], "mask": batch["net_mask"]}, previous_skill(F.one_hot(batch["k"], K).float()))
 
-    def _dist(self, logits):
-        """log pi(beta) and log pi(k) over the kept skills, from a network's (beta, k) logits."""
+    def _dist(self, logits, kept_only: bool = False):
+        """log pi(beta) and log pi(k) over the kept skills, from a network's (beta, k) logits (k's over all K
+        skills, or `kept_only`)."""
         beta, k = logits
-        return beta.log_softmax(-1), k[..., self.kept].log_softmax(-1)
+        return beta.log_softmax(-1), (k if kept_only else k[..., self.kept]).log_softmax(-1)
+
+    def _kept(self, head: torch.nn.Sequential, h):
+        """A k head (Linear, ReLU, Linear) on trunk states h, its last layer computed for the kept skills
+        only: with 2-12 kept of K = 100 that layer was 44% of a heads-only update's products."""
+        last = head[-1]
+        return F.linear(head[:-1](h), last.weight[self.kept], last.bias[self.kept])
+
+    def _heads(self, net, h):
+        """log pi(beta), log pi(k) of a network's heads on trunk states h (--tune heads)."""
+        k = self._kept(net.k_head, h)
+        beta = net.beta_head(h) if hasattr(net, "beta_head") else ActionChoice._ends(k)
+        return self._dist((beta, k), kept_only=True)
 
     def _transitions(self, batch) -> dict:
         """An episode batch's real steps t as single transitions: k_t executed, k_t-1 in force before it,
@@ -309,13 +322,13 @@ class HighLevelSAC:
         min Q, beside the transition's fields (`_transitions`)."""
         if self.tune == "heads":  # a transitions batch: the heads read the stored trunk states
             h, h1 = batch["h"], batch["h_next"]
-            lb, lk = self._dist(self.actor.heads(h))
+            lb, lk = self._heads(self.actor, h)
             with torch.no_grad():
-                pb, pk = self._dist(self.prior.heads(h))
-                nxt = [*self._dist(self.actor.heads(h1)), *self._dist(self.prior.heads(h1)),
-                       torch.min(*[t(h1)[..., self.kept] for t in self.targets])]
+                pb, pk = self._heads(self.prior, h)
+                nxt = [*self._heads(self.actor, h1), *self._heads(self.prior, h1),
+                       torch.min(*[self._kept(t, h1) for t in self.targets])]
             with torch.set_grad_enabled(critics_grad):
-                qs = [q(h)[..., self.kept] for q in self.critics]
+                qs = [self._kept(q, h) for q in self.critics]
             return {"log_beta": lb, "log_k": lk, "prior_beta": pb, "prior_k": pk, "q": qs, "next": nxt, **batch,
                     **{f: self.place[batch[f]] for f in ("k", "k_prev", "k_next")}}
         # an episode batch: every network runs once over the padded episodes; step t's h_t is position t,
@@ -351,6 +364,9 @@ class HighLevelSAC:
         """One gradient step of the critics, then of the actor, then the targets follow. Each network runs
         once: the actor's distributions (detached) and the critics' values from before their step serve
         the other's loss."""
+        return self._update(batch)
+
+    def _update(self, batch) -> dict:
         for net in (self.actor, *self.critics):  # acting through the test-time hierarchy set eval mode
             net.train()
         t = self._terms(batch)
