@@ -72,7 +72,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     from ..evaluate.rollout import run_episodes
     from ..tvi.checkpoint import load_checkpoint, save_checkpoint
     from ..tvi.train import restore_threads
-    from .sac import Coefficients, HighLevelSAC, Replay, Transitions, episode_record
+    from .sac import Coefficients, HighLevelSAC, episode_record
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,7 +97,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         if state["config"] != asdict(cfg):
             raise ValueError(f"{state_path}: made with other settings; use another --out")
         sac.load(state["learner"])
-        replay = (Transitions if tune == "heads" else Replay).from_state(state["replay"])
+        replay = type(replay).from_state(state["replay"])  # the kind the learner keeps
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
         torch.set_rng_state(state["rng"])
         restore_threads(state.get("threads"), log)

@@ -26,7 +26,7 @@ trains pi_psi's two heads on it, with the critics as Q heads on the same trunk s
 replayed step is computed once, when its episode is stored (Transitions), and an update is SAC's usual
 one over single transitions sampled uniformly. "all" trains every weight, with whole-transformer critics
 that start from p's trunk: the replay holds whole episodes and a batch is a padded set of them, as in
-training, at about 60 times the cost of an update (docs/BENCHMARKS.md).
+training, at about 80 times the cost of an update (docs/BENCHMARKS.md).
 """
 
 from __future__ import annotations
