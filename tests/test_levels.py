@@ -49,3 +49,34 @@ def test_each_evaluation_level_has_its_own_seeds_below_the_training_range():
     assert list(eval_seeds("BabyAI-BossLevel-v0", 3)) == [0, 1, 2]  # stable: results stay comparable
     with pytest.raises(ValueError):
         eval_seeds("BabyAI-BossLevel-v0", 10_001)
+
+
+def test_agent_view_equals_minigrids_observation_at_every_step():
+    """envs.babyai.agent_view replaces minigrid's gen_obs in every env we make: the same image, cell for cell,
+    along random episodes with doors, walls at the grid's edge, boxes and carried objects."""
+    import numpy as np
+    from minigrid.minigrid_env import MiniGridEnv
+
+    from last_ros.envs.babyai import agent_view, make_env
+
+    rng = np.random.default_rng(0)
+    steps = carrying = doors_open = 0
+    for level in ("BabyAI-BossLevel-v0", "BabyAI-UnlockPickup-v0", "BabyAI-KeyCorridorS3R3-v0",
+                  "BabyAI-BlockedUnlockPickup-v0", "BabyAI-PutNextLocal-v0", "BabyAI-GoToRedBallNoDists-v0",
+                  "BabyAI-MoveTwoAcrossS8N9-v0", "BabyAI-SynthLoc-v0"):
+        env = make_env(level, 200)
+        for seed in range(3):
+            obs, _ = env.reset(seed=seed)
+            for _ in range(200):
+                # turns, forward, pickup, drop, toggle (no done: episodes run to the limit)
+                obs, _, terminated, truncated, _ = env.step(int(rng.choice(6, p=[.2, .2, .3, .1, .1, .1])))
+                expected = MiniGridEnv.gen_obs(env.unwrapped)["image"]  # minigrid's own, by its class
+                assert np.array_equal(obs["image"], expected), (level, seed, steps)
+                assert np.array_equal(agent_view(env.unwrapped), expected)
+                steps += 1
+                carrying += env.unwrapped.carrying is not None
+                doors_open += bool(((obs["image"][..., 0] == 4) & (obs["image"][..., 2] == 0)).any())
+                if terminated or truncated:
+                    break
+        env.close()
+    assert steps > 3000 and carrying > 100 and doors_open > 100, (steps, carrying, doors_open)

@@ -54,13 +54,72 @@ def quiet():
 
 
 def make_env(level: str, max_steps: int | None = None):
-    """A gymnasium BabyAI env. `max_steps` overrides the level's own limit."""
+    """A gymnasium BabyAI env. `max_steps` overrides the level's own limit. Its observations come from
+    `agent_view`, equal to minigrid's own and about 8 times faster to make."""
+    import types
+
     import gymnasium as gym
 
     check_level(level)
     kwargs = {} if not max_steps else {"max_steps": int(max_steps)}
     with quiet():
-        return gym.make(level, **kwargs)
+        env = gym.make(level, **kwargs)
+    env.unwrapped.gen_obs = types.MethodType(_gen_obs, env.unwrapped)
+    return env
+
+
+def _gen_obs(env) -> dict:
+    """minigrid's MiniGridEnv.gen_obs, with the image from agent_view."""
+    return {"image": agent_view(env), "direction": env.agent_dir, "mission": env.mission}
+
+
+_OUTSIDE = object()  # a view cell beyond the grid's edge: minigrid's slice fills it with a grey wall
+
+
+def agent_view(env) -> np.ndarray:
+    """The agent's partial view (VIEW, VIEW, 3) uint8, exactly as minigrid's gen_obs()["image"] encodes it.
+
+    minigrid builds it by slicing the grid into a new Grid, rotating that cell by cell once per
+    direction step (up to four new Grids), masking what walls hide and encoding what is left: about
+    0.4 ms of a 0.55 ms environment step, more than the policy's own step in a batch (issue 17). The
+    same cells are read here straight from world coordinates: view cell (i, j), i across and j away
+    from the agent (which stands at (VIEW // 2, VIEW - 1) facing j = 0), lies at
+    top + i * right - j * forward, with minigrid's top-left corner; the visibility sweep and the
+    carried object's cell are minigrid's (Grid.process_vis, gen_obs_grid). tests/test_levels.py
+    compares the two at every step of random episodes."""
+    from minigrid.core.constants import COLOR_TO_IDX, DIR_TO_VEC, OBJECT_TO_IDX
+
+    size, half = env.agent_view_size, env.agent_view_size // 2
+    ax, ay = int(env.agent_pos[0]), int(env.agent_pos[1])
+    dx, dy = (int(v) for v in DIR_TO_VEC[env.agent_dir])
+    rx, ry = -dy, dx  # minigrid's right_vec
+    tx, ty = ax + dx * (size - 1) - rx * half, ay + dy * (size - 1) - ry * half
+    width, height, cells = env.grid.width, env.grid.height, env.grid.grid
+    view = [[cells[y * width + x] if 0 <= x < width and 0 <= y < height else _OUTSIDE
+             for x, y in ((tx + rx * i - dx * j, ty + ry * i - dy * j) for j in range(size))]
+            for i in range(size)]  # view[i][j]
+    if env.see_through_walls:
+        seen = [[True] * size for _ in range(size)]
+    else:
+        seen = [[False] * size for _ in range(size)]
+        seen[half][size - 1] = True
+        opaque = [[c is _OUTSIDE or (c is not None and not c.see_behind()) for c in col] for col in view]
+        for j in range(size - 1, -1, -1):
+            for i in range(size - 1):
+                if seen[i][j] and not opaque[i][j]:
+                    seen[i + 1][j] = True
+                    if j > 0:
+                        seen[i + 1][j - 1] = seen[i][j - 1] = True
+            for i in range(size - 1, 0, -1):
+                if seen[i][j] and not opaque[i][j]:
+                    seen[i - 1][j] = True
+                    if j > 0:
+                        seen[i - 1][j - 1] = seen[i][j - 1] = True
+    view[half][size - 1] = env.carrying  # the agent sees what it carries where it stands
+    empty, outside = (OBJECT_TO_IDX["empty"], 0, 0), (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0)
+    codes = [(empty if c is None else outside if c is _OUTSIDE else c.encode()) if s else (0, 0, 0)
+             for col, vis in zip(view, seen) for c, s in zip(col, vis)]
+    return np.array(codes, dtype=np.uint8).reshape(size, size, 3)
 
 
 @dataclass
