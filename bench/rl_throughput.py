@@ -4,12 +4,15 @@ Method. One offline checkpoint, one task, the loop's own pieces (evaluate.rollou
 collection through agent.Agent with pi_psi in p's place, rl.sac for replay and updates), timed by phase
 over `--iterations` iterations after one warm-up iteration:
 
-  collect   `--envs` episodes at once, capped at `--max-steps`: environment, pi_psi's step and pi's
-            step (pi's share is timed around agent.low.step, which is what a frozen pi costs)
-  update    for each of `--configs` (TUNE:UPDATES_PER_STEP:BATCH, e.g. all:0.02:8, the loop before
-            issue 17: whole padded episodes, every weight; heads:0.25:256, single transitions on the
-            frozen trunk's stored state), its gradient steps per collected step on its own replay of the
-            same episodes; storing them (the trunk pass of --tune heads) counts as its update time
+  collect   each configuration's episodes at once (its ENVS), capped at `--max-steps`: environment,
+            pi_psi's step and pi's step (pi's share is timed around agent.low.step, which is what a
+            frozen pi costs); with `minigrid`, the environments make their observations with minigrid's
+            own gen_obs instead of envs.babyai.agent_view (the loop before issue 17's last change)
+  update    for each of `--configs` (TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:minigrid]], e.g.
+            all:0.02:8:8:minigrid, the loop before issue 17: whole padded episodes, every weight, minigrid's
+            observations; heads:0.25:256:16, single transitions on the frozen trunk's stored state), its
+            gradient steps per collected step on its own replay of its own episodes; storing them (the
+            trunk pass of --tune heads) counts as its update time
 
 Each configuration's figure is collected environment steps over the wall time of collection and its
 updates, in the same iterations (interleaved, so the machine's load hits all alike); the ratio to the
@@ -40,10 +43,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", type=Path, required=True)
     ap.add_argument("--level", default="BabyAI-SynthLoc-v0")
-    ap.add_argument("--envs", type=int, default=8)
+    ap.add_argument("--envs", type=int, default=8, help="episodes at once where a configuration gives no ENVS")
     ap.add_argument("--max-steps", type=int, default=256)
-    ap.add_argument("--configs", default="all:0.02:8,heads:0.25:256,heads:1:256",
-                    help="TUNE:UPDATES_PER_STEP:BATCH, comma-separated; the first is the baseline of the ratios")
+    ap.add_argument("--configs", default="all:0.02:8:8:minigrid,heads:0.25:256:8,heads:0.25:256:16,heads:1:256:16",
+                    help="TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:minigrid]], comma-separated; the first is the baseline "
+                         "of the ratios")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--loop-steps", type=int, default=3000, help="budget of each whole-loop run (0: skip them)")
@@ -53,6 +57,7 @@ def main() -> int:
     args = ap.parse_args()
 
     from last_ros.agent import Checkpoint
+    from last_ros.envs import Episode
     from last_ros.envs.levels import rl_seeds
     from last_ros.evaluate.rollout import run_episodes
     from last_ros.rl.sac import HighLevelSAC, episode_record
@@ -60,60 +65,74 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     ckpt = Checkpoint(args.checkpoint)
     ckpt.goals.warm()
-    configs = [(t, float(u), int(b)) for t, u, b in (c.split(":") for c in args.configs.split(","))]
-    learners = [HighLevelSAC(ckpt.models["p"], ckpt.kept, tune=t) for t, _, _ in configs]
+    configs = []
+    for c in args.configs.split(","):
+        tune, ratio, batch, *rest = c.split(":")
+        configs.append((tune, float(ratio), int(batch), int(rest[0]) if rest else args.envs,
+                        len(rest) > 1 and rest[1] == "minigrid"))
+    names = [f"{t}:{u:g}:{b}:{e}" + (":minigrid" if m else "") for t, u, b, e, m in configs]
+    learners = [HighLevelSAC(ckpt.models["p"], ckpt.kept, tune=t) for t, *_ in configs]
     replays = [sac.new_replay(100_000) for sac in learners]
+
+    def minigrid_episode():  # minigrid's own observations: the instance's agent_view hook removed
+        episode = Episode(args.level, args.max_steps)
+        del episode.env.unwrapped.gen_obs
+        return episode
+
     rows = []
     for it in range(args.iterations + 1):
-        agent = ckpt.agent(args.envs, greedy=False, p=learners[-1].actor)
-        pi_time = [0.0]
-        step = agent.low.step
+        row = {}
+        for name, (tune, ratio, batch, envs, minigrid), sac, replay in zip(names, configs, learners, replays):
+            agent = ckpt.agent(envs, greedy=False, p=sac.actor)
+            pi_time = [0.0]
+            step = agent.low.step
 
-        def timed(*a, **k):
-            t = time.perf_counter()
-            out = step(*a, **k)
-            pi_time[0] += time.perf_counter() - t
-            return out
+            def timed(*a, _step=step, **k):
+                t = time.perf_counter()
+                out = _step(*a, **k)
+                pi_time[0] += time.perf_counter() - t
+                return out
 
-        agent.low.step = timed
-        t0 = time.perf_counter()
-        results = run_episodes(agent, args.level, rl_seeds(args.level, it * args.envs, args.envs), "bench",
-                               args.max_steps, trace=True)
-        collect = time.perf_counter() - t0
-        records = [episode_record(r, ckpt.goals(r.mission)) for r in results]
-        steps = sum(r.steps for r in results)
-        row = {"steps": steps, "collect_s": collect, "pi_s": pi_time[0]}
-        for (tune, ratio, batch), sac, replay in zip(configs, learners, replays):
+            agent.low.step = timed
+            t0 = time.perf_counter()
+            # each configuration its own seeds, the same in every run
+            results = run_episodes(agent, args.level, rl_seeds(args.level, it * 64, envs), "bench", args.max_steps,
+                                   trace=True, make_env=minigrid_episode if minigrid else None)
+            collect = time.perf_counter() - t0
+            records = [episode_record(r, ckpt.goals(r.mission)) for r in results]
+            steps = sum(r.steps for r in results)
             t1 = time.perf_counter()
             sac.remember(replay, records)
             n_updates = max(1, round(steps * ratio))
             for _ in range(n_updates):
                 sac.update(sac.sample(replay, batch, "cpu"))
-            row[f"{tune}:{ratio:g}:{batch}"] = {"update_s": time.perf_counter() - t1, "updates": n_updates}
+            row[name] = {"steps": steps, "collect_s": collect, "pi_s": pi_time[0],
+                         "update_s": time.perf_counter() - t1, "updates": n_updates}
         if it == 0:
             continue  # warm-up
         rows.append(row)
-        print(f"iteration {it}: {steps} steps, collection {collect:.1f} s (pi {pi_time[0]:.1f} s); updates "
-              + ", ".join(f"{name} {v['updates']} in {v['update_s']:.1f} s" for name, v in row.items()
-                          if isinstance(v, dict)))
+        print(f"iteration {it}: " + "; ".join(
+            f"{name} {v['steps']} steps, collection {v['collect_s']:.1f} s (pi {v['pi_s']:.1f} s), {v['updates']} "
+            f"updates {v['update_s']:.1f} s" for name, v in row.items()), flush=True)
     med = lambda f: statistics.median(f(r) for r in rows)  # noqa: E731
-    summary = {"collect_steps_per_s": med(lambda r: r["steps"] / r["collect_s"]),
-               "share_pi_of_collection": med(lambda r: r["pi_s"] / r["collect_s"]), "configs": {}, "rows": rows}
-    print(f"\nsummary ({args.level}, {args.envs} envs, {args.threads} threads): collection alone "
-          f"{summary['collect_steps_per_s']:.0f} steps/s (the frozen pi {summary['share_pi_of_collection']:.0%} of it)")
+    summary = {"configs": {}, "rows": rows}
+    print(f"\nsummary ({args.level}, {args.threads} threads)")
     base = None
-    for tune, ratio, batch in configs:
-        name = f"{tune}:{ratio:g}:{batch}"
-        rate = med(lambda r: r["steps"] / (r["collect_s"] + r[name]["update_s"]))
+    for name in names:
+        rate = med(lambda r: r[name]["steps"] / (r[name]["collect_s"] + r[name]["update_s"]))
+        collect = med(lambda r: r[name]["steps"] / r[name]["collect_s"])
+        pi_share = med(lambda r: r[name]["pi_s"] / r[name]["collect_s"])
         per_update = med(lambda r: r[name]["update_s"] / r[name]["updates"])
-        share = med(lambda r: r[name]["update_s"] / (r["collect_s"] + r[name]["update_s"]))
-        ratios = [r["steps"] / (r["collect_s"] + r[name]["update_s"]) for r in rows]
+        share = med(lambda r: r[name]["update_s"] / (r[name]["collect_s"] + r[name]["update_s"]))
+        ratios = [r[name]["steps"] / (r[name]["collect_s"] + r[name]["update_s"]) for r in rows]
         base = base or ratios
         rel = statistics.median(a / b for a, b in zip(ratios, base))
-        summary["configs"][name] = {"steps_per_s": rate, "seconds_per_update": per_update, "share_update": share,
+        summary["configs"][name] = {"steps_per_s": rate, "collect_steps_per_s": collect, "share_pi_of_collection":
+                                    pi_share, "seconds_per_update": per_update, "share_update": share,
                                     "ratio_to_first": rel}
-        print(f"  {name:18s} {rate:6.0f} environment steps/s ({rel:.2f}x the first), {per_update * 1000:.1f} ms per "
-              f"update, updates {share:.0%} of the time")
+        print(f"  {name:26s} {rate:6.0f} environment steps/s ({rel:.2f}x the first); collection alone {collect:.0f} "
+              f"steps/s (pi {pi_share:.0%} of it); {per_update * 1000:.1f} ms per update, updates {share:.0%} of "
+              f"the time")
     if args.loop_steps:
         summary["loop"] = loops(args, configs[-1])
     if args.json:
@@ -132,9 +151,9 @@ def loops(args, config) -> dict:
         pair = {}
         for graph in (False, True):
             with tempfile.TemporaryDirectory() as out:
-                tune, ratio, batch = config
+                tune, ratio, batch, envs, _ = config
                 cfg = RLConfig(checkpoint=str(args.checkpoint), level=args.level, out=out, steps=args.loop_steps,
-                               envs=args.envs, max_steps=args.max_steps, tune=tune, batch=batch, batch_episodes=batch,
+                               envs=envs, max_steps=args.max_steps, tune=tune, batch=batch, batch_episodes=batch,
                                updates_per_step=ratio, eval_every=10 * args.loop_steps,
                                eval_episodes=1, graph=graph, workers=args.workers, seed=rep)
                 timeline = train_rl(cfg, log=lambda m: None)["timeline"]

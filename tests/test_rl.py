@@ -5,6 +5,7 @@ result, and skill_node runs its policy on the live graph unchanged."""
 import os
 import signal
 import subprocess
+import dataclasses
 from dataclasses import asdict
 from pathlib import Path
 
@@ -202,10 +203,27 @@ def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
     small = heads.new_replay(5)  # a ring: the newest 5 of 8, and then of 16, in a state that reloads
     heads.remember(small, records)
     heads.remember(small, records)
-    again = type(small).from_state(small.state())
+    again = heads.restore_replay(small.state(), "rl_state.pt")
     assert small.steps == again.steps == 5 and small.pos == again.pos
+    older = small.state()
+    del older["data"]["prior_k"]  # a replay stored before the prior's choices were: refused by name
+    with pytest.raises(ValueError, match=r"rl_state.pt: .*older last-rl \(no prior_k\)"):
+        heads.restore_replay(older, "rl_state.pt")
     newest = sorted(replay.data["reward"][3:8].tolist())  # the last 5 transitions of the 8
     assert sorted(small.data["reward"].tolist()) == sorted(again.data["reward"].tolist()) == newest
+
+    # a learned temperature (target_kl) rises while the KL cost is above its target and falls while below;
+    # it is part of the learner's state
+    for target, moves in ((0.0, "up"), (100.0, "down")):
+        tuned = HighLevelSAC(p, kept=[0, 2], coef=dataclasses.replace(coef, target_kl=target), tune="heads")
+        tuned.actor.k_head[-1].bias.data.add_(torch.tensor([0.5, 0.0, -0.5]))  # a KL from the prior above 0
+        for _ in range(3):
+            terms = tuned.update(tuned.sample(replay, 16, "cpu"))
+        assert terms["kl_cost"] > 0 and (terms["temperature"] > 2.0) == (moves == "up"), (target, terms)
+        again = HighLevelSAC(p, kept=[0, 2], coef=dataclasses.replace(coef, target_kl=target), tune="heads")
+        again.load(tuned.state())
+        assert again.temperature == tuned.temperature
+    assert heads.update(heads.sample(replay, 16, "cpu"))["temperature"] == 2.0  # fixed without a target
 
     trunk = {n: w.clone() for n, w in heads.actor.trunk.state_dict().items()}
     heads.update(heads.sample(replay, 16, "cpu"))
@@ -234,7 +252,8 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     again = subprocess.run(base + ["--out", str(cut)], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "resuming" in again.stdout, again.stderr[-2000:]
     a, b = (torch.load(d / "rl_state.pt", weights_only=True) for d in (tmp_path / "whole", cut))
-    assert a["curve"] == b["curve"] and a["steps"] == b["steps"] >= 360
+    assert a["curve"] == b["curve"] and a["steps"] == b["steps"] == 360  # the budget, exactly
+    assert [c["steps"] for c in a["curve"]] == [0, 120, 240, 360]  # evaluated on the grid asked for
     assert all(torch.equal(a["learner"]["actor"][n], b["learner"]["actor"][n]) for n in a["learner"]["actor"])
 
     policy = Path(again.stdout.strip().rsplit("policy ", 1)[1])

@@ -32,6 +32,9 @@ def main(argv=None) -> int:
         for name in ("steps", "envs", "batch", "batch_episodes", "n_step", "replay", "eval_every", "eval_episodes", "max_steps"):
             if getattr(cfg, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(cfg, name)}: must be >= 1")
+        if cfg.target_kl < 0 or cfg.temperature <= 0:
+            raise ValueError(f"--target-kl {cfg.target_kl} / --temperature {cfg.temperature}: the target must be >= 0 "
+                             "(0: a fixed temperature) and the temperature > 0")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:

@@ -8,6 +8,7 @@ the same episodes as the nodes on the ROS graph (last_ros/evaluate/graph.py).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -58,12 +59,16 @@ def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | No
 
 
 def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = None, on_episode=None,
-                 trace: bool = False, make_env=None) -> list[EpisodeResult]:
+                 trace: bool = False, make_env=None, budget: int | None = None) -> list[EpisodeResult]:
     """Episodes of an agent.Agent (as many at once as its batch) on `level`, one per seed, in order.
 
     With `trace`, each result also keeps what the RL learner replays: `trace` = {"images" (T+1, 7, 7, 3),
     "directions" (T+1,), "rewards" (T,), "terminated"}, the final observation included. `make_env()`
-    replaces envs.Episode(level, max_steps) (any object with its reset, step, last and close)."""
+    replaces envs.Episode(level, max_steps) (any object with its reset, step, last and close).
+
+    `budget` caps the environment steps of all episodes together (last-rl's budget and evaluation grid):
+    when it is spent, the episodes still running end there, truncated as by a time limit, and the seeds
+    not begun are left out of the results."""
     from ..envs import Episode
 
     seeds = list(seeds)
@@ -81,9 +86,22 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
         running[i] = {"index": index, "seed": seed, "mission": first.mission, "actions": [], "skills": [], "betas": [],
                       "views": [first], "rewards": []}
 
-    while queue or any(running):
+    def finish(run, step):
+        res = EpisodeResult(label, level, run["seed"], bool(step.terminated and step.reward > 0), step.step,
+                            float(step.reward), bool(step.truncated), run["mission"], run["actions"],
+                            run["skills"], run["betas"])
+        if trace:
+            res.trace = {"images": np.stack([v.image for v in run["views"]]),
+                         "directions": np.array([v.direction for v in run["views"]], np.int64),
+                         "rewards": np.array(run["rewards"], np.float32), "terminated": bool(step.terminated)}
+        results[run["index"]] = res
+        if on_episode is not None:
+            on_episode(res)
+
+    left = budget if budget is not None else float("inf")
+    while (queue and left > 0) or any(running):
         for i in range(B):
-            if running[i] is None and queue:
+            if running[i] is None and queue and left > 0:
                 start(i)
         # Idle slots (no seeds left) step on a blank view; their outputs are dropped.
         images = np.stack([envs[i].last.image if running[i] else blank for i in range(B)])
@@ -96,26 +114,25 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
             run = running[i]
             if run is None:
                 continue
+            if left <= 0:  # spent by the slots stepped before this one: its episode ends where it is
+                running[i] = None
+                if run["actions"]:  # (one begun at this step has taken none: its seed is left out)
+                    finish(run, dataclasses.replace(envs[i].last, truncated=True))
+                continue
             run["actions"].append(actions[i])
             if ks is not None:
                 run["skills"].append(ks[i])
                 run["betas"].append(int(betas[i]))
             step = envs[i].step(actions[i])
+            left -= 1
+            if left <= 0 and not step.done:  # the budget is spent: a time limit for this episode
+                step = dataclasses.replace(step, truncated=True)
             if trace:
                 run["views"].append(step)
                 run["rewards"].append(step.reward)
             if step.done:
-                res = EpisodeResult(label, level, run["seed"], bool(step.terminated and step.reward > 0), step.step,
-                                    float(step.reward), bool(step.truncated), run["mission"], run["actions"],
-                                    run["skills"], run["betas"])
-                if trace:
-                    res.trace = {"images": np.stack([v.image for v in run["views"]]),
-                                 "directions": np.array([v.direction for v in run["views"]], np.int64),
-                                 "rewards": np.array(run["rewards"], np.float32), "terminated": bool(step.terminated)}
-                results[run["index"]] = res
                 running[i] = None
-                if on_episode is not None:
-                    on_episode(res)
+                finish(run, step)
     for env in envs:
         env.close()
-    return [results[i] for i in range(len(seeds))]
+    return [results[i] for i in range(len(seeds)) if i in results]

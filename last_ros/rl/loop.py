@@ -1,7 +1,9 @@
 """last-rl's loop (ROS-free): collect, replay, update, evaluate, checkpoint; resumable to the same result.
 
     1. collect  `envs` episodes at once with the current pi_psi (sampled) and the frozen pi, through
-                the test-time hierarchy (agent.Agent), on training seeds of the task (envs/levels.py)
+                the test-time hierarchy (agent.Agent), on training seeds of the task (envs/levels.py);
+                collection stops on the step of the next evaluation or the end of the budget, and the
+                episodes still running end there as at a time limit, so both fall on their exact step
     2. replay   keep them: as transitions with the frozen trunk's state (--tune heads, rl/sac.py
                 Transitions), or whole (--tune all, Replay)
     3. update   `updates_per_step` gradient steps per collected step, each on `batch` replayed
@@ -37,7 +39,8 @@ class RLConfig:
     level: str = option("BabyAI-BossLevel-v0", "the downstream task")
     out: str = option("runs/rl", "output folder: rl_state.pt, checkpoint.pt, curve.csv, curve.png")
     steps: int = option(20_000, "budget in environment steps")
-    envs: int = option(8, "episodes collected at once (vectorised in-process environments)")
+    envs: int = option(16, "episodes collected at once (vectorised in-process environments), then the updates they "
+                           "owe: 16 steps the networks 1.2 times as fast as 8 (docs/BENCHMARKS.md)")
     max_steps: int = option(256, "step limit of every episode, training and held-out (the level's own if smaller)")
     tune: str = option("auto", "what learns: heads (pi_psi's heads on the checkpoint's frozen trunk, critics as "
                                "heads on it; updates on single transitions) or all (every weight, on whole "
@@ -52,7 +55,12 @@ class RLConfig:
     alpha_1: float = option(0.01, "weight of KL(pi_psi(k) || p(k)) (paper: 0.01)")
     alpha_2: float = option(1.0, "weight of KL(pi_psi(beta) || p(beta)) (paper: 1)")
     gamma: float = option(0.99, "discount (paper: 0.99)")
-    temperature: float = option(1.0, "SAC temperature, on both KL terms (paper: 1)")
+    temperature: float = option(1.0, "SAC temperature, on both KL terms (paper: 1); where it starts with --target-kl")
+    target_kl: float = option(0.0, "learn the temperature (SAC's automatic entropy tuning, the KL from the prior in "
+                                   "place of the entropy) so that the KL terms' mean cost per step, alpha_2 KL_beta + "
+                                   "pi_psi(beta=1) alpha_1 KL_k, stays here; 0: the temperature stays fixed. For "
+                                   "flat SAC from scratch (a uniform prior) with --alpha-1 1, log 7 - H: the target "
+                                   "entropy H in nats")
     n_step: int = option(1, "rewards summed over this many steps before the critics bootstrap (n-step return)")
     polyak: float = option(0.005, "how fast the target critics follow the critics, per update")
     lr: float = option(3e-4, "Adam learning rate of the actor (pi_psi)")
@@ -78,7 +86,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device)
-    coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature, cfg.polyak, cfg.n_step)
+    coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature, cfg.polyak, cfg.target_kl or None,
+                        cfg.n_step)
     if cfg.graph and cfg.method != "hierarchical":
         raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
     start, kept, prior = _policy_and_prior(cfg, ckpt)
@@ -97,7 +106,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         if state["config"] != asdict(cfg):
             raise ValueError(f"{state_path}: made with other settings; use another --out")
         sac.load(state["learner"])
-        replay = type(replay).from_state(state["replay"])  # the kind the learner keeps
+        replay = sac.restore_replay(state["replay"], state_path)
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
         torch.set_rng_state(state["rng"])
         restore_threads(state.get("threads"), log)
@@ -136,13 +145,17 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
             else:
                 agent = Agent(ckpt, cfg.envs, False, sac.actor, primitive=flat)
                 seeds = rl_seeds(cfg.level, episodes, cfg.envs)
-                records = [episode_record(r, ckpt.goals(r.mission))
-                           for r in run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env)]
+                # collection stops on the step of the next evaluation or the end of the budget, cutting the
+                # episodes still running there as a time limit would
+                res = run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env,
+                                   budget=min(next_eval, cfg.steps) - done_steps)
+                records = [episode_record(r, ckpt.goals(r.mission)) for r in res]
             sac.remember(replay, records)
             for record in records:
                 done_steps += len(record["actions"])
                 owed += len(record["actions"]) * cfg.updates_per_step
-            episodes += len(records)
+            # seeds used up to the last that played (the graph's records count themselves)
+            episodes += max(seeds.index(r.seed) for r in res) + 1 if not cfg.graph else len(records)
             # 3. update
             terms = {}
             while owed >= 1:

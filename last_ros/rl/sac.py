@@ -6,7 +6,8 @@ of the offline prior p and is trained by soft actor-critic over its two categori
     maximise  E[ sum_t gamma^t ( r_t - T ( alpha_2 KL(pi_psi(beta | h_t) || p(beta | h_t))
                                          + beta_t alpha_1 KL(pi_psi(k | h_t) || p(k | h_t)) ) ) ]
 
-(T the SAC temperature; alpha_1 = 0.01, alpha_2 = 1, gamma = 0.99, T = 1 by default, Table 4). The choices
+(T the SAC temperature; alpha_1 = 0.01, alpha_2 = 1, gamma = 0.99, T = 1 by default, Table 4; with a
+`target_kl`, T learns as SAC's automatic entropy tuning does, the KL from the prior in its entropy's place). The choices
 are made as the test-time hierarchy makes them (last_ros.agent: beta_1 = 1, the skill held until
 pi_psi ends it, kept skills only): at every step pi_psi decides whether the skill in force ends, and if it
 does which one follows. That is the intra-option view of skills (Sutton, Precup and Singh 1999): twin
@@ -48,6 +49,7 @@ class Coefficients:
     gamma: float = 0.99
     temperature: float = 1.0  # SAC's: scales both KL terms
     polyak: float = 0.005  # how fast the target critics follow
+    target_kl: float | None = None  # None: T fixed; else T learns to hold the mean KL cost (kl_cost) here
     # Rewards summed over this many steps before bootstrapping (Rainbow's n-step return, uncorrected: the
     # steps in between follow the replayed choices, and their KL terms are left out of the sum)
     n_step: int = 1
@@ -145,11 +147,13 @@ class ActionChoice(torch.nn.Module):
 
 
 TUNE = ("heads", "all")
+PRIOR_FIELDS = {"prior_beta", "prior_k", "prior_beta_next", "prior_k_next"}  # stored by --tune heads
 
 
 class Transitions:
-    """Single steps with the frozen trunk's state before and after (`--tune heads`): what heads-only updates
-    replay, sampled uniformly as SAC's buffer is. A ring of `capacity` steps on the CPU."""
+    """Single steps with the frozen trunk's state before and after (`--tune heads`), and the frozen prior's
+    choices at both: what heads-only updates replay, sampled uniformly as SAC's buffer is. A ring of
+    `capacity` steps on the CPU."""
 
     def __init__(self, capacity: int):
         self.capacity, self.data, self.pos, self.steps = capacity, None, 0, 0
@@ -229,12 +233,27 @@ class HighLevelSAC:
         self.opt_actor = torch.optim.Adam([w for m in trained for w in m.parameters()], lr=lr, fused=True)
         self.opt_critic = torch.optim.Adam([w for q in self.critics for w in q.parameters()], lr=critic_lr or lr,
                                            fused=True)
+        # SAC's automatic entropy tuning with the KL from the prior in place of the entropy: T rises while
+        # pi_psi's per-step KL cost is above target_kl and falls while below
+        learned = self.coef.target_kl is not None
+        self.log_temperature = torch.tensor(float(self.coef.temperature), device=device).log().requires_grad_(learned)
+        self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=lr) if learned else None
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
 
     # -- replay --------------------------------------------------------------------------------------------
     def new_replay(self, capacity: int):
         return Transitions(capacity) if self.tune == "heads" else Replay(capacity)
+
+    def restore_replay(self, state: dict, where) -> "Transitions | Replay":
+        """A saved run's replay, as the kind this learner keeps; ValueError naming `where` when it lacks a field
+        this learner replays (stored by an older last-rl)."""
+        replay = type(self.new_replay(1)).from_state(state)
+        missing = PRIOR_FIELDS - set(replay.data or PRIOR_FIELDS) if self.tune == "heads" else set()
+        if missing:
+            raise ValueError(f"{where}: its replay was stored by an older last-rl (no {', '.join(sorted(missing))}); "
+                             "use another --out")
+        return replay
 
     def remember(self, replay, records: list[dict]) -> None:
         """Store collected episodes: whole ("all"), or as transitions with the frozen trunk's state ("heads")."""
@@ -250,6 +269,9 @@ class HighLevelSAC:
         steps = self._transitions(batch)
         now, after = steps.pop("now"), steps.pop("after")
         steps["h"], steps["h_next"] = now(h), after(h)
+        with torch.no_grad():  # the frozen prior's choices there never change either: stored, not recomputed
+            steps["prior_beta"], steps["prior_k"] = self._heads(self.prior, steps["h"])
+            steps["prior_beta_next"], steps["prior_k_next"] = self._heads(self.prior, steps["h_next"])
         replay.add({n: v.cpu() for n, v in steps.items()})
 
     def sample(self, replay, n: int, device) -> dict:
@@ -303,18 +325,27 @@ class HighLevelSAC:
                 "k_next": k.gather(1, arrive - 1)[mask], "done": done[mask],
                 "now": lambda x: x[:, :-1][mask], "after": lambda x: x.flatten(0, 1)[flat]}
 
+    def kl_cost(self, log_beta, log_k, prior_beta, prior_k, first):
+        """What the objective charges a step before the temperature (its KL terms): alpha_1 KL_k where a skill must
+        be chosen (`first`), else alpha_2 KL_beta + pi_psi(beta = 1) alpha_1 KL_k."""
+        c = self.coef
+        kl_k = (log_k.exp() * (log_k - prior_k)).sum(-1)
+        kl_beta = categorical_kl(log_beta, prior_beta)
+        return torch.where(first, c.alpha_1 * kl_k, c.alpha_2 * kl_beta + log_beta[..., 1].exp() * c.alpha_1 * kl_k)
+
     def value(self, log_beta, log_k, prior_beta, prior_k, q, k_in_force, first):
         """U(h, k_in_force) (any leading shape; distributions and q over the kept skills, k_in_force a place
         among them): the objective's value of arriving at h with that skill in force (`first`: the episode's
         first step, where a skill must be chosen)."""
-        c = self.coef
-        pk = log_k.exp()
-        kl_k = (pk * (log_k - prior_k)).sum(-1)
-        kl_beta = categorical_kl(log_beta, prior_beta)
-        switch = (pk * q).sum(-1) - c.temperature * c.alpha_1 * kl_k
+        p_end = torch.where(first, 1.0, log_beta[..., 1].exp())
         stay = q.gather(-1, k_in_force.unsqueeze(-1)).squeeze(-1)
-        p_end = log_beta[..., 1].exp()
-        return torch.where(first, switch, (1 - p_end) * stay + p_end * switch - c.temperature * c.alpha_2 * kl_beta)
+        return ((1 - p_end) * stay + p_end * (log_k.exp() * q).sum(-1)
+                - self.temperature * self.kl_cost(log_beta, log_k, prior_beta, prior_k, first))
+
+    @property
+    def temperature(self) -> torch.Tensor:
+        """T: fixed, or learned towards `target_kl` (no gradient flows into it from the other losses)."""
+        return self.log_temperature.detach().exp()
 
     def _terms(self, batch, critics_grad: bool = True) -> dict:
         """Per transition: the actor's distributions at h_t (with their gradient) and the prior's, the critics'
@@ -323,9 +354,9 @@ class HighLevelSAC:
         if self.tune == "heads":  # a transitions batch: the heads read the stored trunk states
             h, h1 = batch["h"], batch["h_next"]
             lb, lk = self._heads(self.actor, h)
+            pb, pk = batch["prior_beta"], batch["prior_k"]
             with torch.no_grad():
-                pb, pk = self._heads(self.prior, h)
-                nxt = [*self._heads(self.actor, h1), *self._heads(self.prior, h1),
+                nxt = [*self._heads(self.actor, h1), batch["prior_beta_next"], batch["prior_k_next"],
                        torch.min(*[self._kept(t, h1) for t in self.targets])]
             with torch.set_grad_enabled(critics_grad):
                 qs = [self._kept(q, h) for q in self.critics]
@@ -391,15 +422,23 @@ class HighLevelSAC:
                 for w, wt in zip(q_net.parameters(), tq.parameters()):
                     wt.lerp_(w, self.coef.polyak)
             kl_beta = categorical_kl(t["log_beta"], t["prior_beta"]).mean()
+            cost = self.kl_cost(t["log_beta"], t["log_k"], t["prior_beta"], t["prior_k"], t["first"]).mean()
+        if self.opt_temperature is not None:
+            t_loss = -self.log_temperature * (cost - self.coef.target_kl)
+            self.opt_temperature.zero_grad(set_to_none=True)
+            t_loss.backward()
+            self.opt_temperature.step()
         self.updates += 1
-        return {"q_loss": q_loss.item(), "pi_loss": pi_loss.item(), "kl_beta": kl_beta.item(), "q_mean": y.mean().item()}
+        return {"q_loss": q_loss.item(), "pi_loss": pi_loss.item(), "kl_beta": kl_beta.item(), "kl_cost": cost.item(),
+                "temperature": self.temperature.item(), "q_mean": y.mean().item()}
 
     # -- checkpoints --------------------------------------------------------------------------------------
     def state(self) -> dict:
         return {"actor": self.actor.state_dict(), "critics": [q.state_dict() for q in self.critics],
                 "targets": [t.state_dict() for t in self.targets], "opt_actor": self.opt_actor.state_dict(),
                 "opt_critic": self.opt_critic.state_dict(), "generator": self.generator.get_state(),
-                "updates": self.updates}
+                "updates": self.updates, "log_temperature": self.log_temperature.detach().cpu(),
+                **({"opt_temperature": self.opt_temperature.state_dict()} if self.opt_temperature else {})}
 
     def load(self, state: dict) -> None:
         self.actor.load_state_dict(state["actor"])
@@ -411,6 +450,10 @@ class HighLevelSAC:
         self.opt_critic.load_state_dict(state["opt_critic"])
         self.generator.set_state(state["generator"])
         self.updates = state["updates"]
+        with torch.no_grad():
+            self.log_temperature.copy_(state["log_temperature"])
+        if self.opt_temperature is not None:
+            self.opt_temperature.load_state_dict(state["opt_temperature"])
 
 
 __all__ = ["ActionChoice", "Coefficients", "Replay", "TUNE", "Transitions", "HighLevelSAC", "collate_episodes",
