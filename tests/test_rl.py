@@ -2,10 +2,10 @@
 stays at the prior; the targets keep the intra-option bookkeeping; a killed last-rl resumes to the same
 result, and skill_node runs its policy on the live graph unchanged."""
 
+import dataclasses
 import os
 import signal
 import subprocess
-import dataclasses
 from dataclasses import asdict
 from pathlib import Path
 

@@ -55,7 +55,7 @@ def quiet():
 
 def make_env(level: str, max_steps: int | None = None):
     """A gymnasium BabyAI env. `max_steps` overrides the level's own limit. Its observations come from
-    `agent_view`, equal to minigrid's own and about 8 times faster to make."""
+    `agent_view`, equal to minigrid's own and about 2.6 times faster to make."""
     import types
 
     import gymnasium as gym
@@ -81,7 +81,7 @@ def agent_view(env) -> np.ndarray:
 
     minigrid builds it by slicing the grid into a new Grid, rotating that cell by cell once per
     direction step (up to four new Grids), masking what walls hide and encoding what is left: about
-    0.4 ms of a 0.55 ms environment step, more than the policy's own step in a batch (issue 17). The
+    0.3 ms of a 0.55 ms environment step (0.12 ms here), more than the policy's own step in a batch (issue 17). The
     same cells are read here straight from world coordinates: view cell (i, j), i across and j away
     from the agent (which stands at (VIEW // 2, VIEW - 1) facing j = 0), lies at
     top + i * right - j * forward, with minigrid's top-left corner; the visibility sweep and the

@@ -40,7 +40,7 @@ class RLConfig:
     out: str = option("runs/rl", "output folder: rl_state.pt, checkpoint.pt, curve.csv, curve.png")
     steps: int = option(20_000, "budget in environment steps")
     envs: int = option(16, "episodes collected at once (vectorised in-process environments), then the updates they "
-                           "owe: 16 steps the networks 1.2 times as fast as 8 (docs/BENCHMARKS.md)")
+                           "owe: 16 collect about 1.3 times as many steps per second as 8 (docs/BENCHMARKS.md)")
     max_steps: int = option(256, "step limit of every episode, training and held-out (the level's own if smaller)")
     tune: str = option("auto", "what learns: heads (pi_psi's heads on the checkpoint's frozen trunk, critics as "
                                "heads on it; updates on single transitions) or all (every weight, on whole "
@@ -142,6 +142,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
             if cfg.graph:
                 collector = collector or GraphCollector(cfg, out, episodes)
                 records = collector.collect(cfg.envs, ckpt.goals)
+                used = len(records)
             else:
                 agent = Agent(ckpt, cfg.envs, False, sac.actor, primitive=flat)
                 seeds = rl_seeds(cfg.level, episodes, cfg.envs)
@@ -150,12 +151,12 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
                 res = run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env,
                                    budget=min(next_eval, cfg.steps) - done_steps)
                 records = [episode_record(r, ckpt.goals(r.mission)) for r in res]
+                used = max(seeds.index(r.seed) for r in res) + 1  # the seeds up to the last that played
             sac.remember(replay, records)
             for record in records:
                 done_steps += len(record["actions"])
                 owed += len(record["actions"]) * cfg.updates_per_step
-            # seeds used up to the last that played (the graph's records count themselves)
-            episodes += max(seeds.index(r.seed) for r in res) + 1 if not cfg.graph else len(records)
+            episodes += used
             # 3. update
             terms = {}
             while owed >= 1:
