@@ -78,7 +78,7 @@ def graph(checkpoint, skills, level, seeds, max_steps, namespace):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from last_ros.cli.procs import RECORDED
+    from last_ros.nodes.processes import RECORDED
     from last_ros.data import load_trajectories
     from last_ros.evaluate.graph import finish_team, start_team
 
@@ -120,7 +120,7 @@ def graph(checkpoint, skills, level, seeds, max_steps, namespace):
 
 def step_cost(ckpt, views, n=1100, around=(10, 1000), width=5):
     """Median seconds of one Agent step near each step of `around`; and the prefix recomputation's."""
-    from last_ros.tvi.train import previous_skill
+    from last_ros.models.transformers import previous_skill
 
     agent = ckpt.agent(1)
     agent.reset(0, "go to the red ball", 0)

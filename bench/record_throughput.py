@@ -99,7 +99,7 @@ def in_process(levels, episodes: int, seed_start: int, budget: int) -> dict:
 def through_ros(levels, episodes: int, seed_start: int, budget: int, work: Path, tag: str,
                 timeout_s: float) -> dict:
     """A recorder and an env_bridge as processes; returns the figures and the bag read back."""
-    from last_ros.cli.procs import NodeProcess
+    from last_ros.nodes.processes import NodeProcess
     from last_ros.data import ReadStats, load_trajectories
 
     # A namespace per run (and per benchmark process) so no other bridge or recorder can cross-talk.

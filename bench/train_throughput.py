@@ -26,9 +26,12 @@ import torch
 
 from last_ros.data import load_trajectories
 from last_ros.models.transformers import ModelConfig
-from last_ros.tvi import methods
+from last_ros.models import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
-from last_ros.tvi.train import TrainConfig, batches, build_models, losses
+from last_ros.models.checkpoint import build_models
+from last_ros.tvi.loss import losses
+from last_ros.tvi.runtime import batches
+from last_ros.tvi.train import TrainConfig
 
 
 def sync(device):

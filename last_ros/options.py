@@ -1,5 +1,12 @@
-"""Config dataclasses whose fields carry their help, and the command-line options derived from them:
-one place declares a setting, its default and its help, and every field is reachable from the CLI."""
+"""Config dataclasses whose fields carry their help, the command-line options derived from them, and the
+way back (`to_argv`): one place declares a setting, its default, its help and its flag, and a driver that
+holds a config can run the command that takes it.
+
+The rule: field `name` is the option `--name` with `_` as `-` (or the field's `flag`); a bool is a switch
+(`--name` / `--no-name`); a list takes comma-separated values; a dict field with `keys` (a dataclass) holds
+overrides of that dataclass's fields named in `names` ({field: (help, choices or None)}), each its own
+option, set only when given.
+"""
 
 from __future__ import annotations
 
@@ -8,24 +15,35 @@ import dataclasses
 
 
 def option(default, text: str, **meta):
-    """A config field with its help text (and `choices`, or `item` for a list's element type)."""
+    """A config field with its help text, and optionally `choices`, `item` (a list's element type), `flag` (its
+    option when not --field-name), or `keys` and `names` (a dict of overrides, see above)."""
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata={"help": text, **meta})
     return dataclasses.field(default=default, metadata={"help": text, **meta})
 
 
-def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=(), flags: dict | None = None) -> None:
-    """An option per field of `cls` (`--field-name`, or the name `flags` gives), typed by its default:
-    bool fields are switches, list fields take comma-separated values."""
-    flags = flags or {}
+def flag_of(f: dataclasses.Field) -> str:
+    return f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+
+
+def _overrides(f: dataclasses.Field) -> list[tuple[str, object, str, tuple | None]]:
+    """A dict field's overridable settings: (name, default in its dataclass, help, choices)."""
+    keys = f.metadata.get("keys")
+    return [(n, getattr(keys(), n), *about) for n, about in f.metadata["names"].items()] if keys else []
+
+
+def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
+    """An option per field of `cls` (the rule above), typed by its default."""
     defaults = cls()
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        default = getattr(defaults, f.name)
-        flag = flags.get(f.name, "--" + f.name.replace("_", "-"))
-        text = f.metadata.get("help", "")
-        if isinstance(default, bool):
+        default, flag, text = getattr(defaults, f.name), flag_of(f), f.metadata.get("help", "")
+        if isinstance(default, dict):
+            for name, inner, help_, choices in _overrides(f):
+                ap.add_argument("--" + name.replace("_", "-"), dest=f"{f.name}.{name}", type=type(inner),
+                                default=None, choices=choices, help=f"{help_} (default: {inner})")
+        elif isinstance(default, bool):
             ap.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default, help=text)
         elif isinstance(default, list):
             kind = f.metadata.get("item", str)
@@ -38,6 +56,37 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=(), flags: dict
 
 
 def dataclass_from_args(cls, args, **extra):
-    """An instance of `cls` from the parsed options (and `extra` fields given otherwise)."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    return cls(**{**{k: v for k, v in vars(args).items() if k in names}, **extra})
+    """An instance of `cls` from the parsed options (and `extra` fields given otherwise). A dict field holds
+    only the overrides given, so a setting left at its default is not stored (nor hashed) at all."""
+    given, values = vars(args), {}
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("keys") is not None:
+            values[f.name] = {n: given[f"{f.name}.{n}"] for n, *_ in _overrides(f)
+                              if given.get(f"{f.name}.{n}") is not None}
+        elif f.name in given:
+            values[f.name] = given[f.name]
+    return cls(**{**values, **extra})
+
+
+def to_argv(obj, skip=()) -> list[str]:
+    """The options that make `add_dataclass_options`' parser give back `obj`: every field not at its default
+    (the inverse of dataclass_from_args; tests/test_options.py checks the round trip)."""
+    defaults, argv = type(obj)(), []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.name in skip or value == getattr(defaults, f.name):
+            continue
+        if isinstance(value, dict):
+            if f.metadata.get("keys") is None or set(value) - set(f.metadata["names"]):
+                raise ValueError(f"{type(obj).__name__}.{f.name} = {value!r}: no options for it")
+            for name, inner in value.items():
+                argv += ["--" + name.replace("_", "-"), str(inner)]
+        elif isinstance(value, bool):
+            argv.append(flag_of(f) if value else "--no-" + flag_of(f)[2:])
+        elif isinstance(value, list):
+            if any("," in str(x) for x in value):
+                raise ValueError(f"{type(obj).__name__}.{f.name}: {value!r} has a comma in an item")
+            argv += [flag_of(f), ",".join(map(str, value))]
+        else:
+            argv += [flag_of(f), str(value)]
+    return argv

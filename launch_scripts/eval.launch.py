@@ -34,7 +34,7 @@ ARGUMENTS = {
 
 def nodes(arg):
     from last_ros.envs.levels import eval_seeds
-    from last_ros.tvi.checkpoint import load_checkpoint
+    from last_ros.models.checkpoint import load_checkpoint
 
     levels = yaml.safe_load(arg("levels"))
     levels = [levels] if isinstance(levels, str) else list(levels)

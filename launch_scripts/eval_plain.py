@@ -17,10 +17,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from last_ros.cli.procs import RECORDED, stop_after_interrupt
+from last_ros.nodes.processes import RECORDED, stop_after_interrupt
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate.graph import GraphRunError, finish_team, start_team
-from last_ros.tvi.checkpoint import CheckpointError, load_checkpoint
+from last_ros.models.checkpoint import CheckpointError, load_checkpoint
 
 
 def main() -> int:

@@ -14,7 +14,7 @@ import argparse
 import sys
 
 from last_ros.envs.expert import PLANNING_BUDGET
-from last_ros.cli.procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
+from last_ros.nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
 
 
 def main() -> int:

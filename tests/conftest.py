@@ -1,7 +1,13 @@
-"""Test isolation: a ROS graph of our own, and helpers that wait on conditions.
+"""Test isolation: a ROS graph of our own, the shared data, and helpers that wait on conditions.
 
 Each test run gets its own ROS_DOMAIN_ID and localhost-only discovery, set
 here before anything imports rclpy, so concurrent runs never see each other.
+
+Tiers (pytest.ini's markers): `ros` for tests that start nodes or record bags
+through them, `slow` for minutes-long ones; `./last test --fast` runs the rest.
+A test that uses the node recording (`recorded`, `bag_copy`) is `ros` by that
+alone; the fast tier trains and segments on `demo_bag`, the same bot's
+demonstrations written without ROS (tests/synthetic.py).
 """
 
 import os
@@ -22,9 +28,16 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 os.environ.setdefault("ROS_LOG_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_logs_{os.getpid()}"))
 
+from synthetic import LEVELS, SEED, write_bag  # noqa: E402  (after the environment above)
+
 ROOT = Path(__file__).resolve().parents[1]
-LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PutNextLocal-v0")
-SEED = 1_000_000
+NEEDS_ROS = {"recorded", "bag_copy"}  # fixtures that record through the nodes
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if NEEDS_ROS & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.ros)
 
 
 def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
@@ -51,7 +64,7 @@ def exits(proc, timeout: float, when: str, context=()) -> int:
 
 def record_pair(bag: Path, levels=LEVELS, episodes=3, namespace="/t", seed=SEED, timeout=90, **bridge_params):
     """Run env_bridge (expert) and recorder as their own processes until the bag is closed."""
-    from last_ros.cli.procs import NodeProcess
+    from last_ros.nodes.processes import NodeProcess
 
     rec = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels)})
     bridge = NodeProcess("env_bridge", namespace, {"driver": "expert", "levels": list(levels),
@@ -67,21 +80,44 @@ def record_pair(bag: Path, levels=LEVELS, episodes=3, namespace="/t", seed=SEED,
 
 @pytest.fixture(scope="session")
 def recorded(tmp_path_factory):
-    """One real recording shared by the read-only tests: 3 episodes on each of two levels."""
+    """One real recording through env_bridge and recorder, shared by the read-only tests: 3 episodes on each
+    of two levels."""
     bag = tmp_path_factory.mktemp("recorded") / "bag"
     bridge, rec = record_pair(bag)
     return bag, bridge, rec
 
 
 @pytest.fixture(scope="session")
-def segmented(recorded, tmp_path_factory):
-    """The shared recording with its rules and expert segmentations stored beside it."""
+def demo_bag(tmp_path_factory):
+    """The same demonstrations as `recorded` (levels, seeds, episodes), written without ROS."""
+    return write_bag(tmp_path_factory.mktemp("demos") / "bag")
+
+
+@pytest.fixture
+def demo_copy(demo_bag, tmp_path):
+    """A private copy of `demo_bag`, to write beside or damage."""
+    dst = tmp_path / "bag"
+    shutil.copytree(demo_bag, dst)
+    return dst
+
+
+@pytest.fixture(scope="session")
+def demos(demo_bag):
+    """`demo_bag`'s trajectories."""
+    from last_ros.data import load_trajectories
+
+    return load_trajectories(demo_bag)
+
+
+@pytest.fixture(scope="session")
+def segmented(demo_bag, tmp_path_factory):
+    """`demo_bag` with its rules and expert segmentations stored beside it."""
     from last_ros.data import find_bags, load_trajectories
     from last_ros.segment import Segmenter
     from last_ros.segment.store import Writer
 
     bag = tmp_path_factory.mktemp("segmented") / "bag"
-    shutil.copytree(recorded[0], bag)
+    shutil.copytree(demo_bag, bag)
     (mcap,) = find_bags(bag)
     for backend in ("rules", "expert"):
         seg = Segmenter(backend)
@@ -101,7 +137,7 @@ def bag_copy(recorded, tmp_path):
 
 
 def run_node(node: str, *ros_args: str, timeout: float = 30) -> subprocess.CompletedProcess:
-    from last_ros.cli.procs import executable
+    from last_ros.nodes.processes import executable
 
     return subprocess.run([str(executable(node)), "--ros-args", *ros_args], capture_output=True, text=True,
                           timeout=timeout)
@@ -113,7 +149,7 @@ EVAL_LEVEL = "BabyAI-GoToLocal-v0"  # a level of the shared recording, short epi
 
 @pytest.fixture(scope="session")
 def checkpoints(segmented, tmp_path_factory):
-    """A small LAST and a small BC trained on the shared recording: {"last": path, "bc": path}."""
+    """A small LAST and a small BC trained on `segmented`: {"last": path, "bc": path}."""
     from last_ros.tvi.train import TrainConfig, train
 
     out = tmp_path_factory.mktemp("checkpoints")
@@ -145,7 +181,7 @@ def assert_replays(traj, max_steps=None):
 
 def recorded_counter():
     """(count, on_line): the recorder's count of recorded episodes, kept up from its output lines."""
-    from last_ros.cli.procs import RECORDED
+    from last_ros.nodes.processes import RECORDED
 
     got = [0]
 

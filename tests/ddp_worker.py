@@ -7,7 +7,7 @@ from pathlib import Path
 import torch.distributed
 
 from conftest import SMALL_MODEL
-from last_ros.tvi import methods
+from last_ros.models import methods
 from last_ros.tvi.train import TrainConfig, train
 
 

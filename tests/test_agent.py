@@ -9,7 +9,7 @@ from last_ros.agent import Checkpoint, HighLevel
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate import run_in_process
 from last_ros.nodes.lockstep import AHEAD, CURRENT, NEW, STALE, UNSEEN, Lockstep
-from last_ros.tvi.checkpoint import CheckpointError
+from last_ros.models.checkpoint import CheckpointError
 
 
 def test_lockstep_names_every_kind_of_message():
@@ -22,6 +22,7 @@ def test_lockstep_names_every_kind_of_message():
     assert order.where(5, 0) == NEW and order.where(5, 2) == UNSEEN
 
 
+@pytest.mark.slow
 def test_episodes_hold_a_kept_skill_until_p_ends_it(checkpoints):
     ckpt = Checkpoint(checkpoints["last"])
     assert ckpt.kept and set(ckpt.kept) < set(range(ckpt.config.K))
@@ -36,6 +37,7 @@ def test_episodes_hold_a_kept_skill_until_p_ends_it(checkpoints):
     assert any(r.success for r in results)  # trained on this level: it solves some
 
 
+@pytest.mark.slow
 def test_batched_episodes_equal_one_at_a_time(checkpoints):
     ckpt = Checkpoint(checkpoints["last"])
     seeds = eval_seeds(EVAL_LEVEL, 5)
@@ -44,6 +46,7 @@ def test_batched_episodes_equal_one_at_a_time(checkpoints):
     assert [(r.actions, r.skills, r.betas) for r in batched] == [(r.actions, r.skills, r.betas) for r in alone]
 
 
+@pytest.mark.slow
 def test_sampling_is_seeded_per_episode(checkpoints):
     ckpt = Checkpoint(checkpoints["last"])
     seeds = list(eval_seeds(EVAL_LEVEL, 4))
@@ -54,6 +57,7 @@ def test_sampling_is_seeded_per_episode(checkpoints):
     assert [r.actions for r in a] != [r.actions for r in greedy]
 
 
+@pytest.mark.slow
 def test_bc_acts_without_skills(checkpoints):
     ckpt = Checkpoint(checkpoints["bc"])
     assert ckpt.high_level() is None
@@ -61,6 +65,7 @@ def test_bc_acts_without_skills(checkpoints):
     assert r.steps and not r.skills and not r.betas
 
 
+@pytest.mark.slow
 def test_without_kept_skills_every_skill_is_allowed(checkpoints):
     """Without kept skills (a checkpoint saved mid-training) every skill is allowed."""
     ckpt = Checkpoint(checkpoints["last"])
@@ -68,6 +73,7 @@ def test_without_kept_skills_every_skill_is_allowed(checkpoints):
     assert bool(high.allowed.all())
 
 
+@pytest.mark.slow
 def test_missing_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path, checkpoints):
     with pytest.raises(CheckpointError, match=f"{tmp_path / 'none.pt'}: no such checkpoint"):
         Checkpoint(tmp_path / "none.pt")
@@ -101,6 +107,7 @@ def test_p_is_taught_to_hold_a_skill_where_the_llm_put_no_boundary():
     assert p.grad[0, 1].abs().sum() > 0 and p.grad[0, 0].abs().sum() == 0  # t = 1 is beta_1 = 1 for both
 
 
+@pytest.mark.slow
 def test_skill_probes_replace_p_s_ids_and_keep_the_rest(checkpoints):
     ckpt = Checkpoint(checkpoints["last"])
     ckpt.kept = list(range(ckpt.config.K))  # this small run keeps one skill: nothing to shuffle; keep all

@@ -70,8 +70,9 @@ def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
     assert all(_same(g, next(f for f in full if f.key[1] == g.key[1])) for g in got)
 
 
+@pytest.mark.ros
 def test_recorder_killed_mid_recording_keeps_completed_episodes(tmp_path):
-    from last_ros.cli.procs import NodeProcess
+    from last_ros.nodes.processes import NodeProcess
 
     bag = tmp_path / "bag"
     rec = NodeProcess("recorder", "/crash", {"bag": str(bag), "episodes": 1000})
@@ -133,11 +134,12 @@ def test_not_an_mcap_and_missing_paths(tmp_path):
         load_trajectories(tmp_path / "empty")
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_recorder_finishes_the_file_on_sigint_and_sigterm(tmp_path, sig):
     import warnings
 
-    from last_ros.cli.procs import NodeProcess
+    from last_ros.nodes.processes import NodeProcess
 
     bag = tmp_path / "bag"
     ns = f"/sig{int(sig)}"
@@ -157,6 +159,7 @@ def test_recorder_finishes_the_file_on_sigint_and_sigterm(tmp_path, sig):
     assert len(got) >= 3
 
 
+@pytest.mark.ros
 def test_skills_stored_after_their_episode_ended_still_join_it(tmp_path):
     """Messages of one step travel on different topics: a skill may reach the recorder after the
     observation that completed its episode, even in a later chunk. The reader joins it all the same."""

@@ -4,8 +4,11 @@ import os
 import subprocess
 
 import numpy as np
+import pytest
 
 from conftest import ROOT
+
+pytestmark = pytest.mark.ros  # every test here needs the colcon build or starts nodes
 
 
 def test_colcon_sees_an_ament_python_package_and_an_interface_package():
@@ -16,7 +19,7 @@ def test_colcon_sees_an_ament_python_package_and_an_interface_package():
 
 
 def test_one_executable_per_node_where_ros2_run_finds_it():
-    from last_ros.cli.procs import executable
+    from last_ros.nodes.processes import executable
 
     for node in ("env_bridge", "recorder", "skill_node", "policy_node"):
         path = executable(node)  # <prefix of last_ros>/lib/last_ros/<node>, via the ament index

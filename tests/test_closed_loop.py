@@ -16,11 +16,13 @@ import pytest
 
 from conftest import EVAL_LEVEL, ROOT, assert_replays, play_team, recorded_counter, run_node, wait_for
 from last_ros.agent import Checkpoint
-from last_ros.cli.procs import NodeProcess
+from last_ros.nodes.processes import NodeProcess
 from last_ros.data import load_trajectories
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate import run_in_process
 from last_ros.evaluate.graph import GraphRunError, finish_team, start_team
+
+pytestmark = pytest.mark.ros  # every test here starts nodes
 
 SEEDS = eval_seeds(EVAL_LEVEL, 3)
 
@@ -237,7 +239,7 @@ def test_a_team_whose_node_fails_at_start_up_fails_and_leaves_no_bag(checkpoints
 
 @pytest.mark.parametrize("node", ["env_bridge", "recorder", "skill_node", "policy_node"])
 def test_help_prints_the_parameters_and_runs_nothing(node, tmp_path):
-    from last_ros.cli.procs import executable
+    from last_ros.nodes.processes import executable
 
     r = subprocess.run([str(executable(node)), "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and f"usage: ros2 run last_ros {node}" in r.stdout

@@ -3,6 +3,10 @@ evaluate both through the nodes, print the table; a rerun reuses every stage."""
 
 import subprocess
 
+import pytest
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]  # records and evaluates through the nodes
+
 
 def test_last_demo_runs_and_reruns_quickly(tmp_path):
     out = tmp_path / "demo"

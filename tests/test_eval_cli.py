@@ -5,6 +5,8 @@ import csv
 import json
 import subprocess
 
+import pytest
+
 from conftest import EVAL_LEVEL
 from last_ros.agent import Checkpoint
 
@@ -16,6 +18,7 @@ def _rows(out):
     return {(r["method"], r["level"], r["seed"]): r for r in rows}
 
 
+@pytest.mark.ros
 def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"].parent), "--levels",
             f"{EVAL_LEVEL},BabyAI-MiniBossLevel-v0", "--episodes", "3", "--max-steps", "40", "--sample",
@@ -47,6 +50,7 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     assert "episodes   12 in" in graph.stdout and "through the nodes (2 worker(s))" in graph.stdout
 
 
+@pytest.mark.slow
 def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_path):
     r = subprocess.run(["last-eval", str(checkpoints["bc"]), "--episodes", "1", "--max-steps", "5", "--in-process",
                         "--out", str(tmp_path / "e"), "--no-progress"], capture_output=True, text=True, timeout=300)
@@ -58,6 +62,7 @@ def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_
     assert seeds == [0, 10000, 20000, 30000, 40000]  # one seed block per level: no map shared by two levels
 
 
+@pytest.mark.ros
 def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_path):
     base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"]), "--levels", EVAL_LEVEL, "--episodes", "2",
             "--max-steps", "20", "--skills", "p,fixed,random,shuffled", "--no-progress"]
@@ -82,6 +87,7 @@ def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_pat
     assert r.returncode == 2 and "'often'" in r.stderr and not (tmp_path / "h").exists()
 
 
+@pytest.mark.slow
 def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_path):
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"junk")

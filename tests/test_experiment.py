@@ -5,9 +5,12 @@ added on top of the trained checkpoints."""
 import csv
 import subprocess
 
+import pytest
 import torch
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     root, results = tmp_path / "x", tmp_path / "docs" / "RESULTS.md"
     cmd = ["last-experiment", "--quick", "--root", str(root), "--results", str(results), "--methods", "last,bc",
@@ -71,6 +74,8 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
                    for r in mine)
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
     """A second last-experiment on a root (a second terminal, a resumed sitting while one still runs) waits
     for the first's jobs instead of running them again or deleting them half-written."""
@@ -97,7 +102,7 @@ def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
     # the report's wall time is the union of the sittings' intervals: the two ran at once and count once
     import json
 
-    from last_ros.evaluate.experiment_report import wall_time
+    from last_ros.experiment.report import wall_time
     timings = json.loads((root / "timings.json").read_text())
     spans = list(timings["sittings"].values())
     assert len(spans) == 2 and wall_time(timings) < sum(b - a for a, b in spans)
@@ -121,7 +126,7 @@ def test_the_lambda_study_draws_a_line_per_compression_term(tmp_path):
 def test_the_rl_table_is_one_table_a_row_per_method_a_column_per_task():
     """Its rows stay together under one header (a picture between them once cut the table after the first
     task), a missing run leaves its cell and the average empty, and the average is over the per-seed means."""
-    from last_ros.evaluate.experiment_report import rl_table
+    from last_ros.experiment.report import rl_table
 
     def curve(start, end):
         return [{"steps": 0, "success": start}, {"steps": 10_000, "success": end}]
@@ -141,7 +146,7 @@ def test_the_rl_table_is_one_table_a_row_per_method_a_column_per_task():
 def test_the_reports_commit_is_dirty_for_code_not_for_the_report_itself(tmp_path):
     """last-experiment writes RESULTS.md twice (Table 1 before the variant study, then all): the second must
     not call the code uncommitted because of the first."""
-    from last_ros.evaluate.experiment_report import _commit
+    from last_ros.experiment.report import _commit
 
     def git(*args):
         subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
@@ -162,7 +167,7 @@ def test_the_rl_band_aligns_seeds_that_evaluate_at_other_steps():
     """A seed evaluates after its rounds of episodes, so seeds differ in where and how often: the band is
     interpolated to a common grid and ends at every seed's final evaluation, the table's end of the budget
     (it once paired the seeds' i-th evaluations, so a seed's last one met another's second-last)."""
-    from last_ros.evaluate.experiment_report import rl_band
+    from last_ros.experiment.report import rl_band
 
     s0 = [{"steps": 0, "success": 0.4}, {"steps": 1500, "success": 0.2}, {"steps": 3000, "success": 0.6}]
     s1 = [{"steps": 0, "success": 0.2}, {"steps": 2500, "success": 0.4}]

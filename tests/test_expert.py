@@ -45,6 +45,7 @@ def test_a_budget_below_one_cell_is_refused():
         Expert(Episode(HANGS[0]), budget=0)
 
 
+@pytest.mark.ros
 def test_bridge_skips_and_reports_a_hanging_seed_and_records_the_rest(tmp_path):
     bag = tmp_path / "bag"
     bridge, _ = record_pair(bag, levels=(HANGS[0],), episodes=2, namespace="/hang", expert_budget=100_000)
@@ -84,6 +85,8 @@ def _record(out, hog: bool):
     return r.stdout, load_trajectories(out)
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_the_same_command_records_the_same_episodes_under_load(tmp_path):
     quiet_out, quiet = _record(tmp_path / "quiet", hog=False)
     busy_out, busy = _record(tmp_path / "busy", hog=True)

@@ -4,10 +4,14 @@ it steps on the answer to the current (episode, step) and ignores the rest."""
 import re
 import threading
 
+import pytest
+
 from conftest import SEED, assert_replays, exits, wait_for
-from last_ros.cli.procs import NodeProcess
+from last_ros.nodes.processes import NodeProcess
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
+
+pytestmark = pytest.mark.ros  # starts nodes
 
 LEVEL = "BabyAI-GoToLocal-v0"
 

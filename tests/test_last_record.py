@@ -8,6 +8,8 @@ from conftest import SEED
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
 
+pytestmark = pytest.mark.ros  # records through the nodes
+
 
 def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     out = tmp_path / "demos"

@@ -1,6 +1,10 @@
 """Bad parameters are one clear line at start-up, and lose no data."""
 
+import pytest
+
 from conftest import run_node
+
+pytestmark = pytest.mark.ros  # starts nodes
 
 
 def test_unknown_level_names_the_level_and_suggests_one():

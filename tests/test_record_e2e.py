@@ -4,11 +4,14 @@ bag that two independent readers decode to exactly the bot's in-process actions.
 from collections import defaultdict
 
 import numpy as np
+import pytest
 import yaml
 
 from conftest import LEVELS, SEED, assert_replays
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
+
+pytestmark = pytest.mark.ros  # records through the nodes
 
 
 def test_bag_decodes_to_the_bots_actions_with_our_reader(recorded):
@@ -115,7 +118,7 @@ def test_actions_that_arrive_before_the_first_observation_are_kept(tmp_path):
     from std_msgs.msg import String
 
     from conftest import exits, wait_for
-    from last_ros.cli.procs import NodeProcess
+    from last_ros.nodes.processes import NodeProcess
     from last_ros.nodes._common import qos_profile
     from last_ros_msgs.msg import Action, Observation
 
@@ -148,3 +151,18 @@ def test_actions_that_arrive_before_the_first_observation_are_kept(tmp_path):
     assert not any("refusing" in line for line in rec.lines), "\n".join(rec.lines)
     (traj,) = load_trajectories(tmp_path / "bag")
     assert traj.actions.tolist() == actions and traj.subgoals == subgoals
+
+
+def test_the_fast_tiers_bag_holds_what_the_nodes_record(recorded, demo_bag):
+    """tests/synthetic.py writes the bot's demonstrations without ROS for the fast tier: the same episodes,
+    observations, actions, subgoals and flags as a recording of the same levels and seeds through the nodes."""
+    ours, theirs = load_trajectories(demo_bag), load_trajectories(recorded[0])
+    key = lambda t: (t.provenance.level, t.provenance.seed)  # noqa: E731
+    assert sorted(map(key, ours)) == sorted(map(key, theirs)) and len(ours) == len(LEVELS) * 3
+    theirs = {key(t): t for t in theirs}
+    for t in ours:
+        r = theirs[key(t)]
+        assert (t.goal, t.subgoals, t.terminated, t.truncated, t.source) == (r.goal, r.subgoals, r.terminated,
+                                                                               r.truncated, r.source)
+        for field in ("images", "directions", "actions", "rewards", "final_image"):
+            assert np.array_equal(getattr(t, field), getattr(r, field)), (key(t), field)

@@ -47,10 +47,9 @@ def bandit_checkpoint(tmp_path_factory):
 def _bandit(method: str, folder: Path) -> Path:
     """A `method` checkpoint with two skills; a frozen pi trained so that skill k takes action k, and a p
     that prefers neither."""
+    from last_ros.models import methods
+    from last_ros.models.checkpoint import build_models
     from last_ros.models.transformers import ModelConfig
-    from last_ros.tvi import methods
-    from last_ros.tvi.checkpoint import CHECKPOINT_FORMAT, build_models
-    from last_ros.tvi.train import TrainConfig
 
     torch.manual_seed(0)
     mcfg = ModelConfig(**SMALL_MODEL, K=2, window=8)
@@ -68,10 +67,17 @@ def _bandit(method: str, folder: Path) -> Path:
     with torch.no_grad():  # p: no preference between the two skills
         models["p"].k_head[-1].weight.zero_()
         models["p"].k_head[-1].bias.zero_()
-    path = folder / "checkpoint.pt"
-    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(TrainConfig(method=method, K=2)),
-                "method": methods.get(method).to_dict(), "model_config": mcfg.to_dict(), "models": models.state_dict(),
-                "vocab": {"strings": [MISSION], "vectors": G}, "kept_skills": {0: 1, 1: 1}, "epoch": 1}, path)
+    return _save(folder / "checkpoint.pt", method, mcfg, models, G, kept={0: 1, 1: 1})
+
+
+def _save(path: Path, method: str, mcfg, models, G, kept) -> Path:
+    """The checkpoint of hand-made networks, as last-train writes one (models.checkpoint), after an epoch."""
+    from last_ros.models import methods
+    from last_ros.models.checkpoint import checkpoint, save_checkpoint
+    from last_ros.tvi.train import TrainConfig
+
+    save_checkpoint(path, checkpoint(methods.get(method), mcfg, models, [MISSION], G,
+                                     config=asdict(TrainConfig(method=method, K=2)), kept=kept, epoch=1))
     return path
 
 
@@ -93,6 +99,7 @@ def _choice(path):
     return high.step(np.zeros((1, 7, 7, 3), np.uint8), [0], [-1]).k_probs[0]
 
 
+@pytest.mark.slow
 def test_the_skill_that_pays_is_learned(bandit_checkpoint, tmp_path):
     before = _choice(bandit_checkpoint)
     assert abs(before[1] - 0.5) < 0.05  # p prefers neither
@@ -102,6 +109,7 @@ def test_the_skill_that_pays_is_learned(bandit_checkpoint, tmp_path):
     assert result["curve"][0]["success"] < 1 and result["curve"][-1]["success"] == 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["last-no-mdl", "love", "lisa"])
 def test_the_other_skill_methods_fine_tune_the_same_way(tmp_path, method):
     """Step 4's baselines with skills: LAST without MDL, LOVE and LISA checkpoints load into the same SAC."""
@@ -110,6 +118,7 @@ def test_the_other_skill_methods_fine_tune_the_same_way(tmp_path, method):
     assert _choice(result["checkpoint"])[1] > 0.9
 
 
+@pytest.mark.slow
 def test_without_reward_the_policy_stays_at_the_prior(bandit_checkpoint, tmp_path):
     result, _ = _train(bandit_checkpoint, tmp_path, pay=0.0)
     after = _choice(result["checkpoint"])
@@ -131,7 +140,7 @@ def test_targets_keep_the_intra_option_bookkeeping(n_step):
     With n steps: R_t = sum_i<n' gamma^i r_t+i, then gamma^n' U(h_t+n', k_t+n'-1), n' cut at the episode's end."""
     from last_ros.models.transformers import CausalEncoder, ModelConfig
     from last_ros.rl.sac import Coefficients, HighLevelSAC, collate_episodes
-    from last_ros.tvi.train import previous_skill
+    from last_ros.models.transformers import previous_skill
 
     torch.manual_seed(1)
     p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
@@ -231,6 +240,7 @@ def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
     assert not torch.equal(heads.actor.k_head[-1].weight, heads.prior.k_head[-1].weight)
 
 
+@pytest.mark.ros
 def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(checkpoints, tmp_path):
     from last_ros.agent import Checkpoint
     from last_ros.envs.levels import eval_seeds
@@ -267,10 +277,9 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
 @pytest.fixture(scope="module")
 def bc_bandit_checkpoint(tmp_path_factory):
     """A BC checkpoint (pi over actions, no skills) for the bandit, indifferent between actions 0 and 1."""
+    from last_ros.models import methods
+    from last_ros.models.checkpoint import build_models
     from last_ros.models.transformers import ModelConfig
-    from last_ros.tvi import methods
-    from last_ros.tvi.checkpoint import CHECKPOINT_FORMAT, build_models
-    from last_ros.tvi.train import TrainConfig
 
     torch.manual_seed(0)
     mcfg = ModelConfig(**SMALL_MODEL, K=2, window=8)
@@ -279,11 +288,7 @@ def bc_bandit_checkpoint(tmp_path_factory):
         models["pi"].action_head[-1].weight.zero_()
         models["pi"].action_head[-1].bias.copy_(torch.tensor([2.0, 2.0, -2, -2, -2, -2, -2]))
     G = F.normalize(torch.randn(1, mcfg.lang_dim), dim=-1)
-    path = tmp_path_factory.mktemp("bc_bandit") / "checkpoint.pt"
-    torch.save({"format": CHECKPOINT_FORMAT, "config": asdict(TrainConfig(method="bc", K=2)),
-                "method": methods.get("bc").to_dict(), "model_config": mcfg.to_dict(), "models": models.state_dict(),
-                "vocab": {"strings": [MISSION], "vectors": G}, "kept_skills": {}, "epoch": 1}, path)
-    return path
+    return _save(tmp_path_factory.mktemp("bc_bandit") / "checkpoint.pt", "bc", mcfg, models, G, kept={})
 
 
 def _action_probs(path):
@@ -295,6 +300,7 @@ def _action_probs(path):
     return low.step(np.zeros((1, 7, 7, 3), np.uint8), [0])[1][0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["bc", "flat"])
 def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_path, method):
     """BC fine-tuned with SAC (kept near BC) and SAC from scratch learn the paying action; the result is a BC
@@ -309,6 +315,7 @@ def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_
     assert _action_probs(result["checkpoint"])[1] > 0.9
 
 
+@pytest.mark.ros
 def test_collection_over_the_graph_feeds_the_learner_and_the_skill_nodes_follow_it(checkpoints, tmp_path):
     """--graph: node teams play training seeds, the learner takes their episodes from the recorders' bags,
     and each skill node reads the policy again as the learner rewrites it."""

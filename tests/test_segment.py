@@ -15,11 +15,6 @@ from last_ros.segment.store import SegmentationMismatch
 L, R, F, PICK, DROP, TOG = range(6)
 
 
-@pytest.fixture(scope="module")
-def demos(recorded):
-    return load_trajectories(recorded[0])
-
-
 # -- parsing -------------------------------------------------------------------
 
 def test_parse_python_dict_json_and_fenced_replies():
@@ -112,9 +107,9 @@ def test_expert_backend_uses_recorded_subgoals(demos):
 
 # -- stored output ---------------------------------------------------------------
 
-def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(recorded, tmp_path):
+def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(demo_bag, tmp_path):
     bag = tmp_path / "bag"
-    shutil.copytree(recorded[0], bag)
+    shutil.copytree(demo_bag, bag)
     r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "episodes   6," in r.stdout and "fallbacks to rules: 0" in r.stdout
@@ -134,9 +129,9 @@ def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(reco
         load_trajectories(bag, segmentation="llm")
 
 
-def test_reader_refuses_bags_segmented_with_different_settings(recorded, tmp_path):
+def test_reader_refuses_bags_segmented_with_different_settings(demo_bag, tmp_path):
     for name in ("a", "b"):
-        shutil.copytree(recorded[0], tmp_path / name)
+        shutil.copytree(demo_bag, tmp_path / name)
     subprocess.run(["last-segment", str(tmp_path / "a"), "--name", "s"], check=True, capture_output=True)
     subprocess.run(["last-segment", str(tmp_path / "b"), "--name", "s", "--backend", "expert"], check=True,
                    capture_output=True)
@@ -144,9 +139,9 @@ def test_reader_refuses_bags_segmented_with_different_settings(recorded, tmp_pat
         load_trajectories(tmp_path, segmentation="s")
 
 
-def test_an_interrupted_output_resumes(recorded, tmp_path):
+def test_an_interrupted_output_resumes(demo_bag, tmp_path):
     bag = tmp_path / "bag"
-    shutil.copytree(recorded[0], bag)
+    shutil.copytree(demo_bag, bag)
     subprocess.run(["last-segment", str(bag)], check=True, capture_output=True)
     stored = next(bag.rglob("rules.jsonl"))
     lines = stored.read_text().splitlines(keepends=True)
@@ -170,13 +165,13 @@ def test_a_real_sentence_embedding():
     assert np.array_equal(v[0], v[3]) and len(enc.cache) == 3
 
 
-def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(recorded, tmp_path):
+def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(demo_bag, tmp_path):
     import shutil
     import subprocess
 
     from last_ros.data import BagWriter
 
-    shutil.copytree(recorded[0], tmp_path / "good")
+    shutil.copytree(demo_bag, tmp_path / "good")
     w = BagWriter(tmp_path / "foreign", {"/x/chatter": "std_msgs/msg/String"})
     w.write("/x/chatter", b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00")
     w.close()

@@ -13,11 +13,6 @@ from last_ros.data import load_trajectories
 from last_ros.segment import LLMConfig, Segmenter, check, rules
 
 
-@pytest.fixture(scope="module")
-def demos(recorded):
-    return load_trajectories(recorded[0])
-
-
 def run(server, trajs, tmp_path, **config):
     cfg = LLMConfig(**{"base_url": server.base_url, "model": "stand-in", "cache_dir": tmp_path / "cache",
                        "backoff_s": 0.01, "max_retries": 2, **config})
@@ -129,11 +124,11 @@ def test_second_run_sends_no_request_and_the_key_stays_private(demos, tmp_path, 
     assert "sk-test" not in json.dumps(seg.settings)
 
 
-def test_last_segment_cli_with_an_llm_endpoint(recorded, tmp_path):
+def test_last_segment_cli_with_an_llm_endpoint(demo_bag, tmp_path):
     import shutil
 
     bag = tmp_path / "bag"
-    shutil.copytree(recorded[0], bag)
+    shutil.copytree(demo_bag, bag)
     with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None)) as server:
         cmd = ["last-segment", str(bag), "--backend", "llm", "--base-url", server.base_url, "--model", "stand-in",
                "--cache", str(tmp_path / "cache"), "--no-progress"]
@@ -198,7 +193,7 @@ def _tgkill(pid: int, tid: int, sig: int) -> None:
 
 
 @pytest.mark.parametrize("to", ["process", "worker threads"])
-def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path, to):
+def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(demo_bag, tmp_path, to):
     """Ctrl-C ends the run within seconds whichever thread the kernel hands the signal to."""
     import shutil
     import signal
@@ -207,7 +202,7 @@ def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path, to
     from conftest import wait_for
 
     bag = tmp_path / "bag"
-    shutil.copytree(recorded[0], bag)
+    shutil.copytree(demo_bag, bag)
     with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None), delay_s=30) as server:
         proc = subprocess.Popen(["last-segment", str(bag), "--backend", "llm", "--base-url", server.base_url,
                                  "--concurrency", "2", "--no-cache", "--no-progress"], stdout=subprocess.PIPE,
@@ -227,11 +222,11 @@ def test_ctrl_c_stops_a_run_at_once_and_sends_nothing_new(recorded, tmp_path, to
     assert "interrupted" in proc.stderr.read()
 
 
-def test_fallbacks_are_asked_again_by_a_later_run(recorded, tmp_path):
+def test_fallbacks_are_asked_again_by_a_later_run(demo_bag, tmp_path):
     import shutil
 
     bag = tmp_path / "bag"
-    shutil.copytree(recorded[0], bag)
+    shutil.copytree(demo_bag, bag)
     base = ["last-segment", str(bag), "--backend", "llm", "--cache", str(tmp_path / "cache"), "--max-retries", "0",
             "--no-progress"]
     down = [True]  # one endpoint (the settings name it), down for the first run, up after
@@ -249,9 +244,9 @@ def test_fallbacks_are_asked_again_by_a_later_run(recorded, tmp_path):
     assert all(t.segmentation == "llm" for t in load_trajectories(bag, segmentation="llm"))
 
 
-def test_flags_are_checked_before_any_request_and_the_cache_is_bounded(recorded, demos, tmp_path):
+def test_flags_are_checked_before_any_request_and_the_cache_is_bounded(demo_bag, demos, tmp_path):
     for flags, says in [(["--timeout", "-1"], "--timeout -1"), (["--base-url", "localhost:8000/v1"], "--base-url")]:
-        r = subprocess.run(["last-segment", str(recorded[0]), "--backend", "llm", *flags], capture_output=True,
+        r = subprocess.run(["last-segment", str(demo_bag), "--backend", "llm", *flags], capture_output=True,
                            text=True, timeout=60)
         assert r.returncode == 2 and says in r.stderr, r.stderr
     with ChatServer(lambda req, n: (200, segment_like_an_llm(req) + " " * 60_000, None)) as server:

@@ -6,10 +6,13 @@ import signal
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from conftest import wait_for
-from last_ros.tvi.train import load_checkpoint
+from last_ros.models.checkpoint import load_checkpoint
+
+pytestmark = pytest.mark.slow  # each test runs last-train as its user does, in processes of its own
 
 FAST = ["--epochs", "3", "--batch-size", "4", "--K", "8", "--no-progress"]
 
@@ -94,7 +97,7 @@ def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):
 
 
 def test_every_method_trains_under_ddp_and_a_resumed_ddp_run_matches_an_uninterrupted_one(segmented, tmp_path):
-    from last_ros.tvi import methods
+    from last_ros.models import methods
 
     tests = os.path.dirname(__file__)
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
@@ -112,12 +115,12 @@ def test_every_method_trains_under_ddp_and_a_resumed_ddp_run_matches_an_uninterr
     assert all(torch.equal(a[n], b[n]) for n in a)
 
 
-def test_unsegmented_bags_and_bad_devices_are_clear_errors(recorded, tmp_path):
-    r = subprocess.run(["last-train", str(recorded[0]), "--out", str(tmp_path / "x"), "--no-progress"],
+def test_unsegmented_bags_and_bad_devices_are_clear_errors(demo_bag, tmp_path):
+    r = subprocess.run(["last-train", str(demo_bag), "--out", str(tmp_path / "x"), "--no-progress"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "segmentation/rules.jsonl: missing; run `last-segment" in r.stderr
     if not torch.cuda.is_available():
-        r = subprocess.run(["last-train", str(recorded[0]), "--device", "cuda"], capture_output=True, text=True,
+        r = subprocess.run(["last-train", str(demo_bag), "--device", "cuda"], capture_output=True, text=True,
                            timeout=120)
         assert r.returncode == 2 and "CUDA is not available" in r.stderr
 
@@ -135,7 +138,7 @@ def test_impossible_settings_are_one_line_errors(segmented, tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
-def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, recorded, tmp_path):
+def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tmp_path):
     out = tmp_path / "run"
     base = ["last-train", str(segmented), "--out", str(out), *FAST]
     assert subprocess.run(base, capture_output=True, text=True, timeout=300).returncode == 0
@@ -155,7 +158,7 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, re
                        timeout=300)
     assert r.returncode == 0, r.stderr[-1000:]
     # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
-    from last_ros.tvi.checkpoint import load_checkpoint, save_checkpoint
+    from last_ros.models.checkpoint import load_checkpoint, save_checkpoint
     state = load_checkpoint(out / "checkpoint.pt")
     del state["config"]["tau_final"]
     save_checkpoint(out / "checkpoint.pt", state)

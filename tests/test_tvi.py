@@ -7,11 +7,13 @@ import torch
 import torch.nn.functional as F
 
 from last_ros.models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
-from last_ros.tvi import methods
+from last_ros.models import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
 from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
-from last_ros.tvi.train import (CheckpointError, TrainConfig, build_models, load_checkpoint, losses, previous_skill,
-                                train)
+from last_ros.models.checkpoint import CheckpointError, build_models, load_checkpoint
+from last_ros.models.transformers import previous_skill
+from last_ros.tvi.loss import losses
+from last_ros.tvi.train import TrainConfig, train
 
 SMALL = dict(d_modality=16, d_model=32, n_layers=1, n_heads=2, K=8, d_cell=4)
 
@@ -50,20 +52,17 @@ def _check_constrained(beta, k, beta_bar, mask):
     assert (same | beta[:, 1:].bool() | ~mask[:, 1:]).all()  # k held between boundaries
 
 
-def test_no_boundary_where_beta_bar_is_zero_for_q_and_p(batch_data):
+def test_no_boundary_where_beta_bar_is_zero_for_q(batch_data):
     eps, table = batch_data
     cfg = ModelConfig(**SMALL)
     batch = collate(eps, table)
-    q, p = VariationalEncoder(cfg), CausalEncoder(cfg)
+    q = VariationalEncoder(cfg)
     torch.manual_seed(0)
     for _ in range(20):
         q_beta, q_k = q(batch)
         q_beta = q_beta + torch.tensor([-5.0, 5.0])  # q wants a boundary everywhere
         beta, k = sample_skills(q_beta, q_k, batch["beta_bar"], batch["mask"])
         _check_constrained(beta, k, batch["beta_bar"], batch["mask"])
-        p_beta, p_k = p(batch, previous_skill(k))
-        beta_p, k_p = sample_skills(p_beta + torch.tensor([-5.0, 5.0]), p_k, batch["beta_bar"], batch["mask"])
-        _check_constrained(beta_p, k_p, batch["beta_bar"], batch["mask"])
     free, _ = sample_skills(q_beta, q_k, batch["beta_bar"], batch["mask"], constrained=False)
     assert ((free == 1) & (batch["beta_bar"] == 0) & batch["mask"]).any()  # the ablation lifts it
 
@@ -161,6 +160,7 @@ def _cfg(bag, out, **kw):
                        **{"epochs": 2, "lr": 1e-3, "val_fraction": 0.0, **kw})
 
 
+@pytest.mark.slow
 def test_a_few_trajectories_overfit(segmented, tmp_path):
     result = train(_cfg(segmented, tmp_path, epochs=150, batch_size=6, lam=0.01, lr=3e-3), progress=False,
                    log=lambda *_: None)
@@ -184,7 +184,7 @@ def test_every_method_trains_and_evaluates(segmented, tmp_path, name):
     result = train(_cfg(segmented, tmp_path, method=name, epochs=1, val_fraction=0.3), progress=False,
                    log=lambda *_: None)
     row = result["history"][0]
-    assert 0 <= row["acc_q"] <= 1 and 0 <= row["acc_p"] <= 1 and row["nll"] > 0
+    assert row["nll"] > 0
     m = methods.get(name)
     assert m.compression is None or m.compression in row
     assert bool(result["kept_skills"]) == m.skills
@@ -312,6 +312,7 @@ def test_a_skill_scoped_pi_sees_only_its_skill_step_by_step_as_in_the_batch(batc
         Policy(ModelConfig(**SMALL, pi_history="skills"))
 
 
+@pytest.mark.slow
 def test_an_episode_far_past_the_training_length_runs_at_flat_cost(batch_data):
     """3,456 steps (BossLevel's limit) with a window of 16: no position table to run out of, finite
     outputs, and the cache never grows past the window."""

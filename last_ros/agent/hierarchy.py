@@ -10,7 +10,7 @@ The rules that turn the networks into an agent live here and nowhere else
     a_t ~ pi(a_t | o_:t, k_t, G)
 
 p's inputs are a_t-1 and one-hot k_t-1, with the "none yet" index at the first
-step, exactly as training feeds them (models.shift_right, tvi.train.previous_skill).
+step, exactly as training feeds them (models.shift_right, models.previous_skill).
 Both nets run with a KV cache (models.KVCache) for B episodes at once, each at
 its own step. Greedy by default; sampled choices draw Gumbel noise from a
 generator seeded per episode, so the same seeds give the same episodes in one
@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ..models.transformers import KVCache
-from ..tvi.checkpoint import CheckpointError, load_checkpoint, models_from_checkpoint
+from ..models.checkpoint import CheckpointError, load_checkpoint, models_from_checkpoint
 
 
 class Sampler:

@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     from ..agent.hierarchy import SKILL_PROBES
     from ..envs.babyai import UnknownLevelError, check_level
     from ..envs.levels import eval_seeds
-    from ..tvi.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError
 
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     try:

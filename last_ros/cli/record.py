@@ -86,7 +86,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
            progress=True) -> int:
     from tqdm import tqdm
 
-    from .procs import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
+    from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
     workers = min(workers, episodes)
     logs = out / "logs"

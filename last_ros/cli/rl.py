@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cfg = dataclass_from_args(RLConfig, args)
     from ..envs.babyai import UnknownLevelError, check_level
-    from ..tvi.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError
 
     try:
         check_level(cfg.level)

@@ -26,12 +26,8 @@ def parse_args(argv=None):
                                  epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("bags", nargs="*", type=Path, help="bag folders, .mcap files or folders of bags")
     ap.add_argument("--list-methods", action="store_true")
-    add_dataclass_options(ap, TrainConfig, skip=("bags", "model"), flags={"lam": "--lambda", "K": "--K"})
-    ap.add_argument("--beta-logit-scale", type=float, default=1.0,
-                    help="multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)")
-    ap.add_argument("--pi-history", choices=("episode", "skill"), default="episode",
-                    help="what pi attends to: episode (o_:t, the paper) or skill (the steps since its skill began, "
-                         "so the skill alone carries intent across a boundary)")
+    add_dataclass_options(ap, TrainConfig, skip=("bags",))
+    # how this sitting runs, not what it trains: not TrainConfig settings (stored and compared on resume)
     ap.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
@@ -39,7 +35,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     ap, args = parse_args(argv)
-    from ..tvi.methods import METHODS
+    from ..models.methods import METHODS
 
     if args.list_methods:
         for m in METHODS.values():
@@ -51,17 +47,15 @@ def main(argv=None) -> int:
 
     from ..data import BagError
     from ..segment.store import SegmentationMismatch
-    from ..tvi.train import CheckpointError, TrainConfig, train
+    from ..models.checkpoint import CheckpointError
+    from ..tvi.train import TrainConfig, train
     from ..options import dataclass_from_args
 
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         ap.error(f"--device {args.device}: CUDA is not available on this machine")
     if args.method not in METHODS:
         ap.error(f"--method {args.method}: choose from {', '.join(METHODS)}")
-    model = {"beta_logit_scale": args.beta_logit_scale} if args.beta_logit_scale != 1.0 else {}
-    if args.pi_history != "episode":  # only what differs from the default, so earlier runs' settings still match
-        model["pi_history"] = args.pi_history
-    cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags], model=model)
+    cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags])
     t0 = time.perf_counter()
     try:
         result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)
@@ -100,7 +94,7 @@ def report(result, cfg, wall: float) -> str:
 
 
 def _skill_pictures(result, out, plot_segments, plot_skill_actions):
-    from ..tvi.train import infer_skills
+    from ..tvi.metrics import infer_skills
 
     models, method, eps, vocab = result["models"], result["method"], result["val_eps"], result["vocab"]
     decoded = infer_skills(models, eps, result["table"], method, result["K"])

@@ -31,7 +31,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
     env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output. With
     `episodes` 0 the bridge plays until stopped; with `reload` the skill node follows the checkpoint file."""
-    from ..cli.procs import NodeProcess
+    from ..nodes.processes import NodeProcess
 
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy}
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one its recorder keeps
@@ -57,7 +57,7 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
     """Wait for the team's bridge to play its episodes (a model node or recorder that dies first is a
     GraphRunError), let the recorder take them all (`recorded()`: its count so far), stop the model
     nodes. 0 if every node succeeded."""
-    from ..cli.procs import finish_pair
+    from ..nodes.processes import finish_pair
 
     bridge = team["env_bridge"]
     while bridge.poll() is None:
@@ -87,7 +87,7 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
 
     `skills`: whether the checkpoint's method has skills (else no skill_node runs). `on_episode(worker)`
     is called as each episode is recorded (progress)."""
-    from ..cli.procs import RECORDED, stop_after_interrupt
+    from ..nodes.processes import RECORDED, stop_after_interrupt
     from ..data import load_trajectories
 
     say = say or (lambda text: print(text, file=sys.stderr))

@@ -28,7 +28,7 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None,
     from ..data import load_trajectories
     from ..plots import kind
     from ..tvi.data import Vocabulary, collate, episodes
-    from ..tvi.train import q_skills
+    from ..tvi.metrics import q_skills
 
     ckpt = Checkpoint(checkpoint)
     if not ckpt.method.skills:

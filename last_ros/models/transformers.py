@@ -410,3 +410,11 @@ def shift_right(x: torch.Tensor, fill) -> torch.Tensor:
     """x_t-1 at position t along dim 1; `fill` at t = 0."""
     first = torch.full_like(x[:, :1], fill)
     return torch.cat([first, x[:, :-1]], 1)
+
+
+def previous_skill(k: torch.Tensor) -> torch.Tensor:
+    """k_t-1 as p's input: (B, T, K+1), the last slot marking 'no skill yet' at t = 1."""
+    B, T, K = k.shape
+    none = torch.zeros(B, 1, K + 1, device=k.device, dtype=k.dtype)
+    none[..., K] = 1
+    return torch.cat([none, F.pad(k[:, :-1], (0, 1))], 1)

@@ -42,7 +42,7 @@ def load_checkpoint_parameter(path: str, device: str, window: int = 0):
     import torch
 
     from ..agent import Checkpoint
-    from ..tvi.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError
 
     if not path:
         raise ParameterError("parameter checkpoint: required (a checkpoint.pt written by last-train)")

@@ -78,8 +78,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     from ..agent import Agent, Checkpoint
     from ..envs.levels import eval_seeds, rl_seeds
     from ..evaluate.rollout import run_episodes
-    from ..tvi.checkpoint import load_checkpoint, save_checkpoint
-    from ..tvi.train import restore_threads
+    from ..models.checkpoint import load_checkpoint, save_checkpoint
+    from ..tvi.runtime import restore_threads
     from .sac import Coefficients, HighLevelSAC, episode_record
 
     out = Path(cfg.out)

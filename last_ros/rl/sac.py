@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 
 from ..tvi.objective import categorical_kl
-from ..tvi.train import previous_skill
+from ..models.transformers import previous_skill
 
 
 @dataclass

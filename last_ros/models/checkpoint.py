@@ -35,6 +35,16 @@ def build_models(method, mcfg: ModelConfig) -> nn.ModuleDict:
     return nn.ModuleDict(nets)
 
 
+def checkpoint(method, mcfg: ModelConfig, models: nn.Module, strings: list[str], vectors: torch.Tensor, *,
+               config: dict, kept: dict | None = None, **more) -> dict:
+    """A checkpoint of this format: the networks with their Method and ModelConfig, the goal vocabulary
+    (strings and their sentence vectors) and the kept skills (id -> segments), what every reader needs;
+    the training run adds its own fields (`more`: optimiser, random state, history, provenance)."""
+    return {"format": CHECKPOINT_FORMAT, "config": config, "method": method.to_dict(), "model_config": mcfg.to_dict(),
+            "models": models.state_dict(), "vocab": {"strings": list(strings), "vectors": vectors},
+            "kept_skills": {int(k): int(v) for k, v in (kept or {}).items()}, **more}
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)

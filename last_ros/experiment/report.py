@@ -1,7 +1,8 @@
 """docs/RESULTS.md from a finished `last-experiment`: the tables, the claims checked, the pictures.
 
 ROS-free. Reads the stages' outputs (checkpoints, validation and evaluation
-episodes); computes nothing that the stages did not store but statistics.
+episodes) where the plan puts them; computes nothing that the stages did not
+store but statistics.
 """
 
 from __future__ import annotations
@@ -13,11 +14,21 @@ import subprocess
 import time
 from pathlib import Path
 
+from dataclasses import dataclass
+
 from ..envs.levels import EVAL_LEVELS
-from .report import read_jsonl, short
-from .results import cell, from_rows, paired_difference, summarise, table1
+from ..evaluate.report import read_jsonl, short
+from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
+from .plan import Plan, variant_order, variant_text
 
 PAPER_LAST, PAPER_BC = 43, 34
+
+
+@dataclass
+class Sitting:
+    """What the report says about how it was made: the command line and the stages' times (timings.json)."""
+    argv: list[str]
+    timings: dict
 
 
 def _rows(path: Path) -> list[dict]:
@@ -35,7 +46,7 @@ def _metrics(run: dict, epoch: int) -> dict:
 
 def _final(run: dict, epoch: int) -> dict:
     """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
-    from ..tvi.checkpoint import load_checkpoint
+    from ..models.checkpoint import load_checkpoint
 
     state = load_checkpoint(run["folder"] / f"checkpoint_e{epoch}.pt")
     return {"kept": len(state.get("kept_skills", {})), **state.get("final", {})}
@@ -103,26 +114,26 @@ def rl_table(curves: dict) -> list[str]:
     return md
 
 
-def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
+def rl_section(plan: Plan, rl: list[dict], pics: Path) -> list[str]:
     """Online RL: success against environment steps per task, mean and 95% interval over seeds."""
     import csv
 
     import torch
 
     from ..plots import plot_rl_curves
-    from ..rl.loop import RLConfig
 
-    cfg = exp.cfg
+    cfg = plan.cfg
     curves = {(r["task"], r["method"]): [] for r in rl}
     for r in rl:
         curves[r["task"], r["method"]].append(
             torch.load(r["folder"] / "rl_state.pt", map_location="cpu", weights_only=True)["curve"])
+    cap = rl[0]["config"].max_steps
     steps = [c[-1]["steps"] for seeds in curves.values() for c in seeds]
     md = ["", "## Online RL on downstream tasks (step 4)", "",
           f"`last-rl` from each method's seed-0 checkpoint at its chosen length (a budget of {cfg.rl_steps} "
           f"environment steps, whose last round of episodes runs to its end: {min(steps)} to {max(steps)} steps; "
           f"{cfg.rl_seeds} seeds, held-out success over {cfg.rl_eval_episodes} episodes every {cfg.rl_eval_every} "
-          f"steps, episodes capped at {RLConfig().max_steps} steps); `bc` fine-tunes BC over actions near itself, "
+          f"steps, episodes capped at {cap} steps); `bc` fine-tunes BC over actions near itself, "
           "`flat` is SAC from scratch. Each cell: success at 0 steps (mean over the seeds) → at the "
           "end of the budget, mean and a 95% t-interval over the seeds; `avg` averages the tasks per seed. "
           "Held-out episodes stop at that cap, so the success at 0 steps is below Table 1's, where each level has "
@@ -149,32 +160,33 @@ def rl_section(exp, rl: list[dict], pics: Path) -> list[str]:
     return md
 
 
-def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = None,
+def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, rl: list[dict] | None = None,
                   pending: list[dict] | None = None) -> Path:
+    """The report at the plan's --results, pictures in results/ beside it; `pending`: runs still to come."""
+    from ..evaluate.library import library_markdown, library_picture, skill_library
     from ..plots import plot_lambda, plot_success
-    from .library import library_markdown, library_picture, skill_library
 
-    cfg, levels = exp.cfg, list(EVAL_LEVELS)
+    cfg, levels = plan.cfg, list(EVAL_LEVELS)
     out = Path(cfg.results)
     pics = out.parent / "results"
     pics.mkdir(parents=True, exist_ok=True)
     variant, best = choice["variant"], choice["best"]
     main = {m: [r for r in runs if r["method"] == m and (m != "last" or r["variant"] == variant)] for m in cfg.methods}
     epoch = {m: best[(m, rs[0]["variant"])][0] for m, rs in main.items() if rs}
-    results = {m: from_rows(m, [_rows(exp.evaluation("eval", r, [epoch[m]])) for r in rs], levels)
+    results = {m: from_rows(m, [_rows(plan.evaluation("eval", r, [epoch[m]])) for r in rs], levels)
                for m, rs in main.items() if rs}
     summary = {m: summarise(res, levels) for m, res in results.items()}
 
     md = ["# Results: LAST on BabyAI, zero-shot (Table 1)", "",
-          f"Made by `last-experiment {shlex.join(exp.argv)}` on {time.strftime('%Y-%m-%d')}, "
+          f"Made by `last-experiment {shlex.join(sitting.argv)}` on {time.strftime('%Y-%m-%d')}, "
           f"commit {_commit((out, pics))}, on {platform.node()} ({_machine()}). Time of each stage, its jobs added "
           f"up ({cfg.jobs} run side by side) "
-          "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in exp.timings.items()
+          "over every sitting: " + ", ".join(f"{k} {v / 60:.0f} min" for k, v in sitting.timings.items()
                                              if k not in ("wall", "total", "sittings"))
-          + f"; wall time: {wall_time(exp.timings) / 60:.0f} min over {len(exp.timings.get('sittings', {}))} "
-            "sitting(s)" + (" and earlier ones whose times were kept as totals" if "wall" in exp.timings
-                            or "total" in exp.timings else "") + ".", "",
-          f"Training: {len(exp.levels)} training levels x {cfg.demos_per_level} demonstrations (recorded through the "
+          + f"; wall time: {wall_time(sitting.timings) / 60:.0f} min over {len(sitting.timings.get('sittings', {}))} "
+            "sitting(s)" + (" and earlier ones whose times were kept as totals" if "wall" in sitting.timings
+                            or "total" in sitting.timings else "") + ".", "",
+          f"Training: {len(plan.levels)} training levels x {cfg.demos_per_level} demonstrations (recorded through the "
           f"nodes; seeds from 1,000,000), initial segmentation `rules`, model size {cfg.size}, {cfg.epochs} epochs "
           f"with snapshots at {', '.join(map(str, cfg.snapshots))}. LAST and BC: {cfg.seeds} training seeds; the "
           f"others: {cfg.other_seeds}. Evaluation: {cfg.eval_episodes} episodes per level, each level its own seed "
@@ -240,7 +252,7 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
         for r in last0:
             e = best[("last", r["variant"])][0]
             f = _final(r, e)
-            ev = summarise(from_rows("last", [_rows(exp.evaluation("eval", r, [e]))], levels), levels)["avg"]
+            ev = summarise(from_rows("last", [_rows(plan.evaluation("eval", r, [e]))], levels), levels)["avg"]
             rows.append({"variant": r["variant"], "compression": r["variant"][0], "lambda": r["variant"][1],
                          "kept": f["kept"],
                          "segments": f.get("segments", 0), "segments_llm": f.get("segments_llm", 0),
@@ -276,19 +288,13 @@ def write_results(exp, runs: list[dict], choice: dict, rl: list[dict] | None = N
            "LLM's, `rules`, where the method trains without one; the expert's subgoals for last-expert-subgoals), "
            "step numbers dropped.", ""]
     for m in names + [x for x in ("love", "lisa") if x in results]:
-        lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", exp.bags())
+        lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", plan.bags())
         pic = library_picture(lib, pics / f"{m}_library.png")
         md += [f"### {m}", "", library_markdown(lib), "", f"![{m}'s skills](results/{pic.name})", ""]
     if rl:
-        md += rl_section(exp, rl, pics)
+        md += rl_section(plan, rl, pics)
     out.write_text("\n".join(md) + "\n")
     return out
-
-
-def variant_text(v) -> str:
-    """A LAST variant in words: "App. E's MDL at lambda 0.1", "... with warmup=0.1"."""
-    names = {"mdl": "App. E's MDL", "mdl-prior": "the code length against fitted priors"}
-    return f"{names.get(v[0], v[0])} at lambda {v[1]:g}" + (f" with {v[2]}" if len(v) > 2 and v[2] else "")
 
 
 def wall_time(timings: dict) -> float:
@@ -300,11 +306,6 @@ def wall_time(timings: dict) -> float:
             total += b - max(a, end)
             end = b
     return total + timings.get("wall", 0) + timings.get("total", 0)
-
-
-def variant_order(v) -> tuple:
-    """How LAST's variants are listed: the studies after the plain ones, by term, lambda from large to small."""
-    return v[2], v[0], -v[1]
 
 
 def _commit(own: tuple[Path, ...], repo: Path | None = None) -> str:

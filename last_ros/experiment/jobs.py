@@ -1,0 +1,117 @@
+"""The experiment's job scheduler: subprocesses side by side, each under a lock, so that two
+last-experiment sittings on one root never run a job twice or delete one in progress."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import subprocess
+import time
+from pathlib import Path
+
+
+def say(text: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+def try_lock(path: Path):
+    """The open file `path` holding an exclusive flock, or None if another process holds it."""
+    f = open(path, "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        return None
+    return f
+
+
+class Jobs:
+    """Up to `n` subprocesses at once, each with cores / n threads; the output of each goes to its log.
+
+    Each job holds a lock beside its log (an flock the subprocess inherits, so it is held until the job
+    ends even if this process is killed). A second last-experiment on the same root therefore never runs
+    a job twice or deletes one in progress: it waits for the holder, then runs the job itself only if
+    it is still unfinished.
+    """
+
+    def __init__(self, n: int, tick=None):
+        self.n = max(1, n)
+        self.tick, self.ticked = tick, time.monotonic()  # tick(): called about once a minute while waiting
+        self.threads = str(max(1, (os.cpu_count() or 2) // self.n))
+        self.running: list[tuple] = []
+        self.waiting: list[tuple] = []
+        self.failed: list[str] = []
+
+    def run(self, name: str, argv: list[str], log: Path, done=None, finished=None, prepare=None) -> None:
+        """Run `argv` as job `name` unless `finished()` says it is done; `prepare()` runs first, under the
+        job's lock (clearing what an interrupted run left); `done(seconds)` after it succeeds."""
+        while len(self.running) >= self.n:
+            self._reap()
+        log.parent.mkdir(parents=True, exist_ok=True)
+        job = (name, argv, log, done, finished or (lambda: False), prepare)
+        lock = self._lock(log)
+        if lock is None:
+            say(f"wait  {name}: another last-experiment on this root is running it")
+            self.waiting.append(job)
+        else:
+            self._start(job, lock)
+
+    @staticmethod
+    def _lock(log: Path):
+        return try_lock(log.with_name(log.name + ".lock"))
+
+    def _start(self, job: tuple, lock) -> None:
+        name, argv, log, done, finished, prepare = job
+        if finished():  # done by another process since it was asked for
+            lock.close()
+            say(f"done  {name} (by another last-experiment)")
+            return
+        if prepare is not None:
+            prepare()
+        env = {**os.environ, "OMP_NUM_THREADS": self.threads, "MKL_NUM_THREADS": self.threads}
+        say(f"start {name}")
+        out = open(log, "a")  # appended: what an earlier sitting's run of the job printed is kept
+        out.write(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} last-experiment: {name}\n")
+        out.flush()
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env, pass_fds=(lock.fileno(),))
+        out.close()  # the child has its own
+        self.running.append((name, proc, time.perf_counter(), log, done, lock))
+
+    def _reap(self, block: bool = True) -> None:
+        """Wait until a running job ends or a waited-for one is free (not at all with block=False)."""
+        while True:
+            for job in list(self.waiting):
+                if len(self.running) >= self.n:
+                    break
+                lock = self._lock(job[2])
+                if lock is not None:
+                    self.waiting.remove(job)
+                    self._start(job, lock)
+                    return
+            for item in list(self.running):
+                name, proc, t0, log, done, lock = item
+                if proc.poll() is not None:
+                    self.running.remove(item)
+                    dt = time.perf_counter() - t0
+                    if proc.returncode:
+                        self.failed.append(name)
+                        tail = log.read_text().strip().splitlines()[-3:]
+                        say(f"FAILED {name} (status {proc.returncode}, {dt:.0f} s): " + " | ".join(tail) + f"; log {log}")
+                    else:
+                        say(f"done  {name} ({dt:.0f} s)")
+                        if done is not None:
+                            done(dt)
+                    lock.close()  # after `done`: whoever takes the lock next sees the job finished
+                    return
+            if not block:
+                return
+            if self.tick is not None and time.monotonic() - self.ticked > 60:
+                self.tick()
+                self.ticked = time.monotonic()
+            time.sleep(0.5)
+
+    def wait(self) -> None:
+        while self.running or self.waiting:
+            self._reap()
+        if self.failed:
+            raise RuntimeError(f"{len(self.failed)} job(s) failed: {', '.join(self.failed)}")

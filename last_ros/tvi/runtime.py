@@ -1,0 +1,174 @@
+"""What a training run needs besides the algorithm (tvi/train.py): the train/validation split and length-
+bucketed batches, data-parallel ranks, random state and thread count for bit-exact resume, the check
+that a checkpoint may resume, the checkpoint's contents, and the logs."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from ..models.checkpoint import checkpoint
+
+
+def split(keys: list, fraction: float, seed: int) -> tuple[set, set]:
+    order = torch.randperm(len(keys), generator=torch.Generator().manual_seed(seed)).tolist()
+    n_val = max(1, round(len(keys) * fraction)) if len(keys) > 1 and fraction > 0 else 0
+    val = {keys[i] for i in order[:n_val]}
+    return set(keys) - val, val
+
+
+def batches(lengths: list[int], batch_size: int, seed: int, pool: int = 50) -> list[list[int]]:
+    """Shuffled batches of similar lengths, so that padding stays small.
+
+    Shuffle, sort each pool of `pool` batches' worth of episodes by length, cut
+    it into batches, then shuffle the batches. Deterministic in `seed`.
+    """
+    g = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(lengths), generator=g).tolist()
+    out = []
+    for i in range(0, len(order), pool * batch_size):
+        chunk = sorted(order[i:i + pool * batch_size], key=lambda j: lengths[j])
+        out += [chunk[j:j + batch_size] for j in range(0, len(chunk), batch_size)]
+    return [out[i] for i in torch.randperm(len(out), generator=g).tolist()]
+
+
+def distributed(cfg) -> tuple[int, int, bool]:
+    """(rank, world size, whether this call joined the process group). Under torchrun (WORLD_SIZE > 1) it
+    joins the group, NCCL on GPUs and gloo on CPU, unless the caller already has (to train several runs
+    in one launch: a group cannot be joined again once left)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1:
+        return 0, 1, False
+    import torch.distributed as dist
+
+    joined = not dist.is_initialized()
+    if joined:
+        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    if cfg.device.startswith("cuda"):
+        cfg.device = f"cuda:{os.environ.get('LOCAL_RANK', '0')}"
+        torch.cuda.set_device(cfg.device)
+    return dist.get_rank(), world, joined
+
+
+# Settings a run may resume under with other values: where it runs and what it reports, not what it learns
+# (and the number of epochs, as long as the epochs done were trained as the new total would train them).
+RESUME_FREE = ("bags", "out", "device", "eval_episodes", "snapshots", "epochs")
+
+
+def resume_mismatch(state: dict, cfg, train_keys, val_keys) -> list[str]:
+    """What differs between a checkpoint's settings and data and this run's TrainConfig `cfg` (empty: it
+    may resume)."""
+    # A setting the checkpoint predates was at its default there.
+    saved = {**asdict(type(cfg)()), **state["config"]}
+    differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
+               if k not in RESUME_FREE and saved.get(k) != v]
+    # The warm-up is a share of the epochs: the epochs done must fall on the same side of it.
+    before, now = math.ceil(saved["warmup"] * saved["epochs"]), math.ceil(cfg.warmup * cfg.epochs)
+    if any((e >= before) != (e >= now) for e in range(state["epoch"])):
+        differs.append(f"epochs {saved['epochs']} there, {cfg.epochs} now, and the warm-up would have ended after "
+                       f"epoch {now}, not {before}")
+
+    def where(keys):  # episodes by their bag's path below the bags' common folder: moving the data is fine
+        keys = [tuple(k) for k in keys]
+        root = os.path.commonpath([b for b, _ in keys]) if len(keys) > 1 else ""
+        return sorted((os.path.relpath(b, root) if root else Path(b).name, e) for b, e in keys)
+
+    prov = state["provenance"]
+    if where(prov["train_episodes"]) != where(train_keys) or where(prov["val_episodes"]) != where(val_keys):
+        differs.append(f"data: {len(prov['train_episodes'])} training and {len(prov['val_episodes'])} validation "
+                       f"episodes there, {len(train_keys)} and {len(val_keys)} now"
+                       + (", not the same ones" if len(prov["train_episodes"]) == len(train_keys) else ""))
+    return differs
+
+
+def rng_states(world: int, device: str) -> list[dict]:
+    """The random generators of every rank (rank order): CPU, and CUDA where training runs on it."""
+    mine = {"cpu": torch.get_rng_state()}
+    if str(device).startswith("cuda"):
+        mine["cuda"] = torch.cuda.get_rng_state(device)
+    if world == 1:
+        return [mine]
+    import torch.distributed as dist
+
+    states = [None] * world
+    dist.all_gather_object(states, mine)
+    return states
+
+
+def restore_rng(states: list[dict], rank: int, world: int, device: str, log) -> None:
+    if len(states) != world:  # the draws of another world size cannot be replayed
+        log(f"resuming with {world} process(es) a run of {len(states)}: random draws differ from an uninterrupted run")
+    mine = states[rank % len(states)]
+    if ("cuda" in mine) != str(device).startswith("cuda"):  # the Gumbel noise comes from another generator
+        log(f"resuming on {device} a run that began on {'a GPU' if 'cuda' in mine else 'the CPU'}: random draws "
+            "differ from an uninterrupted run")
+    torch.set_rng_state(mine["cpu"])
+    if "cuda" in mine and str(device).startswith("cuda"):
+        torch.cuda.set_rng_state(mine["cuda"], device)
+
+
+def restore_threads(threads: int | None, log) -> None:
+    """Run on as many CPU threads as the run began with: a matrix product's sums are split by thread, so
+    another count (torchrun sets OMP_NUM_THREADS=1; last-experiment gives each job its share) changes
+    the last bits of every weight, and the resumed run would no longer be the uninterrupted one."""
+    if threads and threads != torch.get_num_threads():
+        log(f"resuming on {threads} CPU thread(s) as the run began, not this environment's "
+            f"{torch.get_num_threads()}: results depend on the count")
+        torch.set_num_threads(threads)
+
+
+def checkpoint_state(*, cfg, method, mcfg, models, opt, rng, epoch, history, vocab, trajs, train_keys, val_keys,
+                     usage, kept=None, final=None) -> dict:
+    """A training run's checkpoint: models/checkpoint.py's fields, and the optimiser, the random state and
+    thread count to resume from, the history, the skill usage, q's final statistics and where the data
+    came from."""
+    return checkpoint(
+        method, mcfg, models, vocab.strings, torch.from_numpy(vocab.vectors), config=asdict(cfg), kept=kept,
+        optimizer=opt.state_dict(), rng=rng, threads=torch.get_num_threads(), epoch=epoch, history=history,
+        skill_usage={int(k): int(v) for k, v in usage.items()},
+        **({"final": {k: v for k, v in final.items() if k != "usage"}} if final is not None else {}),
+        provenance={"bags": sorted({t.provenance.bag for t in trajs}),
+                    "segmentation": method.segmentation if method.initial_segmentation else None,
+                    "train_episodes": [list(k) for k in sorted(train_keys)],
+                    "val_episodes": [list(k) for k in sorted(val_keys)]})
+
+
+def mean_over_ranks(terms: dict, device) -> dict:
+    import torch.distributed as dist
+
+    keys = list(terms)
+    # On the training device: NCCL reduces only CUDA tensors.
+    t = torch.tensor([terms[k] for k in keys], dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return {k: v / dist.get_world_size() for k, v in zip(keys, t.tolist())}
+
+
+def write_csv(path: Path, history: list[dict]) -> None:
+    keys = list(dict.fromkeys(k for row in history for k in row))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, keys)
+        w.writeheader()
+        w.writerows(history)
+
+
+def tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
+
+
+def progress_bar(total, desc, enabled):
+    if not enabled:
+        return None
+    import sys
+
+    from tqdm import tqdm  # only where a bar is shown
+
+    return tqdm(total=total, desc=desc, unit="batch", file=sys.stderr, leave=False)

@@ -1,0 +1,71 @@
+"""One source for every setting, both ways: a config's options parse back to the config (to_argv is the
+inverse of the parser add_dataclass_options builds), and the experiment's plan runs each command with
+exactly the settings it hashed."""
+
+import argparse
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import pytest
+
+from last_ros.experiment.plan import ExperimentConfig, Plan
+from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
+from last_ros.rl.loop import RLConfig
+from last_ros.tvi.train import TrainConfig
+
+
+def round_trip(cfg, skip=()):
+    ap = argparse.ArgumentParser()
+    add_dataclass_options(ap, type(cfg), skip=skip)
+    return dataclass_from_args(type(cfg), ap.parse_args(to_argv(cfg, skip=skip)))
+
+
+@pytest.mark.parametrize("cfg", [
+    TrainConfig(method="bc", lam=0.01, K=12, snapshots=[2, 4], tau_final=0.1, model={"beta_logit_scale": 0.1}),
+    TrainConfig(model={"pi_history": "skill", "beta_logit_scale": 1.0}, seed=3, compression="mdl-prior"),
+    RLConfig(checkpoint="x/checkpoint.pt", method="flat", graph=True, target_kl=0.5, lr=1e-4, steps=123),
+    ExperimentConfig(levels=["BabyAI-GoTo-v0"], methods=["last"], lambdas=[0.1], studies=[], quick=True,
+                     rl_tasks=["BabyAI-SynthLoc-v0"]),
+    ExperimentConfig(),
+], ids=["train", "train-model", "rl", "experiment", "defaults"])
+def test_options_parse_back_to_the_config(cfg):
+    assert round_trip(cfg) == cfg
+
+
+def test_a_model_override_is_stored_only_when_given():
+    ap = argparse.ArgumentParser()
+    add_dataclass_options(ap, TrainConfig)
+    assert dataclass_from_args(TrainConfig, ap.parse_args([])).model == {}
+    given = dataclass_from_args(TrainConfig, ap.parse_args(["--pi-history", "skill"]))
+    assert given.model == {"pi_history": "skill"}
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--pi-history", "skills"])
+    with pytest.raises(ValueError, match="model"):
+        to_argv(TrainConfig(model={"window": 4}))
+
+
+def test_the_plan_runs_what_it_hashed(tmp_path):
+    from last_ros.cli import train
+
+    plan = Plan(ExperimentConfig(root=str(tmp_path), device="cuda:1", rl_tasks=["BabyAI-SynthLoc-v0"],
+                                 studies=["warmup=0.1", "beta_logit_scale=0.1"]))
+    runs = plan.runs()
+    # the folders of the default experiment as the driver named them before the plan was its own module:
+    # what a finished run's cache is found by
+    assert runs[0]["folder"] == tmp_path / "train" / "last-lam0.1-s0-856a97c6"
+    for r in runs:
+        argv = plan.train_argv(r)
+        _, args = train.parse_args(argv[3:])  # after python -m last_ros.cli.train; no bags recorded yet
+        got = dataclass_from_args(TrainConfig, args, bags=[])
+        assert got == replace(r["config"], out=str(r["folder"]), device="cuda:1"), r["name"]
+        assert {k: v for k, v in asdict(got).items() if k not in ("bags", "out", "device")}.items() \
+            >= r["settings"].items()
+    studies = {r["name"]: r["config"] for r in runs if r["study"]}
+    assert studies["last-lam0.1-warmup0.1-s0"].warmup == 0.1
+    assert studies["last-lam0.1-beta-logit-scale0.1-s0"].model == {"beta_logit_scale": 0.1}
+    choice = {"variant": ("mdl", 0.1, ""), "best": {(r["method"], r["variant"]): (40, {}) for r in runs}}
+    for r in plan.rl_runs(runs, choice):
+        ap = argparse.ArgumentParser()
+        add_dataclass_options(ap, RLConfig)
+        assert dataclass_from_args(RLConfig, ap.parse_args(plan.rl_argv(r)[3:])) == r["config"]
+        assert Path(r["config"].checkpoint).name == "checkpoint_e40.pt" and r["config"].device == "cuda:1"
