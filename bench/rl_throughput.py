@@ -7,9 +7,9 @@ over `--iterations` iterations after one warm-up iteration:
   collect   each configuration's episodes at once (its ENVS), capped at `--max-steps`: environment,
             pi_psi's step and pi's step (pi's share is timed around agent.low.step, which is what a
             frozen pi costs); with `minigrid`, the environments make their observations with minigrid's
-            own gen_obs instead of envs.babyai.agent_view (the loop before issue 17's last change)
+            own gen_obs instead of envs.babyai.agent_view (as the loop did before agent_view)
   update    for each of `--configs` (TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:minigrid]], e.g.
-            all:0.02:8:8:minigrid, the loop before issue 17: whole padded episodes, every weight, minigrid's
+            all:0.02:8:8:minigrid, the first loop: whole padded episodes, every weight, minigrid's
             observations; heads:0.25:256:16, single transitions on the frozen trunk's stored state), its
             gradient steps per collected step on its own replay of its own episodes; storing them (the
             trunk pass of --tune heads) counts as its update time
@@ -60,7 +60,8 @@ def main() -> int:
     from last_ros.envs import Episode
     from last_ros.envs.levels import rl_seeds
     from last_ros.evaluate.rollout import run_episodes
-    from last_ros.rl.sac import HighLevelSAC, episode_record
+    from last_ros.rl import HighLevelSAC, episode_record
+    from last_ros.rl.loop import RLConfig
 
     torch.set_num_threads(args.threads)
     ckpt = Checkpoint(args.checkpoint)
@@ -71,7 +72,7 @@ def main() -> int:
         configs.append((tune, float(ratio), int(batch), int(rest[0]) if rest else args.envs,
                         len(rest) > 1 and rest[1] == "minigrid"))
     names = [f"{t}:{u:g}:{b}:{e}" + (":minigrid" if m else "") for t, u, b, e, m in configs]
-    learners = [HighLevelSAC(ckpt.models["p"], ckpt.kept, tune=t) for t, *_ in configs]
+    learners = [HighLevelSAC(ckpt.models["p"], ckpt.kept, RLConfig(), tune=t) for t, *_ in configs]
     replays = [sac.new_replay(100_000) for sac in learners]
 
     def minigrid_episode():  # minigrid's own observations: the instance's agent_view hook removed

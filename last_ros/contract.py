@@ -11,6 +11,14 @@ SKILL = "skill"
 TERMINATION = "termination"
 MISSION = "mission"
 
+# What the messages carry (msg_schemas/msg): Observation.image is the agent's VIEW x VIEW partial view,
+# (object, colour, state) indices per cell, flattened; Action.action is one of minigrid's action ids,
+# in its order.
+VIEW = 7
+IMAGE_SHAPE = (VIEW, VIEW, 3)
+ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
+NUM_ACTIONS = len(ACTION_NAMES)
+
 TYPES = {
     OBSERVATION: "last_ros_msgs/msg/Observation",
     ACTION: "last_ros_msgs/msg/Action",

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from last_ros import contract
-from last_ros.data.bag import BagWriter
+from last_ros.data.writer import BagWriter
 from last_ros.data.schemas import ros2msg_schema
 from last_ros.envs.expert import demonstrate
 

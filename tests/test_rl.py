@@ -139,13 +139,14 @@ def test_targets_keep_the_intra_option_bookkeeping(n_step):
     in force on arrival at t+1; the first step must choose; a terminated episode stops, a time limit does not.
     With n steps: R_t = sum_i<n' gamma^i r_t+i, then gamma^n' U(h_t+n', k_t+n'-1), n' cut at the episode's end."""
     from last_ros.models.transformers import CausalEncoder, ModelConfig
-    from last_ros.rl.sac import Coefficients, HighLevelSAC, collate_episodes
     from last_ros.models.transformers import previous_skill
+    from last_ros.rl import HighLevelSAC, collate_episodes
+    from last_ros.rl.loop import RLConfig
 
     torch.manual_seed(1)
     p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
-    coef = Coefficients(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=n_step)
-    sac = HighLevelSAC(p, kept=[0, 2], coef=coef)
+    coef = RLConfig(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=n_step)
+    sac = HighLevelSAC(p, [0, 2], coef)
     for t in sac.targets:  # Q heads away from 0, so every term counts
         torch.nn.init.normal_(t.k_head[-1].bias)
     with torch.no_grad():
@@ -184,12 +185,13 @@ def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
     the whole-episode critics still have p's trunk, its targets equal the whole-episode ones step for step,
     and one update moves only the heads."""
     from last_ros.models.transformers import CausalEncoder, ModelConfig
-    from last_ros.rl.sac import Coefficients, HighLevelSAC, collate_episodes
+    from last_ros.rl import HighLevelSAC, collate_episodes
+    from last_ros.rl.loop import RLConfig
 
     torch.manual_seed(2)
     p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
-    coef = Coefficients(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=2)
-    whole, heads = (HighLevelSAC(p, kept=[0, 2], coef=coef, tune=t) for t in ("all", "heads"))
+    coef = RLConfig(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=2)
+    whole, heads = (HighLevelSAC(p, [0, 2], coef, tune=t) for t in ("all", "heads"))
     bias = torch.randn(2, 3)
     with torch.no_grad():
         for i in range(2):  # the same Q heads, away from 0
@@ -223,13 +225,13 @@ def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
 
     # a learned temperature (target_kl) rises while the KL cost is above its target and falls while below;
     # it is part of the learner's state
-    for target, moves in ((0.0, "up"), (100.0, "down")):
-        tuned = HighLevelSAC(p, kept=[0, 2], coef=dataclasses.replace(coef, target_kl=target), tune="heads")
+    for target, moves in ((1e-9, "up"), (100.0, "down")):
+        tuned = HighLevelSAC(p, [0, 2], dataclasses.replace(coef, target_kl=target), tune="heads")
         tuned.actor.k_head[-1].bias.data.add_(torch.tensor([0.5, 0.0, -0.5]))  # a KL from the prior above 0
         for _ in range(3):
             terms = tuned.update(tuned.sample(replay, 16, "cpu"))
         assert terms["kl_cost"] > 0 and (terms["temperature"] > 2.0) == (moves == "up"), (target, terms)
-        again = HighLevelSAC(p, kept=[0, 2], coef=dataclasses.replace(coef, target_kl=target), tune="heads")
+        again = HighLevelSAC(p, [0, 2], dataclasses.replace(coef, target_kl=target), tune="heads")
         again.load(tuned.state())
         assert again.temperature == tuned.temperature
     assert heads.update(heads.sample(replay, 16, "cpu"))["temperature"] == 2.0  # fixed without a target

@@ -145,7 +145,7 @@ def test_last_segment_cli_with_an_llm_endpoint(demo_bag, tmp_path):
         assert len(server.requests) == 6
 
 
-# -- a hostile endpoint cannot crash, hang or steal (issue 9, points 6 to 11) ---------------------------------
+# -- a hostile endpoint cannot crash, hang or steal ---------------------------------
 
 @pytest.mark.parametrize("reply", ["{**{'a': ['turn left']}}", None, 7, "[" * 100_000 + "]" * 100_000],
                          ids=["dict unpacking", "null content", "a number", "100,000 brackets"])

@@ -17,7 +17,7 @@ generator seeded per episode, so the same seeds give the same episodes in one
 process or across nodes.
 
 A skill probe (`skills=`) replaces p's skill ids while keeping the rest, to
-measure how much of the agent's success the ids carry (issue 17): "fixed:K"
+measure how much of the agent's success the ids carry: "fixed:K"
 holds kept skill K for the whole episode (p's beta is ignored), "random"
 takes a uniformly random kept skill at each of p's boundaries, "shuffled"
 maps p's choice through a permutation of the kept skills drawn per episode.
@@ -38,6 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..contract import NUM_ACTIONS
 from ..models.transformers import KVCache
 from ..models.checkpoint import CheckpointError, load_checkpoint, models_from_checkpoint
 
@@ -180,7 +181,7 @@ class Primitive:
 
     def step(self, image, direction, k=None, beta=None) -> tuple[torch.Tensor, torch.Tensor]:
         k = torch.as_tensor(k)
-        return k, F.one_hot(k, 7).float()
+        return k, F.one_hot(k, NUM_ACTIONS).float()
 
 
 class Goals:

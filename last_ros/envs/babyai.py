@@ -13,15 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# minigrid's action ids, in its order, and the words an annotator sees
-# (paper App. B writes actions in words).
-ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
-ACTION_WORDS = ("turn left", "turn right", "move forward", "pick up", "drop", "toggle", "done")
-NUM_ACTIONS = len(ACTION_NAMES)
-DONE = ACTION_NAMES.index("done")
+from ..contract import ACTION_NAMES, IMAGE_SHAPE, NUM_ACTIONS, VIEW  # noqa: F401  (envs' vocabulary)
 
-VIEW = 7  # the agent's partial view is VIEW x VIEW cells
-IMAGE_SHAPE = (VIEW, VIEW, 3)  # object, colour, state indices per cell
+# the words an annotator sees for each action (paper App. B writes actions in words)
+ACTION_WORDS = ("turn left", "turn right", "move forward", "pick up", "drop", "toggle", "done")
+DONE = ACTION_NAMES.index("done")
 
 
 class UnknownLevelError(ValueError):
@@ -81,7 +77,7 @@ def agent_view(env) -> np.ndarray:
 
     minigrid builds it by slicing the grid into a new Grid, rotating that cell by cell once per
     direction step (up to four new Grids), masking what walls hide and encoding what is left: about
-    0.3 ms of a 0.55 ms environment step (0.12 ms here), more than the policy's own step in a batch (issue 17). The
+    0.3 ms of a 0.55 ms environment step (0.12 ms here), more than the policy's own step in a batch. The
     same cells are read here straight from world coordinates: view cell (i, j), i across and j away
     from the agent (which stands at (VIEW // 2, VIEW - 1) facing j = 0), lies at
     top + i * right - j * forward, with minigrid's top-left corner; the visibility sweep and the

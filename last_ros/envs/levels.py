@@ -16,8 +16,7 @@ EVAL_LEVELS = (
 
 # Levels kept out of training, with the reason. Variants of evaluation levels
 # would leak the test tasks; the rest the bot cannot demonstrate reliably
-# (sweep of 10 seeds per level, ../shared/docs/ros2-from-pypi.md, and 12 more
-# seeds of UnlockToUnlock here: 6 hung).
+# (a sweep of 10 seeds per level, and 12 more seeds of UnlockToUnlock: 6 hung).
 EXCLUDED_LEVELS = {
     "BabyAI-BossLevelNoUnlock-v0": "variant of an evaluation level",
     "BabyAI-SynthS5R2-v0": "variant of an evaluation level",

@@ -13,6 +13,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..contract import IMAGE_SHAPE
+
 
 @dataclass
 class EpisodeResult:
@@ -77,7 +79,7 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
     queue = list(enumerate(seeds))
     running: list[dict | None] = [None] * B
     results: dict[int, EpisodeResult] = {}
-    blank = np.zeros((7, 7, 3), np.uint8)
+    blank = np.zeros(IMAGE_SHAPE, np.uint8)
 
     def start(i):
         index, seed = queue.pop(0)

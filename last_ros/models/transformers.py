@@ -55,7 +55,7 @@ class ModelConfig:
     beta_logit_scale: float = 1.0
     # What pi attends to: "episode", o_:t (the paper's pi(a_t | o_:t, k_t, G)), or "skill", the steps
     # since the skill in force began (beta = 1), as the option policies of CompILE and LOVE: then the skill
-    # is the only carrier of intent across its boundary (issue 17). BC has no skills: always "episode".
+    # is the only carrier of intent across its boundary. BC has no skills: always "episode".
     pi_history: str = "episode"
 
     @classmethod

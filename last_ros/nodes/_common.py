@@ -61,7 +61,7 @@ def image_of(msg):
     """An Observation's grid as the (7, 7, 3) array the models read."""
     import numpy as np
 
-    return np.asarray(msg.image, np.uint8).reshape(7, 7, 3)
+    return np.asarray(msg.image, np.uint8).reshape(contract.IMAGE_SHAPE)
 
 
 def usage(node_class) -> str:

@@ -19,7 +19,7 @@ from rclpy.serialization import deserialize_message
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
-from ..data.bag import BagWriter
+from ..data.writer import BagWriter
 from ._common import ParameterError, declare, qos_profile, run
 
 

@@ -1,5 +1,6 @@
 """Step 4: online hierarchical RL over the learned skills (ROS-free)."""
 
-from .sac import Coefficients, HighLevelSAC, Replay, collate_episodes, episode_record
+from .replay import Replay, Transitions, collate_episodes, episode_record
+from .sac import HighLevelSAC
 
-__all__ = ["Coefficients", "HighLevelSAC", "Replay", "collate_episodes", "episode_record"]
+__all__ = ["HighLevelSAC", "Replay", "Transitions", "collate_episodes", "episode_record"]

@@ -80,21 +80,20 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     from ..evaluate.rollout import run_episodes
     from ..models.checkpoint import load_checkpoint, save_checkpoint
     from ..tvi.runtime import restore_threads
-    from .sac import Coefficients, HighLevelSAC, episode_record
+    from .replay import episode_record
+    from .sac import HighLevelSAC
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device)
-    coef = Coefficients(cfg.alpha_1, cfg.alpha_2, cfg.gamma, cfg.temperature, cfg.polyak, cfg.target_kl or None,
-                        cfg.n_step)
     if cfg.graph and cfg.method != "hierarchical":
         raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
     start, kept, prior = _policy_and_prior(cfg, ckpt)
     tune = ("all" if cfg.method == "flat" else "heads") if cfg.tune == "auto" else cfg.tune
     if cfg.method == "flat" and tune != "all":
         raise ValueError("--method flat learns from scratch: its trunk must learn too (--tune all)")
-    sac = HighLevelSAC(start, kept, coef, cfg.lr, cfg.seed, prior=prior, tune=tune, critic_lr=cfg.critic_lr)
+    sac = HighLevelSAC(start, kept, cfg, prior=prior, tune=tune)
     batch_size = cfg.batch if tune == "heads" else cfg.batch_episodes
     flat = cfg.method != "hierarchical"
     replay, done_steps, episodes, curve = sac.new_replay(cfg.replay), 0, 0, []

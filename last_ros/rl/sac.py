@@ -33,83 +33,12 @@ training, at about 80 times the cost of an update (docs/BENCHMARKS.md).
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 
-from ..tvi.objective import categorical_kl
 from ..models.transformers import previous_skill
-
-
-@dataclass
-class Coefficients:
-    alpha_1: float = 0.01  # weight of KL(pi_psi(k) || p(k)), at the steps where a skill is chosen
-    alpha_2: float = 1.0  # weight of KL(pi_psi(beta) || p(beta)), every step
-    gamma: float = 0.99
-    temperature: float = 1.0  # SAC's: scales both KL terms
-    polyak: float = 0.005  # how fast the target critics follow
-    target_kl: float | None = None  # None: T fixed; else T learns to hold the mean KL cost (kl_cost) here
-    # Rewards summed over this many steps before bootstrapping (Rainbow's n-step return, uncorrected: the
-    # steps in between follow the replayed choices, and their KL terms are left out of the sum)
-    n_step: int = 1
-
-
-class Replay:
-    """Whole episodes, up to `capacity` steps (the oldest go first): what the causal networks replay."""
-
-    def __init__(self, capacity: int):
-        self.capacity, self.episodes, self.steps = capacity, [], 0
-
-    def add(self, episode: dict) -> None:
-        self.episodes.append(episode)
-        self.steps += len(episode["actions"])
-        while self.steps > self.capacity and len(self.episodes) > 1:
-            self.steps -= len(self.episodes.pop(0)["actions"])
-
-    def sample(self, n: int, generator: torch.Generator) -> list[dict]:
-        idx = torch.randint(len(self.episodes), (n,), generator=generator).tolist()
-        return [self.episodes[i] for i in idx]
-
-    def state(self) -> dict:
-        return {"capacity": self.capacity, "episodes": self.episodes}
-
-    @classmethod
-    def from_state(cls, state: dict) -> "Replay":
-        r = cls(state["capacity"])
-        for e in state["episodes"]:
-            r.add(e)
-        return r
-
-
-def episode_record(result, goal: torch.Tensor) -> dict:
-    """A collected episode (evaluate.rollout's EpisodeResult with its trace) as the replay stores it."""
-    t = result.trace
-    return {"images": torch.as_tensor(t["images"], dtype=torch.uint8), "directions": torch.as_tensor(t["directions"]),
-            "actions": torch.tensor(result.actions), "skills": torch.tensor(result.skills),
-            "rewards": torch.as_tensor(t["rewards"]), "terminated": bool(t["terminated"]), "goal": goal.cpu()}
-
-
-def collate_episodes(eps: list[dict], K: int, device) -> dict:
-    """A padded batch over T+1 steps (the last observation of each episode included, to bootstrap from):
-    images, directions, actions (a_t; 0 past the end), k (B, T+1) executed skills, rewards (B, T), mask
-    (B, T) real steps, last (B,) index of each final observation, terminated (B,), G."""
-    B, T = len(eps), max(len(e["actions"]) for e in eps)
-    images = torch.zeros(B, T + 1, 7, 7, 3, dtype=torch.long)
-    directions, actions, k = (torch.zeros(B, T + 1, dtype=torch.long) for _ in range(3))
-    rewards, mask = torch.zeros(B, T), torch.zeros(B, T, dtype=torch.bool)
-    for i, e in enumerate(eps):
-        n = len(e["actions"])
-        images[i, :n + 1], directions[i, :n + 1] = e["images"].long(), e["directions"]
-        actions[i, :n], k[i, :n], rewards[i, :n], mask[i, :n] = e["actions"], e["skills"], e["rewards"], True
-        k[i, n:] = e["skills"][-1]  # the skill in force when the episode ended
-    batch = {"images": images, "directions": directions, "actions": actions, "k": k, "rewards": rewards, "mask": mask,
-             "last": torch.tensor([len(e["actions"]) for e in eps]),
-             "terminated": torch.tensor([e["terminated"] for e in eps]),
-             "G": torch.stack([e["goal"] for e in eps])}
-    batch = {n: v.to(device) for n, v in batch.items()}
-    batch["net_mask"] = torch.ones(B, T + 1, dtype=torch.bool, device=device)  # causal nets: padding never read
-    return batch
+from ..tvi.objective import categorical_kl
+from .replay import PRIOR_FIELDS, Replay, Transitions, collate_episodes
 
 
 class ActionChoice(torch.nn.Module):
@@ -147,42 +76,6 @@ class ActionChoice(torch.nn.Module):
 
 
 TUNE = ("heads", "all")
-PRIOR_FIELDS = {"prior_beta", "prior_k", "prior_beta_next", "prior_k_next"}  # stored by --tune heads
-
-
-class Transitions:
-    """Single steps with the frozen trunk's state before and after (`--tune heads`), and the frozen prior's
-    choices at both: what heads-only updates replay, sampled uniformly as SAC's buffer is. A ring of
-    `capacity` steps on the CPU."""
-
-    def __init__(self, capacity: int):
-        self.capacity, self.data, self.pos, self.steps = capacity, None, 0, 0
-
-    def add(self, steps: dict) -> None:
-        steps = {f: v[-self.capacity:] for f, v in steps.items()}  # more than fit: the newest
-        n = len(steps["reward"])
-        if self.data is None:
-            self.data = {f: torch.zeros(self.capacity, *v.shape[1:], dtype=v.dtype) for f, v in steps.items()}
-        idx = (self.pos + torch.arange(n)) % self.capacity
-        for f, v in steps.items():
-            self.data[f][idx] = v
-        self.pos, self.steps = (self.pos + n) % self.capacity, min(self.steps + n, self.capacity)
-
-    def sample(self, n: int, generator: torch.Generator, device) -> dict:
-        idx = torch.randint(self.steps, (n,), generator=generator)
-        return {f: v[idx].to(device) for f, v in self.data.items()}
-
-    def state(self) -> dict:
-        data = {f: v[:self.steps].clone() for f, v in self.data.items()} if self.data else {}
-        return {"capacity": self.capacity, "pos": self.pos, "data": data}
-
-    @classmethod
-    def from_state(cls, state: dict) -> "Transitions":
-        r = cls(state["capacity"])
-        if state["data"]:
-            r.add(state["data"])
-            r.pos = state["pos"]
-        return r
 
 
 class HighLevelSAC:
@@ -198,13 +91,14 @@ class HighLevelSAC:
     affordable on a CPU; what it gives up is fine-tuning the trunk.
     """
 
-    def __init__(self, p, kept, coef: Coefficients | None = None, lr: float = 3e-4, seed: int = 0, prior=None,
-                 tune: str = "all", critic_lr: float | None = None):
+    def __init__(self, p, kept, cfg, prior=None, tune: str = "all"):
+        """`cfg`: an RLConfig (rl/loop.py), for the objective's coefficients (alpha_1, alpha_2, gamma,
+        temperature, target_kl, n_step), polyak, the learning rates and the seed."""
         if tune not in TUNE:
             raise ValueError(f"tune {tune!r}: expected one of {', '.join(TUNE)}")
         if tune == "heads" and prior is not None:
             raise ValueError("tune 'heads' keeps pi_psi on the prior's own trunk: it needs prior=None")
-        self.coef, self.tune = coef or Coefficients(), tune
+        self.coef, self.tune = cfg, tune
         self.prior = copy.deepcopy(prior if prior is not None else p).eval().requires_grad_(False)
         self.actor = copy.deepcopy(p).train()
         K = p.cfg.K
@@ -230,15 +124,15 @@ class HighLevelSAC:
             torch.nn.init.zeros_(last(q).bias)
         self.targets = [copy.deepcopy(q).eval().requires_grad_(False) for q in self.critics]
         # fused: one kernel for all the weights (on the CPU too), which matters for small heads
-        self.opt_actor = torch.optim.Adam([w for m in trained for w in m.parameters()], lr=lr, fused=True)
-        self.opt_critic = torch.optim.Adam([w for q in self.critics for w in q.parameters()], lr=critic_lr or lr,
+        self.opt_actor = torch.optim.Adam([w for m in trained for w in m.parameters()], lr=cfg.lr, fused=True)
+        self.opt_critic = torch.optim.Adam([w for q in self.critics for w in q.parameters()], lr=cfg.critic_lr,
                                            fused=True)
         # SAC's automatic entropy tuning with the KL from the prior in place of the entropy: T rises while
         # pi_psi's per-step KL cost is above target_kl and falls while below
-        learned = self.coef.target_kl is not None
-        self.log_temperature = torch.tensor(float(self.coef.temperature), device=device).log().requires_grad_(learned)
-        self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=lr) if learned else None
-        self.generator = torch.Generator().manual_seed(seed)
+        learned = bool(cfg.target_kl)  # 0: T stays fixed
+        self.log_temperature = torch.tensor(float(cfg.temperature), device=device).log().requires_grad_(learned)
+        self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=cfg.lr) if learned else None
+        self.generator = torch.Generator().manual_seed(cfg.seed)
         self.updates = 0
 
     # -- replay --------------------------------------------------------------------------------------------
@@ -456,5 +350,4 @@ class HighLevelSAC:
             self.opt_temperature.load_state_dict(state["opt_temperature"])
 
 
-__all__ = ["ActionChoice", "Coefficients", "Replay", "TUNE", "Transitions", "HighLevelSAC", "collate_episodes",
-           "episode_record"]
+__all__ = ["ActionChoice", "TUNE", "HighLevelSAC"]

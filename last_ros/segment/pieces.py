@@ -60,9 +60,3 @@ def beta_bar_and_g(pieces: list[Piece]) -> tuple[np.ndarray, list[str]]:
         beta_bar += [True] + [False] * (len(p.actions) - 1)
         g += [p.description] * len(p.actions)
     return np.array(beta_bar, bool), g
-
-
-def pieces_from(beta_bar, g, actions) -> list[Piece]:
-    """The inverse of beta_bar_and_g."""
-    starts = [t for t, b in enumerate(beta_bar) if b] + [len(actions)]
-    return [Piece(g[s], tuple(int(a) for a in actions[s:e])) for s, e in zip(starts, starts[1:])]

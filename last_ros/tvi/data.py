@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..contract import IMAGE_SHAPE
+
 
 @dataclass
 class Vocabulary:
@@ -64,7 +66,7 @@ def collate(eps: list[Episode], table: torch.Tensor, device="cpu") -> dict:
     """A padded batch: images (B,T,7,7,3) long, directions/actions (B,T) long, beta_bar (B,T) long,
     g (B,T,lang_dim), G (B,lang_dim), mask (B,T) bool (True on real steps)."""
     B, T = len(eps), max(len(e) for e in eps)
-    images = np.zeros((B, T, 7, 7, 3), np.int64)
+    images = np.zeros((B, T, *IMAGE_SHAPE), np.int64)
     directions, actions, beta_bar, g = (np.zeros((B, T), np.int64) for _ in range(4))
     mask = np.zeros((B, T), bool)
     for i, e in enumerate(eps):

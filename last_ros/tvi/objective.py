@@ -87,7 +87,7 @@ def kl_beta(q_beta_logits, p_beta_logits, beta_bar, mask, constrained: bool = Tr
     no boundary it puts all its mass on beta_t = 0, and the term is -log p(beta_t = 0). The paper applies
     the constraint to p as well, which would make these terms 0; but p runs online without beta_bar and
     decides at every step, and trained only at the LLM's boundaries (where q nearly always switches) it
-    learned to switch at nearly every step (../shared/docs/paper-notes.md). Scored against q~ everywhere,
+    learned to switch at nearly every step. Scored against q~ everywhere,
     p learns where q ends a skill. t = 1 is left out: beta_1 = 1 for both. Without the constraint (an
     ablation) beta_bar plays no part.
     """
