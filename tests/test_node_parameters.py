@@ -42,3 +42,34 @@ def test_recorder_refuses_a_folder_with_data_and_leaves_it_alone(tmp_path):
 def test_recorder_bad_compression():
     r = run_node("recorder", "-p", "compression:=gzip", "-p", "bag:=/tmp/never_created_by_last_ros")
     assert r.returncode == 2 and "compression='gzip'" in r.stderr
+
+
+def test_a_value_outside_its_range_is_one_line(checkpoints):
+    r = run_node("skill_node", "-p", f"checkpoint:={checkpoints['last']}", "-p", "window:=-5")
+    assert r.returncode == 2 and "parameter window: must be in [0, 2147483647]" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_parameters_are_read_only_once_a_node_runs():
+    """Every parameter is read at start-up: a change later is refused, not answered "successful" and ignored."""
+    import rclpy
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    from conftest import wait_for
+    from last_ros.nodes.processes import NodeProcess
+
+    bridge = NodeProcess("env_bridge", "/ro", {"driver": "external", "episodes": 1, "wait_for_subscribers": 1})
+    rclpy.init()
+    try:
+        node = rclpy.create_node("param_setter")
+        client = node.create_client(SetParameters, "/ro/env_bridge/set_parameters")
+        wait_for(lambda: client.wait_for_service(timeout_sec=0.1), 60, "env_bridge's parameter service")
+        future = client.call_async(SetParameters.Request(parameters=[Parameter("episodes", value=5).to_parameter_msg()]))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+        (result,) = future.result().results
+        assert not result.successful and "read-only" in result.reason, result
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+        bridge.stop()

@@ -19,26 +19,17 @@ from pathlib import Path
 
 
 def parse_args(argv=None):
-    from ..segment.llm import DEFAULT_CACHE, LLMConfig
+    from ..options import add_dataclass_options
+    from ..segment.llm import LLMConfig
 
-    d = LLMConfig()
     ap = argparse.ArgumentParser(prog="last-segment", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
     ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
     ap.add_argument("--backend", default="rules", choices=("rules", "llm", "expert"))
     ap.add_argument("--name", help="name of the stored segmentation (default: the backend's name)")
     llm = ap.add_argument_group("llm backend (any OpenAI-compatible chat-completions endpoint)")
-    llm.add_argument("--base-url", default=d.base_url)
-    llm.add_argument("--model", default=d.model)
-    llm.add_argument("--api-key-env", default=d.api_key_env,
-                     help="environment variable holding the API key (default %(default)s; not needed locally)")
-    llm.add_argument("--concurrency", type=int, default=d.concurrency, help="requests in flight at once")
-    llm.add_argument("--timeout", type=float, default=d.timeout_s, help="seconds per request")
-    llm.add_argument("--max-retries", type=int, default=d.max_retries, help="on 429, 5xx and timeouts")
-    llm.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="reply cache (default %(default)s)")
-    llm.add_argument("--no-cache", action="store_true")
-    llm.add_argument("--cache-max-mb", type=float, default=d.cache_max_mb,
-                     help="cache size bound; the oldest replies go first (default %(default)s)")
+    add_dataclass_options(llm, LLMConfig)
+    llm.add_argument("--no-cache", action="store_true", help="neither read nor write the reply cache")
     llm.add_argument("--keep-fallbacks", action="store_true",
                      help="leave episodes that fell back to rules as they are (by default a run asks again)")
     ap.add_argument("--no-progress", action="store_true")
@@ -49,14 +40,13 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     from ..data import BagError, find_bags, load_trajectories
+    from ..options import dataclass_from_args
     from ..segment.llm import LLMConfig
     from ..segment.segmenter import Segmenter, Summary
     from ..segment.store import SegmentationMismatch, Writer
 
     ap, args = parse_args(argv)
-    config = LLMConfig(base_url=args.base_url, model=args.model, api_key_env=args.api_key_env,
-                       concurrency=args.concurrency, timeout_s=args.timeout, max_retries=args.max_retries,
-                       cache_dir=None if args.no_cache else args.cache, cache_max_mb=args.cache_max_mb)
+    config = dataclass_from_args(LLMConfig, args, **({"cache_dir": None} if args.no_cache else {}))
     if args.backend == "llm":
         try:
             config.check()  # before any bag is read or any request sent

@@ -64,6 +64,7 @@ class ExperimentConfig:
     val_episodes: int = option(30, "episodes per validation level")
     val_max_steps: int = option(384, "step limit of a validation episode (the bot needs at most about 330)")
     eval_episodes: int = option(100, "episodes per evaluation level")
+    eval_max_steps: int = option(0, "step limit of an evaluation episode (0: each level's own, as Table 1 has it)")
     rl_tasks: list[str] = option([], "online RL on these downstream tasks (step 4), after Table 1: e.g. "
                                      "BabyAI-SynthLoc-v0 (none by default: hours per task)")
     rl_methods: list[str] = option(["last", "bc", "flat", "last-no-mdl", "love", "lisa"],
@@ -84,6 +85,7 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
     levels = cfg.levels or ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0"]
     small = {"levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2, "studies": [],
              "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3,
+             "eval_max_steps": 32,  # untrained models would play every episode to each level's full limit
              "rl_seeds": 2, "rl_steps": 120, "rl_eval_every": 60, "rl_eval_episodes": 3}
     default = ExperimentConfig()
     for name, value in small.items():
@@ -198,7 +200,9 @@ class Plan:
         """The folder of `run`'s evaluation (kind "val" or "eval") of the snapshots `epochs`."""
         cfg = self.cfg
         settings = ({"levels": cfg.val_levels, "episodes": cfg.val_episodes, "max_steps": cfg.val_max_steps}
-                    if kind == "val" else {"levels": "eval", "episodes": cfg.eval_episodes})
+                    if kind == "val" else {"levels": "eval", "episodes": cfg.eval_episodes,
+                                           # hashed only when set: the folders of runs from before it existed
+                                           **({"max_steps": cfg.eval_max_steps} if cfg.eval_max_steps else {})})
         return self.root / f"{kind}-{digest(settings)}" / (run["folder"].name + "-e" + "_".join(map(str, epochs)))
 
     def eval_argv(self, kind: str, run: dict, epochs: list[int]) -> list[str]:
@@ -211,7 +215,8 @@ class Plan:
         if kind == "val":
             return argv + ["--levels", ",".join(cfg.val_levels), "--episodes", str(cfg.val_episodes),
                            "--max-steps", str(cfg.val_max_steps)]
-        return argv + ["--episodes", str(cfg.eval_episodes)]
+        return argv + ["--episodes", str(cfg.eval_episodes)] + (
+            ["--max-steps", str(cfg.eval_max_steps)] if cfg.eval_max_steps else [])
 
     def chosen(self, runs: list[dict], choice: dict) -> list[tuple[dict, list[int]]]:
         """Each run with its snapshot chosen on validation: what stage 5 evaluates."""

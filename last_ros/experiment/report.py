@@ -190,7 +190,8 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
           f"nodes; seeds from 1,000,000), initial segmentation `rules`, model size {cfg.size}, {cfg.epochs} epochs "
           f"with snapshots at {', '.join(map(str, cfg.snapshots))}. LAST and BC: {cfg.seeds} training seeds; the "
           f"others: {cfg.other_seeds}. Evaluation: {cfg.eval_episodes} episodes per level, each level its own seed "
-          "block, greedy, each level's own step limit, in-process (the same episodes as through the nodes: "
+          "block, greedy, " + (f"at most {cfg.eval_max_steps} steps" if cfg.eval_max_steps else
+                               "each level's own step limit") + ", in-process (the same episodes as through the nodes: "
           "tests/test_eval_cli.py). Every interval is 95%, a bootstrap over training seeds and evaluation episodes.",
           *(["", f"**So far.** LAST's variant study ({', '.join(r['name'] for r in pending)}) is still to train "
                  "and be validated; until then LAST is App. E's MDL at lambda 0.1, and the online RL runs after "

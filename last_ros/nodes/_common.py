@@ -1,4 +1,5 @@
-"""What every node shares: contract QoS as rclpy profiles, parameter tables with --help, a clean main()."""
+"""What every node shares: the protocol run() reads (LastNode), parameter tables with ranges and --help,
+contract QoS as rclpy profiles, the model nodes' checkpoint parameters, a clean main()."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import signal
 import sys
 from collections.abc import Callable
 
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import contract
@@ -28,12 +30,55 @@ class ParameterError(ValueError):
 
 
 def declare(node, parameters: dict) -> Callable[[str], object]:
-    """Declare a node's PARAMETERS ({name: (default, description)}); returns a getter."""
-    from rcl_interfaces.msg import ParameterDescriptor
+    """Declare a node's PARAMETERS ({name: (default, description[, (low, high)])}); returns a getter. A range
+    is part of the descriptor (ros2 param describe shows it), and a value outside it at start-up is a
+    ParameterError naming the parameter. Every parameter is read once, at start-up, so each is read-only:
+    `ros2 param set` is refused instead of answering "successful" and changing nothing."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterValueException
 
-    for name, (default, text) in parameters.items():
-        node.declare_parameter(name, default, ParameterDescriptor(description=text))
+    for name, (default, text, *bounds) in parameters.items():
+        descriptor = ParameterDescriptor(description=text, read_only=True)
+        if bounds:
+            low, high = bounds[0]
+            if isinstance(default, float):
+                descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high))]
+            else:
+                descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+        try:
+            node.declare_parameter(name, default, descriptor)
+        except InvalidParameterValueException as exc:  # outside its range
+            raise ParameterError(f"parameter {name}: must be in [{bounds[0][0]}, {bounds[0][1]}] ({exc})") from None
     return lambda name: node.get_parameter(name).value
+
+
+INT_MAX = 2**31 - 1
+
+
+class LastNode(Node):
+    """The protocol run() reads of a node: PARAMETERS (declared here, printed by --help), `done` (the spin ends
+    once it is set), `status` (the exit status) and finish() (after the spin, before shutdown: where a node
+    closes its bag or prints its statistics). `self.param(name)` reads a parameter."""
+
+    PARAMETERS: dict = {}
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.done, self.status = False, 0
+        self.param = declare(self, self.PARAMETERS)
+
+    def finish(self) -> None:
+        pass
+
+
+def model_parameters(checkpoint: str, greedy: str) -> dict:
+    """The parameters of a node that runs a checkpoint's network (skill_node, policy_node)."""
+    return {
+        "checkpoint": ("", checkpoint),
+        "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
+        "greedy": (True, greedy),
+        "window": (0, "causal attention span in steps; 0: the checkpoint's", (0, INT_MAX)),
+    }
 
 
 def load_checkpoint_parameter(path: str, device: str, window: int = 0):
@@ -70,8 +115,9 @@ def usage(node_class) -> str:
     exe = node_class.__module__.rsplit(".", 1)[-1]
     lines = [doc.split("\n\n")[0], "", f"usage: ros2 run last_ros {exe} [--ros-args -p name:=value ...]", "",
              "parameters:"]
-    for name, (default, text) in node_class.PARAMETERS.items():
-        lines.append(f"  {name:<22} {text} (default: {default!r})")
+    for name, (default, text, *bounds) in node_class.PARAMETERS.items():
+        within = f", in [{bounds[0][0]}, {bounds[0][1]}]" if bounds else ""
+        lines.append(f"  {name:<22} {text} (default: {default!r}{within})")
     return "\n".join(lines)
 
 

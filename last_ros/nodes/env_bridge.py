@@ -18,17 +18,16 @@ import time
 import uuid
 
 from rclpy.duration import Duration
-from rclpy.node import Node
 from std_msgs.msg import String
 
 from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
 from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
-from ._common import ParameterError, declare, qos_profile, run
+from ._common import LastNode, ParameterError, qos_profile, run
 
 
-class EnvBridge(Node):
+class EnvBridge(LastNode):
     PARAMETERS = {
         "level": ("BabyAI-GoToLocal-v0", "BabyAI level id"),
         "levels": ([""], "BabyAI level ids, run in turn (overrides level)"),
@@ -51,7 +50,7 @@ class EnvBridge(Node):
 
     def __init__(self):
         super().__init__("env_bridge")
-        get = declare(self, self.PARAMETERS)
+        get = self.param
         levels = [lv for lv in (get("levels") or []) if lv] or [get("level")]
         self.levels = [check_level(lv) for lv in levels]
         self.episodes = get("episodes")
@@ -85,7 +84,6 @@ class EnvBridge(Node):
             self.action_sub = self.create_subscription(Action, contract.ACTION, self.on_action,
                                                        qos_profile(contract.ACTION))
 
-        self.done, self.status = False, 0
         self.level_index, self.level_episodes, self.seed_index, self.skips = 0, 0, 0, 0
         self.episode_id = -1
         self.env: Episode | None = None

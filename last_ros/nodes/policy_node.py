@@ -10,26 +10,20 @@ out-of-order observations and skills are ignored and counted.
 
 from __future__ import annotations
 
-from rclpy.node import Node
-
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
-from ._common import declare, image_of, load_checkpoint_parameter, qos_profile, run
+from ._common import LastNode, image_of, load_checkpoint_parameter, model_parameters, qos_profile, run
 from .lockstep import CURRENT, NEW, Lockstep
 
 
-class PolicyNode(Node):
-    PARAMETERS = {
-        "checkpoint": ("", "a last-train checkpoint.pt"),
-        "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
-        "greedy": (True, "the most likely action; false samples it (seeded by each episode's seed)"),
-        "window": (0, "causal attention span in steps; 0: the checkpoint's"),
-    }
+class PolicyNode(LastNode):
+    PARAMETERS = model_parameters("a last-train checkpoint.pt",
+                                  "the most likely action; false samples it (seeded by each episode's seed)")
 
     def __init__(self):
         super().__init__("policy_node")
-        get = declare(self, self.PARAMETERS)
+        get = self.param
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
         self.low = ckpt.low_level(1, bool(get("greedy")))
         self.skills = self.low.skills
@@ -37,7 +31,6 @@ class PolicyNode(Node):
         self.order = Lockstep()
         self.obs: Observation | None = None  # the current step's observation, until its skill comes
         self.skill: dict[tuple[int, int], Skill] = {}  # skills that came before their observation
-        self.done, self.status = False, 0
         self.action_pub = None
         if self.skills:
             self.create_subscription(Skill, contract.SKILL, self.on_skill, qos_profile(contract.SKILL))

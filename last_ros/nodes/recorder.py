@@ -13,17 +13,16 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
 from ..data.writer import BagWriter
-from ._common import ParameterError, declare, qos_profile, run
+from ._common import LastNode, ParameterError, qos_profile, run
 
 
-class Recorder(Node):
+class Recorder(LastNode):
     PARAMETERS = {
         "bag": ("", "output folder, new or empty (default: last_ros_bag_<date>_<time> here)"),
         "episodes": (0, "stop after this many complete episodes; 0: until interrupted"),
@@ -35,7 +34,7 @@ class Recorder(Node):
 
     def __init__(self):
         super().__init__("recorder")
-        get = declare(self, self.PARAMETERS)
+        get = self.param
         folder = get("bag") or time.strftime("last_ros_bag_%Y%m%d_%H%M%S")
         self.target = get("episodes")
         compression = get("compression")
@@ -44,7 +43,6 @@ class Recorder(Node):
         if compression not in ("zstd", "lz4", "none"):
             raise ParameterError(f"parameter compression={compression!r}: expected zstd, lz4 or none")
 
-        self.done, self.status = False, 0
         self.folder = Path(folder)
         if self.folder.exists() and (not self.folder.is_dir() or any(self.folder.iterdir())):
             raise ParameterError(f"parameter bag={folder!r}: bag folder {folder} exists and is not empty; "

@@ -11,28 +11,24 @@ episode it did not see begin (after a restart), are ignored and counted.
 
 from __future__ import annotations
 
-from rclpy.node import Node
-
 from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
-from ._common import ParameterError, declare, image_of, load_checkpoint_parameter, qos_profile, run
+from ._common import LastNode, ParameterError, image_of, load_checkpoint_parameter, model_parameters, qos_profile, run
 from .lockstep import CURRENT, NEW, Lockstep
 
 
-class SkillNode(Node):
+class SkillNode(LastNode):
     PARAMETERS = {
-        "checkpoint": ("", "a last-train checkpoint.pt (a method with skills)"),
-        "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
-        "greedy": (True, "the most likely beta and k; false samples them (seeded by each episode's seed)"),
-        "window": (0, "causal attention span in steps; 0: the checkpoint's"),
+        **model_parameters("a last-train checkpoint.pt (a method with skills)",
+                           "the most likely beta and k; false samples them (seeded by each episode's seed)"),
         "reload": (False, "read the checkpoint's p again at an episode's start when the file has changed "
                           "(how online RL over the graph hands its policy to the skill nodes)"),
     }
 
     def __init__(self):
         super().__init__("skill_node")
-        get = declare(self, self.PARAMETERS)
+        get = self.param
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
         self.reload, self.path = bool(get("reload")), ckpt.path
         self.version, self.reloads = self.path.stat().st_mtime_ns, 0
@@ -42,7 +38,6 @@ class SkillNode(Node):
                                  "skills; run policy_node alone")
         self.goals = ckpt.goals
         self.order = Lockstep()
-        self.done, self.status = False, 0
         self.skill_pub = self.create_publisher(Skill, contract.SKILL, qos_profile(contract.SKILL))
         self.term_pub = self.create_publisher(Termination, contract.TERMINATION, qos_profile(contract.TERMINATION))
         # Subscribed last: a bridge waiting for subscribers starts only once this node can answer.

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
+from ..options import option
+
 DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "last_ros" / "llm"
 
 
@@ -53,17 +55,23 @@ class _Retry(Exception):
 
 @dataclass
 class LLMConfig:
-    base_url: str = "http://localhost:8000/v1"
-    model: str = "gpt-4"
-    api_key_env: str = "OPENAI_API_KEY"  # the variable's name; its value is never stored
-    concurrency: int = 8
-    timeout_s: float = 120.0  # the whole of one request, first byte to last
-    max_retries: int = 5
-    backoff_s: float = 1.0
-    temperature: float = 0.0
-    cache_dir: Path | None = DEFAULT_CACHE
-    max_reply_bytes: int = 1 << 18  # 256 KiB: a segmentation of a 300-step demonstration is a few KiB
-    cache_max_mb: float = 256.0
+    """The client's settings; each is a last-segment option (the llm backend's group)."""
+
+    base_url: str = option("http://localhost:8000/v1", "the endpoint's base URL (any OpenAI-compatible "
+                                                       "chat-completions server)")
+    model: str = option("gpt-4", "the model to ask")
+    api_key_env: str = option("OPENAI_API_KEY", "environment variable holding the API key (its value is never "
+                                                "stored or logged; not needed locally)")
+    concurrency: int = option(8, "requests in flight at once")
+    timeout_s: float = option(120.0, "seconds per request, first byte to last", flag="--timeout")
+    max_retries: int = option(5, "retries on 429, 5xx and timeouts")
+    backoff_s: float = option(1.0, "first wait between retries, doubled each retry, with jitter (a Retry-After "
+                                   "header wins)", flag="--backoff")
+    temperature: float = option(0.0, "sampling temperature")
+    cache_dir: Path = option(DEFAULT_CACHE, "reply cache folder (--no-cache: none)", flag="--cache")
+    # a segmentation of a 300-step demonstration is a few KiB
+    max_reply_bytes: int = option(1 << 18, "replies longer than this are failures, not read on")
+    cache_max_mb: float = option(256.0, "cache size bound; the oldest replies go first")
 
     @property
     def endpoint(self) -> str:
