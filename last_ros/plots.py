@@ -8,6 +8,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from .envs import ACTION_NAMES
+
 GLYPHS = ("\u21b6", "\u21b7", "\u2191", "P", "D", "T", "\u2713")  # left, right, forward, pickup, drop, toggle, done
 
 
@@ -93,8 +95,6 @@ def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8, titl
                        title: str = "actions taken under each frequent skill (validation, skills from q)") -> Path:
     """For each frequent skill, the share of each action it takes (the paper's App. pie charts, as bars);
     `titles` adds a line under a skill's name (the annotation it covers most, say)."""
-    from .envs import ACTION_NAMES
-
     plt = _pyplot()
     skills = sorted(skill_actions, key=lambda s: -sum(skill_actions[s].values()))[:top]
     cols = min(4, max(1, len(skills)))

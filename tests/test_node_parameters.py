@@ -46,7 +46,7 @@ def test_recorder_bad_compression():
 
 def test_a_value_outside_its_range_is_one_line(checkpoints):
     r = run_node("skill_node", "-p", f"checkpoint:={checkpoints['last']}", "-p", "window:=-5")
-    assert r.returncode == 2 and "parameter window: must be in [0, 2147483647]" in r.stderr, r.stderr
+    assert r.returncode == 2 and "parameter window=-5: must be >= 0" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
 
 

@@ -8,7 +8,11 @@ from pathlib import Path
 
 import pytest
 
+from last_ros.cli.demo import DemoConfig
+from last_ros.cli.eval import EvalConfig
+from last_ros.cli.record import RecordConfig
 from last_ros.experiment.plan import ExperimentConfig, Plan
+from last_ros.segment.llm import LLMConfig
 from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.loop import RLConfig
 from last_ros.tvi.train import TrainConfig
@@ -27,7 +31,11 @@ def round_trip(cfg, skip=()):
     ExperimentConfig(levels=["BabyAI-GoTo-v0"], methods=["last"], lambdas=[0.1], studies=[], quick=True,
                      rl_tasks=["BabyAI-SynthLoc-v0"]),
     ExperimentConfig(),
-], ids=["train", "train-model", "rl", "experiment", "defaults"])
+    EvalConfig(levels=["BabyAI-GoTo-v0"], in_process=True, skills=["p", "fixed"], out=Path("x/e"), action_timeout=2.5),
+    RecordConfig(levels=["BabyAI-GoTo-v0", "BabyAI-Pickup-v0"], workers=2, expert_budget=10),
+    DemoConfig(episodes=2, eval_max_steps=0, out=Path("/tmp/d")),
+    LLMConfig(base_url="http://127.0.0.1:9/v1", timeout_s=3.0, cache_dir=Path("/tmp/c")),
+], ids=["train", "train-model", "rl", "experiment", "defaults", "eval", "record", "demo", "llm"])
 def test_options_parse_back_to_the_config(cfg):
     assert round_trip(cfg) == cfg
 

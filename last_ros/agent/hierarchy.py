@@ -39,8 +39,9 @@ import torch
 import torch.nn.functional as F
 
 from ..contract import NUM_ACTIONS
-from ..models.transformers import KVCache
+from ..language import shared_encoder
 from ..models.checkpoint import CheckpointError, load_checkpoint, models_from_checkpoint
+from ..models.transformers import KVCache
 
 
 class Sampler:
@@ -199,8 +200,6 @@ class Goals:
 
     def embed(self, missions) -> None:
         """Embed the `missions` not in the table yet, in one batch."""
-        from ..language import shared_encoder
-
         new = sorted({m for m in missions if m not in self.table})
         if new:
             for m, v in zip(new, shared_encoder().encode(new)):
@@ -208,8 +207,6 @@ class Goals:
 
     def warm(self) -> None:
         """Load the sentence encoder now (seconds), not at the first goal it must embed."""
-        from ..language import shared_encoder
-
         shared_encoder()
 
 

@@ -15,24 +15,30 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..envs.levels import TRAIN_SEED_START
+from ..options import add_dataclass_options, dataclass_from_args, option, to_argv
 from .record import DEMO_LEVELS
+
+
+@dataclass
+class DemoConfig:
+    out: Path = option(Path("runs/demo"), "folder of every stage's output (reused by the next run)")
+    levels: list[str] = option(list(DEMO_LEVELS), "training levels")
+    episodes: int = option(20, "demonstrations per level")
+    workers: int = option(1, "bridge+recorder pairs side by side")
+    epochs: int = option(20, "training epochs")
+    eval_episodes: int = option(5, "evaluation episodes per level")
+    eval_max_steps: int = option(128, "step limit of an evaluation episode (0: each level's own, up to 2,880)")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="last-demo", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, default=Path("runs/demo"))
-    ap.add_argument("--levels", default=",".join(DEMO_LEVELS))
-    ap.add_argument("--episodes", type=int, default=20, help="demonstrations per level")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--epochs", type=int, default=20, help="training epochs")
-    ap.add_argument("--eval-episodes", type=int, default=5, help="evaluation episodes per level")
-    ap.add_argument("--eval-max-steps", type=int, default=128,
-                    help="step limit of an evaluation episode (0: each level's own, up to 2,880)")
-    args = ap.parse_args(argv)
-    levels = [lv for lv in args.levels.split(",") if lv]
+    add_dataclass_options(ap, DemoConfig)
+    args = dataclass_from_args(DemoConfig, ap.parse_args(argv))
+    levels = [lv for lv in args.levels if lv]
     bags = args.out / "bags"
 
     print(f"== 1. demonstrations ({len(levels)} levels x {args.episodes}) ==")
@@ -63,14 +69,15 @@ def main(argv=None) -> int:
     png = plot_segments([segment_rows(t, f"{t.provenance.level[7:-3]}: {t.goal}") for t in shown],
                         args.out / "segmentation.png", "initial segmentation (rules): one demonstration per level")
 
+    from ..tvi.train import TrainConfig
     from . import train
 
     runs = {"last": args.out / "last", "bc": args.out / "bc"}
     for name, out in runs.items():
         print(f"\n== 3. {'temporal variational inference (LAST' if name == 'last' else 'behaviour cloning (BC'}, "
               f"{args.epochs} epochs) ==")
-        status = train.main([str(bags), "--method", name, "--out", str(out), "--epochs", str(args.epochs),
-                             "--K", "20", "--batch-size", "8", "--no-progress"])
+        cfg = TrainConfig(method=name, out=str(out), epochs=args.epochs, K=20, batch_size=8)
+        status = train.main([str(bags), *to_argv(cfg, skip=("bags",)), "--no-progress"])
         if status:
             return status
 
@@ -105,8 +112,8 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int) -> tuple[int,
         from . import eval as eval_
 
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
-        args = [*map(str, runs.values()), "--episodes", str(episodes), "--out", str(out), "--no-progress"]
-        status = eval_.main(args + (["--max-steps", str(max_steps)] if max_steps else []))
+        cfg = eval_.EvalConfig(episodes=episodes, out=out, max_steps=max_steps)
+        status = eval_.main([*map(str, runs.values()), *to_argv(cfg), "--no-progress"])
         if status:
             return status, ""
     return 0, plain_table(summarise(read_jsonl(stored), list(EVAL_LEVELS)), list(EVAL_LEVELS))

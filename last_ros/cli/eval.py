@@ -20,56 +20,62 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+from ..envs.levels import EVAL_LEVELS
+from ..options import add_dataclass_options, dataclass_from_args, option
+
+
+@dataclass
+class EvalConfig:
+    levels: list[str] = option(list(EVAL_LEVELS), "BabyAI ids (default: Table 1's)")
+    episodes: int = option(100, "episodes per level")
+    in_process: bool = option(False, "batched in this process instead of through the nodes")
+    workers: int = option(1, "node triplets side by side (graph mode)")
+    batch: int = option(32, "environments stepped at once (in-process)")
+    max_steps: int = option(0, "step limit per episode (0: each level's own)")
+    sample: bool = option(False, "sample skills and actions instead of the most likely")
+    window: int = option(0, "causal attention span in steps (0: the checkpoint's)")
+    device: str = option("cpu", "torch device: cpu, cuda, cuda:1, ...")
+    threads: int = option(1, "torch threads in-process (1: a step of a small net gains nothing from more)")
+    action_timeout: float = option(30.0, "graph mode: an episode whose action takes longer ends truncated "
+                                         "(seconds)")
+    skills: list[str] = option(["p"], "in-process: skill probes, each a row of the table: p (p's own choice), "
+                                      "fixed (each kept skill in turn, held for the whole episode), random (a "
+                                      "uniformly random kept skill at p's boundaries), shuffled (p's choice "
+                                      "through a permutation of the kept skills drawn per episode)")
+    labels: list[str] = option([], "names of the checkpoints in the tables (none: their methods)")
+    out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")
 
 
 def parse_args(argv=None):
-    from ..envs.levels import EVAL_LEVELS
-
     ap = argparse.ArgumentParser(prog="last-eval", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("checkpoints", nargs="+", type=Path, help="checkpoint.pt files, or last-train output folders")
-    ap.add_argument("--levels", default=",".join(EVAL_LEVELS), help="comma-separated BabyAI ids (default: Table 1's)")
-    ap.add_argument("--episodes", type=int, default=100, help="episodes per level (default 100)")
-    ap.add_argument("--in-process", action="store_true", help="batched in this process instead of through the nodes")
-    ap.add_argument("--workers", type=int, default=1, help="node triplets side by side (graph mode)")
-    ap.add_argument("--batch", type=int, default=32, help="environments stepped at once (in-process)")
-    ap.add_argument("--max-steps", type=int, default=0, help="step limit per episode (default: each level's own)")
-    ap.add_argument("--sample", action="store_true", help="sample skills and actions instead of the most likely")
-    ap.add_argument("--window", type=int, default=0, help="causal attention span in steps (default: the checkpoint's)")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads in-process (default 1: a step of a small net gains nothing from more)")
-    ap.add_argument("--action-timeout", type=float, default=30.0,
-                    help="graph mode: an episode whose action takes longer ends truncated (seconds)")
-    ap.add_argument("--skills", default="p",
-                    help="in-process: comma-separated skill probes, each a row of the table: p (p's own choice), "
-                         "fixed (each kept skill in turn, held for the whole episode), random (a uniformly random "
-                         "kept skill at p's boundaries), shuffled (p's choice through a permutation of the kept "
-                         "skills drawn per episode); default p")
-    ap.add_argument("--labels", help="comma-separated names of the checkpoints in the tables (default: their methods)")
-    ap.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for the results (new or empty)")
+    add_dataclass_options(ap, EvalConfig)
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
-    ap, args = parse_args(argv)
+    ap, parsed = parse_args(argv)
+    args = dataclass_from_args(EvalConfig, parsed)
     from ..agent import Checkpoint
     from ..agent.hierarchy import SKILL_PROBES
     from ..envs.babyai import UnknownLevelError, check_level
     from ..envs.levels import eval_seeds
     from ..models.checkpoint import CheckpointError
 
-    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
+    levels = [lv.strip() for lv in args.levels if lv.strip()]
     try:
         for lv in levels:
             check_level(lv)
         seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
-        probes = [x.strip() for x in args.skills.split(",") if x.strip()]
+        probes = [x.strip() for x in args.skills if x.strip()]
         unknown = [x for x in probes if x not in SKILL_PROBES]
         if unknown:
             raise ValueError(f"--skills {','.join(map(repr, unknown))}: choose from {', '.join(SKILL_PROBES)}")
@@ -87,16 +93,16 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    paths = [c / "checkpoint.pt" if c.is_dir() else c for c in args.checkpoints]
+    paths = [c / "checkpoint.pt" if c.is_dir() else c for c in parsed.checkpoints]
     try:  # every checkpoint up front: a bad one is an error before anything runs
         ckpts = [Checkpoint(p, args.device, args.window or None) for p in paths]
     except CheckpointError as exc:
         print(f"last-eval: {exc}", file=sys.stderr)
         return 2
-    labels = [x.strip() for x in args.labels.split(",")] if args.labels else _labels(ckpts)
+    labels = [x.strip() for x in args.labels] if args.labels else _labels(ckpts)
     if len(labels) != len(ckpts) or len(set(labels)) != len(labels):
         ap.error(f"--labels: {len(ckpts)} distinct names needed, one per checkpoint")
-    return evaluate(ckpts, labels, levels, seeds, args, probes)
+    return evaluate(ckpts, labels, levels, seeds, args, probes, progress=not parsed.no_progress)
 
 
 def _labels(ckpts) -> list[str]:
@@ -117,7 +123,7 @@ def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
             for x in probes for k in (kept if x == "fixed" else [None])]
 
 
-def evaluate(ckpts, labels, levels, seeds, args, probes=("p",)) -> int:
+def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), progress: bool = True) -> int:
     from tqdm import tqdm
 
     from ..evaluate.graph import GraphRunError, run_on_graph
@@ -127,7 +133,7 @@ def evaluate(ckpts, labels, levels, seeds, args, probes=("p",)) -> int:
     mode = "in-process" if args.in_process else f"through the nodes ({args.workers} worker(s))"
     runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
     total = sum(len(r) for r in runs.values()) * len(levels) * args.episodes
-    bar = tqdm(total=total, unit="ep", desc="evaluating", disable=args.no_progress, file=sys.stderr)
+    bar = tqdm(total=total, unit="ep", desc="evaluating", disable=not progress, file=sys.stderr)
     results, t0, steps = [], time.perf_counter(), 0
     for ckpt, label in zip(ckpts, labels):
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")

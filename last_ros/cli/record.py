@@ -16,34 +16,41 @@ import sys
 import time
 import uuid
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..envs.expert import PLANNING_BUDGET
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
+from ..options import add_dataclass_options, dataclass_from_args, option
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
 
 
+@dataclass
+class RecordConfig:
+    levels: list[str] = option([], "BabyAI ids; none: the training set (--list-levels)")
+    episodes: int = option(50, "demonstrations per level")
+    workers: int = option(1, "bridge+recorder pairs side by side")
+    out: str = option("data/demos", "folder for the bags (one per worker)")
+    seed_start: int = option(TRAIN_SEED_START, "first seed (lower seeds are for evaluation)")
+    expert_budget: int = option(PLANNING_BUDGET, "grid cells the bot's searches may expand per episode, its own "
+                                                 "work and not seconds, so a seed is skipped on every machine or "
+                                                 "on none")
+
+
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="last-record", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--levels", help="comma-separated BabyAI ids (default: the training set, see --list-levels)")
-    ap.add_argument("--episodes", type=int, default=50, help="demonstrations per level (default 50)")
-    ap.add_argument("--workers", type=int, default=1, help="bridge+recorder pairs side by side (default 1)")
-    ap.add_argument("--out", type=Path, default=Path("data/demos"), help="folder for the bags (one per worker)")
-    ap.add_argument("--seed-start", type=int, default=TRAIN_SEED_START,
-                    help=f"first seed (default {TRAIN_SEED_START}; lower seeds are for evaluation)")
-    ap.add_argument("--expert-budget", type=int, default=PLANNING_BUDGET,
-                    help=f"grid cells the bot's searches may expand per episode, its own work and not seconds, so "
-                         f"a seed is skipped on every machine or on none (default {PLANNING_BUDGET:,})")
+    add_dataclass_options(ap, RecordConfig)
     ap.add_argument("--list-levels", action="store_true", help="print the default training set and exit")
     ap.add_argument("--demo", action="store_true",
                     help=f"small default: {', '.join(DEMO_LEVELS)}, 5 each, into runs/demo/bags")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.demo:
-        args.levels = args.levels or ",".join(DEMO_LEVELS)
-        args.episodes = 5 if "--episodes" not in (argv or sys.argv) else args.episodes
-        args.out = Path("runs/demo/bags") if "--out" not in (argv or sys.argv) else args.out
+        given = argv if argv is not None else sys.argv
+        args.levels = args.levels or list(DEMO_LEVELS)
+        args.episodes = 5 if "--episodes" not in given else args.episodes
+        args.out = "runs/demo/bags" if "--out" not in given else args.out
     return ap, args
 
 
@@ -60,25 +67,26 @@ def main(argv=None) -> int:
         return 0
     from ..envs.babyai import UnknownLevelError, check_level
 
-    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()] if args.levels else list(TRAIN_LEVELS)
+    cfg = dataclass_from_args(RecordConfig, args)
+    levels, out = [lv.strip() for lv in cfg.levels if lv.strip()] or list(TRAIN_LEVELS), Path(cfg.out)
     try:
         for lv in levels:
             check_level(lv)
-        check_train_seed(args.seed_start)
-        if args.episodes < 1 or args.workers < 1:
+        check_train_seed(cfg.seed_start)
+        if cfg.episodes < 1 or cfg.workers < 1:
             raise ValueError("--episodes and --workers must be >= 1")
-        if args.expert_budget < 1:
-            raise ValueError(f"--expert-budget {args.expert_budget}: must be >= 1 cell")
+        if cfg.expert_budget < 1:
+            raise ValueError(f"--expert-budget {cfg.expert_budget}: must be >= 1 cell")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     # Only the logs of a run that recorded nothing may be there already (they are appended to).
-    if args.out.exists() and (not args.out.is_dir() or any(p.name != "logs" for p in args.out.iterdir())):
-        ap.error(f"--out {args.out} exists and is not empty; recorded data is never overwritten")
+    if out.exists() and (not out.is_dir() or any(p.name != "logs" for p in out.iterdir())):
+        ap.error(f"--out {out} exists and is not empty; recorded data is never overwritten")
     held_out = [lv for lv in levels if lv in EVAL_LEVELS or EXCLUDED_LEVELS.get(lv) == "variant of an evaluation level"]
     if held_out:
         print(f"last-record: warning: {', '.join(held_out)} {'is' if len(held_out) == 1 else 'are'} held out for "
               "zero-shot evaluation; demonstrations of it in training data leak the test tasks", file=sys.stderr)
-    return record(levels, args.episodes, args.workers, args.out, args.seed_start, args.expert_budget,
+    return record(levels, cfg.episodes, cfg.workers, out, cfg.seed_start, cfg.expert_budget,
                   progress=not args.no_progress)
 
 

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .. import contract
+from ..segment.store import attach
 from .schemas import SEPARATOR
 from .trajectory import Provenance, Trajectory
 
@@ -346,8 +347,6 @@ def read_trajectories(paths, stats: ReadStats | None = None, segmentation: str |
         bag = _BagFile(path)
         trajs = bag.read()
         if segmentation:
-            from ..segment.store import attach
-
             trajs = list(trajs)
             attach(trajs, path, segmentation, seen)
         for traj in trajs:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from .. import contract
+from .. import __version__, contract
 from .schemas import ros2msg_schema
 
 
@@ -34,8 +34,6 @@ class BagWriter:
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=chunk_size,
                               compression=CompressionType[compression.upper()] if compression else CompressionType.NONE)
-        from .. import __version__
-
         self._writer.start(profile="ros2", library=f"last_ros {__version__}")
         self.compression = compression
         self._topics = dict(topics)

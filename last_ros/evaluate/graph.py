@@ -17,6 +17,8 @@ import uuid
 from collections import Counter
 from pathlib import Path
 
+from ..data import load_trajectories
+from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
 from .rollout import EpisodeResult
 
 
@@ -31,8 +33,6 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
     env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output. With
     `episodes` 0 the bridge plays until stopped; with `reload` the skill node follows the checkpoint file."""
-    from ..nodes.processes import NodeProcess
-
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy}
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one its recorder keeps
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
@@ -57,8 +57,6 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
     """Wait for the team's bridge to play its episodes (a model node or recorder that dies first is a
     GraphRunError), let the recorder take them all (`recorded()`: its count so far), stop the model
     nodes. 0 if every node succeeded."""
-    from ..nodes.processes import finish_pair
-
     bridge = team["env_bridge"]
     while bridge.poll() is None:
         for name, proc in team.items():
@@ -87,9 +85,6 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
 
     `skills`: whether the checkpoint's method has skills (else no skill_node runs). `on_episode(worker)`
     is called as each episode is recorded (progress)."""
-    from ..nodes.processes import RECORDED, stop_after_interrupt
-    from ..data import load_trajectories
-
     say = say or (lambda text: print(text, file=sys.stderr))
     levels = list(level_seeds)
     workers = max(1, min(workers, episodes))

@@ -19,17 +19,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..agent import Checkpoint
+from ..data import load_trajectories
+from ..envs import ACTION_NAMES
+from ..plots import kind, plot_skill_actions
+from ..tvi.data import Vocabulary, collate, episodes
+from ..tvi.metrics import q_skills
+
 
 def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None, max_episodes: int = 0) -> dict:
     """{"method", "segmentation", "skills": [{skill, segments, share, steps, length_median, length_mean,
     actions (Counter), annotations [(text, share)]}], "episodes", "segments_per_episode"} over the
     demonstrations in `bags`; `segmentation`: the stored one to read (default: the run's own, else rules)."""
-    from ..agent import Checkpoint
-    from ..data import load_trajectories
-    from ..plots import kind
-    from ..tvi.data import Vocabulary, collate, episodes
-    from ..tvi.metrics import q_skills
-
     ckpt = Checkpoint(checkpoint)
     if not ckpt.method.skills:
         raise ValueError(f"{checkpoint}: a {ckpt.name} checkpoint has no skills")
@@ -84,8 +85,6 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None,
 
 
 def library_markdown(lib: dict) -> str:
-    from ..envs import ACTION_NAMES
-
     lines = [f"**{lib['method']}**: {len(lib['skills'])} kept skills, {lib['segments_per_episode']:.1f} segments per "
              f"demonstration over {lib['episodes']} demonstrations; annotations of the `{lib['segmentation']}` "
              "segmentation.", "",
@@ -103,8 +102,6 @@ def library_markdown(lib: dict) -> str:
 
 def library_picture(lib: dict, path: str | Path) -> Path:
     """plot_skill_actions of the kept skills, each titled with the annotation it covers most."""
-    from ..plots import plot_skill_actions
-
     per_skill = {r["skill"]: r["actions"] for r in lib["skills"]}
     titles = {r["skill"]: (r["distinctive"] or r["annotations"][0] if r["annotations"] else ("",))[0]
               for r in lib["skills"]}

@@ -14,6 +14,8 @@ import math
 from collections import Counter
 from pathlib import Path
 
+from ..envs.babyai import make_env, quiet
+from ..plots import plot_episode, plot_success, plot_transitions
 from .rollout import EpisodeResult
 
 # Table 1 of the paper (zero-shot success %, BabyAI).
@@ -145,9 +147,6 @@ def segments(skills: list[int], betas: list[int]) -> list[tuple[int, int, int]]:
 
 def episode_picture(result: EpisodeResult, path: Path, max_steps: int | None = None, frames: int = 6) -> Path:
     """The episode's skills over time beside frames of it, replayed in the simulator from its seed and actions."""
-    from ..envs.babyai import make_env, quiet
-    from ..plots import plot_episode
-
     spans = segments(result.skills, result.betas) if result.skills else [(0, result.steps, -1)]
     shown = spans[:frames]
     at = {s for s, _, _ in shown}
@@ -181,8 +180,6 @@ def write_report(results: list[EpisodeResult], levels: list[str], out: Path, not
                  max_steps: int | None = None) -> dict:
     """table.md, table.csv, episodes.jsonl, success.png and, per method with skills, episode_<m>.png
     and transitions_<m>.png. Returns the rows and the paths."""
-    from ..plots import plot_success, plot_transitions
-
     out.mkdir(parents=True, exist_ok=True)
     rows = summarise(results, levels)
     (out / "table.md").write_text(markdown_table(rows, levels, note) + "\n")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .report import PAPER, PAPER_LEVELS, short
+from .report import PAPER, PAPER_LEVELS, short, wilson
 
 
 @dataclass
@@ -48,8 +48,6 @@ def summarise(m: MethodResult, levels, draws: int = 2000, seed: int = 0) -> dict
     A percentile bootstrap collapses where every episode has the same outcome (all failures: [0, 0]);
     each bound is therefore the wider of the bootstrap's and Wilson's over the pooled episodes (for the
     average, the levels' Wilson half-widths added in quadrature, as last-eval's table does)."""
-    from .report import wilson
-
     rng = np.random.default_rng(seed)
     reps = _replicates(m, levels, draws, rng)
     point = [float(np.mean([s[lv].mean() for s in m.successes])) for lv in levels]

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..contract import IMAGE_SHAPE
+from ..envs import Episode
 
 
 @dataclass
@@ -71,8 +72,6 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
     `budget` caps the environment steps of all episodes together (last-rl's budget and evaluation grid):
     when it is spent, the episodes still running end there, truncated as by a time limit, and the seeds
     not begun are left out of the results."""
-    from ..envs import Episode
-
     seeds = list(seeds)
     B = agent.batch
     envs = [(make_env or (lambda: Episode(level, max_steps)))() for _ in range(B)]

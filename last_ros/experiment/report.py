@@ -12,13 +12,15 @@ import shlex
 import shutil
 import subprocess
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from dataclasses import dataclass
-
 from ..envs.levels import EVAL_LEVELS
+from ..evaluate.library import library_markdown, library_picture, skill_library
 from ..evaluate.report import read_jsonl, short
 from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
+from ..models.checkpoint import load_checkpoint
+from ..plots import plot_lambda, plot_rl_curves, plot_success
 from .plan import Plan, variant_order, variant_text
 
 PAPER_LAST, PAPER_BC = 43, 34
@@ -46,8 +48,6 @@ def _metrics(run: dict, epoch: int) -> dict:
 
 def _final(run: dict, epoch: int) -> dict:
     """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
-    from ..models.checkpoint import load_checkpoint
-
     state = load_checkpoint(run["folder"] / f"checkpoint_e{epoch}.pt")
     return {"kept": len(state.get("kept_skills", {})), **state.get("final", {})}
 
@@ -120,8 +120,6 @@ def rl_section(plan: Plan, rl: list[dict], pics: Path) -> list[str]:
 
     import torch
 
-    from ..plots import plot_rl_curves
-
     cfg = plan.cfg
     curves = {(r["task"], r["method"]): [] for r in rl}
     for r in rl:
@@ -163,9 +161,6 @@ def rl_section(plan: Plan, rl: list[dict], pics: Path) -> list[str]:
 def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, rl: list[dict] | None = None,
                   pending: list[dict] | None = None) -> Path:
     """The report at the plan's --results, pictures in results/ beside it; `pending`: runs still to come."""
-    from ..evaluate.library import library_markdown, library_picture, skill_library
-    from ..plots import plot_lambda, plot_success
-
     cfg, levels = plan.cfg, list(EVAL_LEVELS)
     out = Path(cfg.results)
     pics = out.parent / "results"

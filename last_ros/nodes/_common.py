@@ -32,8 +32,10 @@ class ParameterError(ValueError):
 def declare(node, parameters: dict) -> Callable[[str], object]:
     """Declare a node's PARAMETERS ({name: (default, description[, (low, high)])}); returns a getter. A range
     is part of the descriptor (ros2 param describe shows it), and a value outside it at start-up is a
-    ParameterError naming the parameter. Every parameter is read once, at start-up, so each is read-only:
-    `ros2 param set` is refused instead of answering "successful" and changing nothing."""
+    ParameterError naming the parameter and its value. Every parameter is read once, at start-up, so each
+    is read-only: `ros2 param set` is refused instead of answering "successful" and changing nothing."""
+    import re
+
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterValueException
 
@@ -48,11 +50,20 @@ def declare(node, parameters: dict) -> Callable[[str], object]:
         try:
             node.declare_parameter(name, default, descriptor)
         except InvalidParameterValueException as exc:  # outside its range
-            raise ParameterError(f"parameter {name}: must be in [{bounds[0][0]}, {bounds[0][1]}] ({exc})") from None
+            given = re.search(r"value \((.*?)\) for parameter", str(exc))
+            raise ParameterError(f"parameter {name}{'=' + given.group(1) if given else ''}: must be "
+                                 f"{within(bounds[0])}") from None
     return lambda name: node.get_parameter(name).value
 
 
-INT_MAX = 2**31 - 1
+INT_MAX = 2**63 - 1  # an integer parameter is an int64
+ANY = (0, INT_MAX)  # a count or a seed: 0 and up
+POSITIVE = (1, INT_MAX)
+
+
+def within(bounds: tuple) -> str:
+    low, high = bounds
+    return f">= {low}" if high in (INT_MAX, float("inf")) else f"in [{low}, {high}]"
 
 
 class LastNode(Node):
@@ -77,7 +88,7 @@ def model_parameters(checkpoint: str, greedy: str) -> dict:
         "checkpoint": ("", checkpoint),
         "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
         "greedy": (True, greedy),
-        "window": (0, "causal attention span in steps; 0: the checkpoint's", (0, INT_MAX)),
+        "window": (0, "causal attention span in steps; 0: the checkpoint's", ANY),
     }
 
 
@@ -116,8 +127,8 @@ def usage(node_class) -> str:
     lines = [doc.split("\n\n")[0], "", f"usage: ros2 run last_ros {exe} [--ros-args -p name:=value ...]", "",
              "parameters:"]
     for name, (default, text, *bounds) in node_class.PARAMETERS.items():
-        within = f", in [{bounds[0][0]}, {bounds[0][1]}]" if bounds else ""
-        lines.append(f"  {name:<22} {text} (default: {default!r}{within})")
+        limits = f", {within(bounds[0])}" if bounds else ""
+        lines.append(f"  {name:<22} {text} (default: {default!r}{limits})")
     return "\n".join(lines)
 
 

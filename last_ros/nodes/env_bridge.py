@@ -24,26 +24,26 @@ from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
 from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
-from ._common import LastNode, ParameterError, qos_profile, run
+from ._common import ANY, POSITIVE, LastNode, ParameterError, qos_profile, run
 
 
 class EnvBridge(LastNode):
     PARAMETERS = {
         "level": ("BabyAI-GoToLocal-v0", "BabyAI level id"),
         "levels": ([""], "BabyAI level ids, run in turn (overrides level)"),
-        "episodes": (1, "episodes per level; 0 runs forever"),
-        "seed": (0, "first seed of every level"),
+        "episodes": (1, "episodes per level; 0 runs forever", ANY),
+        "seed": (0, "first seed of every level", ANY),
         "level_seeds": ([-1], "first seed per level, one per entry of levels (overrides seed)"),
-        "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one"),
+        "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one", POSITIVE),
         "driver": ("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)"),
         "expert_budget": (PLANNING_BUDGET, "grid cells the bot's searches may expand per episode (its own work, not "
-                                           "seconds); a seed that overruns it is skipped"),
+                                           "seconds); a seed that overruns it is skipped", POSITIVE),
         "action_timeout_s": (30.0, "driver:=policy: an episode whose action does not come in this time ends "
-                                   "truncated; 0 waits for ever"),
-        "max_steps": (0, "step limit per episode; 0: the level's own"),
-        "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset"),
+                                   "truncated; 0 waits for ever", (0.0, float("inf"))),
+        "max_steps": (0, "step limit per episode; 0: the level's own", ANY),
+        "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset", ANY),
         "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
-        "max_skips": (20, "consecutive skipped seeds before a level is abandoned"),
+        "max_skips": (20, "consecutive skipped seeds before a level is abandoned", POSITIVE),
         "run_id": ("", "this run's id, stamped on every observation (default: a new random one); only "
                        "actions that carry it are taken"),
     }
@@ -65,12 +65,6 @@ class EnvBridge(LastNode):
         self.run_id = get("run_id") or uuid.uuid4().hex[:12]
         if self.driver not in ("expert", "policy", "external"):
             raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
-        for name in ("episodes", "seed", "wait_for_subscribers", "max_steps"):
-            if get(name) < 0:
-                raise ParameterError(f"parameter {name}={get(name)}: must be >= 0")
-        if self.stride < 1 or self.max_skips < 1 or self.budget < 1 or self.timeout_s < 0:
-            raise ParameterError("parameters seed_stride and max_skips must be >= 1, expert_budget >= 1, "
-                                 "action_timeout_s >= 0")
         firsts = [s for s in (get("level_seeds") or []) if s >= 0]
         if firsts and len(firsts) != len(self.levels):
             raise ParameterError(f"parameter level_seeds={firsts}: one first seed per level ({len(self.levels)})")

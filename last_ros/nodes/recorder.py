@@ -19,13 +19,13 @@ from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
 from ..data.writer import BagWriter
-from ._common import LastNode, ParameterError, qos_profile, run
+from ._common import ANY, LastNode, ParameterError, qos_profile, run
 
 
 class Recorder(LastNode):
     PARAMETERS = {
         "bag": ("", "output folder, new or empty (default: last_ros_bag_<date>_<time> here)"),
-        "episodes": (0, "stop after this many complete episodes; 0: until interrupted"),
+        "episodes": (0, "stop after this many complete episodes; 0: until interrupted", ANY),
         "compression": ("zstd", "chunk compression: zstd, lz4 or none"),
         "run_id": ("", "record only this run's messages (default: the run of the first observation)"),
     }
@@ -38,8 +38,6 @@ class Recorder(LastNode):
         folder = get("bag") or time.strftime("last_ros_bag_%Y%m%d_%H%M%S")
         self.target = get("episodes")
         compression = get("compression")
-        if self.target < 0:
-            raise ParameterError(f"parameter episodes={self.target}: must be >= 0")
         if compression not in ("zstd", "lz4", "none"):
             raise ParameterError(f"parameter compression={compression!r}: expected zstd, lz4 or none")
 

@@ -26,7 +26,17 @@ from pathlib import Path
 
 import torch
 
+from ..agent import Agent, Checkpoint
+from ..data import BagTail
+from ..envs.levels import eval_seeds, rl_seeds
+from ..evaluate.graph import start_team
+from ..evaluate.rollout import run_episodes
+from ..models.checkpoint import load_checkpoint, save_checkpoint
 from ..options import option
+from ..plots import plot_rl_curves
+from ..tvi.runtime import restore_threads
+from .replay import episode_record
+from .sac import ActionChoice, HighLevelSAC
 
 
 @dataclass
@@ -75,14 +85,6 @@ class RLConfig:
 def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     """Run (or resume) online RL; returns {"curve": [...], "checkpoint": path, "timeline": this sitting's
     [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark times}."""
-    from ..agent import Agent, Checkpoint
-    from ..envs.levels import eval_seeds, rl_seeds
-    from ..evaluate.rollout import run_episodes
-    from ..models.checkpoint import load_checkpoint, save_checkpoint
-    from ..tvi.runtime import restore_threads
-    from .replay import episode_record
-    from .sac import HighLevelSAC
-
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
@@ -178,8 +180,6 @@ def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
     """(the policy pi_psi starts from, the skills it chooses among, the prior it is kept near)."""
     import copy
 
-    from .sac import ActionChoice
-
     if cfg.method == "hierarchical":
         if not ckpt.method.skills:
             raise ValueError(f"{cfg.checkpoint}: a {ckpt.name} checkpoint has no skills to choose among; "
@@ -210,9 +210,6 @@ class GraphCollector:
     def __init__(self, cfg: RLConfig, out: Path, episodes_done: int):
         import uuid
 
-        from ..envs.levels import rl_seeds
-        from ..evaluate.graph import start_team
-
         run = uuid.uuid4().hex[:8]
         self.bags = out / "bags" / run
         (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -229,8 +226,6 @@ class GraphCollector:
         """The `n` newest episodes completed since the last call, as replay records. The teams play on while
         the learner updates, faster than it learns at its updates per step: older episodes, played by older
         policies, are passed over, so that the budget and the update ratio count what the learner used."""
-        from ..data import BagTail
-
         while True:
             for team in self.teams:
                 for name, proc in team.items():
@@ -290,8 +285,6 @@ def _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkp
 
 def _write_curve(out: Path, curve: list[dict], level: str) -> None:
     """curve.csv and curve.png: held-out success against environment steps."""
-    from ..plots import plot_rl_curves
-
     if not curve:
         return
     with open(out / "curve.csv", "w", newline="") as f:

@@ -33,6 +33,7 @@ training, at about 80 times the cost of an update (docs/BENCHMARKS.md).
 from __future__ import annotations
 
 import copy
+
 import torch
 import torch.nn.functional as F
 

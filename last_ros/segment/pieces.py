@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..envs import ACTION_WORDS
+
 MIN_PIECE, MAX_PIECE = 1, 5
 
 
@@ -31,8 +33,6 @@ class InvalidSegmentation(ValueError):
 
 def check(pieces: list[Piece], actions, max_len: int | None = MAX_PIECE) -> None:
     """Raise InvalidSegmentation unless `pieces` reproduce `actions` exactly, 1 to `max_len` actions each."""
-    from ..envs import ACTION_WORDS
-
     if not pieces:
         raise InvalidSegmentation("empty", "no segments")
     for i, p in enumerate(pieces):

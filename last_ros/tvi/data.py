@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..contract import IMAGE_SHAPE
+from ..language import shared_encoder
 
 
 @dataclass
@@ -22,8 +23,6 @@ class Vocabulary:
 
     @classmethod
     def build(cls, texts, encoder=None) -> "Vocabulary":
-        from ..language import shared_encoder
-
         strings = sorted(set(texts))
         encoder = encoder or shared_encoder()
         return cls(strings, encoder.encode(strings))

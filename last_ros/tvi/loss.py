@@ -10,8 +10,16 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..models.transformers import previous_skill
-from .objective import (kl_beta, kl_k, love_compression, mdl_loss, mdl_prior, policy_nll, sample_skills,
-                        switch_probability)
+from .objective import (
+    kl_beta,
+    kl_k,
+    love_compression,
+    mdl_loss,
+    mdl_prior,
+    policy_nll,
+    sample_skills,
+    switch_probability,
+)
 
 if TYPE_CHECKING:
     from .train import TrainConfig

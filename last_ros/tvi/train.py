@@ -33,14 +33,31 @@ import torch.nn as nn
 
 from ..data import load_trajectories
 from ..models import methods as methods_
-from ..models.checkpoint import CheckpointError, build_models, load_checkpoint, save_checkpoint
+from ..models.checkpoint import (
+    CheckpointError,
+    build_models,
+    load_checkpoint,
+    save_checkpoint,
+)
 from ..models.transformers import ModelConfig
 from ..options import flag_of, option
 from .data import Vocabulary, collate, episodes
 from .loss import Objective, gumbel_temperature
 from .metrics import evaluate, prune
-from .runtime import (batches, checkpoint_state, distributed, mean_over_ranks, progress_bar, restore_rng,
-                      restore_threads, resume_mismatch, rng_states, split, tensorboard, write_csv)
+from .runtime import (
+    batches,
+    checkpoint_state,
+    distributed,
+    mean_over_ranks,
+    progress_bar,
+    restore_rng,
+    restore_threads,
+    resume_mismatch,
+    rng_states,
+    split,
+    tensorboard,
+    write_csv,
+)
 
 
 @dataclass
