@@ -27,6 +27,10 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 os.environ.setdefault("ROS_LOG_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_logs_{os.getpid()}"))
+# One sentence-embedding cache for the run and every process it starts: a trainer, evaluator or learner whose
+# strings are all in it never loads the encoder (seconds each); test_a_real_sentence_embedding loads it.
+os.environ.setdefault("LAST_ROS_SENTENCE_CACHE",
+                      str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_sentences_{os.getpid()}.npz"))
 
 from synthetic import LEVELS, SEED, write_bag  # noqa: E402  (after the environment above)
 

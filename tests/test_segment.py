@@ -154,15 +154,18 @@ def test_an_interrupted_output_resumes(demo_bag, tmp_path):
 
 # -- language ----------------------------------------------------------------------
 
-def test_a_real_sentence_embedding():
+def test_a_real_sentence_embedding(tmp_path):
     from last_ros.language import DIM, SentenceEncoder
 
-    enc = SentenceEncoder()
+    enc = SentenceEncoder(cache_file=tmp_path / "sentences.npz")
     v = enc.encode(["go to the red ball", "walk to the red ball", "open the yellow door", "go to the red ball"])
     assert v.shape == (4, DIM) and v.dtype == np.float32
     assert np.allclose(np.linalg.norm(v, axis=1), 1, atol=1e-5)
     assert v[0] @ v[1] > v[0] @ v[2] + 0.2  # meaning, not noise
     assert np.array_equal(v[0], v[3]) and len(enc.cache) == 3
+    # another process with the same cache file embeds these without loading the model
+    again = SentenceEncoder(cache_file=tmp_path / "sentences.npz")
+    assert np.array_equal(again.encode(["open the yellow door"]), v[2:3]) and again._model is None
 
 
 def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(demo_bag, tmp_path):

@@ -207,7 +207,7 @@ class Goals:
 
     def warm(self) -> None:
         """Load the sentence encoder now (seconds), not at the first goal it must embed."""
-        shared_encoder()
+        shared_encoder().load()
 
 
 class Checkpoint:
