@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 from last_ros.cli.demo import DemoConfig
-from last_ros.cli.eval import EvalConfig
 from last_ros.cli.record import RecordConfig
+from last_ros.evaluate.config import EvalConfig
 from last_ros.experiment.plan import ExperimentConfig, Plan
-from last_ros.segment.llm import LLMConfig
 from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.loop import RLConfig
+from last_ros.segment.llm import LLMConfig
 from last_ros.tvi.train import TrainConfig
 
 
@@ -68,6 +68,14 @@ def test_the_plan_runs_what_it_hashed(tmp_path):
         assert got == replace(r["config"], out=str(r["folder"]), device="cuda:1"), r["name"]
         assert {k: v for k, v in asdict(got).items() if k not in ("bags", "out", "device")}.items() \
             >= r["settings"].items()
+        from last_ros.cli import eval as eval_cli
+
+        for kind, levels in (("val", plan.cfg.val_levels), ("eval", list(EvalConfig().levels))):
+            _, args = eval_cli.parse_args(plan.eval_argv(kind, r, [20, 40])[3:])
+            ec = dataclass_from_args(EvalConfig, args)
+            assert ec.out == plan.evaluation(kind, r, [20, 40]) and ec.levels == levels and ec.in_process
+            assert [p.name for p in args.checkpoints] == ["checkpoint_e20.pt", "checkpoint_e40.pt"]
+            assert ec.labels == ["e20", "e40"] and ec.device == "cuda:1"
     studies = {r["name"]: r["config"] for r in runs if r["study"]}
     assert studies["last-lam0.1-warmup0.1-s0"].warmup == 0.1
     assert studies["last-lam0.1-beta-logit-scale0.1-s0"].model == {"beta_logit_scale": 0.1}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..envs.levels import TRAIN_SEED_START
+from ..evaluate.config import EvalConfig
 from ..options import add_dataclass_options, dataclass_from_args, option, to_argv
 from .record import DEMO_LEVELS
 
@@ -112,7 +113,7 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int) -> tuple[int,
         from . import eval as eval_
 
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
-        cfg = eval_.EvalConfig(episodes=episodes, out=out, max_steps=max_steps)
+        cfg = EvalConfig(episodes=episodes, out=out, max_steps=max_steps)
         status = eval_.main([*map(str, runs.values()), *to_argv(cfg), "--no-progress"])
         if status:
             return status, ""

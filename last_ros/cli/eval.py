@@ -20,33 +20,10 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-from ..envs.levels import EVAL_LEVELS
-from ..options import add_dataclass_options, dataclass_from_args, option
-
-
-@dataclass
-class EvalConfig:
-    levels: list[str] = option(list(EVAL_LEVELS), "BabyAI ids (default: Table 1's)")
-    episodes: int = option(100, "episodes per level")
-    in_process: bool = option(False, "batched in this process instead of through the nodes")
-    workers: int = option(1, "node triplets side by side (graph mode)")
-    batch: int = option(32, "environments stepped at once (in-process)")
-    max_steps: int = option(0, "step limit per episode (0: each level's own)")
-    sample: bool = option(False, "sample skills and actions instead of the most likely")
-    window: int = option(0, "causal attention span in steps (0: the checkpoint's)")
-    device: str = option("cpu", "torch device: cpu, cuda, cuda:1, ...")
-    threads: int = option(1, "torch threads in-process (1: a step of a small net gains nothing from more)")
-    action_timeout: float = option(30.0, "graph mode: an episode whose action takes longer ends truncated "
-                                         "(seconds)")
-    skills: list[str] = option(["p"], "in-process: skill probes, each a row of the table: p (p's own choice), "
-                                      "fixed (each kept skill in turn, held for the whole episode), random (a "
-                                      "uniformly random kept skill at p's boundaries), shuffled (p's choice "
-                                      "through a permutation of the kept skills drawn per episode)")
-    labels: list[str] = option([], "names of the checkpoints in the tables (none: their methods)")
-    out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")
+from ..evaluate.config import EvalConfig
+from ..options import add_dataclass_options, dataclass_from_args
 
 
 def parse_args(argv=None):

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from ..envs.levels import TRAIN_LEVELS
+from ..evaluate.config import EvalConfig
 from ..evaluate.report import read_jsonl
 from ..models import methods as methods_
 from ..models.transformers import ModelConfig
@@ -208,15 +209,12 @@ class Plan:
     def eval_argv(self, kind: str, run: dict, epochs: list[int]) -> list[str]:
         """last-eval of `run`'s snapshots `epochs`: on the validation levels (kind "val") or the evaluation ones."""
         cfg = self.cfg
-        ckpts = [str(run["folder"] / f"checkpoint_e{e}.pt") for e in epochs]
-        argv = [sys.executable, "-m", "last_ros.cli.eval", *ckpts, "--in-process", "--no-progress",
-                "--out", str(self.evaluation(kind, run, epochs)), "--labels", ",".join(f"e{e}" for e in epochs),
-                "--device", cfg.device]
-        if kind == "val":
-            return argv + ["--levels", ",".join(cfg.val_levels), "--episodes", str(cfg.val_episodes),
-                           "--max-steps", str(cfg.val_max_steps)]
-        return argv + ["--episodes", str(cfg.eval_episodes)] + (
-            ["--max-steps", str(cfg.eval_max_steps)] if cfg.eval_max_steps else [])
+        ec = EvalConfig(in_process=True, out=self.evaluation(kind, run, epochs), labels=[f"e{e}" for e in epochs],
+                        device=cfg.device, **({"levels": cfg.val_levels, "episodes": cfg.val_episodes,
+                                               "max_steps": cfg.val_max_steps} if kind == "val" else
+                                              {"episodes": cfg.eval_episodes, "max_steps": cfg.eval_max_steps}))
+        return [sys.executable, "-m", "last_ros.cli.eval", *(str(run["folder"] / f"checkpoint_e{e}.pt") for e in epochs),
+                *to_argv(ec), "--no-progress"]
 
     def chosen(self, runs: list[dict], choice: dict) -> list[tuple[dict, list[int]]]:
         """Each run with its snapshot chosen on validation: what stage 5 evaluates."""
