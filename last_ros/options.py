@@ -57,12 +57,13 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
 
 def dataclass_from_args(cls, args, **extra):
     """An instance of `cls` from the parsed options (and `extra` fields given otherwise). A dict field holds
-    only the overrides given, so a setting left at its default is not stored (nor hashed) at all."""
+    only the overrides given that differ from their dataclass's default, so a setting at its default is not
+    stored (nor hashed) at all, given or not."""
     given, values = vars(args), {}
     for f in dataclasses.fields(cls):
         if f.metadata.get("keys") is not None:
-            values[f.name] = {n: given[f"{f.name}.{n}"] for n, *_ in _overrides(f)
-                              if given.get(f"{f.name}.{n}") is not None}
+            values[f.name] = {n: given[f"{f.name}.{n}"] for n, inner, *_ in _overrides(f)
+                              if given.get(f"{f.name}.{n}") not in (None, inner)}
         elif f.name in given:
             values[f.name] = given[f.name]
     return cls(**{**values, **extra})

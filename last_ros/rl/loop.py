@@ -71,7 +71,9 @@ class RLConfig:
                                    "pi_psi(beta=1) alpha_1 KL_k, stays here; 0: the temperature stays fixed. For "
                                    "flat SAC from scratch (a uniform prior) with --alpha-1 1, log 7 - H: the target "
                                    "entropy H in nats")
-    n_step: int = option(1, "rewards summed over this many steps before the critics bootstrap (n-step return)")
+    n_step: int = option(1, "rewards summed over this many steps before the critics bootstrap (n-step return, "
+                            "uncorrected: the steps between follow the replayed choices, and their KL terms are "
+                            "left out of the sum)")
     polyak: float = option(0.005, "how fast the target critics follow the critics, per update")
     lr: float = option(3e-4, "Adam learning rate of the actor (pi_psi)")
     critic_lr: float = option(3e-4, "Adam learning rate of the critics")
