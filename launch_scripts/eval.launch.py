@@ -11,6 +11,8 @@ them all), and fails (non-zero) if any node fails, a start-up error included;
 nothing is recorded then. Without ros2cli, launch_scripts/eval_plain.py does the same.
 """
 
+import uuid
+
 import yaml
 from launch.actions import RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
@@ -29,6 +31,8 @@ ARGUMENTS = {
     "greedy": ("true", "most likely skills and actions; false samples them"),
     "max_steps": ("0", "step limit per episode (0: each level's own)"),
     "action_timeout_s": ("30.0", "an episode whose action does not come in this time ends truncated"),
+    # A new one per launch: two launches in one namespace each answer and record only their own episodes.
+    "run_id": (uuid.uuid4().hex[:12], "the run's id, used by every node of the team (default: a new one)"),
 }
 
 
@@ -40,11 +44,13 @@ def nodes(arg):
     levels = [levels] if isinstance(levels, str) else list(levels)
     episodes, seed, namespace, bag = int(arg("episodes")), int(arg("seed")), arg("namespace"), arg("bag")
     skills = load_checkpoint(arg("checkpoint"))["method"]["skills"]  # a bad checkpoint fails here, clearly
-    model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true"}
+    run_id = arg("run_id")
+    model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true",
+             "run_id": run_id}
     team = []
     if bag:
         team.append(Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
-                         parameters=[{"bag": bag, "episodes": episodes * len(levels)}]))
+                         parameters=[{"bag": bag, "episodes": episodes * len(levels), "run_id": run_id}]))
     if skills:
         team.append(Node(package="last_ros", executable="skill_node", namespace=namespace, output="screen",
                          parameters=[model]))
@@ -52,9 +58,9 @@ def nodes(arg):
                      parameters=[model]))
     bridge = Node(package="last_ros", executable="env_bridge", namespace=namespace, output="screen", parameters=[{
         "driver": "policy", "levels": levels, "episodes": episodes,
-        "level_seeds": [seed if seed >= 0 else eval_seeds(lv, episodes).start for lv in levels],
+        "seed": [seed if seed >= 0 else eval_seeds(lv, episodes).start for lv in levels],
         "max_steps": int(arg("max_steps")), "action_timeout_s": float(arg("action_timeout_s")),
-        "wait_for_subscribers": len(team)}])
+        "wait_for_subscribers": len(team), "run_id": run_id}])
     # The run is over when the recorder has every episode, or (without one) when the bridge is done.
     last = team[0] if bag else bridge
     return [*team, bridge, *(fail_on_error(n) for n in [*team, bridge]),

@@ -9,6 +9,8 @@ recorder writes no bag before its first message. Without ros2cli,
 launch_scripts/record_plain.py does the same.
 """
 
+import uuid
+
 import yaml
 from launch_ros.actions import Node
 
@@ -23,6 +25,8 @@ ARGUMENTS = {
     "bag": ("demos/w0", "output folder of the bag (must not exist or be empty)"),
     "expert_budget": (str(PLANNING_BUDGET), "grid cells the bot's searches may expand per episode (its own work, "
                                            "not seconds); a seed that overruns it is skipped"),
+    # A new one per launch: two launches in one namespace each record only their own episodes.
+    "run_id": (uuid.uuid4().hex[:12], "the run's id, used by both nodes (default: a new one)"),
 }
 
 
@@ -33,10 +37,11 @@ def nodes(arg):
     namespace = arg("namespace")
     bridge = Node(package="last_ros", executable="env_bridge", namespace=namespace, output="screen",
                   parameters=[{"driver": "expert", "levels": levels, "episodes": episodes,
-                               "seed": int(arg("seed")), "expert_budget": int(arg("expert_budget"))}])
+                               "seed": int(arg("seed")), "expert_budget": int(arg("expert_budget")),
+                               "run_id": arg("run_id")}])
     # The recorder counts episodes over all levels.
     recorder = Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
-                    parameters=[{"bag": arg("bag"), "episodes": episodes * len(levels)}])
+                    parameters=[{"bag": arg("bag"), "episodes": episodes * len(levels), "run_id": arg("run_id")}])
     # Each would wait forever for the other (the bridge for its subscriber, the recorder for its
     # episodes); on success both exit by themselves, which ends the launch.
     return [recorder, bridge, fail_on_error(recorder), fail_on_error(bridge)]

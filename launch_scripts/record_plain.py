@@ -12,6 +12,7 @@ if either node failed. Many workers at once: last-record.
 
 import argparse
 import sys
+import uuid
 
 from last_ros.envs.expert import PLANNING_BUDGET
 from last_ros.nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
@@ -26,7 +27,9 @@ def main() -> int:
     ap.add_argument("--bag", default="demos/w0", help="output folder (must not exist or be empty)")
     ap.add_argument("--expert-budget", type=int, default=PLANNING_BUDGET,
                     help="grid cells the bot's searches may expand per episode (its own work, not seconds)")
+    ap.add_argument("--run-id", default="", help="the run's id, used by both nodes (default: a new one)")
     args = ap.parse_args()
+    run_id = args.run_id or uuid.uuid4().hex[:12]
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     namespace = args.namespace  # NodeProcess makes it absolute, as launch_ros does
 
@@ -40,10 +43,10 @@ def main() -> int:
 
     # The recorder first: the bridge waits for its subscriber before the first episode.
     recorder = NodeProcess("recorder", namespace,
-                           {"bag": args.bag, "episodes": args.episodes * len(levels)}, on_line=show)
+                           {"bag": args.bag, "episodes": args.episodes * len(levels), "run_id": run_id}, on_line=show)
     bridge = NodeProcess("env_bridge", namespace, {
         "driver": "expert", "levels": levels, "episodes": args.episodes, "seed": args.seed,
-        "expert_budget": args.expert_budget,
+        "expert_budget": args.expert_budget, "run_id": run_id,
     }, on_line=show)
     try:
         return finish_pair(bridge, recorder, lambda: recorded[0])

@@ -20,6 +20,13 @@ def test_lockstep_names_every_kind_of_message():
     order.answered()
     assert (order.where(4, 0), order.where(4, 1), order.where(4, 2)) == (STALE, CURRENT, AHEAD)
     assert order.where(5, 0) == NEW and order.where(5, 2) == UNSEEN
+    # step 0 of an older episode of the same run is late or forged, not a new episode: it must not reset
+    # the nodes in the middle of episode 4
+    assert order.where(0, 0) == STALE and order.where(3, 0) == STALE
+    # another run's episodes begin afresh at their step 0, whatever their numbers
+    assert order.where(0, 0, "other") == NEW and order.where(4, 1, "other") == UNSEEN
+    order.begin(0, "other")
+    assert order.where(0, 0, "other") == CURRENT and order.where(4, 1) == UNSEEN
 
 
 @pytest.mark.slow

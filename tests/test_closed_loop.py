@@ -46,10 +46,11 @@ def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills
 def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path):
     """Kill -9 policy_node inside episode 0 and start another: the bridge ends episode 0 as truncated after
     its timeout, and the new policy node, which joined in the middle of it, plays the next episodes."""
-    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 200, 20.0
+    # Long enough to be killed in the middle (the team plays 300 steps/s, and the watch may be matched late).
+    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 1000, 20.0
     ckpt = Checkpoint(checkpoints["bc"])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
-    assert want[0].steps > 20  # long enough to be killed in the middle
+    assert want[0].steps > 500
     got, on_line = recorded_counter()
     watch = _Driver("/kill")
     team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
@@ -107,8 +108,8 @@ class _Driver:
         self.spinner = threading.Thread(target=lambda: [self.executor.spin_once(0.05) for _ in iter(self.stop.is_set, True)])
         self.spinner.start()
 
-    def obs(self, episode, step, step_data, last_action=-1, ended=False):
-        return self.Observation(episode_id=episode, step=step, level=EVAL_LEVEL, seed=SEEDS.start,
+    def obs(self, episode, step, step_data, last_action=-1, ended=False, run=""):
+        return self.Observation(episode_id=episode, step=step, run_id=run, level=EVAL_LEVEL, seed=SEEDS.start,
                                 image=step_data.image.reshape(-1), direction=step_data.direction,
                                 last_action=last_action, mission=step_data.mission, terminated=ended)
 
@@ -157,6 +158,7 @@ def test_policy_node_joins_by_step_and_counts_what_it_ignores(checkpoints):
             if t == 2:
                 drv.obs_pub.publish(drv.obs(0, t, views[t], want[t - 1]))  # duplicate, before its answer
                 drv.skill_pub.publish(drv.Skill(episode_id=0, step=t + 2, skill=1, beta=True))  # ahead
+                drv.skill_pub.publish(drv.Skill(episode_id=0, step=t + 1, skill=60000, beta=True))  # no such skill
             if not t % 2:
                 drv.skill_pub.publish(skill)
             wait_for(lambda: len(drv.actions) == t + 1, 20, f"the action of step {t}")
@@ -172,6 +174,7 @@ def test_policy_node_joins_by_step_and_counts_what_it_ignores(checkpoints):
     assert [a.action for a in drv.actions] == want and {a.source for a in drv.actions} == {"policy"}
     counts = {" ".join(part.split()[1:]): int(part.split()[0]) for part in ignored.split(", ")}
     assert counts.pop("ahead skill") == 1 and counts.pop("unseen observation") == 1
+    assert counts.pop("malformed skill") == 1
     # A second copy is "duplicate" if it comes before the step is answered, "stale" after: topics race.
     assert counts.pop("duplicate observation", 0) + counts.pop("stale observation", 0) == 2
     assert counts.pop("duplicate skill", 0) + counts.pop("stale skill", 0) == 4 and not counts, ignored
@@ -184,20 +187,28 @@ def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoint
     env = Episode(EVAL_LEVEL)
     ep = run_in_process(ckpt, EVAL_LEVEL, [SEEDS.start])[0]
     views = [env.reset(SEEDS.start)] + [env.step(a) for a in ep.actions]
-    skill = NodeProcess("skill_node", "/hl", {"checkpoint": str(checkpoints["last"])})
+    skill = NodeProcess("skill_node", "/hl", {"checkpoint": str(checkpoints["last"]), "run_id": "r5"})
     drv = _Driver("/hl")
     n = min(6, ep.steps)
+    assert n >= 4
     try:
         wait_for(lambda: drv.obs_pub.get_subscription_count() == 1, 60, "skill_node's subscription")
         wait_for(lambda: drv.skill_pub.get_subscription_count() >= 1 and drv.node.count_publishers("/hl/skill") == 2,
                  30, "skill_node's publisher")
         for t in range(n):
-            drv.obs_pub.publish(drv.obs(5, t, views[t], ep.actions[t - 1] if t else -1))
+            drv.obs_pub.publish(drv.obs(5, t, views[t], ep.actions[t - 1] if t else -1, run="r5"))
             if t == 1:
-                drv.obs_pub.publish(drv.obs(5, t, views[t], ep.actions[0]))  # duplicate
-                drv.obs_pub.publish(drv.obs(5, t + 3, views[t], ep.actions[0]))  # ahead
+                drv.obs_pub.publish(drv.obs(5, t, views[t], ep.actions[0], run="r5"))  # duplicate
+                drv.obs_pub.publish(drv.obs(5, t + 3, views[t], ep.actions[0], run="r5"))  # ahead
             wait_for(lambda: len(drv.skills) == t + 1, 20, f"the skill of step {t}")
-        drv.obs_pub.publish(drv.obs(6, 2, views[0]))  # unseen
+            if t == 2:
+                # step 0 of an older episode (late, or forged): it must not reset the node mid-episode
+                drv.obs_pub.publish(drv.obs(3, 0, views[0], run="r5"))
+                drv.obs_pub.publish(drv.obs(0, 0, views[0], run="another"))  # another team's, same namespace
+                bad = drv.obs(5, 3, views[3], ep.actions[2], run="r5")
+                bad.direction = 9  # no such direction: ignored, not a crash
+                drv.obs_pub.publish(bad)
+        drv.obs_pub.publish(drv.obs(6, 2, views[0], run="r5"))  # unseen
         ignored = _ignored(skill)
     finally:
         skill.stop()
@@ -205,7 +216,8 @@ def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoint
     assert [(s.episode_id, s.step) for s in drv.skills] == [(5, t) for t in range(n)]
     assert [s.skill for s in drv.skills] == ep.skills[:n] and [int(s.beta) for s in drv.skills] == ep.betas[:n]
     assert all(len(s.skill_probs) == ckpt.config.K for s in drv.skills)
-    assert ignored == "1 ahead observation, 1 stale observation, 1 unseen observation"
+    assert ignored == ("1 ahead observation, 1 foreign observation, 1 malformed observation, 2 stale observation, "
+                       "1 unseen observation")
 
 
 def test_bad_checkpoints_are_clear_errors_at_start_up(checkpoints, tmp_path):
@@ -246,3 +258,6 @@ def test_help_prints_the_parameters_and_runs_nothing(node, tmp_path):
     assert {"env_bridge": "action_timeout_s", "recorder": "compression", "skill_node": "checkpoint",
             "policy_node": "greedy"}[node] in r.stdout
     assert not list(tmp_path.iterdir())  # no bag folder, nothing at all
+    lines = r.stdout.splitlines()
+    for line in lines[lines.index("parameters:") + 1:]:
+        assert line.count("default") == 1, line  # said once, by --help itself

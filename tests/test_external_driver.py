@@ -43,6 +43,8 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
             wrong = (expected[episode][2] + 1) % 3
             pub.publish(Action(episode_id=episode, step=2, run_id=msg.run_id, action=wrong, source="policy"))
             sent["future"] = 1
+            # no such action (a damaged or forged message): ignored and counted, the bridge goes on
+            pub.publish(Action(episode_id=episode, step=msg.step, run_id=msg.run_id, action=200, source="policy"))
         pub.publish(answer)
         if msg.step == 0:
             pub.publish(Action(episode_id=episode, step=0, run_id=msg.run_id, action=1, source="policy"))  # late duplicate
@@ -58,7 +60,7 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
     # The bridge starts once its observation has both subscribers; the recorder must hear our actions
     # from the first one on too, which a loaded machine may match later than its observation.
     wait_for(lambda: pub.get_subscription_count() >= 1, 60, "the recorder's action subscription")
-    bridge = NodeProcess("env_bridge", "/ext", {"driver": "external", "level": LEVEL, "episodes": 2, "seed": SEED,
+    bridge = NodeProcess("env_bridge", "/ext", {"driver": "external", "levels": LEVEL, "episodes": 2, "seed": SEED,
                                                 "wait_for_subscribers": 2})
     try:
         assert bridge.wait(60) == 0, "\n".join(bridge.lines)
@@ -73,7 +75,7 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
         rclpy.shutdown()
     ignored = sent["stale"] + sent["duplicate"] + sent["future"]
     finished = next(line for line in bridge.lines if "finished:" in line)
-    assert re.search(rf"{ignored} stale or duplicate actions ignored", finished), finished
+    assert re.search(rf"{ignored} stale or duplicate actions ignored, 1 malformed actions ignored", finished), finished
     assert f"{sum(map(len, expected))} steps" in finished and "2 successes" in finished
     # every step was answered exactly once, in order
     assert [(e, s) for e, s, _ in seen] == [(e, s) for e in range(2) for s in range(len(expected[e]) + 1)]

@@ -8,7 +8,7 @@ pytestmark = pytest.mark.ros  # starts nodes
 
 
 def test_unknown_level_names_the_level_and_suggests_one():
-    r = run_node("env_bridge", "-p", "level:=BabyAI-GoToLocl-v0")
+    r = run_node("env_bridge", "-p", "levels:=BabyAI-GoToLocl-v0")
     assert r.returncode == 2
     assert "unknown BabyAI level 'BabyAI-GoToLocl-v0'" in r.stderr
     assert "BabyAI-GoToLocal-v0" in r.stderr  # the suggestion
@@ -73,3 +73,20 @@ def test_parameters_are_read_only_once_a_node_runs():
     finally:
         rclpy.shutdown()
         bridge.stop()
+
+
+def test_one_parameter_for_one_setting_a_value_or_a_list():
+    """`levels` and `seed` each take one value or a list (one per level); nothing overrides anything."""
+    r = run_node("env_bridge", "-p", "levels:=['BabyAI-GoTo-v0', 'BabyAI-Pickup-v0']", "-p", "seed:=[5, 6, 7]")
+    assert r.returncode == 2 and "parameter seed=[5, 6, 7]: one first seed per level (2), or one for all" in r.stderr
+    r = run_node("env_bridge", "-p", "seed:=-3")
+    assert r.returncode == 2 and "parameter seed=-3: must be >= 0" in r.stderr
+    r = run_node("env_bridge", "-p", "levels:=3")
+    assert r.returncode == 2 and "parameter levels=3: expected a str or a list of them" in r.stderr
+
+
+def test_an_unknown_parameter_is_named_not_silently_ignored():
+    r = run_node("env_bridge", "-p", "episdes:=5", "-p", "driver:=robot")  # a typo, then a failure to stop it
+    assert r.returncode == 2
+    assert "ignoring unknown parameter(s) episdes; this node's: levels, episodes," in r.stderr, r.stderr
+

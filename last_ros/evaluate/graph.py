@@ -33,8 +33,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
     env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output. With
     `episodes` 0 the bridge plays until stopped; with `reload` the skill node follows the checkpoint file."""
-    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy}
-    run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one its recorder keeps
+    run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
+    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id}
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}
@@ -47,7 +47,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
     # The bridge starts its first episode once the recorder, skill_node and policy_node are matched.
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
-        "driver": "policy", "levels": list(levels), "episodes": episodes, "level_seeds": list(first_seeds),
+        "driver": "policy", "levels": list(levels), "episodes": episodes, "seed": list(first_seeds),
         "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
         "wait_for_subscribers": len(team), "run_id": run_id}, log("env_bridge"), line("env_bridge"), env)
     return team

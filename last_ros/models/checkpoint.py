@@ -65,7 +65,8 @@ def load_checkpoint(path: str | Path, device="cpu") -> dict:
                                   "plain data, and will not be loaded (that could run code)") from None
         why = text.rsplit("WeightsUnpickler error:", 1)[-1].strip().splitlines()[0] if "WeightsUnpickler" in text \
             else text.splitlines()[0] if text else type(exc).__name__
-        raise CheckpointError(f"{path}: not a loadable checkpoint (damaged, or not a torch file: {why[:160]})") from None
+        why = why.split(". ")[0].rstrip(".")  # its first sentence, whole: torch goes on with advice
+        raise CheckpointError(f"{path}: not a loadable checkpoint (damaged, or not a torch file: {why})") from None
     found = state.get("format") if isinstance(state, dict) else type(state).__name__
     if isinstance(found, str) and found.startswith("last_ros.tvi/") and found != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: made by another version of last_ros (format {found!r}, this one reads "

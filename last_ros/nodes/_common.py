@@ -8,6 +8,8 @@ import signal
 import sys
 from collections.abc import Callable
 
+import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -41,7 +43,9 @@ def declare(node, parameters: dict) -> Callable[[str], object]:
 
     for name, (default, text, *bounds) in parameters.items():
         descriptor = ParameterDescriptor(description=text, read_only=True)
-        if bounds:
+        if bounds == [ONE_OR_LIST]:
+            descriptor.dynamic_typing = True  # a value or a list of them: checked by one_or_list()
+        elif bounds:
             low, high = bounds[0]
             if isinstance(default, float):
                 descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high))]
@@ -56,30 +60,93 @@ def declare(node, parameters: dict) -> Callable[[str], object]:
     return lambda name: node.get_parameter(name).value
 
 
+ONE_OR_LIST = "one or a list"  # a parameter that takes a value or a list of values of one type
+
+
+def one_or_list(value, kind: type, name: str) -> list:
+    """An ONE_OR_LIST parameter's value as a non-empty list of `kind`."""
+    values = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not values or not all(isinstance(v, kind) and not isinstance(v, bool) for v in values):
+        raise ParameterError(f"parameter {name}={value!r}: expected a {kind.__name__} or a list of them")
+    return values
+
+
 INT_MAX = 2**63 - 1  # an integer parameter is an int64
 ANY = (0, INT_MAX)  # a count or a seed: 0 and up
 POSITIVE = (1, INT_MAX)
 
 
-def within(bounds: tuple) -> str:
+def within(bounds) -> str:
+    if bounds == ONE_OR_LIST:
+        return "one or a list"
     low, high = bounds
     return f">= {low}" if high in (INT_MAX, float("inf")) else f"in [{low}, {high}]"
 
 
-class LastNode(Node):
-    """The protocol run() reads of a node: PARAMETERS (declared here, printed by --help), `done` (the spin ends
-    once it is set), `status` (the exit status) and finish() (after the spin, before shutdown: where a node
-    closes its bag or prints its statistics). `self.param(name)` reads a parameter."""
+class StartupError(RuntimeError):
+    """A node that cannot start; its reason is already logged."""
 
+
+class LastNode(Node):
+    """The protocol run() reads of a node: NAME, PARAMETERS (declared here, printed by --help), setup() (reads
+    them and builds the node), `done` (the spin ends once it is set), `status` (the exit status) and finish()
+    (after the spin, before shutdown: where a node closes its bag or prints its statistics).
+    `self.param(name)` reads a parameter.
+
+    A bad parameter, checkpoint or level in setup() is logged FATAL by the node itself (its full name, a
+    timestamp, on /rosout like any other line) and ends in StartupError."""
+
+    NAME = ""
     PARAMETERS: dict = {}
 
-    def __init__(self, name: str):
-        super().__init__(name)
+    def __init__(self):
+        from rclpy.exceptions import ParameterException
+
+        super().__init__(self.NAME)
         self.done, self.status = False, 0
-        self.param = declare(self, self.PARAMETERS)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        try:
+            self.param = declare(self, self.PARAMETERS)
+            self.warn_unknown_parameters()
+            self.setup()
+        except (ParameterError, ParameterException, ValueError) as exc:
+            self.get_logger().fatal(str(exc))
+            self.destroy_node()
+            raise StartupError(str(exc)) from None
+
+    def setup(self) -> None:
+        pass
+
+    def warn_unknown_parameters(self) -> None:
+        """ROS ignores a `-p` or params-file value for a parameter the node does not declare: a typo would
+        change nothing, silently. Say so (a warning, not an error: a params file may hold a shared section)."""
+        unknown = sorted(n for n in self._parameter_overrides if not self.has_parameter(n)
+                         and not n.startswith("qos_overrides."))
+        if unknown:
+            self.get_logger().warning(f"ignoring unknown parameter(s) {', '.join(unknown)}; this node's: "
+                                      f"{', '.join(self.PARAMETERS)}")
+
+    def create_timer(self, timer_period_sec, callback, callback_group=None, clock=None, autostart=True):
+        """Every timer of ours runs on the steady clock: they pace waits and timeouts in real seconds, and on
+        the ROS clock `use_sim_time:=true` would stop them dead (nothing in a team publishes /clock)."""
+        return super().create_timer(timer_period_sec, callback, callback_group, clock or self._steady, autostart)
 
     def finish(self) -> None:
         pass
+
+    def log_while_waiting(self, waiting_for: Callable[[], str]) -> None:
+        """Log "waiting for <what>" every WAIT_LOG_S seconds for as long as `waiting_for()` names something, so
+        a team that does not start says why; stop at the first empty answer."""
+        def say():
+            what = waiting_for()
+            if what:
+                self.get_logger().info(f"waiting for {what}")
+            else:
+                timer.cancel()
+        timer = self.create_timer(WAIT_LOG_S, say)
+
+
+WAIT_LOG_S = 5.0
 
 
 def model_parameters(checkpoint: str, greedy: str) -> dict:
@@ -89,6 +156,8 @@ def model_parameters(checkpoint: str, greedy: str) -> dict:
         "device": ("cpu", "torch device: cpu, cuda, cuda:1, ..."),
         "greedy": (True, greedy),
         "window": (0, "causal attention span in steps; 0: the checkpoint's", ANY),
+        "run_id": ("", "answer only this run's messages (a bridge's run_id; launch files and last-eval set it); "
+                       "empty: each run from its first step 0 on"),
     }
 
 
@@ -113,10 +182,18 @@ def load_checkpoint_parameter(path: str, device: str, window: int = 0):
     return ckpt
 
 
+def well_formed(msg) -> bool:
+    """An Observation the models can read: a whole grid, a direction, a previous action in range. Anything
+    else (a damaged or forged message) is ignored and counted, never a crash in the middle of a team."""
+    return (len(msg.image) == IMAGE_SIZE and 0 <= msg.direction < 4
+            and -1 <= msg.last_action < contract.NUM_ACTIONS)
+
+
+IMAGE_SIZE = int(np.prod(contract.IMAGE_SHAPE))
+
+
 def image_of(msg):
     """An Observation's grid as the (7, 7, 3) array the models read."""
-    import numpy as np
-
     return np.asarray(msg.image, np.uint8).reshape(contract.IMAGE_SHAPE)
 
 
@@ -164,28 +241,30 @@ def run(node_class, args=None) -> int:
         print(usage(node_class))
         return 0
     import rclpy
-    from rclpy.exceptions import ParameterException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
     from rclpy.signals import SignalHandlerOptions
 
     stop = []
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as exc:  # e.g. `-p name:=` with no value; there is no logger yet
+        why = str(exc).split(", at ")[0].removeprefix("failed to initialize rcl: ")
+        print(f"[FATAL] [{node_class.NAME}]: bad --ros-args: {why}", file=sys.stderr, flush=True)
+        return 2
+    try:
         node = node_class()
-    except (ParameterError, ParameterException, ValueError) as exc:
-        print(f"[FATAL] [{os.path.basename(sys.argv[0])}]: {exc}", file=sys.stderr, flush=True)
+    except StartupError:
         rclpy.shutdown()
         return 2
     executor = make_executor()
     executor.add_node(node)
-    status = 0
     try:
         while not stop and not node.done:
             executor.spin_once(timeout_sec=0.1)
-        status = node.status
     finally:
-        node.finish()
+        node.finish()  # may set the status: an interrupted run says so
         executor.remove_node(node)
         executor.shutdown()
         node.destroy_node()
@@ -194,4 +273,19 @@ def run(node_class, args=None) -> int:
         # signal while the process exits must not turn a clean exit into a kill.
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_IGN)
-    return status
+    return node.status
+
+
+def main(node_class, args=None):
+    """A node's console script: run() it, then leave at once. Interpreter finalization of a process holding
+    torch and rclpy takes 0.5 s idle and over 15 s on a loaded machine (garbage collection of the module
+    graph, no code of ours), and launch escalates a SIGINT to SIGKILL after 5 s: a team that finished every
+    episode would exit -9. Everything the node owns is closed by then (its bag in finish(), the ROS logs in
+    rclpy.shutdown()), so only the standard streams need flushing."""
+    status = run(node_class, args)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe has nothing left to lose
+            pass
+    os._exit(status)

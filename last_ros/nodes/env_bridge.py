@@ -24,16 +24,15 @@ from last_ros_msgs.msg import Action, Observation
 
 from .. import contract
 from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
-from ._common import ANY, POSITIVE, LastNode, ParameterError, qos_profile, run
+from ._common import ANY, ONE_OR_LIST, POSITIVE, LastNode, one_or_list, ParameterError, qos_profile, main as node_main
 
 
 class EnvBridge(LastNode):
+    NAME = "env_bridge"
     PARAMETERS = {
-        "level": ("BabyAI-GoToLocal-v0", "BabyAI level id"),
-        "levels": ([""], "BabyAI level ids, run in turn (overrides level)"),
+        "levels": ("BabyAI-GoToLocal-v0", "a BabyAI level id, or a list of them played in turn", ONE_OR_LIST),
         "episodes": (1, "episodes per level; 0 runs forever", ANY),
-        "seed": (0, "first seed of every level", ANY),
-        "level_seeds": ([-1], "first seed per level, one per entry of levels (overrides seed)"),
+        "seed": (0, "first seed of every level, or a list of first seeds, one per level", ONE_OR_LIST),
         "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one", POSITIVE),
         "driver": ("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)"),
         "expert_budget": (PLANNING_BUDGET, "grid cells the bot's searches may expand per episode (its own work, not "
@@ -44,15 +43,13 @@ class EnvBridge(LastNode):
         "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset", ANY),
         "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
         "max_skips": (20, "consecutive skipped seeds before a level is abandoned", POSITIVE),
-        "run_id": ("", "this run's id, stamped on every observation (default: a new random one); only "
+        "run_id": ("", "this run's id, stamped on every observation (empty: a new random one); only "
                        "actions that carry it are taken"),
     }
 
-    def __init__(self):
-        super().__init__("env_bridge")
+    def setup(self):
         get = self.param
-        levels = [lv for lv in (get("levels") or []) if lv] or [get("level")]
-        self.levels = [check_level(lv) for lv in levels]
+        self.levels = [check_level(lv) for lv in one_or_list(get("levels"), str, "levels")]
         self.episodes = get("episodes")
         self.stride = get("seed_stride")
         self.driver = get("driver")
@@ -65,10 +62,15 @@ class EnvBridge(LastNode):
         self.run_id = get("run_id") or uuid.uuid4().hex[:12]
         if self.driver not in ("expert", "policy", "external"):
             raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
-        firsts = [s for s in (get("level_seeds") or []) if s >= 0]
-        if firsts and len(firsts) != len(self.levels):
-            raise ParameterError(f"parameter level_seeds={firsts}: one first seed per level ({len(self.levels)})")
-        self.first_seeds = firsts or [get("seed")] * len(self.levels)
+        firsts = one_or_list(get("seed"), int, "seed")
+        if any(s < 0 for s in firsts):
+            raise ParameterError(f"parameter seed={get('seed')}: must be >= 0")
+        if len(firsts) == 1:
+            firsts *= len(self.levels)
+        if len(firsts) != len(self.levels):
+            raise ParameterError(f"parameter seed={firsts}: one first seed per level ({len(self.levels)}), or one "
+                                 "for all")
+        self.first_seeds = firsts
 
         self.obs_pub = self.create_publisher(Observation, contract.OBSERVATION, qos_profile(contract.OBSERVATION))
         self.mission_pub = self.create_publisher(String, contract.MISSION, qos_profile(contract.MISSION))
@@ -87,9 +89,10 @@ class EnvBridge(LastNode):
         self.last_action = -1
         self.waiting_since = 0.0  # when the current observation went out (driver:=policy's timeout)
         self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0, "timeouts": 0,
-                      "foreign_actions": 0}
+                      "foreign_actions": 0, "malformed_actions": 0}
         self.skipped: list[str] = []
         self.t_start = None
+        self.log_while_waiting(lambda: self.waiting_for() if self.t_start is None else "")
         # Wait for the recorder / policy to be matched before the first reset,
         # so no observation is published into the void.
         self.timer = self.create_timer(0.01, self.tick)
@@ -104,6 +107,14 @@ class EnvBridge(LastNode):
         if any(pub.get_subscription_count() < self.wait_for for pub in pubs):
             return False
         return self.driver != "policy" or self.action_sub.get_publisher_count() > 0
+
+    def waiting_for(self) -> str:
+        pubs = [("observation", self.obs_pub)] + ([("action", self.action_pub)] if self.driver == "expert" else [])
+        want = [f"{self.wait_for} subscriber(s) of {self.resolve_topic_name(topic)} ({pub.get_subscription_count()} so "
+                f"far)" for topic, pub in pubs if pub.get_subscription_count() < self.wait_for]
+        if self.driver == "policy" and self.action_sub.get_publisher_count() == 0:
+            want.append(f"a publisher of {self.resolve_topic_name(contract.ACTION)} (a policy node)")
+        return " and ".join(want)
 
     def tick(self):
         if self.t_start is None:
@@ -169,6 +180,9 @@ class EnvBridge(LastNode):
     def on_action(self, msg: Action):
         if msg.run_id != self.run_id:  # another run's, sharing this graph and namespace
             self.stats["foreign_actions"] += 1
+            return
+        if not 0 <= msg.action < contract.NUM_ACTIONS:
+            self.stats["malformed_actions"] += 1  # a damaged or forged message, never a crash
             return
         if not self.active or msg.episode_id != self.episode_id or msg.step != self.env.last.step:
             self.stats["ignored_actions"] += 1
@@ -237,29 +251,48 @@ class EnvBridge(LastNode):
     def next_level(self):
         self.level_index, self.level_episodes, self.seed_index, self.skips = self.level_index + 1, 0, 0, 0
 
-    def finish_run(self):
+    def summary(self) -> str:
         s = self.stats
         dt = time.perf_counter() - (self.t_start or time.perf_counter())
         timeouts = f", {s['timeouts']} truncated for want of an action" if self.driver == "policy" else ""
         timeouts += f", {s['foreign_actions']} actions of other runs ignored" if s["foreign_actions"] else ""
-        self.get_logger().info(
-            f"finished: {s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
-            f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
-            f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored{timeouts}")
-        # Reliable delivery of the last episode before the process (and its DDS writer) goes.
-        for pub in (self.obs_pub, self.mission_pub, getattr(self, "action_pub", None)):
-            if pub is not None and pub.get_subscription_count() > 0:
-                pub.wait_for_all_acked(Duration(seconds=10))
+        timeouts += f", {s['malformed_actions']} malformed actions ignored" if s["malformed_actions"] else ""
+        return (f"{s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
+                f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
+                f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored{timeouts}")
+
+    def finish_run(self):
+        self.get_logger().info(f"finished: {self.summary()}")
+        self.deliver(10)
         self.done = True
         self.timer.cancel()
 
+    def deliver(self, seconds: float):
+        """Reliable delivery of what was published (the last episode) before the process and its DDS writers
+        go."""
+        for pub in (self.obs_pub, self.mission_pub, getattr(self, "action_pub", None)):
+            if pub is not None and pub.get_subscription_count() > 0:
+                pub.wait_for_all_acked(Duration(seconds=seconds))
+
     def finish(self):
+        if not self.done:  # stopped by a signal before its episodes were played
+            self.deliver(1)  # the episodes it did finish reach the recorder
+            target = f" of {self.episodes * len(self.levels)}" if self.episodes else ""
+            log = self.get_logger().warning if self.episodes else self.get_logger().info
+            if self.t_start is None:
+                log(f"interrupted before the first episode, waiting for {self.waiting_for()}")
+            else:
+                where = f", episode {self.episode_id} left unfinished at step {self.env.last.step}" if self.active \
+                    else ""
+                log(f"interrupted after {self.stats['episodes']}{target} episodes{where}: {self.summary()}")
+            if self.episodes:  # a run asked for a number of episodes and did not play them all
+                self.status = 1
         if self.env is not None:
             self.env.close()
 
 
 def main(args=None):
-    raise SystemExit(run(EnvBridge, args))
+    node_main(EnvBridge, args)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,10 @@ ROS-free. DDS keeps the order of one publisher's messages on one topic, but
 not across topics, and a node may join (or rejoin, after a restart) in the
 middle of an episode. Each node that answers observations keeps one
 `Lockstep`: it acts on the steps of one episode in order, from step 0, and
-counts everything else by kind.
+counts everything else by kind. Episodes are numbered in order within a run
+(a bridge's run id), so step 0 of an episode older than the one in force is a
+late or forged message, not a new episode; step 0 of another run begins that
+run (a node that must keep to one run filters the others out before asking).
 """
 
 from __future__ import annotations
@@ -14,25 +17,28 @@ from collections import Counter
 # What a message for (episode, step) is, seen from the step a node answers next.
 CURRENT = "current"  # the step to answer now
 NEW = "new"  # step 0 of another episode: a new episode begins
-STALE = "stale"  # a step already answered (a duplicate, or late)
+STALE = "stale"  # a step already answered (a duplicate, or late), or any step of an older episode
 AHEAD = "ahead"  # a later step of this episode, which cannot come before this one is answered
 UNSEEN = "unseen"  # a later step of an episode this node did not see begin (it joined late)
 
 
 class Lockstep:
     def __init__(self):
+        self.run: str | None = None
         self.episode: int | None = None
         self.step = 0  # the step answered next
         self.ignored = Counter()
         self.episodes = self.answers = 0
 
-    def where(self, episode: int, step: int) -> str:
-        if episode == self.episode:
+    def where(self, episode: int, step: int, run: str = "") -> str:
+        if run == self.run and episode == self.episode:
             return CURRENT if step == self.step else STALE if step < self.step else AHEAD
+        if run == self.run and episode < self.episode:
+            return STALE
         return NEW if step == 0 else UNSEEN
 
-    def begin(self, episode: int) -> None:
-        self.episode, self.step = episode, 0
+    def begin(self, episode: int, run: str = "") -> None:
+        self.run, self.episode, self.step = run, episode, 0
         self.episodes += 1
 
     def answered(self) -> None:

@@ -13,24 +13,24 @@ from __future__ import annotations
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
-from ._common import LastNode, image_of, load_checkpoint_parameter, model_parameters, qos_profile, run
+from ._common import LastNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
 from .lockstep import CURRENT, NEW, Lockstep
 
 
 class PolicyNode(LastNode):
+    NAME = "policy_node"
     PARAMETERS = model_parameters("a last-train checkpoint.pt",
                                   "the most likely action; false samples it (seeded by each episode's seed)")
 
-    def __init__(self):
-        super().__init__("policy_node")
+    def setup(self):
         get = self.param
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
         self.low = ckpt.low_level(1, bool(get("greedy")))
-        self.skills = self.low.skills
+        self.skills, self.run_id = self.low.skills, get("run_id")
         self.goals = ckpt.goals
         self.order = Lockstep()
         self.obs: Observation | None = None  # the current step's observation, until its skill comes
-        self.skill: dict[tuple[int, int], Skill] = {}  # skills that came before their observation
+        self.skill: dict[tuple[str, int, int], Skill] = {}  # skills that came before their observation
         self.action_pub = None
         if self.skills:
             self.create_subscription(Skill, contract.SKILL, self.on_skill, qos_profile(contract.SKILL))
@@ -38,6 +38,10 @@ class PolicyNode(LastNode):
                                  qos_profile(contract.OBSERVATION))
         # A bridge waits for an action publisher: offer one only once skill_node's skills can reach us.
         self.ready_timer = self.create_timer(0.02, self.offer_actions)
+        skill_topic, obs_topic = (self.resolve_topic_name(t) for t in (contract.SKILL, contract.OBSERVATION))
+        self.log_while_waiting(lambda: f"a publisher of {skill_topic} (a skill_node)" if self.action_pub is None else
+                               "" if self.order.episodes else f"observations on {obs_topic}" + (
+                                   f" of run {self.run_id}" if self.run_id else ""))
         self.get_logger().info(f"pi of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), "
                                f"{'with skills' if self.skills else 'no skills'}, "
                                f"{'greedy' if get('greedy') else 'sampled'}, {get('device')}")
@@ -50,15 +54,19 @@ class PolicyNode(LastNode):
         self.act()
 
     def on_observation(self, msg: Observation):
+        if self.run_id and msg.run_id != self.run_id:
+            return self.order.ignore("foreign", "observation")  # another team's, on this namespace
+        if not well_formed(msg):
+            return self.order.ignore("malformed", "observation")
         if msg.terminated or msg.truncated:  # the episode ends here: nothing to answer
-            if msg.episode_id == self.order.episode:
+            if (msg.run_id, msg.episode_id) == (self.order.run, self.order.episode):
                 self.obs, self.skill = None, {}
             return
-        where = self.order.where(msg.episode_id, msg.step)
+        where = self.order.where(msg.episode_id, msg.step, msg.run_id)
         if where == NEW:
-            self.order.begin(msg.episode_id)
+            self.order.begin(msg.episode_id, msg.run_id)
             self.low.reset(0, self.goals(msg.mission), msg.seed)
-            self.skill = {key: s for key, s in self.skill.items() if key == (msg.episode_id, 0)}
+            self.skill = {key: s for key, s in self.skill.items() if key == (msg.run_id, msg.episode_id, 0)}
             self.obs = None
         elif where != CURRENT or (self.obs is not None and self.obs.step == msg.step):
             return self.order.ignore(where if where != CURRENT else "duplicate", "observation")
@@ -66,8 +74,12 @@ class PolicyNode(LastNode):
         self.act()
 
     def on_skill(self, msg: Skill):
-        key = (msg.episode_id, msg.step)
-        where = self.order.where(*key)
+        if self.run_id and msg.run_id != self.run_id:
+            return self.order.ignore("foreign", "skill")
+        if not 0 <= msg.skill < self.low.K:
+            return self.order.ignore("malformed", "skill")  # no such skill in this checkpoint
+        key = (msg.run_id, msg.episode_id, msg.step)
+        where = self.order.where(msg.episode_id, msg.step, msg.run_id)
         if where not in (CURRENT, NEW) or key in self.skill:
             return self.order.ignore("duplicate" if key in self.skill else where, "skill")
         self.skill[key] = msg
@@ -77,12 +89,9 @@ class PolicyNode(LastNode):
         obs = self.obs
         if obs is None or self.action_pub is None:
             return
-        skill = self.skill.pop((obs.episode_id, obs.step), None) if self.skills else None
+        skill = self.skill.pop((obs.run_id, obs.episode_id, obs.step), None) if self.skills else None
         if self.skills and skill is None:
             return  # its skill is still on the way
-        if skill is not None and skill.run_id != obs.run_id:
-            self.order.ignore("foreign", "skill")  # another run's skill node on this namespace
-            return
         action, _ = self.low.step(image_of(obs)[None], [obs.direction], *(([skill.skill], [skill.beta]) if skill
                                                                           else (None, None)))
         out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=int(action[0]),
@@ -97,7 +106,7 @@ class PolicyNode(LastNode):
 
 
 def main(args=None):
-    raise SystemExit(run(PolicyNode, args))
+    node_main(PolicyNode, args)
 
 
 if __name__ == "__main__":

@@ -19,21 +19,21 @@ from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
 from ..data.writer import BagWriter
-from ._common import ANY, LastNode, ParameterError, qos_profile, run
+from ._common import ANY, LastNode, ParameterError, qos_profile, main as node_main
 
 
 class Recorder(LastNode):
+    NAME = "recorder"
     PARAMETERS = {
-        "bag": ("", "output folder, new or empty (default: last_ros_bag_<date>_<time> here)"),
+        "bag": ("", "output folder, new or empty (empty: last_ros_bag_<date>_<time> here)"),
         "episodes": (0, "stop after this many complete episodes; 0: until interrupted", ANY),
         "compression": ("zstd", "chunk compression: zstd, lz4 or none"),
-        "run_id": ("", "record only this run's messages (default: the run of the first observation)"),
+        "run_id": ("", "record only this run's messages (empty: the run of the first observation)"),
     }
 
     MAX_EARLY = 100_000  # held messages while no observation has come (a bridge that never starts)
 
-    def __init__(self):
-        super().__init__("recorder")
+    def setup(self):
         get = self.param
         folder = get("bag") or time.strftime("last_ros_bag_%Y%m%d_%H%M%S")
         self.target = get("episodes")
@@ -173,7 +173,7 @@ class Recorder(LastNode):
 
 
 def main(args=None):
-    raise SystemExit(run(Recorder, args))
+    node_main(Recorder, args)
 
 
 if __name__ == "__main__":

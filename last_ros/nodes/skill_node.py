@@ -14,11 +14,12 @@ from __future__ import annotations
 from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
-from ._common import LastNode, ParameterError, image_of, load_checkpoint_parameter, model_parameters, qos_profile, run
+from ._common import LastNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
 from .lockstep import CURRENT, NEW, Lockstep
 
 
 class SkillNode(LastNode):
+    NAME = "skill_node"
     PARAMETERS = {
         **model_parameters("a last-train checkpoint.pt (a method with skills)",
                            "the most likely beta and k; false samples them (seeded by each episode's seed)"),
@@ -26,11 +27,10 @@ class SkillNode(LastNode):
                           "(how online RL over the graph hands its policy to the skill nodes)"),
     }
 
-    def __init__(self):
-        super().__init__("skill_node")
+    def setup(self):
         get = self.param
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
-        self.reload, self.path = bool(get("reload")), ckpt.path
+        self.reload, self.path, self.run_id = bool(get("reload")), ckpt.path, get("run_id")
         self.version, self.reloads = self.path.stat().st_mtime_ns, 0
         self.high = ckpt.high_level(1, bool(get("greedy")))
         if self.high is None:
@@ -43,17 +43,24 @@ class SkillNode(LastNode):
         # Subscribed last: a bridge waiting for subscribers starts only once this node can answer.
         self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
                                  qos_profile(contract.OBSERVATION))
+        topic = self.resolve_topic_name(contract.OBSERVATION)
+        self.log_while_waiting(lambda: "" if self.order.episodes else f"observations on {topic}" + (
+            f" of run {self.run_id}" if self.run_id else ""))
         self.get_logger().info(f"p of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), skills "
                                f"{ckpt.kept or 'all'}, {'greedy' if get('greedy') else 'sampled'}, {get('device')}")
 
     def on_observation(self, msg: Observation):
+        if self.run_id and msg.run_id != self.run_id:
+            return self.order.ignore("foreign", "observation")  # another team's, on this namespace
+        if not well_formed(msg):
+            return self.order.ignore("malformed", "observation")
         if msg.terminated or msg.truncated:
             return  # the episode ends here: nothing to choose
-        where = self.order.where(msg.episode_id, msg.step)
+        where = self.order.where(msg.episode_id, msg.step, msg.run_id)
         if where == NEW:
             if self.reload:
                 self.refresh()
-            self.order.begin(msg.episode_id)
+            self.order.begin(msg.episode_id, msg.run_id)
             self.high.reset(0, self.goals(msg.mission), msg.seed)
         elif where != CURRENT:
             return self.order.ignore(where, "observation")
@@ -87,7 +94,7 @@ class SkillNode(LastNode):
 
 
 def main(args=None):
-    raise SystemExit(run(SkillNode, args))
+    node_main(SkillNode, args)
 
 
 if __name__ == "__main__":

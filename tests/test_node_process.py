@@ -1,0 +1,87 @@
+"""How a node lives as a process: ready in seconds, saying what it waits for, gone within a second of
+SIGINT with an exit status that tells the truth, its errors logged as ROS logs them, whatever use_sim_time
+says."""
+
+import re
+import time
+
+import pytest
+
+from conftest import EVAL_LEVEL, LEVELS, SEED, record_pair, run_node, wait_for
+from last_ros.data import load_trajectories
+from last_ros.nodes.processes import RECORDED, NodeProcess
+
+pytestmark = pytest.mark.ros  # starts nodes
+
+LOG_LINE = r"\[{level}\] \[\d+\.\d+\] \[{name}\]: "  # what rcutils prints: severity, stamp, full node name
+
+
+@pytest.mark.parametrize("node", ["env_bridge", "recorder", "skill_node", "policy_node"])
+def test_a_node_is_ready_in_seconds_and_gone_within_a_second_of_sigint(node, checkpoints, tmp_path):
+    """launch sends SIGTERM 5 s after its SIGINT and SIGKILL 10 s later: a node that lingers in
+    interpreter finalization turns a run that finished every episode into `exited with status -9`."""
+    params = {"env_bridge": {"driver": "policy", "levels": EVAL_LEVEL, "episodes": 2},
+              "recorder": {"bag": str(tmp_path / "bag")}}.get(node, {"checkpoint": str(checkpoints["last"])})
+    started = time.monotonic()
+    proc = NodeProcess(node, "/life", params)
+    wait_for(lambda: any("[INFO]" in x for x in proc.lines), 60, f"{node}'s first line")
+    ready = time.monotonic() - started
+    if node == "env_bridge":  # nobody answers: it says so, every few seconds
+        wait_for(lambda: any("waiting for 1 subscriber(s) of /life/observation (0 so far) and a publisher of "
+                             "/life/action (a policy node)" in x for x in proc.lines), 15, "the waiting line")
+    interrupted = time.monotonic()
+    proc.interrupt()
+    status = proc.wait(10)
+    gone = time.monotonic() - interrupted
+    assert gone < 1.0, f"{node} took {gone:.2f} s to exit after SIGINT"
+    if node in ("skill_node", "policy_node"):  # the checkpoint and the sentence encoder included
+        assert ready < 5.0, f"{node} took {ready:.1f} s to start"
+    if node == "env_bridge":  # two episodes asked for, none played: not a success
+        assert status == 1 and any("interrupted before the first episode, waiting for 1 subscriber(s)" in x
+                                   for x in proc.lines), proc.lines
+    else:
+        assert status == 0, proc.lines
+    if node == "recorder":
+        assert any("nothing recorded" in x for x in proc.lines) and not (tmp_path / "bag").exists()
+
+
+def test_a_bridge_interrupted_mid_run_reports_what_it_played_and_fails(tmp_path):
+    got = []
+    rec = NodeProcess("recorder", "/cut", {"bag": str(tmp_path / "bag"), "episodes": 500})
+    bridge = NodeProcess("env_bridge", "/cut", {"driver": "expert", "levels": EVAL_LEVEL, "episodes": 500,
+                                                "seed": SEED}, on_line=got.append)
+    try:
+        wait_for(lambda: any(m and int(m.group(1)) >= 3 for m in map(RECORDED.search, rec.lines)), 60,
+                 "3 recorded episodes")
+        bridge.interrupt()
+        assert bridge.wait(10) == 1
+    finally:
+        bridge.stop()
+        rec.stop()
+    line = next(x for x in got if "interrupted after" in x)
+    played = int(re.search(r"interrupted after (\d+) of 500 episodes", line).group(1))
+    assert played >= 3 and "steps/s" in line and "[WARN]" in line
+    # the recorder keeps every episode the bridge finished
+    assert len(load_trajectories(tmp_path / "bag")) >= played - 1
+
+
+def test_start_up_errors_are_ros_log_lines_with_the_full_node_name(tmp_path):
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(b"PK\x03\x04" + b"\0" * 100)  # the start of a zip archive, as a torch file begins
+    r = run_node("skill_node", "-r", "__ns:=/e0", "-p", f"checkpoint:={cut}")
+    assert r.returncode == 2
+    assert re.search(LOG_LINE.format(level="FATAL", name=r"e0\.skill_node") + "parameter checkpoint: ", r.stderr)
+    assert re.search(r"not a loadable checkpoint \(damaged, or not a torch file: [^)]*[^ ]\)$", r.stderr.strip()), \
+        r.stderr  # its reason whole, not cut off mid-sentence
+    r = run_node("policy_node", "-p", "checkpoint:=")  # no value: rcl refuses the arguments themselves
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "[FATAL] [policy_node]: bad --ros-args: Couldn't parse parameter override rule: '-p checkpoint:='" \
+        in r.stderr, r.stderr
+
+
+def test_use_sim_time_does_not_stop_a_team(tmp_path):
+    """Nothing in a team publishes /clock: on the ROS clock the bridge's timers would never fire and the
+    recorder would end with nothing recorded. They run on the steady clock."""
+    bridge, rec = record_pair(tmp_path / "bag", levels=LEVELS[:1], episodes=2, namespace="/sim", timeout=60,
+                              use_sim_time=True)
+    assert len(load_trajectories(tmp_path / "bag")) == 2
