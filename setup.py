@@ -26,6 +26,7 @@ setup(
             "recorder = last_ros.nodes.recorder:main",
             "skill_node = last_ros.nodes.skill_node:main",
             "policy_node = last_ros.nodes.policy_node:main",
+            "lifecycle_manager = last_ros.nodes.lifecycle_manager:main",
             # offline and orchestration tools
             "last-record = last_ros.cli.record:main",
             "last-segment = last_ros.cli.segment:main",

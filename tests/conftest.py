@@ -20,7 +20,10 @@ from pathlib import Path
 
 import pytest
 
-os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid() ^ time.time_ns()).randint(1, 101))
+# Under pytest-xdist (-n N) the workers share the run's id: one random base, one domain per worker (gw0, gw1...).
+_run = os.environ.get("PYTEST_XDIST_TESTRUNUID") or str(os.getpid() ^ time.time_ns())
+_worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
+os.environ["ROS_DOMAIN_ID"] = str((random.Random(_run).randint(1, 101) + _worker - 1) % 101 + 1)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 # A suite started in the background (`cmd &` in a script, nohup) inherits SIGINT ignored, and so would every
 # process it starts: Ctrl-C tests would then test nothing. Handled here, it is default again in the children.

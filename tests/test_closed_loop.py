@@ -46,15 +46,14 @@ def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills
 def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path):
     """Kill -9 policy_node inside episode 0 and start another: the bridge ends episode 0 as truncated after
     its timeout, and the new policy node, which joined in the middle of it, plays the next episodes."""
-    # Long enough to be killed in the middle (the team plays 300 steps/s, and the watch may be matched late).
-    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 1000, 20.0
+    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 20.0
     ckpt = Checkpoint(checkpoints["bc"])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
-    assert want[0].steps > 500
+    assert want[0].steps > 200  # long enough to be killed in the middle (the team plays 300 steps/s)
     got, on_line = recorded_counter()
-    watch = _Driver("/kill")
+    watch = _Driver("/kill", observe=True)  # the bridge waits for it: it sees episode 0 from its first step
     team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
-                      action_timeout_s=timeout, on_line=on_line)
+                      action_timeout_s=timeout, on_line=on_line, watchers=1)
     try:
         wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 60, "step 5 of episode 0")
         os.kill(team["policy_node"].proc.pid, signal.SIGKILL)
@@ -86,7 +85,7 @@ class _Driver:
     """A node of the test's own: it watches the topics, or plays the bridge (and for policy_node the
     skill node)."""
 
-    def __init__(self, namespace):
+    def __init__(self, namespace, observe=False):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
@@ -98,8 +97,10 @@ class _Driver:
         self.node = rclpy.create_node("test_driver", namespace=namespace)
         self.obs_pub = self.node.create_publisher(Observation, "observation", qos_profile("observation"))
         self.skill_pub = self.node.create_publisher(Skill, "skill", qos_profile("skill"))
-        # No observation subscription: a bridge counts those before it starts.
+        # An observation subscription only when asked: a bridge counts those before it starts.
         self.actions, self.skills = [], []
+        if observe:
+            self.node.create_subscription(Observation, "observation", lambda m: None, qos_profile("observation"))
         self.node.create_subscription(Action, "action", lambda m: self.actions.append(m), qos_profile("action"))
         self.node.create_subscription(Skill, "skill", lambda m: self.skills.append(m), qos_profile("skill"))
         self.executor = SingleThreadedExecutor()
@@ -107,6 +108,18 @@ class _Driver:
         self.stop = threading.Event()
         self.spinner = threading.Thread(target=lambda: [self.executor.spin_once(0.05) for _ in iter(self.stop.is_set, True)])
         self.spinner.start()
+
+    def client(self, name, srv_type=None):
+        from lifecycle_msgs.srv import ChangeState
+
+        client = self.node.create_client(srv_type or ChangeState, name)
+        wait_for(lambda: client.wait_for_service(timeout_sec=0.1), 60, name)
+        return client
+
+    def call(self, client, request):
+        future = client.call_async(request)
+        wait_for(future.done, 30, f"the answer of {client.srv_name}")
+        return future.result()
 
     def obs(self, episode, step, step_data, last_action=-1, ended=False, run=""):
         return self.Observation(episode_id=episode, step=step, run_id=run, level=EVAL_LEVEL, seed=SEEDS.start,
@@ -180,6 +193,81 @@ def test_policy_node_joins_by_step_and_counts_what_it_ignores(checkpoints):
     assert counts.pop("duplicate skill", 0) + counts.pop("stale skill", 0) == 4 and not counts, ignored
 
 
+def test_a_managed_policy_node_walks_its_transitions_and_swaps_its_checkpoint_between_episodes(checkpoints,
+                                                                                                tmp_path):
+    """configure loads, activate answers, deactivate stops answering, cleanup frees; the checkpoint is set
+    while unconfigured and refused in any other state. BC plays episode 0, LAST's pi episode 1, one process."""
+    from last_ros.envs import Episode
+    from lifecycle_msgs.msg import Transition
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    def play(ckpt, skills, n):
+        """pi's first n actions in process (with these skills, for a method that has them), and the views."""
+        low, env = ckpt.low_level(), Episode(EVAL_LEVEL)
+        views = [env.reset(SEEDS.start)]
+        low.reset(0, ckpt.goals(views[0].mission), SEEDS.start)
+        actions = []
+        for t in range(n):
+            a, _ = low.step(views[t].image[None], [views[t].direction], *(([skills[t]], [True]) if skills else ()))
+            actions.append(int(a[0]))
+            views.append(env.step(actions[-1]))
+        return actions, views
+
+    skills = [3, 3, 5, 5]
+    bc_actions, views = play(Checkpoint(checkpoints["bc"]), None, 4)
+    last_actions, last_views = play(Checkpoint(checkpoints["last"]), skills, 4)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    policy = NodeProcess("policy_node", "/mg", {"checkpoint": str(junk), "autostart": False})
+    drv = _Driver("/mg")
+    node = drv.node
+    change = drv.client("/mg/policy_node/change_state")
+    setter = drv.client("/mg/policy_node/set_parameters", SetParameters)
+
+    def transition(label):
+        return drv.call(change, change.srv_type.Request(transition=Transition(label=label))).success
+
+    def set_checkpoint(path):
+        req = SetParameters.Request(parameters=[Parameter("checkpoint", value=str(path)).to_parameter_msg()])
+        return drv.call(setter, req).results[0]
+
+    def episode(number, views, actions, skills=None):
+        for t in range(len(actions)):
+            if skills:
+                drv.skill_pub.publish(drv.Skill(episode_id=number, step=t, skill=skills[t], beta=True))
+            drv.obs_pub.publish(drv.obs(number, t, views[t], actions[t - 1] if t else -1))
+            wait_for(lambda: sum(a.episode_id == number for a in drv.actions) == t + 1, 20, f"step {t}'s action")
+        drv.obs_pub.publish(drv.obs(number, len(actions), views[len(actions)], actions[-1], ended=True))
+        return [a.action for a in drv.actions if a.episode_id == number]
+
+    try:
+        assert not transition("configure")  # a damaged checkpoint: the node stays unconfigured, alive
+        assert any("not a loadable checkpoint" in x and "[ERROR]" in x for x in policy.lines)
+        assert set_checkpoint(checkpoints["bc"]).successful
+        assert transition("configure")
+        refused = set_checkpoint(checkpoints["last"])  # inactive, not unconfigured
+        assert not refused.successful and "read at configure: deactivate and clean up first" in refused.reason
+        assert node.count_publishers("/mg/action") == 0  # configured is not active: nothing answers yet
+        assert transition("activate")
+        wait_for(lambda: node.count_publishers("/mg/action") == 1, 20, "the action publisher")
+        wait_for(lambda: drv.obs_pub.get_subscription_count() == 1, 20, "the observation subscription")
+        assert episode(0, views, bc_actions) == bc_actions
+        assert transition("deactivate")
+        wait_for(lambda: node.count_publishers("/mg/action") == 0, 20, "the action publisher to go")
+        assert transition("cleanup") and set_checkpoint(checkpoints["last"]).successful
+        assert transition("configure") and transition("activate")
+        wait_for(lambda: node.count_publishers("/mg/action") == 1, 20, "the action publisher again")
+        wait_for(lambda: drv.obs_pub.get_subscription_count() == 1, 20, "the observation subscription")
+        assert episode(1, last_views, last_actions, skills) == last_actions
+        ignored = _ignored(policy)
+    finally:
+        policy.stop()
+        drv.close()
+    assert any("pi of" in x and "(bc," in x for x in policy.lines) and any("(last," in x for x in policy.lines)
+    assert ignored == "none"
+
+
 def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoints):
     from last_ros.envs import Episode
 
@@ -238,7 +326,9 @@ def test_a_team_whose_node_fails_at_start_up_fails_and_leaves_no_bag(checkpoints
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     team = start_team("/bad", junk, True, [EVAL_LEVEL], [0], 2, tmp_path / "bag")
-    with pytest.raises(GraphRunError, match="exited with status 2"):
+    # the model nodes wait unconfigured; the manager names the one that failed, and its log says why
+    with pytest.raises(GraphRunError, match=r"(?s)lifecycle_manager exited with status 1.*skill_node failed to "
+                                            r"configure.*not a loadable checkpoint"):
         finish_team(team, lambda: 0)
     assert not (tmp_path / "bag").exists()
     # the plain launcher, with a level the bridge refuses

@@ -3,6 +3,7 @@ per-episode rows and the pictures; bad input is a clear error that leaves nothin
 
 import csv
 import json
+import os
 import subprocess
 
 import pytest
@@ -103,3 +104,33 @@ def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_pa
     r = subprocess.run(["last-eval", str(checkpoints["last"]), "--out", str(out)], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "never overwritten" in r.stderr and (out / "keep").read_text() == "x"
+
+
+def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path):
+    """`kill <last-eval>` left its recorder, skill_node, policy_node and env_bridge running with ppid 1."""
+    import signal
+
+    from conftest import wait_for
+
+    out = tmp_path / "eval"
+    proc = subprocess.Popen(["last-eval", str(checkpoints["last"]), "--levels", "BabyAI-MiniBossLevel-v0",
+                             "--episodes", "200", "--max-steps", "60", "--no-progress", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        logs = out / "bags" / "last" / "logs"
+        wait_for(lambda: any("recorded 1/" in p.read_text() for p in logs.glob("recorder_*.log")), 120,
+                 "the first recorded episode")
+        nodes = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert len(nodes) >= 4, nodes  # recorder, skill_node, policy_node, env_bridge (the manager may be done)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:  # a failed assertion above: stop it the way under test, then for sure
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    assert proc.returncode != 0 and "interrupted: closing the bags" in stderr, stderr[-2000:]
+    left = [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
+    assert left == [], left  # every node it started is gone, none left to ppid 1

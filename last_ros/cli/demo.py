@@ -36,6 +36,9 @@ class DemoConfig:
 
 
 def main(argv=None) -> int:
+    from ..nodes.processes import stop_on_signals
+
+    stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
     ap = argparse.ArgumentParser(prog="last-demo", description=__doc__.split("\n\n")[0])
     add_dataclass_options(ap, DemoConfig)
     args = dataclass_from_args(DemoConfig, ap.parse_args(argv))

@@ -37,6 +37,9 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
+    from ..nodes.processes import stop_on_signals
+
+    stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
     ap, parsed = parse_args(argv)
     args = dataclass_from_args(EvalConfig, parsed)
     from ..agent import Checkpoint

@@ -96,6 +96,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
 
     from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
+    stop_on_signals()  # before the first node starts: a signal from here on stops every one of them
     workers = min(workers, episodes)
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -123,27 +124,25 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     pairs = []
     t0 = time.perf_counter()
     run = uuid.uuid4().hex[:8]  # this run's own namespace and id: runs sharing a ROS graph never mix
-    for w in range(workers):
-        n = episodes // workers + (w < episodes % workers)
-        ns, run_id = f"/r{run}/w{w}", f"{run}-w{w}"
-        rec = NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels), "run_id": run_id},
-                          logs / f"recorder_w{w}.log", recorder_line(w), env)
-        bridge = NodeProcess("env_bridge", ns, {
-            "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
-            "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
-        }, logs / f"env_bridge_w{w}.log", bridge_line, env)
-        pairs.append((bridge, rec))
-
     status = 0
-    stop_on_signals()
     try:
+        for w in range(workers):
+            n = episodes // workers + (w < episodes % workers)
+            ns, run_id = f"/r{run}/w{w}", f"{run}-w{w}"
+            pairs.append((None, NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels),
+                                                             "run_id": run_id},
+                                            logs / f"recorder_w{w}.log", recorder_line(w), env)))
+            pairs[-1] = (NodeProcess("env_bridge", ns, {
+                "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
+                "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
+            }, logs / f"env_bridge_w{w}.log", bridge_line, env), pairs[-1][1])
         for w, (bridge, rec) in enumerate(pairs):
             say = lambda text: tqdm.write(f"{text}; logs in {logs}", file=sys.stderr)  # noqa: E731
             status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
     except KeyboardInterrupt:
         status = 130
         tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
-        stop_after_interrupt([p for pair in pairs for p in pair])
+        stop_after_interrupt([p for pair in pairs for p in pair if p is not None])
     finally:
         bar.close()
     wall = time.perf_counter() - t0

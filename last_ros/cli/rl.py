@@ -14,7 +14,11 @@ import sys
 
 
 def main(argv=None) -> int:
+    from ..nodes.processes import stop_on_signals
     from ..options import add_dataclass_options, dataclass_from_args
+
+    stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
+
     from ..rl.loop import RLConfig, train_rl
 
     ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],

@@ -29,12 +29,15 @@ class GraphRunError(RuntimeError):
 def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str], first_seeds: list[int],
                episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
-               env: dict | None = None, run_id: str = "", reload: bool = False) -> dict:
-    """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node and
-    env_bridge (driver:=policy), each its own process. `on_line(node, line)` sees their output. With
-    `episodes` 0 the bridge plays until stopped; with `reload` the skill node follows the checkpoint file."""
+               env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0) -> dict:
+    """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
+    a lifecycle_manager that configures and activates the model nodes in order, and env_bridge
+    (driver:=policy), each its own process. `on_line(node, line)` sees their output. With `episodes` 0 the
+    bridge plays until stopped; with `reload` the skill node follows the checkpoint file. `watchers`: more
+    observation subscribers (a viewer, a monitor) the bridge waits for, so they see every episode whole."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
-    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id}
+    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
+             "autostart": False}
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}
@@ -45,12 +48,26 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
         team["skill_node"] = NodeProcess("skill_node", namespace, {**model, "reload": reload}, log("skill_node"),
                                          line("skill_node"), env)
     team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
+    subscribers = len(team) + watchers
+    managed = [name for name in ("skill_node", "policy_node") if name in team]
+    team["lifecycle_manager"] = NodeProcess("lifecycle_manager", namespace, {"node_names": managed},
+                                            log("lifecycle_manager"), line("lifecycle_manager"), env)
     # The bridge starts its first episode once the recorder, skill_node and policy_node are matched.
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
         "driver": "policy", "levels": list(levels), "episodes": episodes, "seed": list(first_seeds),
         "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
-        "wait_for_subscribers": len(team), "run_id": run_id}, log("env_bridge"), line("env_bridge"), env)
+        "wait_for_subscribers": subscribers, "run_id": run_id}, log("env_bridge"), line("env_bridge"), env)
     return team
+
+
+def failed_member(team: dict, skip=("env_bridge",)):
+    """The first member of a team that has exited when it should not have (a model node at all; the
+    recorder or the lifecycle manager with a non-zero status: theirs may end), or None."""
+    for name, proc in team.items():
+        code = proc.poll()
+        if name not in skip and code is not None and (name not in ("recorder", "lifecycle_manager") or code):
+            return proc
+    return None
 
 
 def finish_team(team: dict, recorded=None, say=None) -> int:
@@ -59,13 +76,15 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
     nodes. 0 if every node succeeded."""
     bridge = team["env_bridge"]
     while bridge.poll() is None:
-        for name, proc in team.items():
-            if name != "env_bridge" and proc.poll() is not None and (name != "recorder" or proc.poll() != 0):
-                for p in team.values():
-                    p.stop()
-                tail = "\n".join(proc.lines[-4:])
-                raise GraphRunError(f"{proc.name} exited with status {proc.proc.returncode} before the episodes "
-                                    f"ended:\n{tail}")
+        proc = failed_member(team)
+        if proc is not None:
+            for p in team.values():
+                p.stop()
+            # the manager says which node failed; that node's own log says why
+            why = [x for p in team.values() if p is not proc for x in p.lines if "[ERROR]" in x or "[FATAL]" in x]
+            tail = "\n".join(proc.lines[-4:] + why[-4:])
+            raise GraphRunError(f"{proc.name} exited with status {proc.proc.returncode} before the episodes "
+                                f"ended:\n{tail}")
         time.sleep(0.05)
     if "recorder" in team:
         status = finish_pair(bridge, team["recorder"], recorded, say)
@@ -74,6 +93,8 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
     for name in ("skill_node", "policy_node"):
         if name in team and team[name].stop() != 0:
             status = 1
+    for proc in team.values():  # a manager still bringing the team up (a bridge that failed at start)
+        proc.stop()
     return status
 
 

@@ -10,7 +10,10 @@ from collections.abc import Callable
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.timer import Timer
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import contract
@@ -31,18 +34,19 @@ class ParameterError(ValueError):
     """A node parameter that cannot work; reported at start-up."""
 
 
-def declare(node, parameters: dict) -> Callable[[str], object]:
+def declare(node, parameters: dict, writable=()) -> Callable[[str], object]:
     """Declare a node's PARAMETERS ({name: (default, description[, (low, high)])}); returns a getter. A range
     is part of the descriptor (ros2 param describe shows it), and a value outside it at start-up is a
-    ParameterError naming the parameter and its value. Every parameter is read once, at start-up, so each
-    is read-only: `ros2 param set` is refused instead of answering "successful" and changing nothing."""
+    ParameterError naming the parameter and its value. A parameter is read once, at start-up, so it is
+    read-only (`ros2 param set` is refused instead of answering "successful" and changing nothing), except
+    the `writable` ones, which a managed node reads again at each configure."""
     import re
 
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterValueException
 
     for name, (default, text, *bounds) in parameters.items():
-        descriptor = ParameterDescriptor(description=text, read_only=True)
+        descriptor = ParameterDescriptor(description=text, read_only=name not in writable)
         if bounds == [ONE_OR_LIST]:
             descriptor.dynamic_typing = True  # a value or a list of them: checked by one_or_list()
         elif bounds:
@@ -106,7 +110,7 @@ class LastNode(Node):
         self.done, self.status = False, 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         try:
-            self.param = declare(self, self.PARAMETERS)
+            self.param = declare(self, self.PARAMETERS, getattr(self, "CONFIGURED", ()))
             self.warn_unknown_parameters()
             self.setup()
         except (ParameterError, ParameterException, ValueError) as exc:
@@ -134,9 +138,9 @@ class LastNode(Node):
     def finish(self) -> None:
         pass
 
-    def log_while_waiting(self, waiting_for: Callable[[], str]) -> None:
+    def log_while_waiting(self, waiting_for: Callable[[], str]):
         """Log "waiting for <what>" every WAIT_LOG_S seconds for as long as `waiting_for()` names something, so
-        a team that does not start says why; stop at the first empty answer."""
+        a team that does not start says why; stop at the first empty answer. Returns the timer."""
         def say():
             what = waiting_for()
             if what:
@@ -144,9 +148,87 @@ class LastNode(Node):
             else:
                 timer.cancel()
         timer = self.create_timer(WAIT_LOG_S, say)
+        return timer
 
 
 WAIT_LOG_S = 5.0
+
+
+class ManagedNode(LastNode, LifecycleNode):
+    """A node that holds a model, managed the way nav2 manages its servers (a ROS 2 lifecycle node):
+
+    - configure: read the CONFIGURED parameters and load (`configure()`; a bad checkpoint fails the
+      transition, logged, and the node stays unconfigured);
+    - activate: make the publishers and subscriptions and start answering (`activate()`);
+    - deactivate: take them down again (`deactivate()`), so a bridge pauses before its next episode;
+    - cleanup: free the model (`cleanup()`).
+
+    The CONFIGURED parameters (the checkpoint, its device, ...) can be set while the node is unconfigured
+    and take effect at the next configure: a checkpoint is swapped by deactivate, cleanup, set, configure,
+    activate, without a new process. In any other state a change is refused, never accepted and ignored.
+    With `autostart` (the default, for `ros2 run`) the node configures and activates itself at start and
+    a failure to configure ends it with status 2; a manager (lifecycle_manager, which the launch files and
+    last-eval start) runs it with autostart:=false and drives the transitions."""
+
+    CONFIGURED: tuple = ()
+
+    def setup(self):
+        self.held: list = []  # what activate() made, taken down by deactivate()
+        self.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        state = self._state_machine.current_state[1]  # (id, label); rclpy has no public getter
+        names = ", ".join(p.name for p in params if p.name in self.CONFIGURED)
+        if names and state != "unconfigured":
+            return SetParametersResult(successful=False, reason=f"{names}: read at configure: deactivate and "
+                                       f"clean up first (the node is {state})")
+        return SetParametersResult(successful=True)
+
+    def hold(self, entity):
+        self.held.append(entity)
+        return entity
+
+    def on_configure(self, state):
+        try:
+            self.configure()
+        except (ParameterError, ValueError) as exc:
+            log = self.get_logger().fatal if self.param("autostart") else self.get_logger().error
+            log(str(exc))
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        self.activate()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state):
+        for entity in reversed(self.held):
+            (self.destroy_timer if isinstance(entity, Timer) else self.destroy_publisher
+             if isinstance(entity, Publisher) else self.destroy_subscription)(entity)
+        self.held = []
+        self.deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        self.cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        return TransitionCallbackReturn.SUCCESS
+
+    def configure(self) -> None:
+        pass
+
+    def activate(self) -> None:
+        pass
+
+    def deactivate(self) -> None:
+        pass
+
+    def cleanup(self) -> None:
+        pass
 
 
 def model_parameters(checkpoint: str, greedy: str) -> dict:
@@ -158,6 +240,7 @@ def model_parameters(checkpoint: str, greedy: str) -> dict:
         "window": (0, "causal attention span in steps; 0: the checkpoint's", ANY),
         "run_id": ("", "answer only this run's messages (a bridge's run_id; launch files and last-eval set it); "
                        "empty: each run from its first step 0 on"),
+        "autostart": (True, "configure and activate at start; false: wait for a lifecycle manager"),
     }
 
 
@@ -258,6 +341,12 @@ def run(node_class, args=None) -> int:
     except StartupError:
         rclpy.shutdown()
         return 2
+    if isinstance(node, ManagedNode) and node.param("autostart"):
+        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            node.destroy_node()
+            rclpy.shutdown()
+            return 2
+        node.trigger_activate()
     executor = make_executor()
     executor.add_node(node)
     try:

@@ -33,13 +33,18 @@ class Lockstep:
     def where(self, episode: int, step: int, run: str = "") -> str:
         if run == self.run and episode == self.episode:
             return CURRENT if step == self.step else STALE if step < self.step else AHEAD
-        if run == self.run and episode < self.episode:
+        if run == self.run and self.episode is not None and episode < self.episode:
             return STALE
         return NEW if step == 0 else UNSEEN
 
     def begin(self, episode: int, run: str = "") -> None:
         self.run, self.episode, self.step = run, episode, 0
         self.episodes += 1
+
+    def forget(self) -> None:
+        """Drop the episode in force (a node paused in its middle does not take it up again); the run's
+        older episodes stay stale."""
+        self.episode, self.step = None, 0
 
     def answered(self) -> None:
         self.step += 1

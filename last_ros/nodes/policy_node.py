@@ -13,45 +13,59 @@ from __future__ import annotations
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
-from ._common import LastNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
+from ._common import ManagedNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
 from .lockstep import CURRENT, NEW, Lockstep
 
 
-class PolicyNode(LastNode):
+class PolicyNode(ManagedNode):
     NAME = "policy_node"
     PARAMETERS = model_parameters("a last-train checkpoint.pt",
                                   "the most likely action; false samples it (seeded by each episode's seed)")
+    CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id")
 
     def setup(self):
-        get = self.param
-        ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
-        self.low = ckpt.low_level(1, bool(get("greedy")))
-        self.skills, self.run_id = self.low.skills, get("run_id")
-        self.goals = ckpt.goals
+        super().setup()
         self.order = Lockstep()
         self.obs: Observation | None = None  # the current step's observation, until its skill comes
         self.skill: dict[tuple[str, int, int], Skill] = {}  # skills that came before their observation
         self.action_pub = None
-        if self.skills:
-            self.create_subscription(Skill, contract.SKILL, self.on_skill, qos_profile(contract.SKILL))
-        self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
-                                 qos_profile(contract.OBSERVATION))
-        # A bridge waits for an action publisher: offer one only once skill_node's skills can reach us.
-        self.ready_timer = self.create_timer(0.02, self.offer_actions)
-        skill_topic, obs_topic = (self.resolve_topic_name(t) for t in (contract.SKILL, contract.OBSERVATION))
-        self.log_while_waiting(lambda: f"a publisher of {skill_topic} (a skill_node)" if self.action_pub is None else
-                               "" if self.order.episodes else f"observations on {obs_topic}" + (
-                                   f" of run {self.run_id}" if self.run_id else ""))
+
+    def configure(self):
+        get = self.param
+        ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
+        self.low = ckpt.low_level(1, bool(get("greedy")))
+        self.skills, self.run_id, self.goals = self.low.skills, get("run_id"), ckpt.goals
         self.get_logger().info(f"pi of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), "
                                f"{'with skills' if self.skills else 'no skills'}, "
                                f"{'greedy' if get('greedy') else 'sampled'}, {get('device')}")
+
+    def activate(self):
+        if self.skills:
+            self.hold(self.create_subscription(Skill, contract.SKILL, self.on_skill, qos_profile(contract.SKILL)))
+        self.hold(self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
+                                           qos_profile(contract.OBSERVATION)))
+        # A bridge waits for an action publisher: offer one only once skill_node's skills can reach us.
+        self.ready_timer = self.hold(self.create_timer(0.02, self.offer_actions))
+        skill_topic, obs_topic = (self.resolve_topic_name(t) for t in (contract.SKILL, contract.OBSERVATION))
+        begun = self.order.episodes
+        self.hold(self.log_while_waiting(
+            lambda: f"a publisher of {skill_topic} (a skill_node)" if self.action_pub is None else
+            "" if self.order.episodes > begun else f"observations on {obs_topic}" + (
+                f" of run {self.run_id}" if self.run_id else "")))
 
     def offer_actions(self):
         if self.skills and self.count_publishers(self.resolve_topic_name(contract.SKILL)) == 0:
             return
         self.ready_timer.cancel()
-        self.action_pub = self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION))
+        self.action_pub = self.hold(self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION)))
         self.act()
+
+    def deactivate(self):
+        self.action_pub, self.obs, self.skill = None, None, {}  # a bridge pauses before its next episode
+        self.order.forget()
+
+    def cleanup(self):
+        self.low = self.goals = None
 
     def on_observation(self, msg: Observation):
         if self.run_id and msg.run_id != self.run_id:

@@ -150,13 +150,17 @@ _signalled: list[int] = []  # the signal that ended the run, as stop_on_signals(
 
 def stop_on_signals():
     """SIGTERM and SIGHUP (what a service manager sends) end a run as Ctrl-C does: a KeyboardInterrupt
-    in the main thread, so its children are stopped, its bags closed and its summary printed."""
+    in the main thread, so its children are stopped, its bags closed and its summary printed. Called as a
+    CLI's first instruction, before it starts any node. SIGINT too is a KeyboardInterrupt even where the
+    shell started us ignoring it (a background job): Python would otherwise keep it ignored."""
     def handler(signum, frame):
         _signalled.append(signum)
         raise KeyboardInterrupt
 
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, handler)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def stop_after_interrupt(nodes) -> None:

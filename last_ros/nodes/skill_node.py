@@ -14,11 +14,11 @@ from __future__ import annotations
 from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
-from ._common import LastNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
+from ._common import ManagedNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
 from .lockstep import CURRENT, NEW, Lockstep
 
 
-class SkillNode(LastNode):
+class SkillNode(ManagedNode):
     NAME = "skill_node"
     PARAMETERS = {
         **model_parameters("a last-train checkpoint.pt (a method with skills)",
@@ -26,28 +26,39 @@ class SkillNode(LastNode):
         "reload": (False, "read the checkpoint's p again at an episode's start when the file has changed "
                           "(how online RL over the graph hands its policy to the skill nodes)"),
     }
+    CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id", "reload")
 
     def setup(self):
+        super().setup()
+        self.order, self.reloads, self.path, self.reload = Lockstep(), 0, None, False
+
+    def configure(self):
         get = self.param
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
-        self.reload, self.path, self.run_id = bool(get("reload")), ckpt.path, get("run_id")
-        self.version, self.reloads = self.path.stat().st_mtime_ns, 0
-        self.high = ckpt.high_level(1, bool(get("greedy")))
-        if self.high is None:
+        high = ckpt.high_level(1, bool(get("greedy")))
+        if high is None:
             raise ParameterError(f"parameter checkpoint={get('checkpoint')!r}: a {ckpt.name} checkpoint has no "
                                  "skills; run policy_node alone")
-        self.goals = ckpt.goals
-        self.order = Lockstep()
-        self.skill_pub = self.create_publisher(Skill, contract.SKILL, qos_profile(contract.SKILL))
-        self.term_pub = self.create_publisher(Termination, contract.TERMINATION, qos_profile(contract.TERMINATION))
-        # Subscribed last: a bridge waiting for subscribers starts only once this node can answer.
-        self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
-                                 qos_profile(contract.OBSERVATION))
-        topic = self.resolve_topic_name(contract.OBSERVATION)
-        self.log_while_waiting(lambda: "" if self.order.episodes else f"observations on {topic}" + (
-            f" of run {self.run_id}" if self.run_id else ""))
+        self.high, self.goals = high, ckpt.goals
+        self.reload, self.path, self.run_id = bool(get("reload")), ckpt.path, get("run_id")
+        self.version = self.path.stat().st_mtime_ns
         self.get_logger().info(f"p of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), skills "
                                f"{ckpt.kept or 'all'}, {'greedy' if get('greedy') else 'sampled'}, {get('device')}")
+
+    def activate(self):
+        self.skill_pub = self.hold(self.create_publisher(Skill, contract.SKILL, qos_profile(contract.SKILL)))
+        self.term_pub = self.hold(self.create_publisher(Termination, contract.TERMINATION,
+                                                        qos_profile(contract.TERMINATION)))
+        # Subscribed last: a bridge waiting for subscribers starts only once this node can answer.
+        self.hold(self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
+                                           qos_profile(contract.OBSERVATION)))
+        topic, begun = self.resolve_topic_name(contract.OBSERVATION), self.order.episodes
+        self.hold(self.log_while_waiting(lambda: "" if self.order.episodes > begun else f"observations on {topic}"
+                                         + (f" of run {self.run_id}" if self.run_id else "")))
+        self.order.forget()
+
+    def cleanup(self):
+        self.high = self.goals = None  # the network goes with them
 
     def on_observation(self, msg: Observation):
         if self.run_id and msg.run_id != self.run_id:

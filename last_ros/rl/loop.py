@@ -29,7 +29,7 @@ import torch
 from ..agent import Agent, Checkpoint
 from ..data import BagTail
 from ..envs.levels import eval_seeds, rl_seeds
-from ..evaluate.graph import start_team
+from ..evaluate.graph import failed_member, start_team
 from ..evaluate.rollout import run_episodes
 from ..models.checkpoint import load_checkpoint, save_checkpoint
 from ..options import option
@@ -230,10 +230,10 @@ class GraphCollector:
         policies, are passed over, so that the budget and the update ratio count what the learner used."""
         while True:
             for team in self.teams:
-                for name, proc in team.items():
-                    if proc.poll() is not None:
-                        raise RuntimeError(f"{proc.name} exited with status {proc.proc.returncode}: "
-                                           + " | ".join(proc.lines[-3:]))
+                proc = failed_member(team, skip=())  # its bridge plays for ever: it too must not end
+                if proc is not None:
+                    raise RuntimeError(f"{proc.name} exited with status {proc.proc.returncode}: "
+                                       + " | ".join(proc.lines[-3:]))
             for path in sorted(self.bags.rglob("*.mcap")) if self.bags.exists() else []:
                 tail = self.tails.setdefault(path, BagTail(path))
                 self.pending += [t for t in tail.new_episodes(skills=True)
