@@ -10,11 +10,13 @@ alone; the fast tier trains and segments on `demo_bag`, the same bot's
 demonstrations written without ROS (tests/synthetic.py).
 """
 
+import contextlib
 import os
 import random
 import shutil
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -56,6 +58,28 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+@contextlib.contextmanager
+def spinning(namespace: str, name: str = "test_driver"):
+    """An rclpy node of the test's own, spun in a thread (it may add publishers and subscriptions as it goes)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    rclpy.init()
+    node = rclpy.create_node(name, namespace=namespace)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [executor.spin_once(0.05) for _ in iter(stop.is_set, True)])
+    spinner.start()
+    try:
+        yield node
+    finally:
+        stop.set()
+        spinner.join()
+        node.destroy_node()
+        rclpy.shutdown()
 
 
 def exits(proc, timeout: float, when: str, context=()) -> int:

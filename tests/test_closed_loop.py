@@ -351,3 +351,24 @@ def test_help_prints_the_parameters_and_runs_nothing(node, tmp_path):
     lines = r.stdout.splitlines()
     for line in lines[lines.index("parameters:") + 1:]:
         assert line.count("default") == 1, line  # said once, by --help itself
+
+
+def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkpoints, tmp_path):
+    """Both teams in /e0 on one domain, as two launches with the default namespace would be: each answers,
+    plays and records only its own run (before, the recorders took the first run id they saw and the teams
+    answered each other: stale actions, episodes truncated at step 0)."""
+    runs = {"a": (EVAL_LEVEL, 4), "b": ("BabyAI-MiniBossLevel-v0", 3)}
+    procs = {k: subprocess.Popen([sys.executable, str(ROOT / "launch_scripts" / "eval_plain.py"), "--checkpoint",
+                                  str(checkpoints["last"]), "--levels", level, "--episodes", str(n), "--max-steps",
+                                  "40", "--bag", str(tmp_path / k)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 text=True)
+             for k, (level, n) in runs.items()}
+    outputs = {k: p.communicate(timeout=300)[0] for k, p in procs.items()}
+    for k, (level, n) in runs.items():
+        assert procs[k].returncode == 0, outputs[k][-3000:]
+        trajs = load_trajectories(tmp_path / k)
+        assert sorted((t.provenance.level, t.provenance.seed) for t in trajs) == \
+            [(level, s) for s in eval_seeds(level, n)]
+        assert "truncated at step" not in outputs[k] and "0 truncated for want of an action" in outputs[k]
+    # they did share the graph: a team's nodes saw the other's observations, and left them alone
+    assert any("foreign observation" in out for out in outputs.values()), outputs

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from conftest import SEED, assert_replays, exits, wait_for
+from conftest import SEED, assert_replays, exits, spinning, wait_for
 from last_ros.nodes.processes import NodeProcess
 from last_ros.data import load_trajectories
 from last_ros.envs import demonstrate
@@ -84,3 +84,35 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
     assert [t.actions.tolist() for t in trajs] == expected
     for t in trajs:
         assert_replays(t)
+
+
+def test_a_policy_that_stops_answering_costs_a_bounded_wait_and_fails_the_run():
+    """The policy answers three steps, then goes: the episode ends truncated after action_timeout_s, the
+    bridge waits policy_wait_s for another policy before the next episode, then ends the run, failed (it
+    waited without bound: 11 minutes, until the policy came back)."""
+    from last_ros.nodes._common import qos_profile
+    from last_ros_msgs.msg import Action, Observation
+
+    with spinning("/gone", "test_policy") as node:
+        pub = [node.create_publisher(Action, "action", qos_profile("action"))]
+        answered = []
+
+        def on_obs(msg):
+            if pub and not (msg.terminated or msg.truncated):
+                pub[0].publish(Action(episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id, action=2,
+                                      source="policy"))
+                answered.append(msg.step)
+
+        node.create_subscription(Observation, "observation", on_obs, qos_profile("observation"))
+        bridge = NodeProcess("env_bridge", "/gone", {"driver": "policy", "levels": "BabyAI-MiniBossLevel-v0",
+                                                     "episodes": 3, "action_timeout_s": 1.0, "policy_wait_s": 2.0})
+        try:
+            wait_for(lambda: len(answered) >= 3, 60, "three answered steps")
+            node.destroy_publisher(pub.pop())  # the policy goes
+            assert exits(bridge, 30, "after the policy went") == 1
+        finally:
+            bridge.stop()
+    lines = "\n".join(bridge.lines)
+    assert re.search(r"episode 0 \(BabyAI-MiniBossLevel-v0 seed 0\) truncated at step \d+: no action within 1 s", lines)
+    assert "no policy to answer: waiting up to 2 s" in lines
+    assert "no policy answered for 2 s: ending the run after 1 episodes" in lines, lines

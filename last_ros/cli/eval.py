@@ -55,6 +55,8 @@ def main(argv=None) -> int:
         seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
+        if not 0 < args.action_timeout < float("inf"):  # nan too: every wait has a bound
+            raise ValueError(f"--action-timeout {args.action_timeout}: a number of seconds > 0")
         probes = [x.strip() for x in args.skills if x.strip()]
         unknown = [x for x in probes if x not in SKILL_PROBES]
         if unknown:
@@ -154,7 +156,13 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     print(f"\nepisodes   {len(results)} in {wall:.0f} s ({steps / max(wall, 1e-9):.0f} episode-steps/s), {mode}"
           + (f"; {missing} missing (see the logs)" if missing else ""))
     print(f"written    {', '.join(str(p) for p in report['paths'])}")
-    return 1 if missing else 0
+    starved = [r for r in results if r.starved]
+    if starved:  # the nodes' failure, not the model's: the figures above understate it
+        print(f"last-eval: {len(starved)} episode(s) truncated for want of an action (a node stopped answering; "
+              f"the table counts them as failures, and they are not the model's): "
+              + ", ".join(f"{r.method} {r.level} seed {r.seed}" for r in starved[:10])
+              + (" ..." if len(starved) > 10 else ""), file=sys.stderr)
+    return 1 if missing or starved else 0
 
 
 if __name__ == "__main__":

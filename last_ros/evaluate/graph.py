@@ -18,7 +18,7 @@ from collections import Counter
 from pathlib import Path
 
 from ..data import load_trajectories
-from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt
+from ..nodes.processes import RECORDED, STARVED, NodeProcess, finish_pair, stop_after_interrupt
 from .rollout import EpisodeResult
 
 
@@ -112,7 +112,7 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
-    done = Counter()
+    done, starved = Counter(), set()
 
     def on_line(w):
         def on(node, line):
@@ -124,6 +124,9 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
                 done[w] = int(m.group(1))
             elif node == "env_bridge" and ("truncated at step" in line or "[ERROR]" in line or "[FATAL]" in line):
                 say(line)
+                m = STARVED.search(line)
+                if m:
+                    starved.add((m.group(1), int(m.group(2))))
         return on
 
     run = uuid.uuid4().hex[:8]  # namespaces of this run's own: evaluations sharing a ROS graph never mix
@@ -144,8 +147,11 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
     finally:
         for p in everyone:
             p.stop()
-    return [result_of(t, label) for t in sorted(load_trajectories(out), key=lambda t: (t.provenance.level,
-                                                                                          t.provenance.seed))]
+    results = [result_of(t, label) for t in sorted(load_trajectories(out), key=lambda t: (t.provenance.level,
+                                                                                             t.provenance.seed))]
+    for r in results:
+        r.starved = (r.level, r.seed) in starved
+    return results
 
 
 def result_of(traj, label: str) -> EpisodeResult:

@@ -33,6 +33,7 @@ class EpisodeResult:
     skills: list[int] = field(default_factory=list)  # k_t per step (empty without skills)
     betas: list[int] = field(default_factory=list)  # beta_t per step
     trace: dict | None = field(default=None, repr=False, compare=False)  # run_episodes(trace=True): for replay
+    starved: bool = False  # on the graph: truncated because no action came in time (the nodes, not the model)
 
     @property
     def skills_used(self) -> list[int]:

@@ -27,6 +27,9 @@ from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOv
 from ._common import ANY, ONE_OR_LIST, POSITIVE, LastNode, one_or_list, ParameterError, qos_profile, main as node_main
 
 
+RESEND_S = 1.0  # driver:=policy: an observation unanswered this long is sent again (once per RESEND_S)
+
+
 class EnvBridge(LastNode):
     NAME = "env_bridge"
     PARAMETERS = {
@@ -38,7 +41,9 @@ class EnvBridge(LastNode):
         "expert_budget": (PLANNING_BUDGET, "grid cells the bot's searches may expand per episode (its own work, not "
                                            "seconds); a seed that overruns it is skipped", POSITIVE),
         "action_timeout_s": (30.0, "driver:=policy: an episode whose action does not come in this time ends "
-                                   "truncated; 0 waits for ever", (0.0, float("inf"))),
+                                   "truncated", (0.001, float("inf"))),
+        "policy_wait_s": (120.0, "driver:=policy: how long to wait for a policy to answer again before the next "
+                                 "episode; then the run ends, failed", (0.001, float("inf"))),
         "max_steps": (0, "step limit per episode; 0: the level's own", ANY),
         "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset", ANY),
         "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
@@ -55,6 +60,7 @@ class EnvBridge(LastNode):
         self.driver = get("driver")
         self.budget = get("expert_budget")
         self.timeout_s = float(get("action_timeout_s"))
+        self.policy_wait_s = float(get("policy_wait_s"))
         self.max_steps = get("max_steps")
         self.wait_for = get("wait_for_subscribers")
         self.done_ends = bool(get("done_ends_episode"))
@@ -88,8 +94,9 @@ class EnvBridge(LastNode):
         self.paused = False  # driver:=policy: an episode waits for a policy to answer it
         self.last_action = -1
         self.waiting_since = 0.0  # when the current observation went out (driver:=policy's timeout)
+        self.resends = 0  # times the current observation was sent again
         self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0, "timeouts": 0,
-                      "foreign_actions": 0, "malformed_actions": 0}
+                      "foreign_actions": 0, "malformed_actions": 0, "resent": 0}
         self.skipped: list[str] = []
         self.t_start = None
         self.log_while_waiting(lambda: self.waiting_for() if self.t_start is None else "")
@@ -125,7 +132,7 @@ class EnvBridge(LastNode):
             if self.driver == "expert":
                 self.timer = self.create_timer(0.0, self.tick)  # from now on: as fast as the bot goes
             elif self.driver == "policy":  # the action timeout, and resuming after a pause
-                self.timer = self.create_timer(min(0.1, self.timeout_s / 4 or 0.1), self.check_timeout)
+                self.timer = self.create_timer(min(0.1, self.timeout_s / 4), self.check_timeout)
             self.begin_episode()
             return
         if self.active and self.driver == "expert":
@@ -140,8 +147,14 @@ class EnvBridge(LastNode):
             return self.finish_run()
         if self.driver == "policy" and not self.ready():
             if not self.paused:
-                self.get_logger().warning("no policy to answer: waiting for one before the next episode")
-            self.paused = True  # check_timeout() begins the episode once one is there
+                self.get_logger().warning(f"no policy to answer: waiting up to {self.policy_wait_s:g} s for one "
+                                          "before the next episode")
+                self.paused, self.paused_since = True, time.monotonic()  # check_timeout() goes on once one is there
+            elif time.monotonic() - self.paused_since > self.policy_wait_s:
+                self.get_logger().error(f"no policy answered for {self.policy_wait_s:g} s: ending the run after "
+                                        f"{self.stats['episodes']} episodes")
+                self.status = 1
+                self.finish_run()
             return
         self.paused = False
         level = self.levels[self.level_index]
@@ -204,7 +217,17 @@ class EnvBridge(LastNode):
     def check_timeout(self):
         if self.paused:
             return self.begin_episode()
-        if not self.active or not self.timeout_s or time.monotonic() - self.waiting_since < self.timeout_s:
+        if not self.active:
+            return
+        waited = time.monotonic() - self.waiting_since
+        if waited < self.timeout_s:
+            if waited >= RESEND_S * (self.resends + 1):
+                # Sent again (the timeout still runs from the first): a node that subscribed after it went out
+                # (the subscriber count can be met by another team's nodes in a shared namespace) takes it up;
+                # one that had it counts a duplicate.
+                self.resends += 1
+                self.stats["resent"] += 1
+                self.publish(self.env.last, again=True)
             return
         step = self.env.last
         self.get_logger().warning(f"episode {self.episode_id} ({self.env.level} seed {self.env.seed}) truncated at "
@@ -215,14 +238,15 @@ class EnvBridge(LastNode):
         self.publish(step)  # the same step again, now ended: recorder and nodes close the episode
         self.begin_episode()
 
-    def publish(self, step):
+    def publish(self, step, again: bool = False):
         env = self.env
         msg = Observation(episode_id=self.episode_id, step=step.step, run_id=self.run_id, level=env.level, seed=env.seed,
                           image=step.image.reshape(-1), direction=step.direction, last_action=self.last_action,
                           mission=step.mission, reward=step.reward, terminated=step.terminated,
                           truncated=step.truncated)
         msg.stamp = self.get_clock().now().to_msg()
-        self.waiting_since = time.monotonic()
+        if not again:
+            self.waiting_since, self.resends = time.monotonic(), 0
         self.obs_pub.publish(msg)
 
     def end_episode(self, step):
@@ -257,6 +281,7 @@ class EnvBridge(LastNode):
         timeouts = f", {s['timeouts']} truncated for want of an action" if self.driver == "policy" else ""
         timeouts += f", {s['foreign_actions']} actions of other runs ignored" if s["foreign_actions"] else ""
         timeouts += f", {s['malformed_actions']} malformed actions ignored" if s["malformed_actions"] else ""
+        timeouts += f", {s['resent']} observations sent again" if s["resent"] else ""
         return (f"{s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
                 f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
                 f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored{timeouts}")

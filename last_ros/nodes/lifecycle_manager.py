@@ -15,54 +15,74 @@ from __future__ import annotations
 import time
 
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState
+from lifecycle_msgs.srv import ChangeState, GetState
 
 from ._common import LastNode, ONE_OR_LIST, one_or_list
 from ._common import main as node_main
+
+
+# What a step asks for: the states that satisfy it.
+TARGETS = {"configure": ("inactive", "active"), "activate": ("active",)}
 
 
 class LifecycleManager(LastNode):
     NAME = "lifecycle_manager"
     PARAMETERS = {
         "node_names": (["skill_node", "policy_node"], "the managed nodes to bring up, in this order", ONE_OR_LIST),
-        "timeout_s": (60.0, "how long to wait for a node's lifecycle service", (0.0, float("inf"))),
+        "timeout_s": (60.0, "how long to wait for a node's lifecycle services and each answer", (0.0, float("inf"))),
     }
 
     def setup(self):
         names = one_or_list(self.param("node_names"), str, "node_names")
         self.timeout_s = float(self.param("timeout_s"))
         self.steps = [(n, "configure") for n in names] + [(n, "activate") for n in names]
-        self.managed = {n: self.create_client(ChangeState, f"{n}/change_state") for n in names}
-        self.future, self.since = None, time.monotonic()
+        self.change = {n: self.create_client(ChangeState, f"{n}/change_state") for n in names}
+        self.state = {n: self.create_client(GetState, f"{n}/get_state") for n in names}
+        self.future, self.asked, self.tried, self.since = None, "", False, time.monotonic()
         self.create_timer(0.02, self.tick)
         self.log_while_waiting(lambda: f"{self.resolve_service_name(self.steps[0][0] + '/change_state')}"
                                if self.steps and self.future is None else "")
         self.get_logger().info(f"bringing up {', '.join(names)}")
 
     def tick(self):
-        if self.done:
-            return
+        """Each step brings a node to a state, not through a transition: it asks the node's state first, and
+        again after a transition, so a node that is there already (two teams of the same node names in one
+        namespace share their lifecycle services, and either manager's request moves both) is not an error."""
+        if self.done or not self.steps:
+            return self.finish_up()
+        name, what = self.steps[0]
         if self.future is not None:
             if not self.future.done():
                 if time.monotonic() - self.since > self.timeout_s:  # the node went, or hangs in its transition
-                    self.fail(f"{self.steps[0][0]} did not answer {self.steps[0][1]} within {self.timeout_s:g} s")
+                    self.fail(f"{name} did not answer ({self.asked}) within {self.timeout_s:g} s")
                 return
-            name, what = self.steps.pop(0)
-            reply, self.future, self.since = self.future.result(), None, time.monotonic()
-            if reply is None or not reply.success:
-                return self.fail(f"{name} failed to {what} (its log says why)")
-        if not self.steps:
-            self.get_logger().info(f"active: {', '.join(self.managed)}")
-            self.done = True
-            return
-        name, what = self.steps[0]
-        if not self.managed[name].service_is_ready():
+            reply, self.future = self.future.result(), None
+            if self.asked == "change":
+                return self.ask(name, "state")  # success or not, its state says
+            if reply.current_state.label in TARGETS[what]:
+                self.steps.pop(0)
+                self.tried, self.since = False, time.monotonic()
+                return
+            if self.tried:
+                return self.fail(f"{name} failed to {what}: it is {reply.current_state.label} (its log says why)")
+            self.tried = True
+            return self.ask(name, "change", what)
+        if not (self.change[name].service_is_ready() and self.state[name].service_is_ready()):
             if time.monotonic() - self.since > self.timeout_s:
                 self.fail(f"no lifecycle service {self.resolve_service_name(name + '/change_state')} within "
                           f"{self.timeout_s:g} s: is {name} running, and managed?")
             return
-        self.future, self.since = self.managed[name].call_async(ChangeState.Request(transition=Transition(label=what))), \
-            time.monotonic()
+        self.ask(name, "state")
+
+    def ask(self, name: str, kind: str, transition: str = ""):
+        self.asked, self.since = kind, time.monotonic()
+        self.future = (self.change[name].call_async(ChangeState.Request(transition=Transition(label=transition)))
+                       if kind == "change" else self.state[name].call_async(GetState.Request()))
+
+    def finish_up(self):
+        if not self.done:
+            self.get_logger().info(f"active: {', '.join(self.change)}")
+            self.done = True
 
     def fail(self, why: str):
         self.get_logger().error(why)

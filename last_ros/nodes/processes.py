@@ -19,6 +19,7 @@ from pathlib import Path
 
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
+STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: no action within")  # the bridge's warning
 
 
 def executable(node: str) -> Path:

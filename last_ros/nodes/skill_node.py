@@ -11,11 +11,13 @@ episode it did not see begin (after a restart), are ignored and counted.
 
 from __future__ import annotations
 
+import time
+
 from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
 from ._common import ManagedNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
-from .lockstep import CURRENT, NEW, Lockstep
+from .lockstep import CURRENT, NEW, STALE, Lockstep
 
 
 class SkillNode(ManagedNode):
@@ -31,6 +33,7 @@ class SkillNode(ManagedNode):
     def setup(self):
         super().setup()
         self.order, self.reloads, self.path, self.reload = Lockstep(), 0, None, False
+        self.last = None  # the Skill and Termination of the step answered last
 
     def configure(self):
         get = self.param
@@ -74,16 +77,25 @@ class SkillNode(ManagedNode):
             self.order.begin(msg.episode_id, msg.run_id)
             self.high.reset(0, self.goals(msg.mission), msg.seed)
         elif where != CURRENT:
+            if (where == STALE and self.last is not None and msg.run_id == self.order.run
+                    and (msg.episode_id, msg.step) == (self.order.episode, self.order.step - 1)
+                    and time.monotonic() - self.answered_at > 0.5):
+                # the bridge sent its step again (it waits a second to): a policy node that joined late may
+                # lack our answer too
+                self.skill_pub.publish(self.last[0])
+                self.term_pub.publish(self.last[1])
             return self.order.ignore(where, "observation")
         choice = self.high.step(image_of(msg)[None], [msg.direction], [msg.last_action])
         beta, k = bool(choice.beta[0]), int(choice.k[0])
         beta_prob = float(choice.beta_prob[0])
         stamp = self.get_clock().now().to_msg()
         key = dict(stamp=stamp, episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id)
-        self.skill_pub.publish(Skill(**key, skill=k, beta=beta, skill_probs=choice.k_probs[0].tolist(),
-                                     beta_prob=beta_prob))
-        self.term_pub.publish(Termination(**key, beta=beta, beta_prob=beta_prob))
+        self.last = (Skill(**key, skill=k, beta=beta, skill_probs=choice.k_probs[0].tolist(), beta_prob=beta_prob),
+                     Termination(**key, beta=beta, beta_prob=beta_prob))
+        self.skill_pub.publish(self.last[0])
+        self.term_pub.publish(self.last[1])
         self.order.answered()
+        self.answered_at = time.monotonic()
 
     def refresh(self):
         """p's weights from the checkpoint file, if it changed since they were read."""
