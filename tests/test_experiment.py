@@ -175,3 +175,33 @@ def test_the_rl_band_aligns_seeds_that_evaluate_at_other_steps():
     assert [round(b["steps"]) for b in band] == [0, 1000, 2750]
     assert [round(b["success"], 4) for b in band] == [0.3, round((0.4 - 0.2 / 1.5 + 0.2 + 0.2 / 2.5) / 2, 4), 0.5]
     assert all(b["low"] <= b["success"] <= b["high"] for b in band)
+
+
+def test_a_signal_stops_the_experiments_jobs_and_a_rerun_resumes(tmp_path):
+    """`kill <last-experiment>` left its training jobs running on, unwatched."""
+    import os
+    import signal
+    import subprocess as sp
+
+    root = tmp_path / "x"
+    cmd = ["last-experiment", "--quick", "--root", str(root), "--methods", "last", "--lambdas", "0.1", "--jobs", "1",
+           "--results", str(tmp_path / "RESULTS.md")]
+    proc = sp.Popen(cmd, stdout=sp.PIPE, stderr=sp.STDOUT, text=True)
+    lines = []
+    try:
+        for line in proc.stdout:  # read until its first training job has started
+            lines.append(line)
+            if "start train" in line:
+                break
+        jobs = sp.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert jobs, "".join(lines)
+        proc.send_signal(signal.SIGTERM)
+        out = proc.communicate(timeout=90)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, "".join(lines) + out
+    assert "interrupted: stopped train last-lam0.1-s0" in out and "the same command resumes" in out, out
+    assert [pid for pid in jobs if os.path.exists(f"/proc/{pid}")] == []  # no job left running
+    folders = list(root.glob("train/last-lam0.1-s0*"))
+    assert len(folders) == 1 and not (folders[0] / "DONE").exists()  # stopped, not marked finished

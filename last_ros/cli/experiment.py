@@ -270,6 +270,9 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
+    from ..nodes.processes import stop_on_signals
+
+    stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does: its jobs are stopped too, from here on
     argv = sys.argv[1:] if argv is None else list(argv)
     ap, args = parse_args(argv)
     cfg = dataclass_from_args(ExperimentConfig, args)
@@ -289,12 +292,18 @@ def main(argv=None) -> int:
         cfg.snapshots = sorted(set(cfg.snapshots) | {cfg.epochs})
     if any(e > cfg.epochs or e < 1 for e in cfg.snapshots):
         ap.error(f"--snapshots {cfg.snapshots}: each between 1 and --epochs {cfg.epochs}")
+    exp = None
     try:
         exp = Experiment(cfg, argv)
         return exp.status() if cfg.status else exp.main()
     except (RuntimeError, ValueError) as exc:
         print(f"last-experiment: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        stopped = exp.jobs.stop() if exp is not None else []
+        print(f"last-experiment: interrupted{': stopped ' + ', '.join(stopped) if stopped else ''}; the same "
+              "command resumes (finished jobs are kept)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -109,6 +110,25 @@ class Jobs:
                 self.tick()
                 self.ticked = time.monotonic()
             time.sleep(0.5)
+
+    def stop(self, grace: float = 30.0) -> list[str]:
+        """Interrupt every running job as Ctrl-C would (each CLI stops its nodes and keeps what it saved),
+        kill what is left after `grace` seconds; the names of the jobs stopped."""
+        for _, proc, *_ in self.running:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + grace
+        for _, proc, *_ in self.running:
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        names = [name for name, *_ in self.running]
+        for *_, lock in self.running:
+            lock.close()
+        self.running, self.waiting = [], []
+        return names
 
     def wait(self) -> None:
         while self.running or self.waiting:
