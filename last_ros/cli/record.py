@@ -121,7 +121,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
         if "[ERROR]" in line or "[FATAL]" in line:
             tqdm.write(line, file=sys.stderr)
 
-    pairs = []
+    pairs, started = [], []  # (bridge, recorder) per worker; every node started, for an interrupt
     t0 = time.perf_counter()
     run = uuid.uuid4().hex[:8]  # this run's own namespace and id: runs sharing a ROS graph never mix
     status = 0
@@ -129,20 +129,21 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
         for w in range(workers):
             n = episodes // workers + (w < episodes % workers)
             ns, run_id = f"/r{run}/w{w}", f"{run}-w{w}"
-            pairs.append((None, NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels),
-                                                             "run_id": run_id},
-                                            logs / f"recorder_w{w}.log", recorder_line(w), env)))
-            pairs[-1] = (NodeProcess("env_bridge", ns, {
+            started.append(NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels),
+                                                        "run_id": run_id}, logs / f"recorder_w{w}.log",
+                                       recorder_line(w), env))
+            started.append(NodeProcess("env_bridge", ns, {
                 "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
                 "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
-            }, logs / f"env_bridge_w{w}.log", bridge_line, env), pairs[-1][1])
+            }, logs / f"env_bridge_w{w}.log", bridge_line, env))
+            pairs.append((started[-1], started[-2]))
         for w, (bridge, rec) in enumerate(pairs):
             say = lambda text: tqdm.write(f"{text}; logs in {logs}", file=sys.stderr)  # noqa: E731
             status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
     except KeyboardInterrupt:
         status = 130
         tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
-        stop_after_interrupt([p for pair in pairs for p in pair if p is not None])
+        stop_after_interrupt(started)
     finally:
         bar.close()
     wall = time.perf_counter() - t0

@@ -90,11 +90,9 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
         status = finish_pair(bridge, team["recorder"], recorded, say)
     else:
         status = int(bridge.wait() != 0)
-    for name in ("skill_node", "policy_node"):
-        if name in team and team[name].stop() != 0:
+    for name, proc in team.items():  # the model nodes, and a manager still bringing up a team whose bridge failed
+        if proc.stop() != 0 and name in ("skill_node", "policy_node"):
             status = 1
-    for proc in team.values():  # a manager still bringing the team up (a bridge that failed at start)
-        proc.stop()
     return status
 
 

@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.publisher import Publisher
@@ -102,15 +103,14 @@ class LastNode(Node):
 
     NAME = ""
     PARAMETERS: dict = {}
+    CONFIGURED: tuple = ()  # parameters a ManagedNode reads at each configure: writable while unconfigured
 
     def __init__(self):
-        from rclpy.exceptions import ParameterException
-
         super().__init__(self.NAME)
         self.done, self.status = False, 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         try:
-            self.param = declare(self, self.PARAMETERS, getattr(self, "CONFIGURED", ()))
+            self.param = declare(self, self.PARAMETERS, self.CONFIGURED)
             self.warn_unknown_parameters()
             self.setup()
         except (ParameterError, ParameterException, ValueError) as exc:
@@ -170,8 +170,6 @@ class ManagedNode(LastNode, LifecycleNode):
     a failure to configure ends it with status 2; a manager (lifecycle_manager, which the launch files and
     last-eval start) runs it with autostart:=false and drives the transitions."""
 
-    CONFIGURED: tuple = ()
-
     def setup(self):
         self.held: list = []  # what activate() made, taken down by deactivate()
         self.add_on_set_parameters_callback(self._on_set)
@@ -189,6 +187,15 @@ class ManagedNode(LastNode, LifecycleNode):
     def hold(self, entity):
         self.held.append(entity)
         return entity
+
+    def log_until_an_episode(self, first: Callable[[], str] = lambda: ""):
+        """From activation until it begins an episode, log every few seconds what the node waits for: `first()`
+        while that names something, then observations on its topic (of its run, if it keeps to one). The
+        node's `order` (a Lockstep) and `run_id` say which."""
+        topic, begun = self.resolve_topic_name(contract.OBSERVATION), self.order.episodes
+        run = f" of run {self.run_id}" if self.run_id else ""
+        self.hold(self.log_while_waiting(
+            lambda: first() or ("" if self.order.episodes > begun else f"observations on {topic}{run}")))
 
     def on_configure(self, state):
         try:
@@ -213,10 +220,7 @@ class ManagedNode(LastNode, LifecycleNode):
 
     def on_cleanup(self, state):
         self.cleanup()
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state):
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_cleanup(state)
 
     def configure(self) -> None:
         pass
@@ -229,6 +233,9 @@ class ManagedNode(LastNode, LifecycleNode):
 
     def cleanup(self) -> None:
         pass
+
+
+MODEL_CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id")  # of model_parameters(), read at configure
 
 
 def model_parameters(checkpoint: str, greedy: str) -> dict:

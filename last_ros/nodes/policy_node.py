@@ -13,7 +13,7 @@ from __future__ import annotations
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
-from ._common import ManagedNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
+from ._common import MODEL_CONFIGURED, ManagedNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
 from .lockstep import CURRENT, NEW, Lockstep
 
 
@@ -21,7 +21,7 @@ class PolicyNode(ManagedNode):
     NAME = "policy_node"
     PARAMETERS = model_parameters("a last-train checkpoint.pt",
                                   "the most likely action; false samples it (seeded by each episode's seed)")
-    CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id")
+    CONFIGURED = MODEL_CONFIGURED
 
     def setup(self):
         super().setup()
@@ -46,12 +46,9 @@ class PolicyNode(ManagedNode):
                                            qos_profile(contract.OBSERVATION)))
         # A bridge waits for an action publisher: offer one only once skill_node's skills can reach us.
         self.ready_timer = self.hold(self.create_timer(0.02, self.offer_actions))
-        skill_topic, obs_topic = (self.resolve_topic_name(t) for t in (contract.SKILL, contract.OBSERVATION))
-        begun = self.order.episodes
-        self.hold(self.log_while_waiting(
-            lambda: f"a publisher of {skill_topic} (a skill_node)" if self.action_pub is None else
-            "" if self.order.episodes > begun else f"observations on {obs_topic}" + (
-                f" of run {self.run_id}" if self.run_id else "")))
+        skill_topic = self.resolve_topic_name(contract.SKILL)
+        self.log_until_an_episode(lambda: f"a publisher of {skill_topic} (a skill_node)" if self.action_pub is None
+                                  else "")
 
     def offer_actions(self):
         if self.skills and self.count_publishers(self.resolve_topic_name(contract.SKILL)) == 0:

@@ -16,7 +16,7 @@ import time
 from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
-from ._common import ManagedNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
+from ._common import MODEL_CONFIGURED, ManagedNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
 from .lockstep import CURRENT, NEW, STALE, Lockstep
 
 
@@ -28,12 +28,12 @@ class SkillNode(ManagedNode):
         "reload": (False, "read the checkpoint's p again at an episode's start when the file has changed "
                           "(how online RL over the graph hands its policy to the skill nodes)"),
     }
-    CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id", "reload")
+    CONFIGURED = (*MODEL_CONFIGURED, "reload")
 
     def setup(self):
         super().setup()
         self.order, self.reloads, self.path, self.reload = Lockstep(), 0, None, False
-        self.last = None  # the Skill and Termination of the step answered last
+        self.last, self.answered_at = None, 0.0  # the Skill and Termination of the step answered last, and when
 
     def configure(self):
         get = self.param
@@ -55,9 +55,7 @@ class SkillNode(ManagedNode):
         # Subscribed last: a bridge waiting for subscribers starts only once this node can answer.
         self.hold(self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
                                            qos_profile(contract.OBSERVATION)))
-        topic, begun = self.resolve_topic_name(contract.OBSERVATION), self.order.episodes
-        self.hold(self.log_while_waiting(lambda: "" if self.order.episodes > begun else f"observations on {topic}"
-                                         + (f" of run {self.run_id}" if self.run_id else "")))
+        self.log_until_an_episode()
         self.order.forget()
 
     def cleanup(self):
