@@ -1,8 +1,9 @@
 """Run a trained checkpoint on the live graph: env_bridge (driver:=policy), skill_node, policy_node (+ recorder).
 
-skill_node and policy_node are managed (lifecycle) nodes: a lifecycle_manager
-configures them (each loads the checkpoint) and activates them, in that order,
-and the bridge starts once they answer.
+skill_node and policy_node are managed (lifecycle) nodes that configure (load
+the checkpoint) and activate themselves; the bridge starts once they answer.
+No lifecycle_manager: it cannot tell apart the same-named nodes of two launches
+in one namespace, which this launch supports (each keeps to its run_id).
 
     ros2 launch last_ros eval.launch.py checkpoint:=runs/demo/last/checkpoint.pt \
         levels:="['BabyAI-BossLevel-v0']" episodes:=10 bag:=runs/eval_bags/w0
@@ -50,7 +51,7 @@ def nodes(arg):
     skills = load_checkpoint(arg("checkpoint"))["method"]["skills"]  # a bad checkpoint fails here, clearly
     run_id = arg("run_id")
     model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true",
-             "run_id": run_id, "autostart": False}
+             "run_id": run_id}
     team = []
     if bag:
         team.append(Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",
@@ -60,8 +61,6 @@ def nodes(arg):
                          parameters=[model]))
     team.append(Node(package="last_ros", executable="policy_node", namespace=namespace, output="screen",
                      parameters=[model]))
-    manager = Node(package="last_ros", executable="lifecycle_manager", namespace=namespace, output="screen",
-                   parameters=[{"node_names": ["skill_node", "policy_node"] if skills else ["policy_node"]}])
     bridge = Node(package="last_ros", executable="env_bridge", namespace=namespace, output="screen", parameters=[{
         "driver": "policy", "levels": levels, "episodes": episodes,
         "seed": [seed if seed >= 0 else eval_seeds(lv, episodes).start for lv in levels],
@@ -69,7 +68,7 @@ def nodes(arg):
         "wait_for_subscribers": len(team), "run_id": run_id}])
     # The run is over when the recorder has every episode, or (without one) when the bridge is done.
     last = team[0] if bag else bridge
-    return [*team, manager, bridge, *(fail_on_error(n) for n in [*team, manager, bridge]),
+    return [*team, bridge, *(fail_on_error(n) for n in [*team, bridge]),
             RegisterEventHandler(OnProcessExit(target_action=last, on_exit=lambda event, _: (
                 [Shutdown(reason="episodes done")] if not event.returncode else None)))]
 

@@ -14,7 +14,8 @@ import threading
 
 import pytest
 
-from conftest import EVAL_LEVEL, ROOT, assert_replays, play_team, recorded_counter, run_node, wait_for
+from conftest import (EVAL_LEVEL, ROOT, assert_replays, exits, play_team, recorded_counter, run_node, spinning,
+                      wait_for)
 from last_ros.agent import Checkpoint
 from last_ros.nodes.processes import NodeProcess
 from last_ros.data import load_trajectories
@@ -268,6 +269,30 @@ def test_a_managed_policy_node_walks_its_transitions_and_swaps_its_checkpoint_be
     assert ignored == "none"
 
 
+def test_the_lifecycle_manager_brings_nodes_up_in_order_and_names_the_one_that_failed(checkpoints, tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    model = {"checkpoint": str(checkpoints["last"]), "autostart": False}
+    nodes = [NodeProcess("skill_node", "/lm", model), NodeProcess("policy_node", "/lm", model),
+             NodeProcess("policy_node", "/lm2", {**model, "checkpoint": str(junk)})]
+    try:
+        up = NodeProcess("lifecycle_manager", "/lm", {"node_names": ["skill_node", "policy_node"]})
+        bad = NodeProcess("lifecycle_manager", "/lm2", {"node_names": "policy_node"})
+        assert exits(up, 120, "bringing up /lm") == 0 and "active: skill_node, policy_node" in up.lines[-1]
+        assert exits(bad, 120, "bringing up /lm2") == 1
+        assert "policy_node failed to configure: it is unconfigured (its log says why)" in "\n".join(bad.lines)
+        assert any("[ERROR]" in x and "not a loadable checkpoint" in x for x in nodes[2].lines)
+        # in order: skill_node was configured (it logs its checkpoint) before policy_node was
+        loaded = [next(i for i, x in enumerate(n.lines) if " of " in x and "(last," in x) for n in nodes[:2]]
+        stamps = [float(re.search(r"\[(\d+\.\d+)\]", n.lines[i]).group(1)) for n, i in zip(nodes, loaded)]
+        assert stamps[0] < stamps[1]
+        with spinning("/lm") as node:  # and active: policy_node answers on /lm/action
+            wait_for(lambda: node.count_publishers("/lm/action") == 1, 20, "policy_node's action publisher")
+    finally:
+        for n in nodes:
+            n.stop()
+
+
 def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoints):
     from last_ros.envs import Episode
 
@@ -326,9 +351,7 @@ def test_a_team_whose_node_fails_at_start_up_fails_and_leaves_no_bag(checkpoints
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     team = start_team("/bad", junk, True, [EVAL_LEVEL], [0], 2, tmp_path / "bag")
-    # the model nodes wait unconfigured; the manager names the one that failed, and its log says why
-    with pytest.raises(GraphRunError, match=r"(?s)lifecycle_manager exited with status 1.*skill_node failed to "
-                                            r"configure.*not a loadable checkpoint"):
+    with pytest.raises(GraphRunError, match=r"(?s)(skill|policy)_node exited with status 2.*not a loadable checkpoint"):
         finish_team(team, lambda: 0)
     assert not (tmp_path / "bag").exists()
     # the plain launcher, with a level the bridge refuses
@@ -358,14 +381,22 @@ def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkp
     plays and records only its own run (before, the recorders took the first run id they saw and the teams
     answered each other: stale actions, episodes truncated at step 0)."""
     runs = {"a": (EVAL_LEVEL, 4), "b": ("BabyAI-MiniBossLevel-v0", 3)}
+    logs = {k: tmp_path / f"{k}.log" for k in runs}  # files, not pipes: one team's output never waits on the other's
     procs = {k: subprocess.Popen([sys.executable, str(ROOT / "launch_scripts" / "eval_plain.py"), "--checkpoint",
                                   str(checkpoints["last"]), "--levels", level, "--episodes", str(n), "--max-steps",
-                                  "40", "--bag", str(tmp_path / k)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                 text=True)
+                                  "40", "--bag", str(tmp_path / k)], stdout=logs[k].open("w"), stderr=subprocess.STDOUT)
              for k, (level, n) in runs.items()}
-    outputs = {k: p.communicate(timeout=300)[0] for k, p in procs.items()}
+    try:
+        wait_for(lambda: all(p.poll() is not None for p in procs.values()), 300, "both teams to end")
+    finally:
+        for k, p in procs.items():
+            if p.poll() is None:  # stopped, its nodes' closing lines say where each stood
+                p.send_signal(signal.SIGINT)
+                p.wait(30)
+                print(f"--- {k}, still running after 300 s:\n{logs[k].read_text()}")
+    outputs = {k: log.read_text() for k, log in logs.items()}
     for k, (level, n) in runs.items():
-        assert procs[k].returncode == 0, outputs[k][-3000:]
+        assert procs[k].returncode == 0, outputs
         trajs = load_trajectories(tmp_path / k)
         assert sorted((t.provenance.level, t.provenance.seed) for t in trajs) == \
             [(level, s) for s in eval_seeds(level, n)]

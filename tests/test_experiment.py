@@ -84,9 +84,12 @@ def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
     root = tmp_path / "x"
     cmd = ["last-experiment", "--quick", "--root", str(root), "--methods", "last", "--lambdas", "0.1",
            "--jobs", "1"]
-    procs = [sp.Popen(cmd + ["--results", str(tmp_path / name / "RESULTS.md")], stdout=sp.PIPE, stderr=sp.STDOUT,
-                      text=True) for name in ("a", "b")]
-    outs = [p.communicate(timeout=900)[0] for p in procs]
+    logs = [tmp_path / f"{name}.log" for name in ("a", "b")]  # files: neither waits on a full pipe of the other's
+    procs = [sp.Popen(cmd + ["--results", str(tmp_path / name / "RESULTS.md")], stdout=log.open("w"),
+                      stderr=sp.STDOUT) for name, log in zip(("a", "b"), logs)]
+    for p in procs:
+        p.wait(900)
+    outs = [log.read_text() for log in logs]
     assert [p.returncode for p in procs] == [0, 0], outs[0][-3000:] + outs[1][-3000:]
     both = outs[0] + outs[1]
     assert both.count("] record 3 levels") == 1

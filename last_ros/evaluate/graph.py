@@ -22,6 +22,9 @@ from ..nodes.processes import RECORDED, STARVED, NodeProcess, finish_pair, stop_
 from .rollout import EpisodeResult
 
 
+BRIDGE_AFTER_BAG_S = 30  # the bridge's last delivery takes at most 10 s
+
+
 class GraphRunError(RuntimeError):
     """A node failed (at start-up or on the way); the message names it and quotes its last lines."""
 
@@ -31,13 +34,13 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
                env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
-    a lifecycle_manager that configures and activates the model nodes in order, and env_bridge
-    (driver:=policy), each its own process. `on_line(node, line)` sees their output. With `episodes` 0 the
+    and env_bridge (driver:=policy), each its own process. The model nodes configure and activate
+    themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
+    share its namespace with another (eval_plain's default /e0). `on_line(node, line)` sees their output. With `episodes` 0 the
     bridge plays until stopped; with `reload` the skill node follows the checkpoint file. `watchers`: more
     observation subscribers (a viewer, a monitor) the bridge waits for, so they see every episode whole."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
-    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
-             "autostart": False}
+    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id}
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}
@@ -49,9 +52,6 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
                                          line("skill_node"), env)
     team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
     subscribers = len(team) + watchers
-    managed = [name for name in ("skill_node", "policy_node") if name in team]
-    team["lifecycle_manager"] = NodeProcess("lifecycle_manager", namespace, {"node_names": managed},
-                                            log("lifecycle_manager"), line("lifecycle_manager"), env)
     # The bridge starts its first episode once the recorder, skill_node and policy_node are matched.
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
         "driver": "policy", "levels": list(levels), "episodes": episodes, "seed": list(first_seeds),
@@ -61,11 +61,11 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
 
 
 def failed_member(team: dict, skip=("env_bridge",)):
-    """The first member of a team that has exited when it should not have (a model node at all; the
-    recorder or the lifecycle manager with a non-zero status: theirs may end), or None."""
+    """The first member of a team that has exited when it should not have (a model node at all, the
+    recorder with a non-zero status: its run may end), or None."""
     for name, proc in team.items():
         code = proc.poll()
-        if name not in skip and code is not None and (name not in ("recorder", "lifecycle_manager") or code):
+        if name not in skip and code is not None and (name != "recorder" or code):
             return proc
     return None
 
@@ -73,24 +73,31 @@ def failed_member(team: dict, skip=("env_bridge",)):
 def finish_team(team: dict, recorded=None, say=None) -> int:
     """Wait for the team's bridge to play its episodes (a model node or recorder that dies first is a
     GraphRunError), let the recorder take them all (`recorded()`: its count so far), stop the model
-    nodes. 0 if every node succeeded."""
-    bridge = team["env_bridge"]
+    nodes. 0 if every node succeeded. A bridge still running `BRIDGE_AFTER_BAG_S` after its recorder closed
+    a bag of every episode is stopped (its interrupt line says what it was doing) and the run fails."""
+    bridge, rec = team["env_bridge"], team.get("recorder")
     while bridge.poll() is None:
         proc = failed_member(team)
         if proc is not None:
             for p in team.values():
                 p.stop()
-            # the manager says which node failed; that node's own log says why
             why = [x for p in team.values() if p is not proc for x in p.lines if "[ERROR]" in x or "[FATAL]" in x]
             tail = "\n".join(proc.lines[-4:] + why[-4:])
             raise GraphRunError(f"{proc.name} exited with status {proc.proc.returncode} before the episodes "
                                 f"ended:\n{tail}")
+        if rec is not None and rec.poll() is not None and time.monotonic() - rec.exited > BRIDGE_AFTER_BAG_S:
+            bridge.stop()
+            for p in team.values():
+                p.stop()
+            tail = "\n".join(bridge.lines[-4:])
+            raise GraphRunError(f"{bridge.name} did not end within {BRIDGE_AFTER_BAG_S} s of its recorder "
+                                f"closing the bag:\n{tail}")
         time.sleep(0.05)
     if "recorder" in team:
         status = finish_pair(bridge, team["recorder"], recorded, say)
     else:
         status = int(bridge.wait() != 0)
-    for name, proc in team.items():  # the model nodes, and a manager still bringing up a team whose bridge failed
+    for name, proc in team.items():  # the model nodes
         if proc.stop() != 0 and name in ("skill_node", "policy_node"):
             status = 1
     return status

@@ -166,9 +166,9 @@ class ManagedNode(LastNode, LifecycleNode):
     The CONFIGURED parameters (the checkpoint, its device, ...) can be set while the node is unconfigured
     and take effect at the next configure: a checkpoint is swapped by deactivate, cleanup, set, configure,
     activate, without a new process. In any other state a change is refused, never accepted and ignored.
-    With `autostart` (the default, for `ros2 run`) the node configures and activates itself at start and
-    a failure to configure ends it with status 2; a manager (lifecycle_manager, which the launch files and
-    last-eval start) runs it with autostart:=false and drives the transitions."""
+    With `autostart` (the default: `ros2 run`, the launch files, last-eval) the node configures and
+    activates itself at start and a failure to configure ends it with status 2; with autostart:=false it
+    waits unconfigured for a manager (lifecycle_manager, `ros2 lifecycle set`) to drive the transitions."""
 
     def setup(self):
         self.held: list = []  # what activate() made, taken down by deactivate()

@@ -4,8 +4,12 @@ Configures each of `node_names` in turn (a node loads its checkpoint there), the
 activates each in turn, and exits 0 once all are active, or 1 naming the node and
 the transition that failed (the node logs why) or the node whose lifecycle
 service did not appear within `timeout_s`. Names are relative to the manager's
-namespace. The launch files, eval_plain.py and last-eval start one per team,
-with the model nodes at autostart:=false.
+namespace, and must be unique on the graph, as ROS 2 asks of node names: two
+nodes of one name share their lifecycle services, and a manager would move
+both, or answer for one with the other's state. For nodes started with
+autostart:=false:
+
+    ros2 run last_ros policy_node --ros-args -r __ns:=/e0 -p autostart:=false -p checkpoint:=...
 
     ros2 run last_ros lifecycle_manager --ros-args -r __ns:=/e0 -p node_names:="['skill_node', 'policy_node']"
 """
@@ -46,8 +50,7 @@ class LifecycleManager(LastNode):
 
     def tick(self):
         """Each step brings a node to a state, not through a transition: it asks the node's state first, and
-        again after a transition, so a node that is there already (two teams of the same node names in one
-        namespace share their lifecycle services, and either manager's request moves both) is not an error."""
+        again after a transition, so a node that is there already is not an error."""
         if self.done or not self.steps:
             return self.finish_up()
         name, what = self.steps[0]

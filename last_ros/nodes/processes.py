@@ -60,6 +60,7 @@ class NodeProcess:
             args += ["-p", f"{name}:={ros_value(value)}"]
         self.name = f"{namespace.strip('/') + '/' if namespace else ''}{node}"
         self.lines: list[str] = []
+        self.exited: float | None = None
         self._log = open(log, "a") if log else None
         self._on_line = on_line
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -78,7 +79,10 @@ class NodeProcess:
                 self._on_line(line)
 
     def poll(self):
-        return self.proc.poll()
+        code = self.proc.poll()
+        if code is not None and self.exited is None:
+            self.exited = time.monotonic()  # when first seen gone
+        return code
 
     def wait(self, timeout: float | None = None) -> int:
         code = self.proc.wait(timeout)

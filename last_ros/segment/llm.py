@@ -144,9 +144,10 @@ class ChatClient:
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             tmp = cached.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
-            tmp.write_text(json.dumps({"model": self.config.model, "reply": reply}))
+            entry = json.dumps({"model": self.config.model, "reply": reply}).encode()
+            tmp.write_bytes(entry)
             tmp.replace(cached)  # atomic: concurrent runs never read half an entry
-            self._bound_cache(cached.stat().st_size)
+            self._bound_cache(len(entry))  # not a stat: another worker may have evicted it already
         return reply
 
     def _bound_cache(self, added: int) -> None:
@@ -155,12 +156,12 @@ class ChatClient:
         limit = self.config.cache_max_mb * 1e6
         with self.stats.lock:
             if self._cache_bytes is None:
-                self._cache_bytes = sum(f.stat().st_size for f in Path(self.config.cache_dir).glob("*/*.json"))
+                self._cache_bytes = sum(size for _, size, _ in self._entries())
             else:
                 self._cache_bytes += added
             if self._cache_bytes <= limit:
                 return
-            files = sorted((f.stat().st_mtime, f.stat().st_size, f) for f in Path(self.config.cache_dir).glob("*/*.json"))
+            files = sorted(self._entries())
             total = sum(size for _, size, _ in files)
             for _, size, f in files:
                 if total <= limit * 0.9:  # some room, so that the next writes do not each scan
@@ -168,6 +169,15 @@ class ChatClient:
                 f.unlink(missing_ok=True)
                 total -= size
             self._cache_bytes = total
+
+    def _entries(self):
+        """(mtime, size, path) of each cached reply; one that another run evicts meanwhile is skipped."""
+        for f in Path(self.config.cache_dir).glob("*/*.json"):
+            try:
+                st = f.stat()
+            except FileNotFoundError:
+                continue
+            yield st.st_mtime, st.st_size, f
 
     def _post(self, messages) -> str:
         cfg = self.config
