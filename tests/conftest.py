@@ -167,6 +167,40 @@ def bag_copy(recorded, tmp_path):
     return dst
 
 
+def cli(command: str, *argv, env: dict | None = None, check: bool = False) -> subprocess.CompletedProcess:
+    """A console script (`last-train`, ...) run as `main(argv)` in this process, its exit status and output
+    as subprocess.run gives them: the same code without a new interpreter importing torch (2-3 s a call).
+    `env` is set for the call; `check`: a non-zero status fails the test with its stderr. The tests of a script's own process (its entry point, a kill, a signal)
+    start it as a process. Signal handlers and torch's thread count are put back after."""
+    import contextlib
+    import importlib
+    import io
+    import os
+    import signal
+
+    import torch
+
+    main = importlib.import_module("last_ros.cli." + command.removeprefix("last-")).main
+    out, err = io.StringIO(), io.StringIO()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    threads, saved = torch.get_num_threads(), {k: os.environ.get(k) for k in env or {}}
+    os.environ.update(env or {})
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in argv])
+            except SystemExit as exc:  # argparse's errors, and sys.exit()
+                code = exc.code if isinstance(exc.code, int) or exc.code is None else (print(exc.code) or 1)
+    finally:
+        for k, v in saved.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        torch.set_num_threads(threads)
+    assert not (check and code), f"{command} exited with {code}:\n{err.getvalue()[-2000:]}"
+    return subprocess.CompletedProcess([command, *argv], code or 0, out.getvalue(), err.getvalue())
+
+
 def run_node(node: str, *ros_args: str, timeout: float = 30) -> subprocess.CompletedProcess:
     from last_ros.nodes.processes import executable
 

@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from conftest import EVAL_LEVEL
+from conftest import EVAL_LEVEL, cli
 from last_ros.agent import Checkpoint
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -53,8 +53,8 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
 
 @pytest.mark.slow
 def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_path):
-    r = subprocess.run(["last-eval", str(checkpoints["bc"]), "--episodes", "1", "--max-steps", "5", "--in-process",
-                        "--out", str(tmp_path / "e"), "--no-progress"], capture_output=True, text=True, timeout=300)
+    r = cli("last-eval", checkpoints["bc"], "--episodes", "1", "--max-steps", "5", "--in-process", "--out",
+            tmp_path / "e", "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
     table = (tmp_path / "e" / "table.md").read_text()
     assert "| LAST (paper) | 36 | 34 | 48 | 66 | 32 | 43 |" in table
@@ -67,8 +67,7 @@ def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_
 def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_path):
     base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"]), "--levels", EVAL_LEVEL, "--episodes", "2",
             "--max-steps", "20", "--skills", "p,fixed,random,shuffled", "--no-progress"]
-    r = subprocess.run(base + ["--in-process", "--out", str(tmp_path / "e")], capture_output=True, text=True,
-                       timeout=300)
+    r = cli(*base, "--in-process", "--out", tmp_path / "e")
     assert r.returncode == 0, r.stderr[-2000:]
     kept = Checkpoint(checkpoints["last"]).kept
     rows = _rows(tmp_path / "e")
@@ -81,10 +80,9 @@ def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_pat
     for row in ("| last | p | ", "| last | random | ", "| last | shuffled | ", f"| last | fixed, best ({kept[0]}) | "):
         assert row in probes, probes
     assert "| last | random | " in r.stdout and probes.count("[+") + probes.count("[-") >= 3  # paired vs p
-    r = subprocess.run(base + ["--out", str(tmp_path / "g")], capture_output=True, text=True, timeout=60)
+    r = cli(*base, "--out", tmp_path / "g")
     assert r.returncode == 2 and "--in-process" in r.stderr and not (tmp_path / "g").exists()
-    r = subprocess.run(base[:-3] + ["--skills", "p,often", "--in-process", "--out", str(tmp_path / "h")],
-                       capture_output=True, text=True, timeout=60)
+    r = cli(*base[:-3], "--skills", "p,often", "--in-process", "--out", tmp_path / "h")
     assert r.returncode == 2 and "'often'" in r.stderr and not (tmp_path / "h").exists()
 
 
@@ -93,16 +91,13 @@ def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_pa
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"junk")
     out = tmp_path / "out"
-    r = subprocess.run(["last-eval", str(checkpoints["last"]), str(junk), "--out", str(out)], capture_output=True,
-                       text=True, timeout=120)
+    r = cli("last-eval", checkpoints["last"], junk, "--out", out)
     assert r.returncode == 2 and f"{junk}: not a loadable checkpoint" in r.stderr and not out.exists()
-    r = subprocess.run(["last-eval", str(checkpoints["last"]), "--levels", "BabyAI-BosLevel-v0", "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
+    r = cli("last-eval", checkpoints["last"], "--levels", "BabyAI-BosLevel-v0", "--out", out)
     assert r.returncode == 2 and "unknown BabyAI level 'BabyAI-BosLevel-v0'" in r.stderr and not out.exists()
     out.mkdir()
     (out / "keep").write_text("x")
-    r = subprocess.run(["last-eval", str(checkpoints["last"]), "--out", str(out)], capture_output=True, text=True,
-                       timeout=120)
+    r = cli("last-eval", checkpoints["last"], "--out", out)
     assert r.returncode == 2 and "never overwritten" in r.stderr and (out / "keep").read_text() == "x"
 
 

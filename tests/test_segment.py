@@ -2,11 +2,11 @@
 the stored output read back with the trajectories, and the sentence encoder."""
 
 import shutil
-import subprocess
 
 import numpy as np
 import pytest
 
+from conftest import cli
 from last_ros.data import load_trajectories
 from last_ros.segment import InvalidSegmentation, Piece, Segmenter, beta_bar_and_g, check, parse_reply
 from last_ros.segment import rules
@@ -110,7 +110,7 @@ def test_expert_backend_uses_recorded_subgoals(demos):
 def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(demo_bag, tmp_path):
     bag = tmp_path / "bag"
     shutil.copytree(demo_bag, bag)
-    r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, timeout=60)
+    r = cli("last-segment", str(bag), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert "episodes   6," in r.stdout and "fallbacks to rules: 0" in r.stdout
     trajs = load_trajectories(bag, segmentation="rules")
@@ -122,8 +122,7 @@ def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(demo
     # the expert's output under the rules' name would mix two settings: refused, file untouched
     stored = next(bag.rglob("rules.jsonl"))
     before = stored.read_text()
-    r = subprocess.run(["last-segment", str(bag), "--backend", "expert", "--name", "rules"], capture_output=True,
-                       text=True, timeout=60)
+    r = cli("last-segment", str(bag), "--backend", "expert", "--name", "rules")
     assert r.returncode == 2 and "other settings" in r.stderr and stored.read_text() == before
     with pytest.raises(SegmentationMismatch, match="missing; run `last-segment"):
         load_trajectories(bag, segmentation="llm")
@@ -132,9 +131,8 @@ def test_last_segment_rules_stores_beside_the_bag_and_the_reader_returns_it(demo
 def test_reader_refuses_bags_segmented_with_different_settings(demo_bag, tmp_path):
     for name in ("a", "b"):
         shutil.copytree(demo_bag, tmp_path / name)
-    subprocess.run(["last-segment", str(tmp_path / "a"), "--name", "s"], check=True, capture_output=True)
-    subprocess.run(["last-segment", str(tmp_path / "b"), "--name", "s", "--backend", "expert"], check=True,
-                   capture_output=True)
+    cli("last-segment", str(tmp_path / "a"), "--name", "s", check=True)
+    cli("last-segment", str(tmp_path / "b"), "--name", "s", "--backend", "expert", check=True)
     with pytest.raises(SegmentationMismatch, match="different settings"):
         load_trajectories(tmp_path, segmentation="s")
 
@@ -142,11 +140,11 @@ def test_reader_refuses_bags_segmented_with_different_settings(demo_bag, tmp_pat
 def test_an_interrupted_output_resumes(demo_bag, tmp_path):
     bag = tmp_path / "bag"
     shutil.copytree(demo_bag, bag)
-    subprocess.run(["last-segment", str(bag)], check=True, capture_output=True)
+    cli("last-segment", str(bag), check=True)
     stored = next(bag.rglob("rules.jsonl"))
     lines = stored.read_text().splitlines(keepends=True)
     stored.write_text("".join(lines[:3]) + lines[3][:20])  # two episodes kept, a third cut mid-line
-    r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, check=True)
+    r = cli("last-segment", str(bag), "--no-progress", check=True)
     assert "this run   4 episode(s) segmented" in r.stdout and "2 episode(s) were already done" in r.stdout
     assert "episodes   6," in r.stdout  # the summary covers the whole stored segmentation
     assert len(load_trajectories(bag, segmentation="rules")) == 6
@@ -198,16 +196,13 @@ def test_our_minilm_gives_sentence_transformers_vectors_bit_for_bit():
 
 
 def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(demo_bag, tmp_path):
-    import shutil
-    import subprocess
-
     from last_ros.data import BagWriter
 
     shutil.copytree(demo_bag, tmp_path / "good")
     w = BagWriter(tmp_path / "foreign", {"/x/chatter": "std_msgs/msg/String"})
     w.write("/x/chatter", b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00")
     w.close()
-    r = subprocess.run(["last-segment", str(tmp_path), "--no-progress"], capture_output=True, text=True, timeout=60)
+    r = cli("last-segment", str(tmp_path), "--no-progress")
     assert r.returncode == 2 and "foreign" in r.stderr and "not a last_ros" in r.stderr
     assert not list(tmp_path.rglob("segmentation"))  # no header-only files that a rerun would trip over
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import cli
 from chat_server import ChatServer, actions_in, is_retry, segment_like_an_llm
 from last_ros.data import load_trajectories
 from last_ros.segment import LLMConfig, Segmenter, check, rules
@@ -132,15 +133,15 @@ def test_last_segment_cli_with_an_llm_endpoint(demo_bag, tmp_path):
     with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None)) as server:
         cmd = ["last-segment", str(bag), "--backend", "llm", "--base-url", server.base_url, "--model", "stand-in",
                "--cache", str(tmp_path / "cache"), "--no-progress"]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        r = cli(*cmd)
         assert r.returncode == 0, r.stderr
         assert "6 requests (0 retries), 0 cache hits" in r.stdout
         assert "fallbacks to rules: 0" in r.stdout
         trajs = load_trajectories(bag, segmentation="llm")
         assert all(t.g[0].endswith("part 1") and t.beta_bar[0] and t.segmentation == "llm" for t in trajs)
-        again = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        again = cli(*cmd)
         assert again.returncode == 0 and "6 episode(s) were already done" in again.stdout
-        other = subprocess.run(cmd[:-1] + ["--model", "another", "--no-progress"], capture_output=True, text=True)
+        other = cli(*cmd[:-1], "--model", "another", "--no-progress")
         assert other.returncode == 2 and "other settings" in other.stderr and "'stand-in' there" in other.stderr
         assert len(server.requests) == 6
 
@@ -232,12 +233,12 @@ def test_fallbacks_are_asked_again_by_a_later_run(demo_bag, tmp_path):
     down = [True]  # one endpoint (the settings name it), down for the first run, up after
     with ChatServer(lambda req, n: (500, "down", None) if down[0] else (200, segment_like_an_llm(req), None)) as server:
         base += ["--base-url", server.base_url]
-        r = subprocess.run(base, capture_output=True, text=True, timeout=120)
+        r = cli(*base)
         assert r.returncode == 0 and "fallbacks to rules: 6" in r.stdout
         down[0], failed = False, len(server.requests)
-        kept = subprocess.run(base + ["--keep-fallbacks"], capture_output=True, text=True, timeout=120)
+        kept = cli(*base, "--keep-fallbacks")
         assert kept.returncode == 0 and len(server.requests) == failed and "fallbacks to rules: 6" in kept.stdout
-        again = subprocess.run(base, capture_output=True, text=True, timeout=120)
+        again = cli(*base)
         assert again.returncode == 0, again.stderr
         assert len(server.requests) == failed + 6 and "6 earlier fallback(s) asked again" in again.stdout
         assert "fallbacks to rules: 0" in again.stdout
@@ -246,8 +247,7 @@ def test_fallbacks_are_asked_again_by_a_later_run(demo_bag, tmp_path):
 
 def test_flags_are_checked_before_any_request_and_the_cache_is_bounded(demo_bag, demos, tmp_path):
     for flags, says in [(["--timeout", "-1"], "--timeout -1"), (["--base-url", "localhost:8000/v1"], "--base-url")]:
-        r = subprocess.run(["last-segment", str(demo_bag), "--backend", "llm", *flags], capture_output=True,
-                           text=True, timeout=60)
+        r = cli("last-segment", str(demo_bag), "--backend", "llm", *flags)
         assert r.returncode == 2 and says in r.stderr, r.stderr
     with ChatServer(lambda req, n: (200, segment_like_an_llm(req) + " " * 60_000, None)) as server:
         run(server, demos, tmp_path, cache_max_mb=0.2)  # six replies of about 60 kB

@@ -9,10 +9,10 @@ import sys
 import pytest
 import torch
 
-from conftest import wait_for
+from conftest import cli, wait_for
 from last_ros.models.checkpoint import load_checkpoint
 
-pytestmark = pytest.mark.slow  # each test runs last-train as its user does, in processes of its own
+pytestmark = pytest.mark.slow  # last-train end to end: its own process where a kill or DDP needs one
 
 FAST = ["--epochs", "3", "--batch-size", "4", "--K", "8", "--no-progress"]
 
@@ -84,8 +84,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
 
 def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):
     args = [str(segmented), "--epochs", "2", "--batch-size", "6", "--K", "8", "--no-progress"]
-    one = subprocess.run(["last-train", *args, "--out", str(tmp_path / "one")], capture_output=True, text=True,
-                         timeout=300)
+    one = cli("last-train", *args, "--out", tmp_path / "one")
     assert one.returncode == 0, one.stderr[-2000:]
     two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "-m",
                           "last_ros.cli.train", *args, "--out", str(tmp_path / "two")], capture_output=True, text=True,
@@ -116,12 +115,10 @@ def test_every_method_trains_under_ddp_and_a_resumed_ddp_run_matches_an_uninterr
 
 
 def test_unsegmented_bags_and_bad_devices_are_clear_errors(demo_bag, tmp_path):
-    r = subprocess.run(["last-train", str(demo_bag), "--out", str(tmp_path / "x"), "--no-progress"],
-                       capture_output=True, text=True, timeout=120)
+    r = cli("last-train", demo_bag, "--out", tmp_path / "x", "--no-progress")
     assert r.returncode == 2 and "segmentation/rules.jsonl: missing; run `last-segment" in r.stderr
     if not torch.cuda.is_available():
-        r = subprocess.run(["last-train", str(demo_bag), "--device", "cuda"], capture_output=True, text=True,
-                           timeout=120)
+        r = cli("last-train", demo_bag, "--device", "cuda")
         assert r.returncode == 2 and "CUDA is not available" in r.stderr
 
 
@@ -133,20 +130,20 @@ def test_impossible_settings_are_one_line_errors(segmented, tmp_path):
                         (["--out", str(afile)], f"--out {afile}: a file, not a folder"),
                         (["--snapshots", "5", "--epochs", "2"], "--snapshots [5]")]:
         out = ["--out", str(tmp_path / "o")] if "--out" not in flags else []
-        r = subprocess.run(["last-train", str(segmented), *out, *flags], capture_output=True, text=True, timeout=120)
+        r = cli("last-train", segmented, *out, *flags)
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (flags, r.stderr[-500:])
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tmp_path):
     out = tmp_path / "run"
-    base = ["last-train", str(segmented), "--out", str(out), *FAST]
-    assert subprocess.run(base, capture_output=True, text=True, timeout=300).returncode == 0
+    base = ["last-train", segmented, "--out", out, *FAST]
+    assert cli(*base).returncode == 0
     before = _weights(out)
     for change, says in [(["--lr", "0.01"], "lr 0.0003 there, 0.01 now"), (["--seed", "3"], "seed 0 there, 3 now"),
                          (["--K", "12"], "K 8 there, 12 now"), (["--size", "paper"], "size 'default' there"),
                          (["--max-episodes", "4"], "data: ")]:
-        r = subprocess.run(base + change, capture_output=True, text=True, timeout=300)
+        r = cli(*base, *change)
         assert r.returncode == 2 and says in r.stderr and "--no-resume" in r.stderr, (change, r.stderr[-800:])
         assert "Traceback" not in r.stderr
     assert all(torch.equal(before[n], _weights(out)[n]) for n in before)  # nothing was touched
@@ -154,17 +151,16 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
     moved = tmp_path / "moved"
     import shutil
     shutil.copytree(segmented, moved)
-    r = subprocess.run(["last-train", str(moved), "--out", str(out), *FAST], capture_output=True, text=True,
-                       timeout=300)
+    r = cli("last-train", moved, "--out", out, *FAST)
     assert r.returncode == 0, r.stderr[-1000:]
     # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
     from last_ros.models.checkpoint import load_checkpoint, save_checkpoint
     state = load_checkpoint(out / "checkpoint.pt")
     del state["config"]["tau_final"]
     save_checkpoint(out / "checkpoint.pt", state)
-    r = subprocess.run(base, capture_output=True, text=True, timeout=300)
+    r = cli(*base)
     assert r.returncode == 0, r.stderr[-1000:]
-    r = subprocess.run(base + ["--tau-final", "0.5"], capture_output=True, text=True, timeout=300)
+    r = cli(*base, "--tau-final", "0.5")
     assert r.returncode == 2 and "tau_final 0.0 there, 0.5 now" in r.stderr, r.stderr[-800:]
 
 
@@ -173,9 +169,8 @@ def test_the_papers_model_size_trains_and_its_checkpoint_runs(segmented, tmp_pat
     from last_ros.agent.hierarchy import Checkpoint
 
     out = tmp_path / "paper"
-    r = subprocess.run(["last-train", str(segmented), "--out", str(out), "--size", "paper", "--epochs", "1",
-                        "--batch-size", "4", "--K", "8", "--max-episodes", "6", "--no-progress"],
-                       capture_output=True, text=True, timeout=300)
+    r = cli("last-train", segmented, "--out", out, "--size", "paper", "--epochs", "1", "--batch-size", "4", "--K", "8",
+            "--max-episodes", "6", "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
     state = load_checkpoint(out / "checkpoint.pt")
     assert state["config"]["size"] == "paper"
@@ -190,8 +185,7 @@ def test_a_skill_library_reads_the_segmentation_its_run_trained_with(segmented, 
     from last_ros.evaluate.library import library_markdown, skill_library
 
     out = tmp_path / "run"
-    r = subprocess.run(["last-train", str(segmented), "--out", str(out), "--method", "last-expert-subgoals",
-                        *FAST[2:], "--epochs", "1"], capture_output=True, text=True, timeout=300)
+    r = cli("last-train", segmented, "--out", out, "--method", "last-expert-subgoals", *FAST[2:], "--epochs", "1")
     assert r.returncode == 0, r.stderr[-2000:]
     lib = skill_library(out / "checkpoint.pt", segmented)
     assert lib["segmentation"] == "expert" and lib == skill_library(out / "checkpoint.pt", segmented, "expert")
