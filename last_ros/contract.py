@@ -18,6 +18,10 @@ VIEW = 7
 IMAGE_SHAPE = (VIEW, VIEW, 3)
 ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
 NUM_ACTIONS = len(ACTION_NAMES)
+# Action.source of a policy node's answer "I cannot play this episode": it keeps to the observation's run
+# but did not see the episode begin (restarted in its middle), and pi needs the episode from step 0.
+# The bridge ends the episode there, truncated, instead of waiting out its action timeout.
+CANNOT_JOIN = "cannot join"
 
 TYPES = {
     OBSERVATION: "last_ros_msgs/msg/Observation",

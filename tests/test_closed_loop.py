@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
@@ -45,23 +46,26 @@ def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills
 
 
 def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path):
-    """Kill -9 policy_node inside episode 0 and start another: the bridge ends episode 0 as truncated after
-    its timeout, and the new policy node, which joined in the middle of it, plays the next episodes."""
-    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 20.0
+    """Kill -9 policy_node inside episode 0 and start another as a launch would respawn it (same run_id): it
+    answers the episode it did not see begin with CANNOT_JOIN, the bridge ends episode 0 there, truncated,
+    at once (not after its action timeout), and the new node plays the next episodes."""
+    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 120.0
     ckpt = Checkpoint(checkpoints["bc"])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
     assert want[0].steps > 200  # long enough to be killed in the middle (the team plays 300 steps/s)
     got, on_line = recorded_counter()
     watch = _Driver("/kill", observe=True)  # the bridge waits for it: it sees episode 0 from its first step
     team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
-                      action_timeout_s=timeout, on_line=on_line, watchers=1)
+                      action_timeout_s=timeout, on_line=on_line, watchers=1, run_id="k1")
     try:
         wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 60, "step 5 of episode 0")
         os.kill(team["policy_node"].proc.pid, signal.SIGKILL)
         team["policy_node"].wait()
-        team["policy_node"] = again = NodeProcess("policy_node", "/kill", {"checkpoint": str(checkpoints["bc"])})
-        wait_for(lambda: any("pi of" in x for x in again.lines), timeout, "the new policy node")
-        assert not any("truncated at step" in x for x in team["env_bridge"].lines), "restart slower than the timeout"
+        killed = time.monotonic()
+        team["policy_node"] = again = NodeProcess("policy_node", "/kill", {"checkpoint": str(checkpoints["bc"]),
+                                                                          "run_id": "k1"})
+        wait_for(lambda: any("truncated at step" in x for x in team["env_bridge"].lines), 60, "episode 0's end")
+        assert time.monotonic() - killed < timeout / 2  # the restart, not the action timeout
         assert finish_team(team, lambda: got[0]) == 0
     finally:
         for p in team.values():
@@ -76,9 +80,10 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
     for t in trajs:
         assert_replays(t, max_steps)
     finished = next(x for x in team["env_bridge"].lines if "finished:" in x)
-    assert "3 episodes" in finished and "1 truncated for want of an action" in finished
-    assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: no action within 20 s", x)
-               for x in team["env_bridge"].lines)
+    assert "3 episodes" in finished and "0 truncated for want of an action" in finished
+    assert "1 ended by a policy node that could not join them" in finished
+    assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: a policy node that did not "
+                         "see it begin cannot play it", x) for x in team["env_bridge"].lines)
     assert any(f"answered {len(trajs[1]) + len(trajs[2])} steps of 2 episodes" in x for x in again.lines)
 
 

@@ -96,7 +96,7 @@ class EnvBridge(LastNode):
         self.waiting_since = 0.0  # when the current observation went out (driver:=policy's timeout)
         self.resends = 0  # times the current observation was sent again
         self.stats = {"episodes": 0, "steps": 0, "successes": 0, "skipped": 0, "ignored_actions": 0, "timeouts": 0,
-                      "foreign_actions": 0, "malformed_actions": 0, "resent": 0}
+                      "foreign_actions": 0, "malformed_actions": 0, "resent": 0, "declined": 0}
         self.skipped: list[str] = []
         self.t_start = None
         self.log_while_waiting(lambda: self.waiting_for() if self.t_start is None else "")
@@ -200,6 +200,9 @@ class EnvBridge(LastNode):
         if not self.active or msg.episode_id != self.episode_id or msg.step != self.env.last.step:
             self.stats["ignored_actions"] += 1
             return
+        if msg.source == contract.CANNOT_JOIN:  # a policy node restarted in this episode's middle
+            self.stats["declined"] += 1
+            return self.truncate("a policy node that did not see it begin cannot play it (restarted?)")
         self.apply(msg.action)
         if not self.active and not self.done:
             self.begin_episode()  # a driven bridge goes on at once, not on a timer
@@ -229,10 +232,13 @@ class EnvBridge(LastNode):
                 self.stats["resent"] += 1
                 self.publish(self.env.last, again=True)
             return
+        self.stats["timeouts"] += 1
+        self.truncate(f"no action within {self.timeout_s:g} s")
+
+    def truncate(self, why: str):
         step = self.env.last
         self.get_logger().warning(f"episode {self.episode_id} ({self.env.level} seed {self.env.seed}) truncated at "
-                                  f"step {step.step}: no action within {self.timeout_s:g} s")
-        self.stats["timeouts"] += 1
+                                  f"step {step.step}: {why}")
         step.truncated = True
         self.end_episode(step)
         self.publish(step)  # the same step again, now ended: recorder and nodes close the episode
@@ -282,6 +288,7 @@ class EnvBridge(LastNode):
         timeouts += f", {s['foreign_actions']} actions of other runs ignored" if s["foreign_actions"] else ""
         timeouts += f", {s['malformed_actions']} malformed actions ignored" if s["malformed_actions"] else ""
         timeouts += f", {s['resent']} observations sent again" if s["resent"] else ""
+        timeouts += f", {s['declined']} ended by a policy node that could not join them" if s["declined"] else ""
         return (f"{s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
                 f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
                 f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored{timeouts}")

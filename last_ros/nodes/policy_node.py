@@ -4,8 +4,10 @@ For each step of its bridge it joins the observation and skill_node's `skill`
 by (episode, step), runs one step of pi (last_ros.agent.LowLevel) and
 publishes the `action` that answers that step. A checkpoint without skills
 (BC) acts on observations alone. It follows one episode at a time from step
-0: after a restart it waits for the next episode. Stale, duplicate and
-out-of-order observations and skills are ignored and counted.
+0: restarted in the middle of one of its run's episodes (`run_id` set), it
+answers that episode once with a `contract.CANNOT_JOIN` action, so the bridge
+ends it at once, and plays from the next. Stale, duplicate and out-of-order
+observations and skills are ignored and counted.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
 from ._common import MODEL_CONFIGURED, ManagedNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
-from .lockstep import CURRENT, NEW, Lockstep
+from .lockstep import CURRENT, NEW, UNSEEN, Lockstep
 
 
 class PolicyNode(ManagedNode):
@@ -29,6 +31,7 @@ class PolicyNode(ManagedNode):
         self.obs: Observation | None = None  # the current step's observation, until its skill comes
         self.skill: dict[tuple[str, int, int], Skill] = {}  # skills that came before their observation
         self.action_pub = None
+        self.declined: tuple[str, int] | None = None  # the (run, episode) last answered CANNOT_JOIN
 
     def configure(self):
         get = self.param
@@ -80,6 +83,10 @@ class PolicyNode(ManagedNode):
             self.skill = {key: s for key, s in self.skill.items() if key == (msg.run_id, msg.episode_id, 0)}
             self.obs = None
         elif where != CURRENT or (self.obs is not None and self.obs.step == msg.step):
+            if where == UNSEEN and self.run_id and self.action_pub is not None and \
+                    self.declined != (msg.run_id, msg.episode_id):
+                self.declined = (msg.run_id, msg.episode_id)
+                self.publish(msg, 0, contract.CANNOT_JOIN)  # the action is a placeholder: the bridge ends it
             return self.order.ignore(where if where != CURRENT else "duplicate", "observation")
         self.obs = msg
         self.act()
@@ -105,12 +112,14 @@ class PolicyNode(ManagedNode):
             return  # its skill is still on the way
         action, _ = self.low.step(image_of(obs)[None], [obs.direction], *(([skill.skill], [skill.beta]) if skill
                                                                           else (None, None)))
-        out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=int(action[0]),
-                     source="policy")
-        out.stamp = self.get_clock().now().to_msg()
-        self.action_pub.publish(out)
+        self.publish(obs, int(action[0]))
         self.obs = None
         self.order.answered()
+
+    def publish(self, obs: Observation, action: int, source: str = "policy"):
+        out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=action, source=source)
+        out.stamp = self.get_clock().now().to_msg()
+        self.action_pub.publish(out)
 
     def finish(self):
         self.get_logger().info(self.order.summary())
