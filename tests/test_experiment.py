@@ -8,6 +8,26 @@ import subprocess
 import pytest
 import torch
 
+from conftest import cli
+
+
+def test_a_smoke_run_writes_only_under_its_own_root(tmp_path, monkeypatch):
+    """--quick from a checkout wrote its 0% tables over docs/RESULTS.md: its root is a temp folder, and
+    the report goes to <root>/RESULTS.md unless --results names a file."""
+    from last_ros.experiment.plan import QUICK_ROOT
+
+    (tmp_path / "docs").mkdir()
+    monkeypatch.chdir(tmp_path)
+    r = cli("last-experiment", "--quick", "--status")
+    assert r.returncode == 0, r.stderr
+    assert f"report    {QUICK_ROOT}/RESULTS.md" in r.stdout and tmp_path.as_posix() not in QUICK_ROOT
+    r = cli("last-experiment", "--quick", "--root", tmp_path / "x", "--status")
+    assert f"report    {tmp_path}/x/RESULTS.md" in r.stdout
+    r = cli("last-experiment", "--root", tmp_path / "y", "--results", "docs/RESULTS.md", "--status")
+    assert "report    docs/RESULTS.md" in r.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["docs", "x", "y"]  # the roots named, nothing else
+    assert not list((tmp_path / "docs").iterdir())
+
 
 @pytest.mark.ros
 @pytest.mark.slow

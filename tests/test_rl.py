@@ -3,7 +3,7 @@ stays at the prior; the targets keep the intra-option bookkeeping; a killed last
 result, and skill_node runs its policy on the live graph unchanged."""
 
 import dataclasses
-import os
+import re
 import signal
 import subprocess
 from dataclasses import asdict
@@ -253,14 +253,20 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     whole = subprocess.run(base + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=600)
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
-    proc = subprocess.Popen(base + ["--out", str(cut)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
+    log = tmp_path / "cut.log"
+    proc = subprocess.Popen(base + ["--out", str(cut)], stdout=subprocess.DEVNULL, stderr=log.open("w"))
+    try:  # Ctrl-C: one line that says what is kept, no traceback
         wait_for(lambda: (cut / "rl_state.pt").exists() and torch.load(cut / "rl_state.pt", weights_only=True)
                  ["steps"] >= 120, 300, "the first saved state after the start", interval=0.2)
-        os.kill(proc.pid, signal.SIGKILL)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(60)
     finally:
         proc.kill()
         proc.wait()
+    err = log.read_text()
+    assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert re.search(r"last-rl: interrupted; \S+rl_state.pt, written at [\d:]+ \(at the last evaluation\), is kept; "
+                     "the same command resumes from it", err), err
     again = subprocess.run(base + ["--out", str(cut)], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "resuming" in again.stdout, again.stderr[-2000:]
     a, b = (torch.load(d / "rl_state.pt", weights_only=True) for d in (tmp_path / "whole", cut))

@@ -233,10 +233,15 @@ def test_fallbacks_are_asked_again_by_a_later_run(demo_bag, tmp_path):
     down = [True]  # one endpoint (the settings name it), down for the first run, up after
     with ChatServer(lambda req, n: (500, "down", None) if down[0] else (200, segment_like_an_llm(req), None)) as server:
         base += ["--base-url", server.base_url]
-        r = cli(*base)
-        assert r.returncode == 0 and "fallbacks to rules: 6" in r.stdout
+        r = cli(*base)  # a dead endpoint is no success: it fails, keeping what it stored
+        assert r.returncode == 1 and "fallbacks to rules: 6" in r.stdout
+        assert "6 of 6 episodes fell back to rules, more than --max-fallbacks 0.1: 'llm' is not the LLM's" in r.stderr
+        # nor does it pass for the LLM's at training
+        t = cli("last-train", bag, "--segmentation", "llm", "--out", tmp_path / "t", "--epochs", "1", "--no-progress")
+        assert t.returncode == 2 and "segmentation 'llm': 6 of 6 episodes fell back to rules" in t.stderr, t.stderr
+        assert not (tmp_path / "t" / "checkpoint.pt").exists()
         down[0], failed = False, len(server.requests)
-        kept = cli(*base, "--keep-fallbacks")
+        kept = cli(*base, "--keep-fallbacks", "--max-fallbacks", "1")
         assert kept.returncode == 0 and len(server.requests) == failed and "fallbacks to rules: 6" in kept.stdout
         again = cli(*base)
         assert again.returncode == 0, again.stderr

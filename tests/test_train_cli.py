@@ -2,6 +2,7 @@
 
 import csv
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -80,6 +81,25 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
     assert "resuming on 1 CPU thread(s) as the run began, not this environment's 2" in again.stdout
     a, b = _weights(tmp_path / "whole"), _weights(cut)
     assert all(torch.equal(a[n], b[n]) for n in a)
+
+
+def test_ctrl_c_says_what_was_kept_and_how_to_resume(segmented, tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(["last-train", str(segmented), "--out", str(out), *FAST[:-1], "--epochs", "200",
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stdout:
+            if line.startswith("epoch 1 "):
+                break
+        wait_for(lambda: (out / "checkpoint.pt").exists(), 30, "the first checkpoint")
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert re.search(rf"last-train: interrupted; {out}/checkpoint.pt holds epoch \d+ of 200; the same command resumes",
+                     err), err
 
 
 def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):

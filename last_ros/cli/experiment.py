@@ -1,9 +1,12 @@
-"""last-experiment: the paper's Table 1 experiment, from nothing to docs/RESULTS.md.
+"""last-experiment: the paper's Table 1 experiment, from nothing to a RESULTS.md.
 
     last-experiment                                  # the default size, on this machine (hours)
+    last-experiment --results docs/RESULTS.md        # the same, updating the repository's report
     last-experiment --size paper --device cuda       # the paper's model size on a GPU
-    last-experiment --quick --root /tmp/x --results /tmp/x/RESULTS.md   # a smoke run (minutes)
+    last-experiment --quick                          # a smoke run (minutes), all of it in a temp folder
     last-experiment ... --status                     # where a run stands: done, running, to do
+
+The report goes to <root>/RESULTS.md unless --results names another file.
 
 Stages, each cached under --root (a folder named by a hash of the settings
 it depends on), so the run resumes where it stopped and a changed setting
@@ -42,7 +45,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..experiment.jobs import Jobs, say, try_lock
-from ..experiment.plan import DEFAULT_VARIANT, ExperimentConfig, Plan, log_of, parse_study, quick, variant_text
+from ..experiment.plan import DEFAULT_VARIANT, ExperimentConfig, Plan, log_of, parse_study, quick, results_path, variant_text
 from ..options import add_dataclass_options, dataclass_from_args
 
 
@@ -212,7 +215,7 @@ class Experiment:
                 show("rl", [(r["name"], (r["folder"] / "DONE").exists(), r["folder"] / "rl.log", "") for r in rl])
             else:
                 print("rl        none (no --rl-tasks)")
-        results = Path(cfg.results)
+        results = results_path(cfg)
         written = results.exists() and time.strftime("written %Y-%m-%d %H:%M", time.localtime(results.stat().st_mtime))
         print(f"report    {results}: {written or 'not written yet'}")
         from ..experiment.report import wall_time

@@ -46,6 +46,16 @@ def main(argv=None) -> int:
     except (CheckpointError, ValueError) as exc:
         print(f"last-rl: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # its nodes, if any, are stopped by then
+        import time
+        from pathlib import Path
+
+        state = Path(cfg.out) / "rl_state.pt"
+        kept = (f"{state}, written at {time.strftime('%H:%M:%S', time.localtime(state.stat().st_mtime))} (at the "
+                "last evaluation), is kept" if state.exists() else "nothing was saved yet (the state is written "
+                "at each evaluation)")
+        print(f"\nlast-rl: interrupted; {kept}; the same command resumes from it", file=sys.stderr)
+        return 130
     first, last = result["curve"][0], result["curve"][-1]
     print(f"\n{cfg.level}: held-out success {first['success']:.1%} at 0 steps, {last['success']:.1%} after "
           f"{last['steps']} steps ({last['updates']} updates); policy {result['checkpoint']}")

@@ -21,6 +21,7 @@ from pathlib import Path
 def parse_args(argv=None):
     from ..options import add_dataclass_options
     from ..segment.llm import LLMConfig
+    from ..segment.store import MAX_FALLBACK_SHARE
 
     ap = argparse.ArgumentParser(prog="last-segment", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
@@ -32,6 +33,10 @@ def parse_args(argv=None):
     llm.add_argument("--no-cache", action="store_true", help="neither read nor write the reply cache")
     llm.add_argument("--keep-fallbacks", action="store_true",
                      help="leave episodes that fell back to rules as they are (by default a run asks again)")
+    llm.add_argument("--max-fallbacks", type=float, default=MAX_FALLBACK_SHARE, metavar="SHARE",
+                     help="exit 1 when more than this share of the stored episodes fell back to rules (an "
+                          "endpoint down, a model that cannot follow the format); last-train refuses such a "
+                          f"segmentation above {MAX_FALLBACK_SHARE:g} (default: %(default)s)")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
 
@@ -110,6 +115,11 @@ def main(argv=None) -> int:
     print(f"stored     '{name}' beside {len(files)} bag file(s)" + (f"; {already} episode(s) were already done"
                                                                     if already else "")
           + (f"; {len(retried)} earlier fallback(s) asked again" if retried else ""))
+    if args.backend == "llm" and summary.fallbacks > args.max_fallbacks * summary.episodes:
+        print(f"last-segment: {summary.fallbacks} of {summary.episodes} episodes fell back to rules, more than "
+              f"--max-fallbacks {args.max_fallbacks:g}: '{name}' is not the LLM's segmentation (its episodes are "
+              "kept; the same command asks the fallen-back ones again)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -47,7 +47,7 @@ def main(argv=None) -> int:
 
     from ..data import BagError
     from ..segment.store import SegmentationMismatch
-    from ..models.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError, load_checkpoint
     from ..tvi.train import TrainConfig, train
     from ..options import dataclass_from_args
 
@@ -62,6 +62,12 @@ def main(argv=None) -> int:
     except (BagError, SegmentationMismatch, CheckpointError, ValueError) as exc:
         print(f"last-train: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a checkpoint is written whole or not at all: what is there is whole
+        ckpt = Path(cfg.out) / "checkpoint.pt"
+        kept = (f"{ckpt} holds epoch {load_checkpoint(ckpt)['epoch']} of {cfg.epochs}" if ckpt.exists() else
+                "no checkpoint was written yet")
+        print(f"\nlast-train: interrupted; {kept}; the same command resumes", file=sys.stderr)
+        return 130
     if result is None:  # a DDP rank other than 0
         return 0
     print(report(result, cfg, time.perf_counter() - t0))

@@ -8,8 +8,10 @@ the folders of what it affects, and everything else is reused.
 from __future__ import annotations
 
 import hashlib
+import os
 import json
 import sys
+import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -39,12 +41,15 @@ STUDIES = ["warmup=0.1", "tau_final=0.1", "beta_logit_scale=0.1"]
 MODEL_STUDIES = tuple(TrainConfig.__dataclass_fields__["model"].metadata["names"])  # ModelConfig settings a study may set
 LATER_SETTINGS = {"tau_final": 0.0}  # last-train settings added after the first cached runs, at their defaults
 CHUNK = 12  # training levels recorded per bag folder
+QUICK_ROOT = str(Path(tempfile.gettempdir()) / f"last-experiment-quick-{os.getuid()}")  # outside any checkout
 
 
 @dataclass
 class ExperimentConfig:
-    root: str = option("runs/experiment", "folder for every stage's output (reused: the run resumes)")
-    results: str = option("docs/RESULTS.md", "the report; its pictures go to results/ beside it")
+    root: str = option("runs/experiment", "folder for every stage's output (reused: the run resumes); --quick: "
+                                          f"{QUICK_ROOT}")
+    results: str = option("", "the report, its pictures in results/ beside it (default: <root>/RESULTS.md; "
+                              "the repository's docs/RESULTS.md only when named)")
     levels: list[str] = option([], "training levels (default: the training set of envs/levels.py)")
     demos_per_level: int = option(50, "demonstrations per training level")
     record_workers: int = option(2, "bridge+recorder pairs side by side while recording")
@@ -84,7 +89,7 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
     """--quick: the whole pipeline in minutes, for checking it works, not for numbers. Settings given
     explicitly (not at their defaults) are kept."""
     levels = cfg.levels or ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0"]
-    small = {"levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2, "studies": [],
+    small = {"root": QUICK_ROOT, "levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2, "studies": [],
              "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3,
              "eval_max_steps": 32,  # untrained models would play every episode to each level's full limit
              "rl_seeds": 2, "rl_steps": 120, "rl_eval_every": 60, "rl_eval_episodes": 3}
@@ -93,6 +98,11 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
         if getattr(cfg, name) == getattr(default, name):
             setattr(cfg, name, value)
     return cfg
+
+
+def results_path(cfg: ExperimentConfig) -> Path:
+    """Where the report goes: --results, or RESULTS.md in the root (never a checkout's docs/ by default)."""
+    return Path(cfg.results) if cfg.results else Path(cfg.root) / "RESULTS.md"
 
 
 def parse_study(text: str) -> tuple[str, object]:

@@ -1,4 +1,4 @@
-"""docs/RESULTS.md from a finished `last-experiment`: the tables, the claims checked, the pictures.
+"""RESULTS.md from a finished `last-experiment`: the tables, the claims checked, the pictures.
 
 ROS-free. Reads the stages' outputs (checkpoints, validation and evaluation
 episodes) where the plan puts them; computes nothing that the stages did not
@@ -21,7 +21,7 @@ from ..evaluate.report import read_jsonl, short
 from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
 from ..models.checkpoint import load_checkpoint
 from ..plots import plot_lambda, plot_rl_curves, plot_success
-from .plan import Plan, variant_order, variant_text
+from .plan import Plan, results_path, variant_order, variant_text
 
 PAPER_LAST, PAPER_BC = 43, 34
 
@@ -162,7 +162,7 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
                   pending: list[dict] | None = None) -> Path:
     """The report at the plan's --results, pictures in results/ beside it; `pending`: runs still to come."""
     cfg, levels = plan.cfg, list(EVAL_LEVELS)
-    out = Path(cfg.results)
+    out = results_path(cfg)
     pics = out.parent / "results"
     pics.mkdir(parents=True, exist_ok=True)
     variant, best = choice["variant"], choice["best"]

@@ -16,6 +16,20 @@ from pathlib import Path
 from .pieces import Piece, beta_bar_and_g
 
 
+FALLBACK = "rules (fallback)"  # Trajectory.segmentation of an episode the LLM did not segment
+MAX_FALLBACK_SHARE = 0.1  # more episodes fallen back than this, and an LLM segmentation is not the LLM's
+
+
+def check_fallbacks(trajs, name: str) -> None:
+    """A segmentation named `name` whose episodes fell back to rules in more than MAX_FALLBACK_SHARE of
+    them (an endpoint that was down) would pass rules pieces off as the LLM's: a SegmentationMismatch."""
+    fell = sum(t.segmentation == FALLBACK for t in trajs)
+    if trajs and fell > MAX_FALLBACK_SHARE * len(trajs):
+        raise SegmentationMismatch(f"segmentation {name!r}: {fell} of {len(trajs)} episodes fell back to rules "
+                                   f"(more than {MAX_FALLBACK_SHARE:.0%}): the LLM did not make it. Run last-segment "
+                                   "again (it asks those episodes again) or train on --segmentation rules")
+
+
 class SegmentationMismatch(ValueError):
     """Stored segmentations that do not belong together, or to these episodes."""
 
@@ -123,4 +137,4 @@ def attach(trajs: list, mcap: str | Path, name: str, settings_seen: dict) -> Non
             pieces.append(Piece(desc, tuple(int(a) for a in traj.actions[t:t + n])))
             t += n
         traj.beta_bar, traj.g = beta_bar_and_g(pieces)
-        traj.segmentation = entry.get("fallback") and "rules (fallback)" or settings["backend"]
+        traj.segmentation = entry.get("fallback") and FALLBACK or settings["backend"]

@@ -41,6 +41,7 @@ from ..models.checkpoint import (
 )
 from ..models.transformers import ModelConfig
 from ..options import flag_of, option
+from ..segment.store import check_fallbacks
 from .data import Vocabulary, collate, episodes
 from .loss import Objective, gumbel_temperature
 from .metrics import evaluate, prune
@@ -123,6 +124,8 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     # 1. data
     # Without the initial segmentation (LOVE and its ablation) no stored segmentation is needed.
     trajs = load_trajectories(cfg.bags, segmentation=method.segmentation if method.initial_segmentation else None)
+    if method.initial_segmentation:
+        check_fallbacks(trajs, method.segmentation)
     trajs.sort(key=lambda t: t.key)
     if cfg.max_episodes:
         trajs = trajs[:cfg.max_episodes]
