@@ -51,7 +51,7 @@ def nodes(arg):
     skills = load_checkpoint(arg("checkpoint"))["method"]["skills"]  # a bad checkpoint fails here, clearly
     run_id = arg("run_id")
     model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true",
-             "run_id": run_id}
+             "run_id": run_id, "wait_for_subscribers": 2 if bag else 1}  # the next node, and the recorder
     team = []
     if bag:
         team.append(Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",

@@ -62,8 +62,9 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
         os.kill(team["policy_node"].proc.pid, signal.SIGKILL)
         team["policy_node"].wait()
         killed = time.monotonic()
+        # its actions go to the bridge, the recorder and the watcher: it answers once all three have matched
         team["policy_node"] = again = NodeProcess("policy_node", "/kill", {"checkpoint": str(checkpoints["bc"]),
-                                                                          "run_id": "k1"})
+                                                                          "run_id": "k1", "wait_for_subscribers": 3})
         wait_for(lambda: any("truncated at step" in x for x in team["env_bridge"].lines), 60, "episode 0's end")
         assert time.monotonic() - killed < timeout / 2  # the restart, not the action timeout
         assert finish_team(team, lambda: got[0]) == 0

@@ -40,7 +40,9 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     bridge plays until stopped; with `reload` the skill node follows the checkpoint file. `watchers`: more
     observation subscribers (a viewer, a monitor) the bridge waits for, so they see every episode whole."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
-    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id}
+    # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
+    model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
+             "wait_for_subscribers": 1 + (bag is not None)}
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}

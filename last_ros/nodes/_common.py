@@ -235,7 +235,7 @@ class ManagedNode(LastNode, LifecycleNode):
         pass
 
 
-MODEL_CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id")  # of model_parameters(), read at configure
+MODEL_CONFIGURED = ("checkpoint", "device", "greedy", "window", "run_id", "wait_for_subscribers")  # read at configure
 
 
 def model_parameters(checkpoint: str, greedy: str) -> dict:
@@ -248,6 +248,9 @@ def model_parameters(checkpoint: str, greedy: str) -> dict:
         "run_id": ("", "answer only this run's messages (a bridge's run_id; launch files and last-eval set it); "
                        "empty: each run from its first step 0 on"),
         "autostart": (True, "configure and activate at start; false: wait for a lifecycle manager"),
+        "wait_for_subscribers": (1, "take observations only once this many subscribers (the bridge or policy_node, "
+                                    "a recorder) have matched the topic of its answers: what goes out before a "
+                                    "subscriber matches is lost to it", POSITIVE),
     }
 
 
