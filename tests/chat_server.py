@@ -39,10 +39,12 @@ def segment_like_an_llm(request, size=3, python=True) -> str:
 
 
 class ChatServer:
-    """`trickle_s`: send the reply one byte at a time, this far apart (a hostile endpoint)."""
+    """`trickle_s`: send the reply one byte at a time, this far apart (a hostile endpoint); with
+    `trickle_headers`, the status line and headers too."""
 
-    def __init__(self, script, delay_s: float = 0.0, trickle_s: float = 0.0):
+    def __init__(self, script, delay_s: float = 0.0, trickle_s: float = 0.0, trickle_headers: bool = False):
         self.script, self.delay_s, self.trickle_s = script, delay_s, trickle_s
+        self.trickle_headers = trickle_headers
         self.requests: list[dict] = []
         self.headers: list[dict] = []
         self.in_flight = self.max_in_flight = 0
@@ -75,6 +77,15 @@ class ChatServer:
                                                  "message": {"role": "assistant", "content": text}}]})
                         if status == 200 else json.dumps({"error": {"message": text}})).encode()
                 try:
+                    if server.trickle_headers:
+                        head = (f"HTTP/1.1 {status} OK\r\nContent-Type: application/json\r\n"
+                                f"Content-Length: {len(body)}\r\n\r\n").encode()
+                        for i in range(len(head)):
+                            self.wfile.write(head[i:i + 1])
+                            self.wfile.flush()
+                            time.sleep(server.trickle_s)
+                        self.wfile.write(body)
+                        return
                     self.send_response(status)
                     for k, v in (headers or {}).items():
                         self.send_header(k, v)

@@ -41,6 +41,20 @@ def test_parse_refuses_what_is_not_the_requested_format(reply, kind):
     assert err.value.kind == kind
 
 
+def test_a_reply_as_large_as_the_bound_parses_in_linear_time():
+    """A fence that never closes and a string of blanks took the regexes quadratic time with the GIL held
+    (58 s at 80,000 characters; the bound is 256 KiB), so neither --timeout nor Ctrl-C could stop a run."""
+    import time
+
+    blanks = " " * 250_000
+    for reply in ("```" + blanks, "```json" + blanks + "{}", '{"a": "' + blanks + '"}', "```" + blanks + "```"):
+        t0 = time.perf_counter()
+        with pytest.raises(InvalidSegmentation):
+            check(parse_reply(reply), [F])
+        assert time.perf_counter() - t0 < 2, reply[:10]
+    assert parse_reply("```python {'a': ['left']}``` and after") == [Piece("a", (L,))]  # the fence's word skipped
+
+
 def test_check_names_the_failure():
     with pytest.raises(InvalidSegmentation, match="segment 1 .* has 6 actions") as err:
         check([Piece("x", (F,) * 6)], [F] * 6)

@@ -173,6 +173,13 @@ def test_a_huge_reply_and_a_trickled_one_end_in_bounded_time(demos, tmp_path):
         took = time.monotonic() - t0
     assert results[demos[0].key].fallback and results[demos[0].key].failures == ["timeout or connection"]
     assert took < 4  # the whole request's deadline (1 s), not a per-read timeout that a trickle renews
+    # headers at a byte a second: httpx's read timeout never fires before the body; the deadline does
+    with ChatServer(lambda req, n: (200, segment_like_an_llm(req), None), trickle_s=1.0, trickle_headers=True) as s:
+        t0 = time.monotonic()
+        client, results = run(s, demos[:1], tmp_path / "c", timeout_s=1.0, max_retries=1)
+        took = time.monotonic() - t0
+    assert results[demos[0].key].failures == ["timeout or connection"] and took < 5, took
+    assert client.client.stats.requests == 2  # each attempt cut at its deadline, then given up
 
 
 def test_a_redirect_never_carries_the_key_elsewhere(demos, tmp_path, monkeypatch):

@@ -148,11 +148,24 @@ def test_impossible_settings_are_one_line_errors(segmented, tmp_path):
     for flags, says in [(["--epochs", "-3"], "--epochs -3: must be >= 1"), (["--batch-size", "-4"], "--batch-size -4"),
                         (["--max-episodes", "-2"], "--max-episodes -2: must be >= 0"), (["--K", "0"], "--K 0"),
                         (["--out", str(afile)], f"--out {afile}: a file, not a folder"),
-                        (["--snapshots", "5", "--epochs", "2"], "--snapshots [5]")]:
+                        (["--snapshots", "5", "--epochs", "2"], "--snapshots [5]"),
+                        (["--lambda", "inf"], "--lambda inf: must be a finite number"),
+                        (["--lr", "nan"], "--lr nan: must be a finite number"),
+                        (["--beta-logit-scale", "nan"], "--beta-logit-scale nan: must be a finite number"),
+                        (["--K", "100000000"], "--K 100000000: must be <= 10000"),
+                        (["--device", "tpu"], "--device tpu: not a torch device")]:
         out = ["--out", str(tmp_path / "o")] if "--out" not in flags else []
         r = cli("last-train", segmented, *out, *flags)
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (flags, r.stderr[-500:])
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_loss_that_goes_non_finite_stops_the_training_naming_the_epoch(segmented, tmp_path):
+    r = cli("last-train", segmented, "--out", tmp_path / "o", *FAST, "--lr", "1e30")  # the weights blow up
+    assert r.returncode == 2 and re.search(r"last-train: epoch \d+: .* \(not finite\) at batch \d+ of \d+; training "
+                                           r"stopped, (the last checkpoint kept|nothing saved)", r.stderr), r.stderr
+    assert not (tmp_path / "o" / "checkpoint.pt").exists() or all(
+        torch.isfinite(w).all() for w in _weights(tmp_path / "o").values() if w.is_floating_point())
 
 
 def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tmp_path):

@@ -51,6 +51,11 @@ def main(argv=None) -> int:
     from ..tvi.train import TrainConfig, train
     from ..options import dataclass_from_args
 
+    try:
+        torch.device(args.device)
+    except RuntimeError:
+        print(f"last-train: --device {args.device}: not a torch device (cpu, cuda, cuda:1, ...)", file=sys.stderr)
+        return 2
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         ap.error(f"--device {args.device}: CUDA is not available on this machine")
     if args.method not in METHODS:

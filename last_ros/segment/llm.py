@@ -26,6 +26,7 @@ import hashlib
 import json
 import os
 import random
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -102,6 +103,14 @@ class ClientStats:
                 setattr(self, k, getattr(self, k) + v)
 
 
+def _cut(stream) -> None:
+    """End a connection from another thread: its blocked read returns, and httpx raises."""
+    try:
+        stream.get_extra_info("socket").shutdown(socket.SHUT_RDWR)
+    except (OSError, AttributeError):
+        pass  # closed already
+
+
 class ChatClient:
     def __init__(self, config: LLMConfig):
         import httpx
@@ -111,12 +120,17 @@ class ChatClient:
         self.stats = ClientStats()
         self._cancel = threading.Event()
         self._cache_bytes: int | None = None
+        self._live: set = set()  # the connections of requests in flight, cut by cancel() or their deadline
+        # A new connection per request (no keep-alive): its socket is seen as it opens, so a deadline or a
+        # cancel can cut it while it waits for headers, which httpx's per-read timeout cannot.
         self._http = httpx.Client(timeout=httpx.Timeout(config.timeout_s), follow_redirects=False,
-                                  limits=httpx.Limits(max_connections=config.concurrency))
+                                  limits=httpx.Limits(max_connections=config.concurrency, max_keepalive_connections=0))
 
     def cancel(self) -> None:
-        """Stop: requests in flight end at their next read (within a second), none is sent after."""
+        """Stop: requests in flight end at once (their connections are cut), none is sent after."""
         self._cancel.set()
+        for stream in list(self._live):
+            _cut(stream)
 
     def close(self) -> None:
         self._http.close()
@@ -209,8 +223,26 @@ class ChatClient:
 
         cfg = self.config
         deadline = time.monotonic() + cfg.timeout_s
+        mine, expired = [], threading.Event()
+
+        def trace(event: str, info: dict):
+            if event == "connection.connect_tcp.complete":
+                mine.append(info["return_value"])
+                self._live.add(info["return_value"])
+                if self._cancel.is_set() or expired.is_set():
+                    _cut(info["return_value"])
+
+        def expire():
+            expired.set()
+            for stream in mine:
+                _cut(stream)
+
+        watchdog = threading.Timer(cfg.timeout_s, expire)  # the whole request's deadline, headers included
+        watchdog.daemon = True
+        watchdog.start()
         try:
-            with self._http.stream("POST", cfg.endpoint, content=body, headers=headers) as response:
+            with self._http.stream("POST", cfg.endpoint, content=body, headers=headers,
+                                   extensions={"trace": trace}) as response:
                 code = response.status_code
                 if response.is_redirect:
                     raise LLMError("redirect", f"{cfg.endpoint}: HTTP {code} to {response.headers.get('location')!r}, "
@@ -230,7 +262,15 @@ class ChatClient:
                         raise _Retry(f"no whole reply within {cfg.timeout_s:g} s")
                     data.append(chunk)
         except (httpx.TimeoutException, httpx.TransportError) as exc:
+            if self._cancel.is_set():
+                raise LLMError("cancelled", f"{cfg.endpoint}: cancelled") from None
+            if expired.is_set():
+                raise _Retry(f"no whole reply within {cfg.timeout_s:g} s") from None
             raise _Retry(f"{type(exc).__name__}: {exc}") from None
+        finally:
+            watchdog.cancel()
+            for stream in mine:
+                self._live.discard(stream)
         if code >= 400:
             detail = b"".join(data)[:200].decode(errors="replace")
             raise LLMError(f"http {code}", f"{cfg.endpoint}: HTTP {code}: {detail}")

@@ -34,10 +34,21 @@ def action_id(word) -> int:
     return _WORDS[key]
 
 
+def _fenced(text: str) -> str:
+    """What a ``` fence holds (after its language word), or the text; in one pass: the regex
+    ```(?:\\w+)?\\s*(.*?)``` backtracks quadratically when no fence closes (80k blanks: a minute, the GIL held)."""
+    start = text.find("```")
+    if start < 0:
+        return text
+    i = start + 3
+    while i < len(text) and (text[i].isalnum() or text[i] == "_"):
+        i += 1
+    end = text.find("```", i)
+    return text if end < 0 else text[i:end].lstrip()
+
+
 def _outermost(text: str) -> str:
-    fence = re.search(r"```(?:\w+)?\s*(.*?)```", text, re.S)
-    if fence:
-        text = fence.group(1)
+    text = _fenced(text)
     starts = [i for i in (text.find("{"), text.find("[")) if i >= 0]
     if not starts:
         raise InvalidSegmentation("not a dict", "the reply holds no {...} dictionary")
@@ -154,7 +165,7 @@ def parse_reply(text: str) -> list[Piece]:
         if not isinstance(desc, str):
             raise InvalidSegmentation("not a dict", f"description {desc!r} is not a string")
         if isinstance(actions, str):
-            actions = [a for a in re.split(r"\s*,\s*", actions) if a]
+            actions = [a.strip() for a in actions.split(",") if a.strip()]  # not re.split: it backtracks on blanks
         if not isinstance(actions, list):
             raise InvalidSegmentation("not a dict", f"the actions of {desc!r} are not a list")
         pieces.append(Piece(desc.strip(), tuple(action_id(a) for a in actions)))

@@ -102,11 +102,20 @@ class TrainConfig:
         rules += [(n, lambda v: 0 <= v < 1, "must be in [0, 1)") for n in ("val_fraction", "prune_threshold")]
         rules += [("warmup", lambda v: 0 <= v <= 1, "must be in [0, 1]"),
                   ("snapshots", lambda v: all(1 <= e <= self.epochs for e in v), f"each must be in 1..{self.epochs}")]
-        for name, ok, why in rules:
+        rules += [("K", lambda v: v <= MAX_K, f"must be <= {MAX_K}")]
+        finite = [(n, math.isfinite, "must be a finite number")  # first: nan fails every bound, and says less
+                  for n in TrainConfig.__dataclass_fields__ if isinstance(getattr(self, n), float)]
+        for name, ok, why in finite + rules:
             if not ok(getattr(self, name)):
                 raise ValueError(f"{flag(name)} {getattr(self, name)}: {why}")
+        for name, value in self.model.items():  # ModelConfig overrides (--beta-logit-scale, ...)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"--{name.replace('_', '-')} {value}: must be a finite number")
         if Path(self.out).exists() and not Path(self.out).is_dir():
             raise ValueError(f"--out {self.out}: a file, not a folder")
+
+
+MAX_K = 10_000  # skills in the library: more would only allocate (paper: K = 100 at most)
 
 
 def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = True) -> dict | None:
@@ -193,6 +202,11 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             loss, terms = objective(batch, compress, tau)
             if world > 1:
                 terms = mean_over_ranks(terms, cfg.device)
+            bad = [k for k, v in terms.items() if not math.isfinite(v)]
+            if bad:  # every rank sees the same means; the last checkpoint is the last finite epoch's
+                raise ValueError(f"epoch {epoch + 1}: {', '.join(f'{k} = {terms[k]}' for k in bad)} (not finite) "
+                                 f"at batch {plan.index(idx) + 1} of {n_batches}; training stopped, "
+                                 f"{'the last checkpoint kept' if ckpt_path.exists() else 'nothing saved'}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(models.parameters(), 1.0)
