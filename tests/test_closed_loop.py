@@ -351,6 +351,14 @@ def test_bad_checkpoints_are_clear_errors_at_start_up(checkpoints, tmp_path):
         assert r.returncode == 2 and "parameter checkpoint: required" in r.stderr
     r = run_node("skill_node", "-p", f"checkpoint:={checkpoints['bc']}")
     assert r.returncode == 2 and "has no skills; run policy_node alone" in r.stderr
+    # one rule wherever a checkpoint is taken: a training folder means its checkpoint.pt
+    folder = checkpoints["last"].parent
+    assert Checkpoint(folder).path == checkpoints["last"]
+    node = NodeProcess("skill_node", "/folder", {"checkpoint": str(folder)})
+    try:
+        wait_for(lambda: any(f"p of {checkpoints['last']} (last," in x for x in node.lines), 60, "the folder's checkpoint")
+    finally:
+        assert node.stop() == 0
 
 
 def test_a_team_whose_node_fails_at_start_up_fails_and_leaves_no_bag(checkpoints, tmp_path):

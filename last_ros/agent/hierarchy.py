@@ -40,7 +40,7 @@ import torch.nn.functional as F
 
 from ..contract import NUM_ACTIONS
 from ..language import shared_encoder
-from ..models.checkpoint import CheckpointError, load_checkpoint, models_from_checkpoint
+from ..models.checkpoint import CheckpointError, checkpoint_file, load_checkpoint, models_from_checkpoint
 from ..models.transformers import KVCache
 
 
@@ -217,7 +217,7 @@ class Checkpoint:
     span valid; see models.transformers)."""
 
     def __init__(self, path: str | Path, device: str = "cpu", window: int | None = None):
-        self.path = Path(path)
+        self.path = checkpoint_file(path)  # a folder means its checkpoint.pt; skill_node watches this file
         state = load_checkpoint(self.path)  # on the CPU: only the nets go to `device`, not the optimiser state
         overrides = {"window": int(window)} if window else {}
         self.models, self.method, self.config = models_from_checkpoint(state, device, self.path, **overrides)

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     from ..agent.hierarchy import SKILL_PROBES
     from ..envs.babyai import UnknownLevelError, check_level
     from ..envs.levels import eval_seeds
-    from ..models.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError, checkpoint_file
 
     levels = [lv.strip() for lv in args.levels if lv.strip()]
     try:
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    paths = [c / "checkpoint.pt" if c.is_dir() else c for c in parsed.checkpoints]
+    paths = [checkpoint_file(c) for c in parsed.checkpoints]
     try:  # every checkpoint up front: a bad one is an error before anything runs
         ckpts = [Checkpoint(p, args.device, args.window or None) for p in paths]
     except CheckpointError as exc:

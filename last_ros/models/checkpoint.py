@@ -51,9 +51,17 @@ def save_checkpoint(path: Path, state: dict) -> None:
     os.replace(tmp, path)  # atomic: a kill never leaves half a checkpoint
 
 
-def load_checkpoint(path: str | Path, device="cpu") -> dict:
-    """A checkpoint, loaded with weights_only=True; CheckpointError names the file and the problem."""
+def checkpoint_file(path: str | Path) -> Path:
+    """The one rule for a checkpoint argument, wherever one is taken (last-eval, last-rl, the nodes): a
+    file, or a training or RL output folder, meaning its checkpoint.pt."""
     path = Path(path)
+    return path / "checkpoint.pt" if path.is_dir() else path
+
+
+def load_checkpoint(path: str | Path, device="cpu") -> dict:
+    """A checkpoint (a file, or a folder's checkpoint.pt), loaded with weights_only=True; CheckpointError
+    names the file and the problem."""
+    path = checkpoint_file(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
