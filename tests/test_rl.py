@@ -14,7 +14,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from conftest import EVAL_LEVEL, SMALL_MODEL, play_team, wait_for
+from conftest import EVAL_LEVEL, SMALL_MODEL, cli, play_team, wait_for
 from last_ros.envs.babyai import Step
 
 MISSION = "pull the arm that pays"
@@ -341,3 +341,19 @@ def test_collection_over_the_graph_feeds_the_learner_and_the_skill_nodes_follow_
     seeds = {t.provenance.seed for t in load_trajectories(tmp_path / "g" / "bags")}
     from last_ros.envs.levels import rl_seeds
     assert seeds <= set(rl_seeds(EVAL_LEVEL, 0, 1000))  # training seeds, never evaluation ones
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--graph", "--workers", "0"], "--workers 0: must be >= 1"),  # hung before
+    (["--updates-per-step", "-1"], "--updates-per-step -1.0: must be a finite number > 0"),
+    (["--gamma", "2"], "--gamma 2.0: must be at most 1"),
+    (["--alpha-1", "-1"], "--alpha-1 -1.0: must be a finite number >= 0"),
+    (["--temperature", "0"], "--temperature 0.0: must be a finite number > 0"),
+    (["--lr", "nan"], "--lr nan: must be a finite number > 0"),
+    (["--device", "tpu"], "--device tpu: not a torch device"),
+])
+def test_impossible_rl_settings_are_refused_before_anything_runs(flags, says, tmp_path):
+    r = cli("last-rl", "--checkpoint", tmp_path / "none.pt", "--level", "BabyAI-GoToLocal-v0", "--out", tmp_path / "o",
+            *flags)
+    assert r.returncode == 2 and says in r.stderr, r.stderr[-500:]
+    assert not (tmp_path / "o").exists()

@@ -33,12 +33,31 @@ def main(argv=None) -> int:
         check_level(cfg.level)
         if not cfg.checkpoint:
             raise ValueError("--checkpoint: required (a checkpoint.pt written by last-train)")
-        for name in ("steps", "envs", "batch", "batch_episodes", "n_step", "replay", "eval_every", "eval_episodes", "max_steps"):
+        flag = lambda name: f"--{name.replace('_', '-')}"  # noqa: E731
+        for name in ("steps", "envs", "batch", "batch_episodes", "n_step", "replay", "eval_every", "eval_episodes",
+                     "max_steps", "workers"):
             if getattr(cfg, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} {getattr(cfg, name)}: must be >= 1")
-        if cfg.target_kl < 0 or cfg.temperature <= 0:
-            raise ValueError(f"--target-kl {cfg.target_kl} / --temperature {cfg.temperature}: the target must be >= 0 "
-                             "(0: a fixed temperature) and the temperature > 0")
+                raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 1")
+        import math
+
+        bounds = {"updates_per_step": (0, False), "alpha_1": (0, True), "alpha_2": (0, True), "target_kl": (0, True),
+                  "temperature": (0, False), "lr": (0, False), "critic_lr": (0, False), "gamma": (0, False),
+                  "polyak": (0, False)}  # name: (lower bound, whether it may equal it)
+        for name, (low, equal) in bounds.items():
+            v = getattr(cfg, name)
+            if not math.isfinite(v) or v < low or (v == low and not equal):
+                raise ValueError(f"{flag(name)} {v}: must be a finite number {'>=' if equal else '>'} {low}")
+        for name in ("gamma", "polyak"):
+            if getattr(cfg, name) > 1:
+                raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be at most 1")
+        import torch
+
+        try:
+            torch.device(cfg.device)
+        except RuntimeError:
+            raise ValueError(f"--device {cfg.device}: not a torch device (cpu, cuda, cuda:1, ...)") from None
+        if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"--device {cfg.device}: CUDA is not available on this machine")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:
