@@ -271,6 +271,14 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     assert again.returncode == 0 and "resuming" in again.stdout, again.stderr[-2000:]
     a, b = (torch.load(d / "rl_state.pt", weights_only=True) for d in (tmp_path / "whole", cut))
     assert a["curve"] == b["curve"] and a["steps"] == b["steps"] == 360  # the budget, exactly
+    other = cli(*base, "--out", cut, "--gamma", "0.9")  # a resume under other settings names them
+    assert other.returncode == 2 and "made with other settings (gamma 0.99 there, 0.9 now)" in other.stderr, other.stderr
+    cutshort = tmp_path / "cutshort"
+    cutshort.mkdir()
+    (cutshort / "rl_state.pt").write_bytes((cut / "rl_state.pt").read_bytes()[:1000])  # a disk that filled up
+    r = cli(*base, "--out", cutshort)
+    assert r.returncode == 2 and f"{cutshort / 'rl_state.pt'}: not a readable RL state" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
     assert [c["steps"] for c in a["curve"]] == [0, 120, 240, 360]  # evaluated on the grid asked for
     assert all(torch.equal(a["learner"]["actor"][n], b["learner"]["actor"][n]) for n in a["learner"]["actor"])
 

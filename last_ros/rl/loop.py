@@ -105,9 +105,17 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     if state_path.exists():
         # on the CPU: the RNG states must be CPU tensors, the replay stays on the CPU as new episodes do,
         # and load_state_dict puts the weights on the learner's device
-        state = torch.load(state_path, map_location="cpu", weights_only=True)
-        if state["config"] != asdict(cfg):
-            raise ValueError(f"{state_path}: made with other settings; use another --out")
+        try:
+            state = torch.load(state_path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # cut short by a full disk, or not ours: never a traceback
+            why = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+            raise ValueError(f"{state_path}: not a readable RL state ({why}); move it away to start over, or use "
+                             "another --out") from None
+        there, now = state["config"], asdict(cfg)
+        if there != now:
+            differ = [f"{k} {there.get(k)!r} there, {now.get(k)!r} now" for k in sorted(set(there) | set(now))
+                      if there.get(k) != now.get(k)]
+            raise ValueError(f"{state_path}: made with other settings ({'; '.join(differ)}); use another --out")
         sac.load(state["learner"])
         replay = sac.restore_replay(state["replay"], state_path)
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
