@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     from ..agent.hierarchy import SKILL_PROBES
     from ..envs.babyai import UnknownLevelError, check_level
     from ..envs.levels import eval_seeds
-    from ..models.checkpoint import CheckpointError, checkpoint_file
+    from ..models.checkpoint import CheckpointError, checkpoint_file, device_problem
 
     levels = [lv.strip() for lv in args.levels if lv.strip()]
     try:
@@ -65,11 +65,8 @@ def main(argv=None) -> int:
             raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
-    if args.device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            ap.error(f"--device {args.device}: CUDA is not available on this machine")
+    if device_problem(args.device):
+        ap.error(f"--device {args.device}: {device_problem(args.device)}")
     if args.out.exists() and any(args.out.iterdir()):
         ap.error(f"--out {args.out} exists and is not empty; results are never overwritten")
     import torch

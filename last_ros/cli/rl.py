@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cfg = dataclass_from_args(RLConfig, args)
     from ..envs.babyai import UnknownLevelError, check_level
-    from ..models.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError, device_problem
 
     try:
         check_level(cfg.level)
@@ -50,14 +50,8 @@ def main(argv=None) -> int:
         for name in ("gamma", "polyak"):
             if getattr(cfg, name) > 1:
                 raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be at most 1")
-        import torch
-
-        try:
-            torch.device(cfg.device)
-        except RuntimeError:
-            raise ValueError(f"--device {cfg.device}: not a torch device (cpu, cuda, cuda:1, ...)") from None
-        if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ValueError(f"--device {cfg.device}: CUDA is not available on this machine")
+        if device_problem(cfg.device):
+            raise ValueError(f"--device {cfg.device}: {device_problem(cfg.device)}")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:

@@ -43,21 +43,16 @@ def main(argv=None) -> int:
         return 0
     if not args.bags:
         ap.error("give at least one bag folder")
-    import torch
-
     from ..data import BagError
     from ..segment.store import SegmentationMismatch
-    from ..models.checkpoint import CheckpointError, load_checkpoint
+    from ..models.checkpoint import CheckpointError, device_problem, load_checkpoint
     from ..tvi.train import TrainConfig, train
     from ..options import dataclass_from_args
 
-    try:
-        torch.device(args.device)
-    except RuntimeError:
-        print(f"last-train: --device {args.device}: not a torch device (cpu, cuda, cuda:1, ...)", file=sys.stderr)
+    why = device_problem(args.device)
+    if why:
+        print(f"last-train: --device {args.device}: {why}", file=sys.stderr)
         return 2
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        ap.error(f"--device {args.device}: CUDA is not available on this machine")
     if args.method not in METHODS:
         ap.error(f"--method {args.method}: choose from {', '.join(METHODS)}")
     cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags])

@@ -80,20 +80,16 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
     bridge, rec = team["env_bridge"], team.get("recorder")
     while bridge.poll() is None:
         proc = failed_member(team)
-        if proc is not None:
+        late = rec is not None and rec.poll() is not None and time.monotonic() - rec.exited > BRIDGE_AFTER_BAG_S
+        if proc is not None or late:
             for p in team.values():
-                p.stop()
+                p.stop()  # first: their closing lines say where each stood
+            if late:
+                raise GraphRunError(f"{bridge.name} did not end within {BRIDGE_AFTER_BAG_S} s of its recorder "
+                                    "closing the bag:\n" + "\n".join(bridge.lines[-4:]))
             why = [x for p in team.values() if p is not proc for x in p.lines if "[ERROR]" in x or "[FATAL]" in x]
-            tail = "\n".join(proc.lines[-4:] + why[-4:])
             raise GraphRunError(f"{proc.name} exited with status {proc.proc.returncode} before the episodes "
-                                f"ended:\n{tail}")
-        if rec is not None and rec.poll() is not None and time.monotonic() - rec.exited > BRIDGE_AFTER_BAG_S:
-            bridge.stop()
-            for p in team.values():
-                p.stop()
-            tail = "\n".join(bridge.lines[-4:])
-            raise GraphRunError(f"{bridge.name} did not end within {BRIDGE_AFTER_BAG_S} s of its recorder "
-                                f"closing the bag:\n{tail}")
+                                "ended:\n" + "\n".join(proc.lines[-4:] + why[-4:]))
         time.sleep(0.05)
     if "recorder" in team:
         status = finish_pair(bridge, team["recorder"], recorded, say)

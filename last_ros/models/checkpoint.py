@@ -51,6 +51,16 @@ def save_checkpoint(path: Path, state: dict) -> None:
     os.replace(tmp, path)  # atomic: a kill never leaves half a checkpoint
 
 
+def device_problem(device: str) -> str:
+    """Why `device` cannot hold a model on this machine, or "" if it can: the one check of a device
+    setting (last-train, last-eval, last-rl, the nodes)."""
+    try:
+        kind = torch.device(device).type
+    except RuntimeError:
+        return "not a torch device (cpu, cuda, cuda:1, ...)"
+    return "CUDA is not available on this machine" if kind == "cuda" and not torch.cuda.is_available() else ""
+
+
 def checkpoint_file(path: str | Path) -> Path:
     """The one rule for a checkpoint argument, wherever one is taken (last-eval, last-rl, the nodes): a
     file, or a training or RL output folder, meaning its checkpoint.pt."""

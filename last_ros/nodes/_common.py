@@ -9,6 +9,7 @@ import sys
 from collections.abc import Callable
 
 import numpy as np
+from last_ros_msgs.msg import Observation
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -197,6 +198,29 @@ class ManagedNode(LastNode, LifecycleNode):
         self.hold(self.log_while_waiting(
             lambda: first() or ("" if self.order.episodes > begun else f"observations on {topic}{run}")))
 
+    def observe_once_heard(self, answers: Publisher) -> None:
+        """Subscribe to observations, last, once `answers` (the publisher of this node's answers) has
+        `wait_for_subscribers` subscribers: what goes out before a subscriber matches is lost to it (a
+        recorder would miss the first answers, a restarted node's included), and a bridge, which waits for
+        the observation subscriptions, starts only then. `unheard()` says what it still waits for."""
+        need = self.param("wait_for_subscribers")
+
+        def check():
+            if answers.get_subscription_count() >= need:
+                timer.cancel()
+                self.observing = True
+                self.hold(self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
+                                                   qos_profile(contract.OBSERVATION)))
+        self.heard = answers
+        timer = self.hold(self.create_timer(0.02, check))
+
+    def unheard(self) -> str:
+        """What observe_once_heard() waits for, for the waiting log; "" once observing."""
+        pub = self.heard
+        return "" if self.observing or pub is None else (
+            f"{self.param('wait_for_subscribers')} subscriber(s) of {pub.topic_name} "
+            f"({pub.get_subscription_count()} so far)")
+
     def on_configure(self, state):
         try:
             self.configure()
@@ -207,6 +231,7 @@ class ManagedNode(LastNode, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
+        self.observing, self.heard = False, None  # observe_once_heard() subscribes to observations
         self.activate()
         return super().on_activate(state)
 
@@ -260,12 +285,12 @@ def load_checkpoint_parameter(path: str, device: str, window: int = 0):
     import torch
 
     from ..agent import Checkpoint
-    from ..models.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError, device_problem
 
     if not path:
         raise ParameterError("parameter checkpoint: required (a checkpoint.pt written by last-train)")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ParameterError(f"parameter device={device!r}: CUDA is not available on this machine")
+    if device_problem(device):
+        raise ParameterError(f"parameter device={device!r}: {device_problem(device)}")
     torch.set_num_threads(1)  # one step of a small net: threads cost more than they give, beside other nodes
     try:
         ckpt = Checkpoint(path, device, window or None)

@@ -38,7 +38,6 @@ class PolicyNode(ManagedNode):
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
         self.low = ckpt.low_level(1, bool(get("greedy")))
         self.skills, self.run_id, self.goals = self.low.skills, get("run_id"), ckpt.goals
-        self.wait_for = int(get("wait_for_subscribers"))
         self.get_logger().info(f"pi of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), "
                                f"{'with skills' if self.skills else 'no skills'}, "
                                f"{'greedy' if get('greedy') else 'sampled'}, {get('device')}")
@@ -47,31 +46,18 @@ class PolicyNode(ManagedNode):
         if self.skills:
             self.hold(self.create_subscription(Skill, contract.SKILL, self.on_skill, qos_profile(contract.SKILL)))
         self.ready_timer = self.hold(self.create_timer(0.02, self.offer_actions))
-        self.taking = False  # observations: subscribed last
-        self.log_until_an_episode(self.waiting_for)
-
-    def waiting_for(self) -> str:
-        if self.taking:
-            return ""
-        if self.action_pub is None:
-            return f"a publisher of {self.resolve_topic_name(contract.SKILL)} (a skill_node)"
-        return (f"{self.wait_for} subscriber(s) of {self.resolve_topic_name(contract.ACTION)} "
-                f"({self.action_pub.get_subscription_count()} so far)")
+        skills = self.resolve_topic_name(contract.SKILL)
+        self.log_until_an_episode(lambda: self.unheard() if self.action_pub else f"a publisher of {skills} "
+                                  "(a skill_node)")
 
     def offer_actions(self):
-        """A bridge waits for an action publisher: offer one once skill_node's skills can reach us; take
-        observations (the bridge waits for that subscription too) once the actions reach their subscribers,
-        so a recorder has every answer, a restarted node's first one included."""
+        """A bridge waits for an action publisher: offer one once skill_node's skills can reach us, and take
+        observations once the actions reach the bridge and a recorder."""
         if self.skills and self.count_publishers(self.resolve_topic_name(contract.SKILL)) == 0:
             return
-        if self.action_pub is None:
-            self.action_pub = self.hold(self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION)))
-        if self.action_pub.get_subscription_count() < self.wait_for:
-            return
         self.ready_timer.cancel()
-        self.taking = True
-        self.hold(self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
-                                           qos_profile(contract.OBSERVATION)))
+        self.action_pub = self.hold(self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION)))
+        self.observe_once_heard(self.action_pub)
 
     def deactivate(self):
         self.action_pub, self.obs, self.skill = None, None, {}  # a bridge pauses before its next episode

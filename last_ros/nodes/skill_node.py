@@ -44,7 +44,6 @@ class SkillNode(ManagedNode):
                                  "skills; run policy_node alone")
         self.high, self.goals = high, ckpt.goals
         self.reload, self.path, self.run_id = bool(get("reload")), ckpt.path, get("run_id")
-        self.wait_for = int(get("wait_for_subscribers"))
         self.version = self.path.stat().st_mtime_ns
         self.get_logger().info(f"p of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), skills "
                                f"{ckpt.kept or 'all'}, {'greedy' if get('greedy') else 'sampled'}, {get('device')}")
@@ -53,22 +52,9 @@ class SkillNode(ManagedNode):
         self.skill_pub = self.hold(self.create_publisher(Skill, contract.SKILL, qos_profile(contract.SKILL)))
         self.term_pub = self.hold(self.create_publisher(Termination, contract.TERMINATION,
                                                         qos_profile(contract.TERMINATION)))
-        self.ready_timer = self.hold(self.create_timer(0.02, self.take_observations))
-        self.taking = False
-        skills = self.resolve_topic_name(contract.SKILL)
-        self.log_until_an_episode(lambda: "" if self.taking else f"{self.wait_for} subscriber(s) of {skills} "
-                                  f"({self.skill_pub.get_subscription_count()} so far)")
+        self.observe_once_heard(self.skill_pub)  # by policy_node and a recorder
+        self.log_until_an_episode(self.unheard)
         self.order.forget()
-
-    def take_observations(self):
-        """Subscribed last, once the skills reach their subscribers (policy_node, a recorder): a bridge
-        waiting for subscribers starts only then, so none misses the first skills."""
-        if self.skill_pub.get_subscription_count() < self.wait_for:
-            return
-        self.ready_timer.cancel()
-        self.taking = True
-        self.hold(self.create_subscription(Observation, contract.OBSERVATION, self.on_observation,
-                                           qos_profile(contract.OBSERVATION)))
 
     def cleanup(self):
         self.high = self.goals = None  # the network goes with them
