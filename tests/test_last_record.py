@@ -15,8 +15,10 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     out = tmp_path / "demos"
     levels = ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0"]
     r = subprocess.run(["last-record", "--levels", ",".join(levels), "--episodes", "3", "--workers", "2",
-                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=180)
+                        "--out", str(out)], capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stdout + r.stderr
+    # progress off a terminal: whole lines, never a carriage-return bar
+    assert "\r" not in r.stderr and "recording: 6/6 ep (100%)" in r.stderr, r.stderr
     assert sorted(p.name for p in out.iterdir()) == ["logs", "w0", "w1"]
     trajs = load_trajectories(out)
     by_bag = {}

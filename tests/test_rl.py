@@ -281,6 +281,26 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     assert "Traceback" not in r.stderr
     assert [c["steps"] for c in a["curve"]] == [0, 120, 240, 360]  # evaluated on the grid asked for
     assert all(torch.equal(a["learner"]["actor"][n], b["learner"]["actor"][n]) for n in a["learner"]["actor"])
+    # what it shows: per-round training figures and TensorBoard, the same after a kill and resume; progress
+    # lines, not a carriage-return bar, in a log
+    assert (tmp_path / "whole" / "train.csv").read_text() == (cut / "train.csv").read_text()
+    rows = (cut / "train.csv").read_text().splitlines()
+    assert rows[0].startswith("steps,episodes,updates,success,return,length,q_loss"), rows
+    assert [r.split(",")[0] for r in rows[1:]] == ["120", "240", "360"], rows  # a round of 4 episodes each
+    assert a["train"] == b["train"] and a["train"][-1]["steps"] == 360
+    assert "\r" not in whole.stderr and re.search(r"evaluating at 0 steps: 4/4 ep \(100%\)", whole.stderr), whole.stderr
+    assert re.search(r"steps \d+: train success \d+% over 4  q_loss", whole.stdout), whole.stdout
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    def scalars(run):
+        events = EventAccumulator(str(run / "tensorboard"))
+        events.Reload()
+        assert {"eval/success", "train/success", "train/return", "train/length", "loss/q_loss", "loss/kl_cost"} <= set(
+            events.Tags()["scalars"]), events.Tags()
+        return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+
+    assert scalars(cut) == scalars(tmp_path / "whole")
+    assert [s for s, _ in scalars(cut)["eval/success"]] == [0, 120, 240, 360]
 
     policy = Path(again.stdout.strip().rsplit("policy ", 1)[1])
     seeds = eval_seeds(EVAL_LEVEL, 3)

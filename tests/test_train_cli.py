@@ -24,10 +24,13 @@ def _weights(out):
 
 def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
     out = tmp_path / "run"
-    r = subprocess.run(["last-train", str(segmented), "--out", str(out), *FAST], capture_output=True, text=True,
-                       timeout=300)
+    r = subprocess.run(["last-train", str(segmented), "--out", str(out), *FAST[:-1]], capture_output=True, text=True,
+                       timeout=300)  # progress shown: stderr is not a terminal
     assert r.returncode == 0, r.stderr[-2000:]
     assert "accuracy   actions under q" in r.stdout and "skills " in r.stdout
+    assert re.search(r"method     last, 3 of its 3 epochs in \d+ s this run", r.stdout), r.stdout
+    # progress off a terminal: whole lines, never a carriage-return bar
+    assert "\r" not in r.stderr and re.search(r"epoch 1/3: \d+/\d+ batch \(100%\)", r.stderr), r.stderr
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [int(x["epoch"]) for x in rows] == [1, 2, 3]
     assert {"nll", "kl_beta", "kl_k", "mdl", "acc_q", "acc_p", "segments", "segments_llm", "skills_used"} <= set(rows[0])
@@ -186,6 +189,7 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
     shutil.copytree(segmented, moved)
     r = cli("last-train", moved, "--out", out, *FAST)
     assert r.returncode == 0, r.stderr[-1000:]
+    assert "nothing to train: the checkpoint already holds all 3 epochs" in r.stdout, r.stdout
     # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
     from last_ros.models.checkpoint import load_checkpoint, save_checkpoint
     state = load_checkpoint(out / "checkpoint.pt")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from ..evaluate.config import EvalConfig
 from ..options import add_dataclass_options, dataclass_from_args
+from ..progress import Progress
 
 
 def parse_args(argv=None):
@@ -103,8 +104,6 @@ def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
 
 
 def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), progress: bool = True) -> int:
-    from tqdm import tqdm
-
     from ..evaluate.graph import GraphRunError, run_on_graph
     from ..evaluate.report import file_name, plain_table, write_report
     from ..evaluate.rollout import run_in_process
@@ -112,11 +111,11 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     mode = "in-process" if args.in_process else f"through the nodes ({args.workers} worker(s))"
     runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
     total = sum(len(r) for r in runs.values()) * len(levels) * args.episodes
-    bar = tqdm(total=total, unit="ep", desc="evaluating", disable=not progress, file=sys.stderr)
+    bar = Progress(total, "evaluating", "ep", progress)
     results, t0, steps = [], time.perf_counter(), 0
     for ckpt, label in zip(ckpts, labels):
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
-        tqdm.write(f"{label}: {ckpt.path} ({kept}), {mode}", file=sys.stderr)
+        bar.write(f"{label}: {ckpt.path} ({kept}), {mode}")
         if args.in_process:
             for skills, row in runs[label]:
                 for lv in levels:
@@ -128,7 +127,7 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
                 results += run_on_graph(ckpt.path, label, {lv: seeds[lv].start for lv in levels}, args.episodes,
                                         args.out / "bags" / file_name(label), args.workers, args.max_steps,
                                         not args.sample, args.device, args.action_timeout, ckpt.method.skills,
-                                        say=lambda text: tqdm.write(text, file=sys.stderr),
+                                        say=bar.write,
                                         on_episode=lambda w: bar.update(1))
             except GraphRunError as exc:
                 bar.close()

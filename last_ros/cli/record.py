@@ -22,6 +22,7 @@ from pathlib import Path
 from ..envs.expert import PLANNING_BUDGET
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
 from ..options import add_dataclass_options, dataclass_from_args, option
+from ..progress import Progress
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
 
@@ -92,8 +93,6 @@ def main(argv=None) -> int:
 
 def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int = PLANNING_BUDGET,
            progress=True) -> int:
-    from tqdm import tqdm
-
     from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
     stop_on_signals()  # before the first node starts: a signal from here on stops every one of them
@@ -102,7 +101,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     logs.mkdir(parents=True, exist_ok=True)
     env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
     total = episodes * len(levels)
-    bar = tqdm(total=total, unit="ep", desc="recording", disable=not progress, file=sys.stderr)
+    bar = Progress(total, "recording", "ep", progress)
     done = Counter()
     skipped: list[str] = []
 
@@ -119,7 +118,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
             skipped.append(line.split("skipped seed: ", 1)[1])
             bar.set_postfix(skipped=len(skipped))
         if "[ERROR]" in line or "[FATAL]" in line:
-            tqdm.write(line, file=sys.stderr)
+            bar.write(line)
 
     pairs, started = [], []  # (bridge, recorder) per worker; every node started, for an interrupt
     t0 = time.perf_counter()
@@ -138,11 +137,11 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
             }, logs / f"env_bridge_w{w}.log", bridge_line, env))
             pairs.append((started[-1], started[-2]))
         for w, (bridge, rec) in enumerate(pairs):
-            say = lambda text: tqdm.write(f"{text}; logs in {logs}", file=sys.stderr)  # noqa: E731
+            say = lambda text: bar.write(f"{text}; logs in {logs}")  # noqa: E731
             status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
     except KeyboardInterrupt:
         status = 130
-        tqdm.write("interrupted: closing the bags (recorded episodes are kept)", file=sys.stderr)
+        bar.write("interrupted: closing the bags (recorded episodes are kept)")
         stop_after_interrupt(started)
     finally:
         bar.close()

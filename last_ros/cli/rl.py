@@ -3,8 +3,8 @@
     last-rl --checkpoint runs/last/checkpoint.pt --level BabyAI-BossLevel-v0 --steps 50000 --out runs/rl/boss
 
 pi stays frozen; pi_psi, started from the checkpoint's p, learns by SAC to choose skills and when to end
-them, kept near p by the KL terms. Progress, a held-out evaluation every --eval-every steps, and a
-resumable state; the result, --out/checkpoint.pt, is a checkpoint that skill_node runs as it is.
+them, kept near p by the KL terms. Progress, a held-out evaluation every --eval-every steps, curves
+(curve.csv, train.csv, TensorBoard) and a resumable state; the result, --out/checkpoint.pt, is a checkpoint that skill_node runs as it is.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     add_dataclass_options(ap, RLConfig)
+    # how this sitting shows itself, not what it learns: not an RLConfig setting (compared on resume)
+    ap.add_argument("--no-progress", action="store_true", help="no progress lines while it evaluates")
     args = ap.parse_args(argv)
     cfg = dataclass_from_args(RLConfig, args)
     from ..envs.babyai import UnknownLevelError, check_level
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:
-        result = train_rl(cfg)
+        result = train_rl(cfg, progress=not args.no_progress)
     except (CheckpointError, ValueError) as exc:
         print(f"last-rl: {exc}", file=sys.stderr)
         return 2

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..progress import Progress
+
 
 def parse_args(argv=None):
     from ..options import add_dataclass_options
@@ -42,8 +44,6 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    from tqdm import tqdm
-
     from ..data import BagError, find_bags, load_trajectories
     from ..options import dataclass_from_args
     from ..segment.llm import LLMConfig
@@ -86,8 +86,7 @@ def main(argv=None) -> int:
             if (path, episode_id) not in retried:
                 summary.add_stored(record)
     t0 = time.perf_counter()
-    bar = tqdm(total=len(todo), unit="ep", desc=f"segmenting ({args.backend})",
-               disable=args.no_progress or not todo, file=sys.stderr)
+    bar = Progress(len(todo), f"segmenting ({args.backend})", "ep", not args.no_progress)
     try:
         for traj, result in segmenter.segment_all(todo):
             writers[Path(traj.provenance.bag)].add(traj, result)

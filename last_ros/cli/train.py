@@ -79,8 +79,9 @@ def report(result, cfg, wall: float) -> str:
 
     out = Path(cfg.out)
     h = result["history"][-1] if result["history"] else {}
-    lines = ["", f"method     {result['method'].name}, {len(result['history'])} epochs in {wall:.0f} s "
-             f"(this run; checkpoint {result['checkpoint']})"]
+    ran = (f"{result['ran']} of its {len(result['history'])} epochs in {wall:.0f} s this run" if result["ran"] else
+           f"nothing to train: the checkpoint already holds all {len(result['history'])} epochs")
+    lines = ["", f"method     {result['method'].name}, {ran} (checkpoint {result['checkpoint']})"]
     if h:
         lines.append(f"accuracy   actions under q {h['acc_q']:.1%}, under a rollout of p {h['acc_p']:.1%} (validation)"
                      if result["method"].skills else f"accuracy   actions {h['acc_q']:.1%} (validation)")

@@ -13,6 +13,11 @@
                 checkpoint that skill_node runs unchanged (checkpoint.pt: the offline checkpoint with
                 p replaced)
 
+What it shows: curve.csv/png (held-out success, return and length at each evaluation), train.csv (per
+round of collected episodes: their success, return and length under the sampled policy, and the last
+update's loss terms), the same in TensorBoard (--out/tensorboard, against environment steps), and
+progress lines (a bar on a terminal) while it evaluates.
+
 Iterations are whole (every episode collected ends before the updates), so a checkpoint holds no
 episode in the middle and a killed run resumes to exactly what it would have done.
 """
@@ -34,7 +39,8 @@ from ..evaluate.rollout import run_episodes
 from ..models.checkpoint import load_checkpoint, save_checkpoint
 from ..options import option
 from ..plots import plot_rl_curves
-from ..tvi.runtime import restore_threads
+from ..progress import Progress
+from ..tvi.runtime import restore_threads, tensorboard
 from .replay import episode_record
 from .sac import ActionChoice, HighLevelSAC
 
@@ -84,9 +90,10 @@ class RLConfig:
     workers: int = option(2, "--graph: node teams side by side")
 
 
-def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
-    """Run (or resume) online RL; returns {"curve": [...], "checkpoint": path, "timeline": this sitting's
-    [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark times}."""
+def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> dict:
+    """Run (or resume) online RL; returns {"curve": [...], "train": [...], "checkpoint": path, "timeline": this
+    sitting's [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark
+    times}."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
@@ -100,7 +107,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
     sac = HighLevelSAC(start, kept, cfg, prior=prior, tune=tune)
     batch_size = cfg.batch if tune == "heads" else cfg.batch_episodes
     flat = cfg.method != "hierarchical"
-    replay, done_steps, episodes, curve = sac.new_replay(cfg.replay), 0, 0, []
+    replay, done_steps, episodes, curve, rounds = sac.new_replay(cfg.replay), 0, 0, [], []
     state_path = out / "rl_state.pt"
     if state_path.exists():
         # on the CPU: the RNG states must be CPU tensors, the replay stays on the CPU as new episodes do,
@@ -119,6 +126,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         sac.load(state["learner"])
         replay = sac.restore_replay(state["replay"], state_path)
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
+        rounds = state.get("train", [])  # rounds collected after its last evaluation are collected again
         torch.set_rng_state(state["rng"])
         restore_threads(state.get("threads"), log)
         log(f"resuming {state_path} at {done_steps} steps")
@@ -128,14 +136,19 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
         f"{batch_size} {'transitions' if tune == 'heads' else 'episodes'}")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
     t0, owed, collector, timeline = time.perf_counter(), 0.0, None, []
+    _write_rows(out / "train.csv", rounds, TRAIN_FIELDS)  # what a killed sitting wrote past its last save goes
+    # a resumed sitting logs past its state's step: what a killed one logged there is dropped
+    writer = tensorboard(out, purge_step=done_steps + 1 if curve else None)
     try:
         while True:
             final = done_steps >= cfg.steps
             if done_steps >= next_eval or (final and curve[-1]["steps"] != done_steps):
                 # 4. evaluate (at 0 too: the offline policy's success; and at the end of the budget)
                 agent = Agent(ckpt, min(cfg.eval_episodes, 32), True, sac.actor, primitive=flat)
+                bar = Progress(cfg.eval_episodes, f"evaluating at {done_steps} steps", "ep", progress)
                 res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
-                                   make_env=make_env)
+                                   make_env=make_env, on_episode=lambda r: bar.update(1))
+                bar.close()
                 # per held-out seed too ("won", in seed order): two points of a curve pair up episode by episode
                 curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
                               "return": sum(r.reward for r in res) / len(res),
@@ -145,8 +158,10 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
                 timeline.append((time.perf_counter(), "eval", done_steps))
                 log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
                     f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
+                _scalars(writer, "eval", curve[-1], ("success", "return", "length"), done_steps)
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
-                _save(out, cfg, sac, replay, done_steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint)
+                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, ckpt, load_checkpoint,
+                      save_checkpoint)
             if final:
                 break
             # 1. collect, 2. replay
@@ -173,17 +188,30 @@ def train_rl(cfg: RLConfig, log=print, make_env=None) -> dict:
             while owed >= 1:
                 terms = sac.update(sac.sample(replay, batch_size, cfg.device))
                 owed -= 1
+            # what the sampled policy did on this round's training episodes (those cut at the end of the
+            # budget count as failures, as a time limit does)
+            won = [bool(r["terminated"]) and float(r["rewards"].sum()) > 0 for r in records]
+            row = {"steps": done_steps, "episodes": len(records), "updates": sac.updates,
+                   "success": sum(won) / len(records), "return": sum(float(r["rewards"].sum()) for r in records) / len(records),
+                   "length": sum(len(r["actions"]) for r in records) / len(records), **terms}
+            rounds.append(row)
+            _write_rows(out / "train.csv", [row], TRAIN_FIELDS, append=True)
+            _scalars(writer, "train", row, ("success", "return", "length"), done_steps)
+            _scalars(writer, "loss", terms, terms, done_steps)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
-                log(f"steps {done_steps}: " + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
+                log(f"steps {done_steps}: train success {row['success']:.0%} over {len(records)}  "
+                    + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
                 if cfg.graph:  # the skill nodes take it up at their next episode
                     _save_policy(out, cfg, sac, done_steps, curve, ckpt, load_checkpoint, save_checkpoint)
     finally:
+        if writer is not None:
+            writer.close()
         if collector is not None:
             collector.close()
             log(f"graph: {episodes} episodes learned from, {collector.passed_over} older ones passed over")
     _write_curve(out, curve, cfg.level)
-    return {"curve": curve, "checkpoint": str(out / "checkpoint.pt"), "timeline": timeline}
+    return {"curve": curve, "train": rounds, "checkpoint": str(out / "checkpoint.pt"), "timeline": timeline}
 
 
 def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
@@ -269,9 +297,9 @@ def _record(traj, goal: torch.Tensor) -> dict:
             "rewards": torch.as_tensor(traj.rewards), "terminated": bool(traj.terminated), "goal": goal.cpu()}
 
 
-def _save(out, cfg, sac, replay, steps, episodes, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
+def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, ckpt, load_checkpoint, save_checkpoint) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
-             "episodes": episodes, "curve": curve, "rng": torch.get_rng_state(),
+             "episodes": episodes, "curve": curve, "train": rounds, "rng": torch.get_rng_state(),
              "threads": torch.get_num_threads()}
     tmp = out / "rl_state.tmp"
     torch.save(state, tmp)
@@ -297,8 +325,28 @@ def _write_curve(out: Path, curve: list[dict], level: str) -> None:
     """curve.csv and curve.png: held-out success against environment steps."""
     if not curve:
         return
-    with open(out / "curve.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, list(curve[0]))
-        w.writeheader()
-        w.writerows(curve)
+    _write_rows(out / "curve.csv", curve, list(curve[0]))
     plot_rl_curves({"pi_psi": curve}, out / "curve.png", f"{level}: held-out success during online RL")
+
+
+TRAIN_FIELDS = ("steps", "episodes", "updates", "success", "return", "length", "q_loss", "pi_loss", "kl_beta",
+                "kl_cost", "temperature", "q_mean")
+
+
+def _write_rows(path: Path, rows: list[dict], fields, append: bool = False) -> None:
+    """A CSV of rows (a field a row lacks is blank: a round that made no update), written whole, or rows
+    appended to it."""
+    if append and path.exists():
+        with open(path, "a", newline="") as f:
+            csv.DictWriter(f, fields).writerows(rows)
+        return
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _scalars(writer, group: str, row: dict, names, step: int) -> None:
+    if writer is not None:
+        for name in names:
+            writer.add_scalar(f"{group}/{name}", row[name], step)

@@ -156,19 +156,11 @@ def write_csv(path: Path, history: list[dict]) -> None:
         w.writerows(history)
 
 
-def tensorboard(out: Path):
+def tensorboard(out: Path, purge_step: int | None = None):
+    """A SummaryWriter on out/tensorboard (None without the tensorboard package); `purge_step`: the first step a
+    resumed run logs, so that what an interrupted sitting logged from there on is dropped."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         return None
-    return SummaryWriter(str(out / "tensorboard"))
-
-
-def progress_bar(total, desc, enabled):
-    if not enabled:
-        return None
-    import sys
-
-    from tqdm import tqdm  # only where a bar is shown
-
-    return tqdm(total=total, desc=desc, unit="batch", file=sys.stderr, leave=False)
+    return SummaryWriter(str(out / "tensorboard"), purge_step=purge_step)

@@ -41,6 +41,7 @@ from ..models.checkpoint import (
 )
 from ..models.transformers import ModelConfig
 from ..options import flag_of, option
+from ..progress import Progress
 from ..segment.store import check_fallbacks
 from .data import Vocabulary, collate, episodes
 from .loss import Objective, gumbel_temperature
@@ -50,7 +51,6 @@ from .runtime import (
     checkpoint_state,
     distributed,
     mean_over_ranks,
-    progress_bar,
     restore_rng,
     restore_threads,
     resume_mismatch,
@@ -195,7 +195,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         if world > 1:  # every rank takes a share of each batch: one smaller than the world would leave some empty
             plan = [idx for idx in plan if len(idx) >= world]
         sums, t0, n_batches = Counter(), time.perf_counter(), len(plan)
-        bar = progress_bar(n_batches, f"epoch {epoch + 1}/{cfg.epochs}", progress)
+        bar = Progress(n_batches, f"epoch {epoch + 1}/{cfg.epochs}", "batch", progress)
         for idx in plan:
             # Each rank takes its share of the same global batch; DDP averages the gradients.
             batch = collate([train_eps[i] for i in idx[rank::world]], table, cfg.device)
@@ -212,11 +212,9 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
             nn.utils.clip_grad_norm_(models.parameters(), 1.0)
             opt.step()
             sums.update(terms)
-            if bar is not None:
-                bar.set_postfix({k: f"{v:.3f}" for k, v in terms.items()}, refresh=False)
-                bar.update(1)
-        if bar is not None:
-            bar.close()
+            bar.set_postfix({k: f"{v:.3f}" for k, v in terms.items()}, refresh=False)
+            bar.update(1)
+        bar.close()
         rng = rng_states(world, cfg.device)  # every rank's, so that a resumed run draws what this one would
         if rank:
             torch.distributed.barrier()  # rank 0 evaluates and saves
@@ -261,6 +259,6 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         save_checkpoint(ckpt_path, state)
         if cfg.epochs in cfg.snapshots:
             save_checkpoint(out / f"checkpoint_e{cfg.epochs}.pt", state)
-    return {"checkpoint": str(ckpt_path), "history": history, "final": final, "kept_skills": kept, "usage": usage,
+    return {"checkpoint": str(ckpt_path), "history": history, "ran": cfg.epochs - start_epoch, "final": final, "kept_skills": kept, "usage": usage,
             "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
 
