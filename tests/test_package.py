@@ -1,0 +1,59 @@
+"""The package declares what it imports: setup.py's install_requires names every third-party module the
+code imports (ROS 2 aside: package.xml holds it), and the pinned versions ./last installs fall inside
+those ranges."""
+
+import ast
+import sys
+from pathlib import Path
+
+from packaging.requirements import Requirement
+
+import last_ros
+
+ROOT = Path(last_ros.__file__).parent.parent
+# modules that come with ROS 2 (a ROS install or the ros-jazzy wheels), declared in package.xml
+ROS = {"rclpy", "launch", "launch_ros", "ament_index_python", "rcl_interfaces", "lifecycle_msgs", "std_msgs",
+       "builtin_interfaces", "last_ros_msgs"}
+DISTRIBUTION = {"yaml": "pyyaml", "mcap_ros2": "mcap-ros2-support"}  # import name -> distribution, where they differ
+
+
+def _setup_call() -> ast.Call:
+    tree = ast.parse((ROOT / "setup.py").read_text())
+    return next(n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "setup")
+
+
+def _requires() -> dict[str, Requirement]:
+    keyword = next(k for k in _setup_call().keywords if k.arg == "install_requires")
+    return {(r := Requirement(ast.literal_eval(e))).name.lower(): r for e in keyword.value.elts}
+
+
+def _imported() -> set[str]:
+    found = set()
+    for path in (ROOT / "last_ros").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                found.add(node.module.split(".")[0])
+    return found - set(sys.stdlib_module_names) - ROS - {"last_ros"}
+
+
+def test_install_requires_names_every_third_party_import():
+    wanted = {DISTRIBUTION.get(m, m).replace("_", "-").lower() for m in _imported()}
+    declared = set(_requires())
+    assert wanted <= declared, f"imported but not in install_requires: {sorted(wanted - declared)}"
+    assert declared - {"setuptools"} <= wanted, f"declared but never imported: {sorted(declared - wanted - {'setuptools'})}"
+
+
+def test_the_pinned_versions_satisfy_the_declared_ranges():
+    pins = {}
+    for line in (ROOT / "requirements" / "base.txt").read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if "==" in line:
+            name, version = line.split("==")
+            pins[name.lower()] = version
+    for name, req in _requires().items():
+        if name == "setuptools":
+            continue
+        assert name in pins, f"{name}: required by setup.py, not pinned in requirements/base.txt"
+        assert req.specifier.contains(pins[name], prereleases=True), f"{name}=={pins[name]} is outside {req}"
