@@ -258,6 +258,8 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     try:  # Ctrl-C: one line that says what is kept, no traceback
         wait_for(lambda: (cut / "rl_state.pt").exists() and torch.load(cut / "rl_state.pt", weights_only=True)
                  ["steps"] >= 120, 300, "the first saved state after the start", interval=0.2)
+        second = cli(*base, "--out", cut)  # a second last-rl on the same --out meanwhile: refused, naming the holder
+        assert second.returncode == 2 and f"{cut}: in use by last-rl (pid {proc.pid})" in second.stderr, second.stderr
         proc.send_signal(signal.SIGINT)
         proc.wait(60)
     finally:

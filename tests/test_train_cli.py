@@ -95,12 +95,18 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(segmented, tmp_path):
             if line.startswith("epoch 1 "):
                 break
         wait_for(lambda: (out / "checkpoint.pt").exists(), 30, "the first checkpoint")
+        # a second last-train on the same --out while this one runs: refused, naming the holder
+        second = cli("last-train", segmented, "--out", out, *FAST)
+        assert second.returncode == 2 and second.stderr.strip() == (
+            f"last-train: {out}: in use by last-train (pid {proc.pid}); wait for it to end, or use another --out"
+        ), second.stderr
         proc.send_signal(signal.SIGINT)
         err = proc.communicate(timeout=60)[1]
     finally:
         proc.kill()
         proc.wait()
     assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
+    assert not list(out.glob("*.tmp")) and not list(out.glob(".*.tmp"))
     assert re.search(rf"last-train: interrupted; {out}/checkpoint.pt holds epoch \d+ of 200; the same command resumes",
                      err), err
 
@@ -169,6 +175,28 @@ def test_a_loss_that_goes_non_finite_stops_the_training_naming_the_epoch(segment
                                            r"stopped, (the last checkpoint kept|nothing saved)", r.stderr), r.stderr
     assert not (tmp_path / "o" / "checkpoint.pt").exists() or all(
         torch.isfinite(w).all() for w in _weights(tmp_path / "o").values() if w.is_floating_point())
+
+
+def test_a_checkpoint_that_cannot_be_written_is_one_line_and_leaves_the_last_one_whole(segmented, tmp_path):
+    """A full disk, as a file-size limit makes it (the checkpoint fits under the first limit, not the
+    second): one line naming the file and its reason, the earlier checkpoint untouched, no temporary file."""
+    import resource
+
+    out = tmp_path / "run"
+    assert cli("last-train", segmented, "--out", out, *FAST[:1], "1", *FAST[2:]).returncode == 0
+    before = (out / "checkpoint.pt").read_bytes()
+    limit = len(before) // 2
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    r = subprocess.run(["last-train", str(segmented), "--out", str(out), *FAST], capture_output=True, text=True,
+                       timeout=300, preexec_fn=small_files)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert re.fullmatch(rf"last-train: {out}/checkpoint.pt: not written \(File too large\); \d+ MiB free on its "
+                        r"disk\n", r.stderr), r.stderr
+    assert (out / "checkpoint.pt").read_bytes() == before  # epoch 1's, whole
+    assert sorted(p.name for p in out.iterdir() if p.name.endswith(".tmp")) == []
 
 
 def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tmp_path):

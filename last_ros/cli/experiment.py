@@ -44,7 +44,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..experiment.jobs import Jobs, say, try_lock
+from ..experiment.jobs import Jobs, say
+from ..outputs import try_lock
 from ..experiment.plan import DEFAULT_VARIANT, ExperimentConfig, Plan, log_of, parse_study, quick, results_path, variant_text
 from ..options import add_dataclass_options, dataclass_from_args
 

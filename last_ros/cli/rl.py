@@ -58,7 +58,7 @@ def main(argv=None) -> int:
         ap.error(str(exc))
     try:
         result = train_rl(cfg, progress=not args.no_progress)
-    except (CheckpointError, ValueError) as exc:
+    except (CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
         print(f"last-rl: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # its nodes, if any, are stopped by then

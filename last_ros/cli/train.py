@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)
-    except (BagError, SegmentationMismatch, CheckpointError, ValueError) as exc:
+    except (BagError, SegmentationMismatch, CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
         print(f"last-train: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # a checkpoint is written whole or not at all: what is there is whole

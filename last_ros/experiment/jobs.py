@@ -3,27 +3,17 @@ last-experiment sittings on one root never run a job twice or delete one in prog
 
 from __future__ import annotations
 
-import fcntl
 import os
 import signal
 import subprocess
 import time
 from pathlib import Path
 
+from ..outputs import try_lock
+
 
 def say(text: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {text}", flush=True)
-
-
-def try_lock(path: Path):
-    """The open file `path` holding an exclusive flock, or None if another process holds it."""
-    f = open(path, "w")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        return None
-    return f
 
 
 class Jobs:

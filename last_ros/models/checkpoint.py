@@ -7,13 +7,14 @@ foreign, from an incompatible version) is a CheckpointError naming the file.
 
 from __future__ import annotations
 
-import os
+import io
 from pathlib import Path
 
 import torch
 import torch.nn as nn
 
 from ..models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
+from ..outputs import write_whole
 from . import methods as methods_
 
 # 2: nanoGPT-style blocks with rotary positions (format 1 had nn.TransformerEncoderLayer and a learned
@@ -46,9 +47,12 @@ def checkpoint(method, mcfg: ModelConfig, models: nn.Module, strings: list[str],
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # atomic: a kill never leaves half a checkpoint
+    """Atomic: a kill, a full disk or a second writer never leaves half a checkpoint (outputs.write_whole).
+    Serialised in memory first, so that a failed write is an OSError with its reason, not torch's C++
+    stream error."""
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    write_whole(path, buf.getbuffer())
 
 
 def device_problem(device: str) -> str:

@@ -38,6 +38,7 @@ from ..evaluate.graph import failed_member, start_team
 from ..evaluate.rollout import run_episodes
 from ..models.checkpoint import load_checkpoint, save_checkpoint
 from ..options import option
+from ..outputs import hold
 from ..plots import plot_rl_curves
 from ..progress import Progress
 from ..tvi.runtime import restore_threads, tensorboard
@@ -95,7 +96,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     sitting's [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark
     times}."""
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    held = hold(out, "last-rl")  # noqa: F841 (held while this runs: a second last-rl on it is refused)
     torch.manual_seed(cfg.seed)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device)
     if cfg.graph and cfg.method != "hierarchical":
@@ -301,9 +302,7 @@ def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, ckpt, load_chec
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
              "episodes": episodes, "curve": curve, "train": rounds, "rng": torch.get_rng_state(),
              "threads": torch.get_num_threads()}
-    tmp = out / "rl_state.tmp"
-    torch.save(state, tmp)
-    tmp.replace(out / "rl_state.pt")
+    save_checkpoint(out / "rl_state.pt", state)
     _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkpoint)
     _write_curve(out, curve, cfg.level)
 

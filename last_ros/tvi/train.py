@@ -41,6 +41,7 @@ from ..models.checkpoint import (
 )
 from ..models.transformers import ModelConfig
 from ..options import flag_of, option
+from ..outputs import hold
 from ..progress import Progress
 from ..segment.store import check_fallbacks
 from .data import Vocabulary, collate, episodes
@@ -128,6 +129,8 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     method = methods_.get(cfg.method, **({"segmentation": cfg.segmentation} if cfg.segmentation else {}))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    if rank == 0:  # the rank that writes holds the folder: a second last-train on it is refused
+        held = hold(out, "last-train")  # noqa: F841 (held while this runs)
     ckpt_path = out / "checkpoint.pt"
 
     # 1. data

@@ -1,0 +1,67 @@
+"""Output folders and the files in them: one writer per folder, files replaced whole or not at all.
+
+Two commands writing one `--out` at once (two last-train, say) would interleave their checkpoints and
+summaries; `hold` lets the first have it and tells the second who has it. A file is written under a
+name of its own and renamed over the old one (`write_whole`), so a kill, a full disk or a second writer
+never leaves half a file where the whole one was, nor a temporary file behind.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+
+class FolderInUse(ValueError):
+    """An output folder another running process holds."""
+
+
+def try_lock(path: Path):
+    """The open file `path` holding an exclusive flock, or None if another process holds it. The lock ends
+    with the process (or its children, which inherit the file)."""
+    f = open(path, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        return None
+    return f
+
+
+def hold(out: Path, tool: str):
+    """Hold the folder `out` (made if missing) for this process, until it ends: FolderInUse naming the
+    holder if another process holds it. Keep the returned file open while writing there."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / ".lock"
+    f = try_lock(path)
+    if f is None:
+        holder = path.read_text().strip() or "another process"
+        raise FolderInUse(f"{out}: in use by {holder}; wait for it to end, or use another --out")
+    f.truncate(0)
+    f.write(f"{tool} (pid {os.getpid()})\n")
+    f.flush()
+    return f
+
+
+def write_whole(path: Path, data: bytes | memoryview) -> None:
+    """`data` to a temporary file of its own beside `path`, synced, then renamed over `path`: atomic. On a
+    failure (a full disk, a file-size limit) the temporary file goes and an OSError names the file, the
+    reason and the free space of its disk."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with open(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        free = shutil.disk_usage(path.parent).free / 2**20
+        raise OSError(f"{path}: not written ({exc.strerror or exc}); {free:.0f} MiB free on its disk") from None
+
+
+__all__ = ["FolderInUse", "hold", "try_lock", "write_whole"]
