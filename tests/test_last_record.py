@@ -50,6 +50,33 @@ def test_bad_flags_leave_nothing_and_a_run_that_recorded_nothing_does_not_block_
     assert len(load_trajectories(out)) == 1
 
 
+def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_was_flushed(tmp_path):
+    """A file-size limit (as a full disk does) cuts the bag mid-run: the recorder says so in one line naming
+    the file and the free space, every episode flushed before it reads back, and the run exits 1."""
+    import re
+    import resource
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (40_000, 40_000))  # about 45 short episodes
+
+    out = tmp_path / "demos"
+    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "80", "--workers", "1",
+                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=120,
+                       preexec_fn=small_files)
+    assert r.returncode == 1 and "Traceback" not in r.stderr + r.stdout, r.stderr[-3000:]
+    m = re.search(rf"recorder exited with status 1, and its bridge was stopped\n\[ERROR\] .*{out}/w0/w0_0.mcap: "
+                  r"cannot write \(File too large; \d+ MiB free on its disk\): recording stopped; the (\d+) "
+                  r"episode\(s\) flushed before stay readable", r.stderr)
+    assert m, r.stderr
+    flushed = int(m.group(1))
+    from last_ros.data import DamagedBagWarning
+
+    with pytest.warns(DamagedBagWarning, match="unreadable from byte 40000"):  # cut where the limit fell
+        assert 10 < flushed < 80 and len(load_trajectories(out)) == flushed
+    assert f"episodes   {flushed} complete" in r.stdout and f"damaged    {out}/w0/w0_0.mcap: damaged bag" in r.stdout
+    assert f"last-record: recorded {flushed} of the 80 episodes asked for" in r.stderr
+
+
 def test_recording_an_evaluation_level_warns(tmp_path):
     r = subprocess.run(["last-record", "--levels", "BabyAI-SynthLoc-v0", "--episodes", "1", "--out",
                         str(tmp_path / "d"), "--no-progress"], capture_output=True, text=True, timeout=120)

@@ -156,14 +156,22 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
 
 def summary(out: Path, wall: float, skipped: list[str]) -> tuple[str, int]:
     """The closing table, read back from the bags themselves, and the number of complete episodes."""
-    from ..data import BagError, ReadStats, load_trajectories
+    import warnings
+
+    from ..data import BagError, DamagedBagWarning, ReadStats, load_trajectories
 
     stats = ReadStats()
     t = time.perf_counter()
     try:
-        trajs = load_trajectories(out, stats)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DamagedBagWarning)
+            trajs = load_trajectories(out, stats)
     except BagError as exc:
         return f"\nnothing recorded: {exc}", 0
+    damaged = [w for w in caught if issubclass(w.category, DamagedBagWarning)]
+    for w in caught:
+        if w not in damaged:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     decode = time.perf_counter() - t
     steps = sum(len(tr) for tr in trajs)
     per_level = Counter(tr.provenance.level for tr in trajs)
@@ -186,7 +194,7 @@ def summary(out: Path, wall: float, skipped: list[str]) -> tuple[str, int]:
         f"skipped    {len(skipped)} seed(s)" + (": " + "; ".join(skipped[:5]) + (" ..." if len(skipped) > 5 else "")
                                                 if skipped else ""),
         f"bags       {out}/ ({stats.files} file(s), {size / 1e6:.2f} MB; read back in {decode:.2f} s)",
-    ]
+    ] + [f"damaged    {w.message}" for w in damaged]  # a writer that stopped (a full disk, a kill): said, once each
     return "\n".join(lines), n
 
 

@@ -66,6 +66,15 @@ class BagWriter:
         """End the chunk in progress and hand it to the OS: a crash after this loses none of it."""
         self._writer.flush()
 
+    def abandon(self) -> None:
+        """Stop writing after a failed write (a full disk): the file is closed as it stands, without the
+        summary that could not be written; what flush() pushed before stays readable."""
+        try:
+            self._file.close()
+        except OSError:  # its last buffered bytes had nowhere to go
+            pass
+        self.closed = True
+
     def close(self) -> dict:
         """Finish the MCAP (summary, statistics) and write metadata.yaml. Idempotent."""
         if self.closed:

@@ -67,7 +67,8 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
     """Episodes of an agent.Agent (as many at once as its batch) on `level`, one per seed, in order.
 
     With `trace`, each result also keeps what the RL learner replays: `trace` = {"images" (T+1, 7, 7, 3),
-    "directions" (T+1,), "rewards" (T,), "terminated"}, the final observation included. `make_env()`
+    "directions" (T+1,), "rewards" (T,), "terminated", "cut" (ended by `budget`)}, the final observation
+    included. `make_env()`
     replaces envs.Episode(level, max_steps) (any object with its reset, step, last and close).
 
     `budget` caps the environment steps of all episodes together (last-rl's budget and evaluation grid):
@@ -88,14 +89,15 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
         running[i] = {"index": index, "seed": seed, "mission": first.mission, "actions": [], "skills": [], "betas": [],
                       "views": [first], "rewards": []}
 
-    def finish(run, step):
+    def finish(run, step, cut=False):
         res = EpisodeResult(label, level, run["seed"], bool(step.terminated and step.reward > 0), step.step,
                             float(step.reward), bool(step.truncated), run["mission"], run["actions"],
                             run["skills"], run["betas"])
         if trace:
             res.trace = {"images": np.stack([v.image for v in run["views"]]),
                          "directions": np.array([v.direction for v in run["views"]], np.int64),
-                         "rewards": np.array(run["rewards"], np.float32), "terminated": bool(step.terminated)}
+                         "rewards": np.array(run["rewards"], np.float32), "terminated": bool(step.terminated),
+                         "cut": cut}  # ended by the budget, not by the level
         results[run["index"]] = res
         if on_episode is not None:
             on_episode(res)
@@ -119,7 +121,7 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
             if left <= 0:  # spent by the slots stepped before this one: its episode ends where it is
                 running[i] = None
                 if run["actions"]:  # (one begun at this step has taken none: its seed is left out)
-                    finish(run, dataclasses.replace(envs[i].last, truncated=True))
+                    finish(run, dataclasses.replace(envs[i].last, truncated=True), cut=True)
                 continue
             run["actions"].append(actions[i])
             if ks is not None:
@@ -127,14 +129,15 @@ def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = N
                 run["betas"].append(int(betas[i]))
             step = envs[i].step(actions[i])
             left -= 1
-            if left <= 0 and not step.done:  # the budget is spent: a time limit for this episode
+            cut = left <= 0 and not step.done
+            if cut:  # the budget is spent: a time limit for this episode
                 step = dataclasses.replace(step, truncated=True)
             if trace:
                 run["views"].append(step)
                 run["rewards"].append(step.reward)
             if step.done:
                 running[i] = None
-                finish(run, step)
+                finish(run, step, cut)
     for env in envs:
         env.close()
     return [results[i] for i in range(len(seeds)) if i in results]

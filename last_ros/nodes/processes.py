@@ -117,13 +117,15 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
     `recorded()` is the recorder's count of complete episodes so far.
     """
     say = say or (lambda text: print(text, file=sys.stderr))
+    stopped = False  # the bridge stopped here because its recorder ended: the recorder's failure, not its own
     while bridge.poll() is None:
         if rec.poll() is not None:
             bridge.stop()
+            stopped = True
             break
         time.sleep(0.05)
     status = 0
-    if bridge.wait() != 0:
+    if bridge.wait() != 0 and not stopped:
         status = 1
         say(f"{bridge.name} exited with status {bridge.proc.returncode}")
         rec.stop()  # nothing more will come; it keeps what it has
@@ -146,8 +148,10 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
         status = 1
     if rec.wait() != 0:
         status = 1
-        tail = "\n".join(rec.lines[-3:])
-        say(f"{rec.name} exited with status {rec.proc.returncode}\n{tail}")
+        error = [x for x in rec.lines if "[ERROR]" in x or "[FATAL]" in x][-1:]  # its own word on why, if it said
+        tail = "\n".join(error or rec.lines[-3:])
+        say(f"{rec.name} exited with status {rec.proc.returncode}" + (", and its bridge was stopped" if stopped else "")
+            + f"\n{tail}")
     return status
 
 

@@ -61,6 +61,7 @@ class Recorder(LastNode):
         self.done_ids: set[int] = set()  # episodes recorded: a second one under the same id is refused
         self.refused = Counter()
         self.early: list[tuple] = []  # messages that came before the first observation named the run
+        self.write_failed = False  # a write failed (a full disk): recording stopped, the bag left as flushed
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
                                      qos_profile(topic), raw=True)
@@ -83,6 +84,12 @@ class Recorder(LastNode):
         def store(data: bytes):
             if self.done:
                 return
+            try:
+                _store_new(data)
+            except OSError as exc:  # a full disk: what was flushed before stays readable
+                self._cannot_write(exc)
+
+        def _store_new(data: bytes):
             msg = deserialize_message(data, kind) if kind is not None else None
             if msg is not None and self.run_id is None and topic != contract.OBSERVATION:
                 # The run is the first observation's, and topics are not ordered among themselves: an
@@ -149,7 +156,26 @@ class Recorder(LastNode):
         if self.target and self.completed >= self.target:
             self.done = True
 
+    def _cannot_write(self, exc: OSError) -> None:
+        import shutil
+
+        free = shutil.disk_usage(self.folder if self.folder.exists() else self.folder.parent).free / 2**20
+        self.get_logger().error(f"{self.bag.path if self.bag else self.folder}: cannot write ({exc.strerror or exc}; "
+                                f"{free:.0f} MiB free on its disk): recording stopped; the {self.completed} "
+                                "episode(s) flushed before stay readable")
+        self.write_failed, self.done, self.status = True, True, 1
+        if self.bag is not None:
+            self.bag.abandon()
+
     def finish(self):
+        if self.write_failed:
+            return
+        try:
+            self._finish()
+        except OSError as exc:
+            self._cannot_write(exc)
+
+    def _finish(self):
         if self.early:  # no observation ever named the run: kept as they came, none is anyone's episode
             for topic, name, kind, data, msg, t_ns in self.early:
                 self.bag = self.bag or self.make_bag()

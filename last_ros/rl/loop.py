@@ -189,19 +189,20 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             while owed >= 1:
                 terms = sac.update(sac.sample(replay, batch_size, cfg.device))
                 owed -= 1
-            # what the sampled policy did on this round's training episodes (those cut at the end of the
-            # budget count as failures, as a time limit does)
-            won = [bool(r["terminated"]) and float(r["rewards"].sum()) > 0 for r in records]
-            row = {"steps": done_steps, "episodes": len(records), "updates": sac.updates,
-                   "success": sum(won) / len(records), "return": sum(float(r["rewards"].sum()) for r in records) / len(records),
-                   "length": sum(len(r["actions"]) for r in records) / len(records), **terms}
+            # what the sampled policy did on this round's training episodes that ended on their own (not
+            # those the budget or the evaluation grid cut short)
+            ended = [r for r in records if not r.get("cut")] or records
+            row = {"steps": done_steps, "episodes": len(ended), "updates": sac.updates,
+                   "success": sum(bool(r["terminated"]) and float(r["rewards"].sum()) > 0 for r in ended) / len(ended),
+                   "return": sum(float(r["rewards"].sum()) for r in ended) / len(ended),
+                   "length": sum(len(r["actions"]) for r in ended) / len(ended), **terms}
             rounds.append(row)
             _write_rows(out / "train.csv", [row], TRAIN_FIELDS, append=True)
             _scalars(writer, "train", row, ("success", "return", "length"), done_steps)
             _scalars(writer, "loss", terms, terms, done_steps)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
-                log(f"steps {done_steps}: train success {row['success']:.0%} over {len(records)}  "
+                log(f"steps {done_steps}: train success {row['success']:.0%} over {len(ended)}  "
                     + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
                 if cfg.graph:  # the skill nodes take it up at their next episode
                     _save_policy(out, cfg, sac, done_steps, curve, ckpt, load_checkpoint, save_checkpoint)
