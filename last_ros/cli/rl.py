@@ -43,7 +43,8 @@ def main(argv=None) -> int:
         import math
 
         bounds = {"updates_per_step": (0, False), "alpha_1": (0, True), "alpha_2": (0, True), "target_kl": (0, True),
-                  "temperature": (0, False), "lr": (0, False), "critic_lr": (0, False), "gamma": (0, False),
+                  "temperature": (0, False), "lr": (0, False), "critic_lr": (0, False), "temperature_lr": (0, False),
+                  "gamma": (0, False),
                   "polyak": (0, False)}  # name: (lower bound, whether it may equal it)
         for name, (low, equal) in bounds.items():
             v = getattr(cfg, name)

@@ -84,6 +84,8 @@ class RLConfig:
     polyak: float = option(0.005, "how fast the target critics follow the critics, per update")
     lr: float = option(3e-4, "Adam learning rate of the actor (pi_psi)")
     critic_lr: float = option(3e-4, "Adam learning rate of the critics")
+    temperature_lr: float = option(3e-4, "Adam learning rate of log T with --target-kl: each update moves log T "
+                                         "by about this much, so at 3e-4 T takes some 2,300 updates to halve")
     seed: int = option(0, "random seed (updates, sampled choices)")
     device: str = option("cpu", "cpu, cuda, ...")
     graph: bool = option(False, "collect through node teams (env_bridge, skill_node, policy_node, recorder) on the "
@@ -119,7 +121,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             why = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
             raise ValueError(f"{state_path}: not a readable RL state ({why}); move it away to start over, or use "
                              "another --out") from None
-        there, now = state["config"], asdict(cfg)
+        # a setting the state predates was at its default there
+        there, now = {**asdict(RLConfig()), **state["config"]}, asdict(cfg)
         if there != now:
             differ = [f"{k} {there.get(k)!r} there, {now.get(k)!r} now" for k in sorted(set(there) | set(now))
                       if there.get(k) != now.get(k)]

@@ -132,7 +132,7 @@ class HighLevelSAC:
         # pi_psi's per-step KL cost is above target_kl and falls while below
         learned = bool(cfg.target_kl)  # 0: T stays fixed
         self.log_temperature = torch.tensor(float(cfg.temperature), device=device).log().requires_grad_(learned)
-        self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=cfg.lr) if learned else None
+        self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=cfg.temperature_lr) if learned else None
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.updates = 0
 
