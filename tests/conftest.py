@@ -143,14 +143,19 @@ def demos(demo_bag):
 @pytest.fixture(scope="session")
 def segmented(demo_bag, tmp_path_factory):
     """`demo_bag` with its rules and expert segmentations stored beside it."""
+    bag = tmp_path_factory.mktemp("segmented") / "bag"
+    shutil.copytree(demo_bag, bag)
+    return segment(bag)
+
+
+def segment(bag: Path, backends=("rules", "expert")) -> Path:
+    """Store these segmentations beside a bag folder's one bag file, as last-segment does."""
     from last_ros.data import find_bags, load_trajectories
     from last_ros.segment import Segmenter
     from last_ros.segment.store import Writer
 
-    bag = tmp_path_factory.mktemp("segmented") / "bag"
-    shutil.copytree(demo_bag, bag)
     (mcap,) = find_bags(bag)
-    for backend in ("rules", "expert"):
+    for backend in backends:
         seg = Segmenter(backend)
         w = Writer(mcap, backend, seg.settings)
         for traj, result in seg.segment_all(load_trajectories(bag)):

@@ -119,6 +119,21 @@ def test_the_other_skill_methods_fine_tune_the_same_way(tmp_path, method):
 
 
 @pytest.mark.slow
+def test_a_run_resumes_only_from_the_checkpoint_it_began_with(bandit_checkpoint, tmp_path):
+    """The same --checkpoint path holding another file (retrained, copied over) is another run's start: the
+    resume is refused, by content, not by name."""
+    import shutil
+
+    ckpt = Path(shutil.copy(bandit_checkpoint, tmp_path / "checkpoint.pt"))
+    _train(ckpt, tmp_path, pay=1.0, steps=40)
+    state = torch.load(ckpt, weights_only=True)
+    state["models"]["p.k_head.2.bias"] += 1.0  # another p, under the same path
+    torch.save(state, ckpt)
+    with pytest.raises(ValueError, match=r"rl_state.pt: made from another .*checkpoint.pt \(its content changed"):
+        _train(ckpt, tmp_path, pay=1.0, steps=40)
+
+
+@pytest.mark.slow
 def test_without_reward_the_policy_stays_at_the_prior(bandit_checkpoint, tmp_path):
     result, _ = _train(bandit_checkpoint, tmp_path, pay=0.0)
     after = _choice(result["checkpoint"])

@@ -218,6 +218,16 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
     r = cli("last-train", moved, "--out", out, *FAST)
     assert r.returncode == 0, r.stderr[-1000:]
     assert "nothing to train: the checkpoint already holds all 3 epochs" in r.stdout, r.stdout
+    # another recording laid out the same way (one bag folder, the same episode ids), of other seeds: its
+    # content differs, and the resume is refused before any of it is read into the model
+    from conftest import segment
+    from synthetic import SEED, write_bag
+
+    other = segment(write_bag(tmp_path / "other" / "bag", seed=SEED + 500), ("rules",))
+    r = cli("last-train", other, "--out", out, *FAST)
+    assert r.returncode == 2 and "data: the same bag layout and episode ids, but other episodes in them (train and " \
+        "val: level, seed, actions or segmentation differ)" in r.stderr, r.stderr[-800:]
+    assert "Traceback" not in r.stderr
     # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
     from last_ros.models.checkpoint import load_checkpoint, save_checkpoint
     state = load_checkpoint(out / "checkpoint.pt")

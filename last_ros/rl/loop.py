@@ -25,6 +25,7 @@ episode in the middle and a killed run resumes to exactly what it would have don
 from __future__ import annotations
 
 import csv
+import hashlib
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -112,6 +113,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     flat = cfg.method != "hierarchical"
     replay, done_steps, episodes, curve, rounds = sac.new_replay(cfg.replay), 0, 0, [], []
     state_path = out / "rl_state.pt"
+    source = hashlib.sha256(Path(ckpt.path).read_bytes()).hexdigest()  # what the run starts from, by content
     if state_path.exists():
         # on the CPU: the RNG states must be CPU tensors, the replay stays on the CPU as new episodes do,
         # and load_state_dict puts the weights on the learner's device
@@ -127,6 +129,9 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             differ = [f"{k} {there.get(k)!r} there, {now.get(k)!r} now" for k in sorted(set(there) | set(now))
                       if there.get(k) != now.get(k)]
             raise ValueError(f"{state_path}: made with other settings ({'; '.join(differ)}); use another --out")
+        if state.get("source", source) != source:  # the same path, another file: the run learned from that one
+            raise ValueError(f"{state_path}: made from another {ckpt.path} (its content changed since the run "
+                             "began); use another --out")
         sac.load(state["learner"])
         replay = sac.restore_replay(state["replay"], state_path)
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
@@ -164,7 +169,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                     f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
                 _scalars(writer, "eval", curve[-1], ("success", "return", "length"), done_steps)
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
-                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, ckpt, load_checkpoint,
+                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, source, ckpt, load_checkpoint,
                       save_checkpoint)
             if final:
                 break
@@ -302,9 +307,10 @@ def _record(traj, goal: torch.Tensor) -> dict:
             "rewards": torch.as_tensor(traj.rewards), "terminated": bool(traj.terminated), "goal": goal.cpu()}
 
 
-def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, ckpt, load_checkpoint, save_checkpoint) -> None:
+def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, source, ckpt, load_checkpoint,
+          save_checkpoint) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
-             "episodes": episodes, "curve": curve, "train": rounds, "rng": torch.get_rng_state(),
+             "episodes": episodes, "curve": curve, "train": rounds, "source": source, "rng": torch.get_rng_state(),
              "threads": torch.get_num_threads()}
     save_checkpoint(out / "rl_state.pt", state)
     _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkpoint)

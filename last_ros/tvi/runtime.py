@@ -10,6 +10,7 @@ import os
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..models.checkpoint import checkpoint
@@ -60,9 +61,28 @@ def distributed(cfg) -> tuple[int, int, bool]:
 RESUME_FREE = ("bags", "out", "device", "eval_episodes", "snapshots", "epochs")
 
 
-def resume_mismatch(state: dict, cfg, train_keys, val_keys) -> list[str]:
+def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
+    """What the training and validation episodes hold, one digest each: every episode's level, seed,
+    actions and stored segmentation (the observations follow from level, seed and actions), in no order.
+    Paths and episode ids name episodes; these say what is in them, so another recording laid out the same
+    way does not pass for this one."""
+    import hashlib
+
+    def one(t) -> bytes:
+        h = hashlib.sha256(f"{t.provenance.level}\0{t.provenance.seed}\0".encode())
+        h.update(np.asarray(t.actions, np.int64).tobytes())
+        if t.beta_bar is not None:
+            h.update(np.asarray(t.beta_bar, bool).tobytes() + "\0".join(t.g or []).encode())
+        return h.digest()
+
+    per = {t.key: one(t) for t in trajs}
+    return {name: hashlib.sha256(b"".join(sorted(per[k] for k in keys))).hexdigest()
+            for name, keys in (("train", train_keys), ("val", val_keys))}
+
+
+def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None = None) -> list[str]:
     """What differs between a checkpoint's settings and data and this run's TrainConfig `cfg` (empty: it
-    may resume)."""
+    may resume). `digests`: this run's data_digests, compared where the checkpoint has them."""
     # A setting the checkpoint predates was at its default there.
     saved = {**asdict(type(cfg)()), **state["config"]}
     differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
@@ -83,6 +103,10 @@ def resume_mismatch(state: dict, cfg, train_keys, val_keys) -> list[str]:
         differs.append(f"data: {len(prov['train_episodes'])} training and {len(prov['val_episodes'])} validation "
                        f"episodes there, {len(train_keys)} and {len(val_keys)} now"
                        + (", not the same ones" if len(prov["train_episodes"]) == len(train_keys) else ""))
+    elif digests and prov.get("digests") and prov["digests"] != digests:
+        which = " and ".join(n for n in ("train", "val") if prov["digests"][n] != digests[n])
+        differs.append(f"data: the same bag layout and episode ids, but other episodes in them ({which}: level, "
+                       "seed, actions or segmentation differ)")
     return differs
 
 
@@ -123,7 +147,7 @@ def restore_threads(threads: int | None, log) -> None:
 
 
 def checkpoint_state(*, cfg, method, mcfg, models, opt, rng, epoch, history, vocab, trajs, train_keys, val_keys,
-                     usage, kept=None, final=None) -> dict:
+                     usage, kept=None, final=None, digests=None) -> dict:
     """A training run's checkpoint: models/checkpoint.py's fields, and the optimiser, the random state and
     thread count to resume from, the history, the skill usage, q's final statistics and where the data
     came from."""
@@ -135,7 +159,8 @@ def checkpoint_state(*, cfg, method, mcfg, models, opt, rng, epoch, history, voc
         provenance={"bags": sorted({t.provenance.bag for t in trajs}),
                     "segmentation": method.segmentation if method.initial_segmentation else None,
                     "train_episodes": [list(k) for k in sorted(train_keys)],
-                    "val_episodes": [list(k) for k in sorted(val_keys)]})
+                    "val_episodes": [list(k) for k in sorted(val_keys)],
+                    "digests": digests or data_digests(trajs, train_keys, val_keys)})
 
 
 def mean_over_ranks(terms: dict, device) -> dict:

@@ -50,6 +50,7 @@ from .metrics import evaluate, prune
 from .runtime import (
     batches,
     checkpoint_state,
+    data_digests,
     distributed,
     mean_over_ranks,
     restore_rng,
@@ -146,8 +147,9 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     texts = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}  # every G and g to embed
     state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
     train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
+    digests = data_digests(trajs, train_keys, val_keys)  # what is in them: stored, and compared on resume
     if state is not None:
-        differs = resume_mismatch(state, cfg, train_keys, val_keys)
+        differs = resume_mismatch(state, cfg, train_keys, val_keys, digests)
         if differs:
             raise CheckpointError(f"{ckpt_path}: made with other settings or data ({'; '.join(differs)}); to keep it, "
                                   "use another --out; to start this one over, --no-resume")
@@ -176,7 +178,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         start_epoch, history = state["epoch"], state["history"]
         log(f"resuming {ckpt_path} after epoch {start_epoch}")
     # what every checkpoint of this run holds besides its epoch's state
-    saved = dict(cfg=cfg, method=method, mcfg=mcfg, models=models, opt=opt, vocab=vocab, trajs=trajs,
+    saved = dict(cfg=cfg, method=method, mcfg=mcfg, models=models, opt=opt, vocab=vocab, trajs=trajs, digests=digests,
                  train_keys=train_keys, val_keys=val_keys)
     n_params = sum(p.numel() for p in models.parameters())
     log(f"{method.name}: {len(train_eps)} train / {len(val_eps)} validation episodes, "
