@@ -264,7 +264,8 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     from last_ros.evaluate import run_in_process
 
     base = ["last-rl", "--checkpoint", str(checkpoints["last"]), "--level", EVAL_LEVEL, "--steps", "360", "--envs",
-            "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "32"]
+            "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "32",
+            "--max-steps", "24"]  # rounds of at most 4 x 24 steps: some end whole before the grid cuts one
     whole = subprocess.run(base + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=600)
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
@@ -297,22 +298,27 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     assert r.returncode == 2 and f"{cutshort / 'rl_state.pt'}: not a readable RL state" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
     assert [c["steps"] for c in a["curve"]] == [0, 120, 240, 360]  # evaluated on the grid asked for
+    assert all(0 <= c["success_sampled"] <= 1 and len(c["won_sampled"]) == 4 for c in a["curve"])  # and sampled
     assert all(torch.equal(a["learner"]["actor"][n], b["learner"]["actor"][n]) for n in a["learner"]["actor"])
     # what it shows: per-round training figures and TensorBoard, the same after a kill and resume; progress
     # lines, not a carriage-return bar, in a log
     assert (tmp_path / "whole" / "train.csv").read_text() == (cut / "train.csv").read_text()
     rows = (cut / "train.csv").read_text().splitlines()
     assert rows[0].startswith("steps,episodes,updates,success,return,length,q_loss"), rows
-    assert [r.split(",")[0] for r in rows[1:]] == ["120", "240", "360"], rows  # a round of 4 episodes each
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    assert steps == sorted(steps) and steps[-1] == 360 and {120, 240} <= set(steps), rows
+    whole_rounds = [r for r in rows[1:] if r.split(",")[3]]  # success filled in: no episode cut by the grid
+    assert whole_rounds and len(whole_rounds) < len(rows) - 1, rows
     assert a["train"] == b["train"] and a["train"][-1]["steps"] == 360
-    assert "\r" not in whole.stderr and re.search(r"evaluating at 0 steps: 4/4 ep \(100%\)", whole.stderr), whole.stderr
+    assert "\r" not in whole.stderr and re.search(r"evaluating at 0 steps: 8/8 ep \(100%\)", whole.stderr), whole.stderr
     assert re.search(r"steps \d+: train success \d+% over 4  q_loss", whole.stdout), whole.stdout
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     def scalars(run):
         events = EventAccumulator(str(run / "tensorboard"))
         events.Reload()
-        assert {"eval/success", "train/success", "train/return", "train/length", "loss/q_loss", "loss/kl_cost"} <= set(
+        assert {"eval/success", "eval/success_sampled", "train/success", "train/return", "train/length", "loss/q_loss",
+                "loss/kl_cost"} <= set(
             events.Tags()["scalars"]), events.Tags()
         return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
 

@@ -153,21 +153,27 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             final = done_steps >= cfg.steps
             if done_steps >= next_eval or (final and curve[-1]["steps"] != done_steps):
                 # 4. evaluate (at 0 too: the offline policy's success; and at the end of the budget)
-                agent = Agent(ckpt, min(cfg.eval_episodes, 32), True, sac.actor, primitive=flat)
-                bar = Progress(cfg.eval_episodes, f"evaluating at {done_steps} steps", "ep", progress)
-                res = run_episodes(agent, cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
-                                   make_env=make_env, on_episode=lambda r: bar.update(1))
+                # greedy, as the nodes run it; and sampled, as SAC's policy acts in training (its draws
+                # seeded per episode: the same episodes every time, the training's random state untouched)
+                bar = Progress(2 * cfg.eval_episodes, f"evaluating at {done_steps} steps", "ep", progress)
+                res, sampled = (run_episodes(Agent(ckpt, min(cfg.eval_episodes, 32), greedy, sac.actor, primitive=flat),
+                                             cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
+                                             make_env=make_env, on_episode=lambda r: bar.update(1))
+                                for greedy in (True, False))
                 bar.close()
                 # per held-out seed too ("won", in seed order): two points of a curve pair up episode by episode
                 curve.append({"steps": done_steps, "success": sum(r.success for r in res) / len(res),
                               "return": sum(r.reward for r in res) / len(res),
                               "length": sum(r.steps for r in res) / len(res),
                               "episodes": episodes, "updates": sac.updates,
-                              "won": "".join("1" if r.success else "0" for r in res)})
+                              "won": "".join("1" if r.success else "0" for r in res),
+                              "success_sampled": sum(r.success for r in sampled) / len(sampled),
+                              "won_sampled": "".join("1" if r.success else "0" for r in sampled)})
                 timeline.append((time.perf_counter(), "eval", done_steps))
-                log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes, "
-                    f"{sac.updates} updates, {time.perf_counter() - t0:.0f} s")
-                _scalars(writer, "eval", curve[-1], ("success", "return", "length"), done_steps)
+                log(f"steps {done_steps}: success {curve[-1]['success']:.1%} over {len(res)} held-out episodes "
+                    f"(sampled: {curve[-1]['success_sampled']:.1%}), {sac.updates} updates, "
+                    f"{time.perf_counter() - t0:.0f} s")
+                _scalars(writer, "eval", curve[-1], ("success", "return", "length", "success_sampled"), done_steps)
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
                 _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, source, ckpt, load_checkpoint,
                       save_checkpoint)
@@ -192,25 +198,30 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 done_steps += len(record["actions"])
                 owed += len(record["actions"]) * cfg.updates_per_step
             episodes += used
-            # 3. update
-            terms = {}
+            # 3. update (the round's terms: their mean over its updates)
+            sums, n = {}, 0
             while owed >= 1:
-                terms = sac.update(sac.sample(replay, batch_size, cfg.device))
-                owed -= 1
-            # what the sampled policy did on this round's training episodes that ended on their own (not
-            # those the budget or the evaluation grid cut short)
-            ended = [r for r in records if not r.get("cut")] or records
-            row = {"steps": done_steps, "episodes": len(ended), "updates": sac.updates,
-                   "success": sum(bool(r["terminated"]) and float(r["rewards"].sum()) > 0 for r in ended) / len(ended),
-                   "return": sum(float(r["rewards"].sum()) for r in ended) / len(ended),
-                   "length": sum(len(r["actions"]) for r in ended) / len(ended), **terms}
+                for k, v in sac.update(sac.sample(replay, batch_size, cfg.device)).items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n, owed = n + 1, owed - 1
+            terms = {k: v / n for k, v in sums.items()}
+            # what the sampled policy did on this round's training episodes. A round that the budget or the
+            # evaluation grid cut short leaves them blank: the episodes that ended there are the short, won
+            # ones, and counting the cut ones as failures would mislead the other way
+            whole = not any(r.get("cut") for r in records)
+            row = {"steps": done_steps, "episodes": len(records), "updates": sac.updates, **terms}
+            if whole:
+                row |= {"success": sum(r["terminated"] and float(r["rewards"].sum()) > 0 for r in records) / len(records),
+                        "return": sum(float(r["rewards"].sum()) for r in records) / len(records),
+                        "length": sum(len(r["actions"]) for r in records) / len(records)}
+                _scalars(writer, "train", row, ("success", "return", "length"), done_steps)
             rounds.append(row)
             _write_rows(out / "train.csv", [row], TRAIN_FIELDS, append=True)
-            _scalars(writer, "train", row, ("success", "return", "length"), done_steps)
             _scalars(writer, "loss", terms, terms, done_steps)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
-                log(f"steps {done_steps}: train success {row['success']:.0%} over {len(ended)}  "
+                said = f"train success {row['success']:.0%} over {len(records)}" if whole else "a round cut short"
+                log(f"steps {done_steps}: {said}  "
                     + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
                 if cfg.graph:  # the skill nodes take it up at their next episode
                     _save_policy(out, cfg, sac, done_steps, curve, ckpt, load_checkpoint, save_checkpoint)
@@ -331,11 +342,13 @@ def _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkp
 
 
 def _write_curve(out: Path, curve: list[dict], level: str) -> None:
-    """curve.csv and curve.png: held-out success against environment steps."""
+    """curve.csv and curve.png: held-out success (greedy and sampled) against environment steps."""
     if not curve:
         return
-    _write_rows(out / "curve.csv", curve, list(curve[0]))
-    plot_rl_curves({"pi_psi": curve}, out / "curve.png", f"{level}: held-out success during online RL")
+    _write_rows(out / "curve.csv", curve, list(dict.fromkeys(k for c in curve for k in c)))  # older rows: fewer
+    sampled = [{"steps": c["steps"], "success": c["success_sampled"]} for c in curve if "success_sampled" in c]
+    plot_rl_curves({"pi_psi, greedy": curve, **({"pi_psi, sampled": sampled} if sampled else {})}, out / "curve.png",
+                   f"{level}: held-out success during online RL")
 
 
 TRAIN_FIELDS = ("steps", "episodes", "updates", "success", "return", "length", "q_loss", "pi_loss", "kl_beta",

@@ -42,7 +42,7 @@ def episode_record(result, goal: torch.Tensor) -> dict:
     return {"images": torch.as_tensor(t["images"], dtype=torch.uint8), "directions": torch.as_tensor(t["directions"]),
             "actions": torch.tensor(result.actions), "skills": torch.tensor(result.skills),
             "rewards": torch.as_tensor(t["rewards"]), "terminated": bool(t["terminated"]), "goal": goal.cpu(),
-            "cut": bool(t.get("cut"))}  # ended by the budget: replayed as a time limit, left out of the round's figures
+            "cut": bool(t.get("cut"))}  # ended by the budget: replayed as a time limit
 
 
 def collate_episodes(eps: list[dict], K: int, device) -> dict:
