@@ -27,3 +27,15 @@ def test_last_demo_runs_and_reruns_quickly(tmp_path):
     assert again.returncode == 0 and "reusing the recording" in again.stdout
     assert "this run   0 episode(s) segmented" in again.stdout and "reusing the evaluation" in again.stdout
     assert again.stdout.rsplit("== summary ==", 1)[1] == table
+    # other data or training than the folder holds: refused at once, naming what differs (never reused, and
+    # never advice that last-demo has no flag for)
+    for change, says in [(["--episodes", "3"], "episodes 2 there, 3 now"), (["--epochs", "3"], "epochs 2 there, 3 now"),
+                         (["--levels", "BabyAI-GoToLocal-v0"], "levels ['BabyAI-GoToLocal-v0', 'BabyAI-PickupLoc-v0'] "
+                                                              "there, ['BabyAI-GoToLocal-v0'] now")]:
+        r = subprocess.run(cmd + change, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and r.stderr.strip() == (
+            f"last-demo: {out} holds a demo made with other settings ({says}); delete it to start over, or give "
+            "another --out"), (change, r.stdout, r.stderr)
+    (out / "demo.json").unlink()  # a folder from before the settings were kept: judged by its recording
+    r = subprocess.run(cmd + ["--episodes", "3"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "(episodes 2 there, 3 now)" in r.stderr, r.stderr

@@ -8,7 +8,9 @@
    print the table beside the paper's
 
 Each stage reuses what an earlier run left in --out, so a second run is quick;
-delete the folder to start over.
+delete the folder to start over. The settings are kept in --out/demo.json: a run
+that asks for other data or training than the folder holds is refused, naming
+the settings that differ; other evaluation settings evaluate anew.
 """
 
 from __future__ import annotations
@@ -21,15 +23,15 @@ from pathlib import Path
 from ..envs.levels import TRAIN_SEED_START
 from ..evaluate.config import EvalConfig
 from ..options import add_dataclass_options, dataclass_from_args, option, to_argv
-from .record import DEMO_LEVELS
+from .record import DEMO_EPISODES, DEMO_LEVELS, DEMO_WORKERS
 
 
 @dataclass
 class DemoConfig:
     out: Path = option(Path("runs/demo"), "folder of every stage's output (reused by the next run)")
     levels: list[str] = option(list(DEMO_LEVELS), "training levels")
-    episodes: int = option(20, "demonstrations per level")
-    workers: int = option(1, "bridge+recorder pairs side by side")
+    episodes: int = option(DEMO_EPISODES, "demonstrations per level")
+    workers: int = option(DEMO_WORKERS, "bridge+recorder pairs side by side")
     epochs: int = option(20, "training epochs")
     eval_episodes: int = option(5, "evaluation episodes per level")
     eval_max_steps: int = option(128, "step limit of an evaluation episode (0: each level's own, up to 2,880)")
@@ -44,6 +46,10 @@ def main(argv=None) -> int:
     args = dataclass_from_args(DemoConfig, ap.parse_args(argv))
     levels = [lv for lv in args.levels if lv]
     bags = args.out / "bags"
+    refused = settings_problem(args, levels)
+    if refused:
+        print(f"last-demo: {refused}", file=sys.stderr)
+        return 2
 
     print(f"== 1. demonstrations ({len(levels)} levels x {args.episodes}) ==")
     if bags.exists() and any(bags.rglob("*.mcap")):
@@ -86,7 +92,7 @@ def main(argv=None) -> int:
             return status
 
     print(f"\n== 4. zero-shot evaluation through the nodes ({args.eval_episodes} episodes per level) ==")
-    status, table = evaluate(runs, args.out / "eval", args.eval_episodes, args.eval_max_steps)
+    status, table = evaluate(runs, args.out / "eval", args.eval_episodes, args.eval_max_steps, args.out / "demo.json")
     if status:
         return status
 
@@ -101,15 +107,48 @@ def main(argv=None) -> int:
     return 0
 
 
-def evaluate(runs: dict, out: Path, episodes: int, max_steps: int) -> tuple[int, str]:
-    """last-eval of the runs through the nodes, or the stored result if it is newer than every checkpoint."""
+DATA = ("levels", "episodes", "workers", "epochs")  # what the recording and the training depend on
+
+
+def settings_problem(args: DemoConfig, levels: list[str]) -> str:
+    """Why this run cannot reuse --out ("" if it can), recording its settings there when it can. A folder
+    from before demo.json is judged by its recording: the levels and episodes per level it holds."""
+    import json
+
+    asked = {"levels": levels, "episodes": args.episodes, "workers": args.workers, "epochs": args.epochs,
+             "eval_episodes": args.eval_episodes, "eval_max_steps": args.eval_max_steps}
+    path, bags = args.out / "demo.json", args.out / "bags"
+    there = json.loads(path.read_text()) if path.is_file() else None
+    if there is None and bags.exists() and any(bags.rglob("*.mcap")):
+        from collections import Counter
+
+        from ..data import load_trajectories
+
+        held = Counter(t.provenance.level for t in load_trajectories(bags))
+        there = {**asked, "levels": sorted(held), "episodes": max(held.values())} if held else None
+        if there is not None and sorted(levels) == there["levels"] and set(held.values()) == {args.episodes}:
+            there["levels"] = levels  # the same recording, in the order asked
+    if there is not None:
+        differ = [f"{k} {there.get(k)!r} there, {asked[k]!r} now" for k in DATA if there.get(k) != asked[k]]
+        if differ:
+            return (f"{args.out} holds a demo made with other settings ({'; '.join(differ)}); delete it to start "
+                    "over, or give another --out")
+    if not path.is_file() or json.loads(path.read_text()) != asked:  # rewritten only when it changes
+        args.out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(asked, indent=1) + "\n")
+    return ""
+
+
+def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Path) -> tuple[int, str]:
+    """last-eval of the runs through the nodes, or the stored result if it is newer than every checkpoint
+    and than the settings (demo.json, rewritten when they change: other evaluation settings evaluate anew)."""
     import shutil
 
     from ..envs.levels import EVAL_LEVELS
     from ..evaluate.report import plain_table, read_jsonl, summarise
 
     stored = out / "episodes.jsonl"
-    newest = max((out_ / "checkpoint.pt").stat().st_mtime for out_ in runs.values())
+    newest = max([(out_ / "checkpoint.pt").stat().st_mtime for out_ in runs.values()] + [settings.stat().st_mtime])
     if stored.is_file() and stored.stat().st_mtime > newest:
         print(f"reusing the evaluation in {out} (delete it to evaluate anew)")
     else:

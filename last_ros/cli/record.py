@@ -25,6 +25,7 @@ from ..options import add_dataclass_options, dataclass_from_args, option
 from ..progress import Progress
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
+DEMO_EPISODES, DEMO_WORKERS = 20, 1  # last-demo's recording, which --demo makes
 
 
 @dataclass
@@ -44,13 +45,15 @@ def parse_args(argv=None):
     add_dataclass_options(ap, RecordConfig)
     ap.add_argument("--list-levels", action="store_true", help="print the default training set and exit")
     ap.add_argument("--demo", action="store_true",
-                    help=f"small default: {', '.join(DEMO_LEVELS)}, 5 each, into runs/demo/bags")
+                    help=f"last-demo's recording: {', '.join(DEMO_LEVELS)}, {DEMO_EPISODES} each, {DEMO_WORKERS} "
+                         "worker, into runs/demo/bags")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.demo:
         given = argv if argv is not None else sys.argv
         args.levels = args.levels or list(DEMO_LEVELS)
-        args.episodes = 5 if "--episodes" not in given else args.episodes
+        args.episodes = DEMO_EPISODES if "--episodes" not in given else args.episodes
+        args.workers = DEMO_WORKERS if "--workers" not in given else args.workers
         args.out = "runs/demo/bags" if "--out" not in given else args.out
     return ap, args
 
