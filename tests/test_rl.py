@@ -119,6 +119,28 @@ def test_the_other_skill_methods_fine_tune_the_same_way(tmp_path, method):
 
 
 @pytest.mark.slow
+def test_a_finished_run_extends_its_budget_to_what_a_longer_run_gives(bandit_checkpoint, tmp_path):
+    """A budget on the evaluation grid grows on resume, to exactly the longer run; off the grid it cannot
+    (the shorter run cut its collection where the longer one does not) and the refusal says so."""
+    from last_ros.rl.loop import RLConfig, train_rl
+
+    def run(out, steps, eval_every=40):
+        cfg = RLConfig(checkpoint=str(bandit_checkpoint), level=EVAL_LEVEL, out=str(tmp_path / out), steps=steps,
+                       envs=8, batch=16, updates_per_step=0.25, eval_every=eval_every, eval_episodes=8)
+        return train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(1.0), progress=False)
+
+    run("grown", 80)
+    grown, longer = run("grown", 120), run("longer", 120)
+    assert [c["steps"] for c in grown["curve"]] == [0, 40, 80, 120] and grown["curve"] == longer["curve"]
+    a, b = (torch.load(tmp_path / d / "rl_state.pt", weights_only=True) for d in ("grown", "longer"))
+    assert all(torch.equal(a["learner"]["actor"][n], b["learner"]["actor"][n]) for n in a["learner"]["actor"])
+    assert a["train"] == b["train"]
+    run("off", 100, eval_every=40)  # 100: not on the grid of 40
+    with pytest.raises(ValueError, match=r"made with other settings \(steps 100 there, 120 now\)"):
+        run("off", 120, eval_every=40)
+
+
+@pytest.mark.slow
 def test_a_run_resumes_only_from_the_checkpoint_it_began_with(bandit_checkpoint, tmp_path):
     """The same --checkpoint path holding another file (retrained, copied over) is another run's start: the
     resume is refused, by content, not by name."""

@@ -56,7 +56,8 @@ class RLConfig:
                          choices=("hierarchical", "bc", "flat"))
     level: str = option("BabyAI-BossLevel-v0", "the downstream task")
     out: str = option("runs/rl", "output folder: rl_state.pt, checkpoint.pt, curve.csv, curve.png")
-    steps: int = option(20_000, "budget in environment steps")
+    steps: int = option(20_000, "budget in environment steps; a finished or interrupted run resumes to a larger one "
+                                "if its budget was a multiple of --eval-every")
     envs: int = option(16, "episodes collected at once (vectorised in-process environments), then the updates they "
                            "owe: 16 collect about 1.3 times as many steps per second as 8 (docs/BENCHMARKS.md)")
     max_steps: int = option(256, "step limit of every episode, training and held-out (the level's own if smaller)")
@@ -125,6 +126,11 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                              "another --out") from None
         # a setting the state predates was at its default there
         there, now = {**asdict(RLConfig()), **state["config"]}, asdict(cfg)
+        # The budget may grow: a run whose budget fell on its evaluation grid was, up to there, exactly what
+        # the longer run does (collection stops at every grid step either way).
+        if there["steps"] != now["steps"] and there["steps"] % cfg.eval_every == 0 and now["steps"] >= state["steps"]:
+            log(f"extending the budget of {state_path} from {there['steps']} to {now['steps']} steps")
+            there["steps"] = now["steps"]
         if there != now:
             differ = [f"{k} {there.get(k)!r} there, {now.get(k)!r} now" for k in sorted(set(there) | set(now))
                       if there.get(k) != now.get(k)]
