@@ -218,6 +218,14 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
     r = cli("last-train", moved, "--out", out, *FAST)
     assert r.returncode == 0, r.stderr[-1000:]
     assert "nothing to train: the checkpoint already holds all 3 epochs" in r.stdout, r.stdout
+    # a finished run extends: more epochs, past its schedules at their final values; the first 3 untouched
+    longer = tmp_path / "longer"
+    shutil.copytree(out, longer)
+    r = cli("last-train", segmented, "--out", longer, *FAST[:1], "5", *FAST[2:])
+    assert r.returncode == 0 and "resuming" in r.stdout and "2 of its 5 epochs in" in r.stdout, r.stderr[-800:]
+    state = load_checkpoint(longer / "checkpoint.pt")
+    assert state["epoch"] == 5 and state["schedule_epochs"] == 3 and len(state["history"]) == 5
+    assert state["history"][:3] == load_checkpoint(out / "checkpoint.pt")["history"][:3]
     # another recording laid out the same way (one bag folder, the same episode ids), of other seeds: its
     # content differs, and the resume is refused before any of it is read into the model
     from conftest import segment
@@ -229,7 +237,7 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
         "val: level, seed, actions or segmentation differ)" in r.stderr, r.stderr[-800:]
     assert "Traceback" not in r.stderr
     # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
-    from last_ros.models.checkpoint import load_checkpoint, save_checkpoint
+    from last_ros.models.checkpoint import save_checkpoint
     state = load_checkpoint(out / "checkpoint.pt")
     del state["config"]["tau_final"]
     save_checkpoint(out / "checkpoint.pt", state)

@@ -35,13 +35,14 @@ def llm_starts(beta_bar: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return starts & mask
 
 
-def gumbel_temperature(cfg: TrainConfig, epoch: int) -> float:
+def gumbel_temperature(cfg: TrainConfig, epoch: int, span: int | None = None) -> float:
     """The Gumbel-softmax temperature of `epoch` (0-based): --tau, or with --tau-final the geometric
-    schedule from --tau to --tau-final (Jang et al., 2017, anneal it so the relaxed samples approach the
-    discrete ones as training settles)."""
-    if not cfg.tau_final or cfg.epochs == 1:
+    schedule from --tau to --tau-final over `span` epochs (default --epochs; Jang et al., 2017, anneal it
+    so the relaxed samples approach the discrete ones as training settles), --tau-final past them."""
+    span = span or cfg.epochs
+    if not cfg.tau_final or span == 1:
         return cfg.tau
-    return cfg.tau * (cfg.tau_final / cfg.tau) ** (epoch / (cfg.epochs - 1))
+    return cfg.tau * (cfg.tau_final / cfg.tau) ** (min(epoch, span - 1) / (span - 1))
 
 
 def losses(models, batch, method, cfg: TrainConfig, compress: bool, tau: float | None = None) -> tuple[torch.Tensor, dict]:

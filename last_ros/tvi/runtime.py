@@ -5,7 +5,6 @@ that a checkpoint may resume, the checkpoint's contents, and the logs."""
 from __future__ import annotations
 
 import csv
-import math
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -87,11 +86,6 @@ def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None
     saved = {**asdict(type(cfg)()), **state["config"]}
     differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
                if k not in RESUME_FREE and saved.get(k) != v]
-    # The warm-up is a share of the epochs: the epochs done must fall on the same side of it.
-    before, now = math.ceil(saved["warmup"] * saved["epochs"]), math.ceil(cfg.warmup * cfg.epochs)
-    if any((e >= before) != (e >= now) for e in range(state["epoch"])):
-        differs.append(f"epochs {saved['epochs']} there, {cfg.epochs} now, and the warm-up would have ended after "
-                       f"epoch {now}, not {before}")
 
     def where(keys):  # episodes by their bag's path below the bags' common folder: moving the data is fine
         keys = [tuple(k) for k in keys]
@@ -147,13 +141,14 @@ def restore_threads(threads: int | None, log) -> None:
 
 
 def checkpoint_state(*, cfg, method, mcfg, models, opt, rng, epoch, history, vocab, trajs, train_keys, val_keys,
-                     usage, kept=None, final=None, digests=None) -> dict:
+                     usage, kept=None, final=None, digests=None, schedule_epochs=None) -> dict:
     """A training run's checkpoint: models/checkpoint.py's fields, and the optimiser, the random state and
     thread count to resume from, the history, the skill usage, q's final statistics and where the data
     came from."""
     return checkpoint(
         method, mcfg, models, vocab.strings, torch.from_numpy(vocab.vectors), config=asdict(cfg), kept=kept,
         optimizer=opt.state_dict(), rng=rng, threads=torch.get_num_threads(), epoch=epoch, history=history,
+        schedule_epochs=schedule_epochs or cfg.epochs,  # what the warm-up and Gumbel schedules span
         skill_usage={int(k): int(v) for k, v in usage.items()},
         **({"final": {k: v for k, v in final.items() if k != "usage"}} if final is not None else {}),
         provenance={"bags": sorted({t.provenance.bag for t in trajs}),

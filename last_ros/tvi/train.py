@@ -74,7 +74,8 @@ class TrainConfig:
         "beta_logit_scale": ("multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)", None),
         "pi_history": ("what pi attends to: episode (o_:t, the paper) or skill (the steps since its skill began, "
                        "so the skill alone carries intent across a boundary)", ("episode", "skill"))})
-    epochs: int = option(20, "passes over the training episodes (paper: 80 or 140)")
+    epochs: int = option(20, "passes over the training episodes (paper: 80 or 140); on a resume, more than the run "
+                             "began with trains on past its warm-up and Gumbel schedules, at their final values")
     batch_size: int = option(16, "episodes per batch (paper: 16)")
     lr: float = option(3e-4, "AdamW learning rate (paper: 3e-4)")
     kl_weight: float = option(1e-4, "weight of both KL terms of Eq. 3 (paper: 1e-4)")
@@ -179,7 +180,8 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         log(f"resuming {ckpt_path} after epoch {start_epoch}")
     # what every checkpoint of this run holds besides its epoch's state
     saved = dict(cfg=cfg, method=method, mcfg=mcfg, models=models, opt=opt, vocab=vocab, trajs=trajs, digests=digests,
-                 train_keys=train_keys, val_keys=val_keys)
+                 train_keys=train_keys, val_keys=val_keys, schedule_epochs=(
+                     state.get("schedule_epochs", state["config"]["epochs"]) if state is not None else cfg.epochs))
     n_params = sum(p.numel() for p in models.parameters())
     log(f"{method.name}: {len(train_eps)} train / {len(val_eps)} validation episodes, "
         f"{sum(map(len, train_eps))} train steps, {n_params / 1e6:.2f} M parameters, K={cfg.K}, "
@@ -192,10 +194,13 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         # LISA's path leaves q's beta and k heads unused; DDP must be told, or it waits for their gradients.
         objective = DistributedDataParallel(objective, find_unused_parameters=method.skills and not method.variational)
     writer = tensorboard(out) if rank == 0 else None
-    warmup_epochs = math.ceil(cfg.warmup * cfg.epochs)
+    # The schedules (warm-up, Gumbel temperature) span the epochs the run began with, whatever --epochs a
+    # resume gives: a longer one trains on past them at their final values, a shorter one stops early.
+    span = state.get("schedule_epochs", state["config"]["epochs"]) if state is not None else cfg.epochs
+    warmup_epochs = math.ceil(cfg.warmup * span)
     rng = state["rng"] if state is not None else rng_states(world, cfg.device)
     for epoch in range(start_epoch, cfg.epochs):
-        compress, tau = epoch >= warmup_epochs, gumbel_temperature(cfg, epoch)
+        compress, tau = epoch >= warmup_epochs, gumbel_temperature(cfg, epoch, span)
         plan = batches([len(e) for e in train_eps], cfg.batch_size, cfg.seed * 100003 + epoch)
         if world > 1:  # every rank takes a share of each batch: one smaller than the world would leave some empty
             plan = [idx for idx in plan if len(idx) >= world]
@@ -264,6 +269,6 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         save_checkpoint(ckpt_path, state)
         if cfg.epochs in cfg.snapshots:
             save_checkpoint(out / f"checkpoint_e{cfg.epochs}.pt", state)
-    return {"checkpoint": str(ckpt_path), "history": history, "ran": cfg.epochs - start_epoch, "final": final, "kept_skills": kept, "usage": usage,
-            "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
+    return {"checkpoint": str(ckpt_path), "history": history, "ran": max(cfg.epochs - start_epoch, 0), "final": final,
+            "kept_skills": kept, "usage": usage, "models": models, "method": method, "vocab": vocab, "val_eps": val_eps, "table": table, "K": cfg.K}
 
