@@ -19,7 +19,7 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     # progress off a terminal: whole lines, never a carriage-return bar
     assert "\r" not in r.stderr and "recording: 6/6 ep (100%)" in r.stderr, r.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["logs", "w0", "w1"]
+    assert sorted(p.name for p in out.iterdir()) == ["logs", "record.json", "w0", "w1"]
     trajs = load_trajectories(out)
     by_bag = {}
     for t in trajs:
@@ -34,8 +34,12 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
 
     again = subprocess.run(["last-record", "--levels", levels[0], "--episodes", "1", "--out", str(out)],
                            capture_output=True, text=True, timeout=60)
-    assert again.returncode == 2 and "never overwritten" in again.stderr
+    assert again.returncode == 2 and "holds a recording made with other settings" in again.stderr, again.stderr
     assert len(load_trajectories(out)) == 6
+    (out / "record.json").unlink()  # a folder with no record of what it was asked for is never written into
+    again = subprocess.run(["last-record", "--levels", levels[0], "--episodes", "1", "--out", str(out)],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "never overwritten" in again.stderr, again.stderr
 
 
 def test_bad_flags_leave_nothing_and_a_run_that_recorded_nothing_does_not_block_the_next(tmp_path):
@@ -108,6 +112,40 @@ def test_a_service_managers_signal_ends_the_run_like_ctrl_c(tmp_path, sig):
     left = subprocess.run(["pgrep", "-f", f"--ros-args .*{out}"], capture_output=True, text=True).stdout.split()
     assert left == []  # no child runs on unwatched
     assert 3 <= len(load_trajectories(out)) < 200
+
+
+def test_an_interrupted_recording_resumes_to_what_one_uninterrupted_run_records(tmp_path):
+    """Ctrl-C, then the same command: the earlier bags stay as they are, each worker goes on after the last
+    seed it recorded of each level, and all sittings together hold exactly the run's plan."""
+    import signal
+
+    from conftest import wait_for
+
+    out = tmp_path / "demos"
+    levels = ["BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0"]
+    cmd = ["last-record", "--levels", ",".join(levels), "--episodes", "150", "--workers", "2", "--out", str(out),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "logs" / "recorder_w1.log"
+    wait_for(lambda: log.exists() and "recorded 5/" in log.read_text(), 120, "five recorded episodes")
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=60)
+    first = {t.key: t.actions.tolist() for t in load_trajectories(out)}
+    assert proc.returncode == 130 and 5 <= len(first) < 300, (proc.returncode, len(first))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"resuming {out}: {len(first)} of the 300 episodes recorded by earlier sittings" in again.stderr
+    trajs = load_trajectories(out)
+    assert {t.key: t.actions.tolist() for t in trajs if t.key in first} == first  # the first sitting's, untouched
+    assert sorted((t.provenance.level, t.provenance.seed) for t in trajs) == sorted(
+        (lv, s) for lv in levels for s in range(SEED, SEED + 150))
+    assert all(t.actions.tolist() == demonstrate(t.provenance.level, t.provenance.seed)[1] for t in trajs[::7])
+    assert f"this run   {300 - len(first)} episode(s) in" in again.stdout and "episodes   300 complete" in again.stdout
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "nothing to record: the 300 episodes were recorded" in done.stdout, done.stderr
+    other = subprocess.run(cmd[:-4] + ["1", "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert other.returncode == 2 and "made with other settings (workers 2 there, 1 now)" in other.stderr, other.stderr
+    assert len(load_trajectories(out)) == 300
 
 
 def test_a_recorder_stopped_on_its_own_makes_the_run_fail(tmp_path):

@@ -83,9 +83,12 @@ def main(argv=None) -> int:
             raise ValueError(f"--expert-budget {cfg.expert_budget}: must be >= 1 cell")
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
-    # Only the logs of a run that recorded nothing may be there already (they are appended to).
-    if out.exists() and (not out.is_dir() or any(p.name != "logs" for p in out.iterdir())):
-        ap.error(f"--out {out} exists and is not empty; recorded data is never overwritten")
+    # Only the logs of a run that recorded nothing may be there already (they are appended to), or an
+    # earlier sitting of this same command (its record.json), which this one resumes.
+    if out.exists() and (not out.is_dir() or any(p.name not in ("logs", SETTINGS) for p in out.iterdir())) \
+            and not (out / SETTINGS).is_file():
+        ap.error(f"--out {out} exists and is not empty, and holds no {SETTINGS} to resume from; recorded data is "
+                 "never overwritten")
     held_out = [lv for lv in levels if lv in EVAL_LEVELS or EXCLUDED_LEVELS.get(lv) == "variant of an evaluation level"]
     if held_out:
         print(f"last-record: warning: {', '.join(held_out)} {'is' if len(held_out) == 1 else 'are'} held out for "
@@ -94,17 +97,81 @@ def main(argv=None) -> int:
                   progress=not args.no_progress)
 
 
+SETTINGS = "record.json"  # what a recording was asked for: a later sitting of the same command resumes it
+
+
+def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget) -> tuple[list[dict], int]:
+    """What each worker still has to record, and how many episodes earlier sittings recorded.
+
+    Worker w plays seeds seed_start + w + workers * i of every level, in order, skipping those the bot
+    cannot solve in its budget (deterministically: its budget is its own work). So a level it left
+    unfinished resumes after the last seed it recorded there, and the episodes of all sittings together
+    are those of one uninterrupted run. Every recorded episode is checked against that plan first:
+    ValueError names one that does not belong, or settings other than the first sitting's."""
+    import json
+    from collections import defaultdict
+
+    from ..data import load_trajectories
+
+    asked = {"levels": list(levels), "episodes": episodes, "workers": workers, "seed_start": seed_start,
+             "expert_budget": expert_budget}
+    path = out / SETTINGS
+    recorded = defaultdict(list)  # (worker, level) -> seeds
+    if path.is_file():
+        there = json.loads(path.read_text())
+        differ = [f"{k} {there.get(k)!r} there, {v!r} now" for k, v in asked.items() if there.get(k) != v]
+        if differ:
+            raise ValueError(f"{out} holds a recording made with other settings ({'; '.join(differ)}); give its "
+                             "own settings to resume it, or another --out")
+        seen = set()
+        for t in (load_trajectories(out) if any(out.rglob("*.mcap")) else []):
+            lv, seed, where = t.provenance.level, t.provenance.seed, f"{t.provenance.bag} episode {t.provenance.episode_id}"
+            w = (seed - seed_start) % workers
+            if lv not in levels or seed < seed_start or (lv, seed) in seen:
+                why = "a level not asked for" if lv not in levels else "a seed below --seed-start" \
+                    if seed < seed_start else "a second episode of that level and seed"
+                raise ValueError(f"{where} ({lv} seed {seed}): {why}; this is not a recording of this command")
+            seen.add((lv, seed))
+            recorded[w, lv].append(seed)
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(asked, indent=1) + "\n")
+    plan = []
+    for w in range(workers):
+        n = episodes // workers + (w < episodes % workers)
+        left = [(lv, n - len(recorded[w, lv]), max(recorded[w, lv]) + workers if recorded[w, lv] else seed_start + w)
+                for lv in levels]
+        too_many = [lv for lv, k, _ in left if k < 0]
+        if too_many:
+            raise ValueError(f"{out}: worker {w} recorded more than {n} episodes of {too_many[0]}; this is not a "
+                             "recording of this command")
+        left = [x for x in left if x[1] > 0]
+        bag = next(f"w{w}" + (f"-{i}" if i > 1 else "") for i in range(1, 1000) if not (out / (f"w{w}" + (
+            f"-{i}" if i > 1 else ""))).exists())  # a folder of its own per sitting: nothing overwritten
+        plan.append({"levels": [lv for lv, _, _ in left], "episodes": [k for _, k, _ in left],
+                     "seeds": [s for _, _, s in left], "bag": bag})
+    return plan, sum(map(len, recorded.values()))
+
+
 def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int = PLANNING_BUDGET,
            progress=True) -> int:
     from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
     stop_on_signals()  # before the first node starts: a signal from here on stops every one of them
     workers = min(workers, episodes)
+    try:
+        plan, before = resume_plan(out, levels, episodes, workers, seed_start, expert_budget)
+    except ValueError as exc:
+        print(f"last-record: {exc}", file=sys.stderr)
+        return 2
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
     total = episodes * len(levels)
-    bar = Progress(total, "recording", "ep", progress)
+    if before:
+        print(f"resuming {out}: {before} of the {total} episodes recorded by earlier sittings, "
+              f"{total - before} to go", file=sys.stderr)
+    bar = Progress(total - before, "recording", "ep", progress)
     done = Counter()
     skipped: list[str] = []
 
@@ -123,23 +190,24 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
         if "[ERROR]" in line or "[FATAL]" in line:
             bar.write(line)
 
-    pairs, started = [], []  # (bridge, recorder) per worker; every node started, for an interrupt
+    pairs, started = [], []  # (worker, bridge, recorder) of each worker with episodes to record; every node started, for an interrupt
     t0 = time.perf_counter()
     run = uuid.uuid4().hex[:8]  # this run's own namespace and id: runs sharing a ROS graph never mix
     status = 0
     try:
-        for w in range(workers):
-            n = episodes // workers + (w < episodes % workers)
+        for w, todo in enumerate(plan):
+            if not todo["levels"]:  # this worker's share is recorded
+                continue
             ns, run_id = f"/r{run}/w{w}", f"{run}-w{w}"
-            started.append(NodeProcess("recorder", ns, {"bag": str(out / f"w{w}"), "episodes": n * len(levels),
+            started.append(NodeProcess("recorder", ns, {"bag": str(out / todo["bag"]), "episodes": sum(todo["episodes"]),
                                                         "run_id": run_id}, logs / f"recorder_w{w}.log",
                                        recorder_line(w), env))
             started.append(NodeProcess("env_bridge", ns, {
-                "driver": "expert", "levels": list(levels), "episodes": n, "seed": seed_start + w,
+                "driver": "expert", "levels": todo["levels"], "episodes": todo["episodes"], "seed": todo["seeds"],
                 "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
             }, logs / f"env_bridge_w{w}.log", bridge_line, env))
-            pairs.append((started[-1], started[-2]))
-        for w, (bridge, rec) in enumerate(pairs):
+            pairs.append((w, started[-1], started[-2]))
+        for w, bridge, rec in pairs:
             say = lambda text: bar.write(f"{text}; logs in {logs}")  # noqa: E731
             status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
     except KeyboardInterrupt:
@@ -149,7 +217,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    text, recorded = summary(out, wall, skipped)
+    text, recorded = summary(out, wall, skipped, before)
     print(text)
     if recorded < total:
         print(f"last-record: recorded {recorded} of the {total} episodes asked for", file=sys.stderr)
@@ -157,8 +225,9 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     return status
 
 
-def summary(out: Path, wall: float, skipped: list[str]) -> tuple[str, int]:
-    """The closing table, read back from the bags themselves, and the number of complete episodes."""
+def summary(out: Path, wall: float, skipped: list[str], before: int = 0) -> tuple[str, int]:
+    """The closing table, read back from the bags themselves (every sitting's), and the number of complete
+    episodes; `before`: those earlier sittings recorded."""
     import warnings
 
     from ..data import BagError, DamagedBagWarning, ReadStats, load_trajectories
@@ -193,7 +262,9 @@ def summary(out: Path, wall: float, skipped: list[str]) -> tuple[str, int]:
         "",
         f"episodes   {n} complete ({stats.incomplete} unfinished dropped), {steps} steps, "
         f"bot success {sum(wins.values()) / max(n, 1):.1%}",
-        f"speed      {steps / max(wall, 1e-9):.0f} recorded steps/s over {wall:.1f} s (start-up included)",
+        f"speed      {steps / max(wall, 1e-9):.0f} recorded steps/s over {wall:.1f} s (start-up included)" if not before
+        else f"this run   {n - before} episode(s) in {wall:.1f} s, after {before} recorded by earlier sittings"
+        if n > before else f"this run   nothing to record: the {before} episodes were recorded by earlier sittings",
         f"skipped    {len(skipped)} seed(s)" + (": " + "; ".join(skipped[:5]) + (" ..." if len(skipped) > 5 else "")
                                                 if skipped else ""),
         f"bags       {out}/ ({stats.files} file(s), {size / 1e6:.2f} MB; read back in {decode:.2f} s)",

@@ -34,7 +34,7 @@ class EnvBridge(LastNode):
     NAME = "env_bridge"
     PARAMETERS = {
         "levels": ("BabyAI-GoToLocal-v0", "a BabyAI level id, or a list of them played in turn", ONE_OR_LIST),
-        "episodes": (1, "episodes per level; 0 runs forever", ANY),
+        "episodes": (1, "episodes per level, or a list of counts, one per level; 0 runs forever", ONE_OR_LIST),
         "seed": (0, "first seed of every level, or a list of first seeds, one per level", ONE_OR_LIST),
         "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one", POSITIVE),
         "driver": ("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)"),
@@ -55,7 +55,7 @@ class EnvBridge(LastNode):
     def setup(self):
         get = self.param
         self.levels = [check_level(lv) for lv in one_or_list(get("levels"), str, "levels")]
-        self.episodes = get("episodes")
+        counts = one_or_list(get("episodes"), int, "episodes")
         self.stride = get("seed_stride")
         self.driver = get("driver")
         self.budget = get("expert_budget")
@@ -77,6 +77,15 @@ class EnvBridge(LastNode):
             raise ParameterError(f"parameter seed={firsts}: one first seed per level ({len(self.levels)}), or one "
                                  "for all")
         self.first_seeds = firsts
+        if any(n < 0 for n in counts):
+            raise ParameterError(f"parameter episodes={get('episodes')}: must be >= 0")
+        if len(counts) == 1:
+            counts *= len(self.levels)
+        if len(counts) != len(self.levels):
+            raise ParameterError(f"parameter episodes={counts}: one count per level ({len(self.levels)}), or one "
+                                 "for all")
+        self.counts = counts  # per level; 0: that level runs forever
+        self.episodes = sum(counts) if all(counts) else 0  # the run's total, 0 if it has none
 
         self.obs_pub = self.create_publisher(Observation, contract.OBSERVATION, qos_profile(contract.OBSERVATION))
         self.mission_pub = self.create_publisher(String, contract.MISSION, qos_profile(contract.MISSION))
@@ -104,8 +113,10 @@ class EnvBridge(LastNode):
         # so no observation is published into the void.
         self.timer = self.create_timer(0.01, self.tick)
         seeds = ", ".join(f"{s}+{self.stride}k" for s in dict.fromkeys(self.first_seeds))
-        self.get_logger().info(f"run {self.run_id}: {self.driver} driver, levels {', '.join(self.levels)}, "
-                               f"{self.episodes or 'unlimited'} episode(s) each, seeds {seeds}")
+        each = (f"{self.counts[0] or 'unlimited'} episode(s) each" if len(set(self.counts)) == 1 else
+                f"{', '.join(map(str, self.counts))} episode(s)")
+        self.get_logger().info(f"run {self.run_id}: {self.driver} driver, levels {', '.join(self.levels)}, {each}, "
+                               f"seeds {seeds}")
 
     # -- the loop -----------------------------------------------------------
     def ready(self) -> bool:
@@ -141,7 +152,7 @@ class EnvBridge(LastNode):
             self.begin_episode()
 
     def begin_episode(self):
-        if self.episodes and self.level_episodes >= self.episodes:
+        if self.level_index < len(self.levels) and 0 < self.counts[self.level_index] <= self.level_episodes:
             self.next_level()
         if self.level_index >= len(self.levels):
             return self.finish_run()
@@ -309,7 +320,7 @@ class EnvBridge(LastNode):
     def finish(self):
         if not self.done:  # stopped by a signal before its episodes were played
             self.deliver(1)  # the episodes it did finish reach the recorder
-            target = f" of {self.episodes * len(self.levels)}" if self.episodes else ""
+            target = f" of {self.episodes}" if self.episodes else ""
             log = self.get_logger().warning if self.episodes else self.get_logger().info
             if self.t_start is None:
                 log(f"interrupted before the first episode, waiting for {self.waiting_for()}")
