@@ -55,7 +55,6 @@ class EnvBridge(LastNode):
     def setup(self):
         get = self.param
         self.levels = [check_level(lv) for lv in one_or_list(get("levels"), str, "levels")]
-        counts = one_or_list(get("episodes"), int, "episodes")
         self.stride = get("seed_stride")
         self.driver = get("driver")
         self.budget = get("expert_budget")
@@ -68,23 +67,8 @@ class EnvBridge(LastNode):
         self.run_id = get("run_id") or uuid.uuid4().hex[:12]
         if self.driver not in ("expert", "policy", "external"):
             raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
-        firsts = one_or_list(get("seed"), int, "seed")
-        if any(s < 0 for s in firsts):
-            raise ParameterError(f"parameter seed={get('seed')}: must be >= 0")
-        if len(firsts) == 1:
-            firsts *= len(self.levels)
-        if len(firsts) != len(self.levels):
-            raise ParameterError(f"parameter seed={firsts}: one first seed per level ({len(self.levels)}), or one "
-                                 "for all")
-        self.first_seeds = firsts
-        if any(n < 0 for n in counts):
-            raise ParameterError(f"parameter episodes={get('episodes')}: must be >= 0")
-        if len(counts) == 1:
-            counts *= len(self.levels)
-        if len(counts) != len(self.levels):
-            raise ParameterError(f"parameter episodes={counts}: one count per level ({len(self.levels)}), or one "
-                                 "for all")
-        self.counts = counts  # per level; 0: that level runs forever
+        self.first_seeds = self._per_level("seed", "first seed")
+        self.counts = counts = self._per_level("episodes", "count")  # 0: that level runs forever
         self.episodes = sum(counts) if all(counts) else 0  # the run's total, 0 if it has none
 
         self.obs_pub = self.create_publisher(Observation, contract.OBSERVATION, qos_profile(contract.OBSERVATION))
@@ -117,6 +101,18 @@ class EnvBridge(LastNode):
                 f"{', '.join(map(str, self.counts))} episode(s)")
         self.get_logger().info(f"run {self.run_id}: {self.driver} driver, levels {', '.join(self.levels)}, {each}, "
                                f"seeds {seeds}")
+
+    def _per_level(self, name: str, what: str) -> list[int]:
+        """A ONE_OR_LIST int parameter as one value per level (one given: the same for all), each >= 0."""
+        values = one_or_list(self.param(name), int, name)
+        if any(v < 0 for v in values):
+            raise ParameterError(f"parameter {name}={self.param(name)}: must be >= 0")
+        if len(values) == 1:
+            values *= len(self.levels)
+        if len(values) != len(self.levels):
+            raise ParameterError(f"parameter {name}={values}: one {what} per level ({len(self.levels)}), or one "
+                                 "for all")
+        return values
 
     # -- the loop -----------------------------------------------------------
     def ready(self) -> bool:
