@@ -33,7 +33,8 @@ def try_lock(path: Path):
 
 def hold(out: Path, tool: str):
     """Hold the folder `out` (made if missing) for this process, until it ends: FolderInUse naming the
-    holder if another process holds it. Keep the returned file open while writing there."""
+    holder if another process holds it. Keep the returned file open while writing there. Temporary files
+    a killed writer left there are removed."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / ".lock"
     f = try_lock(path)
@@ -43,6 +44,8 @@ def hold(out: Path, tool: str):
     f.truncate(0)
     f.write(f"{tool} (pid {os.getpid()})\n")
     f.flush()
+    for stale in out.glob(".*.tmp"):  # what a writer killed mid-write left (write_whole's names): no one writes them now
+        stale.unlink(missing_ok=True)
     return f
 
 

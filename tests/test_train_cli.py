@@ -55,13 +55,14 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
     proc = subprocess.Popen(cmd + ["--out", str(cut), "--no-progress"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env=one)
     try:
-        wait_for(lambda: (cut / "checkpoint.tmp").exists() or proc.poll() is not None, 120, "the first write",
+        wait_for(lambda: any(cut.glob(".checkpoint.pt.*.tmp")) or proc.poll() is not None, 120, "the first write",
                  interval=0.0005)
+        assert proc.poll() is None, "the run ended before its first checkpoint write was seen"
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
         proc.wait()
-    assert not (cut / "checkpoint.pt").exists()
+    assert not (cut / "checkpoint.pt").exists() and list(cut.glob(".checkpoint.pt.*.tmp"))  # killed mid-write
     # Then a kill -9 after the first epoch's checkpoint.
     proc = subprocess.Popen(cmd + ["--out", str(cut), "--epochs", "40", "--no-progress"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=one)
@@ -77,6 +78,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
         proc.kill()
         proc.wait()
     assert load_checkpoint(cut / "checkpoint.pt")["epoch"] in (1, 2)
+    assert not list(cut.glob(".*.tmp"))  # the killed writer's leftover, removed by the next holder of the folder
     two = {**os.environ, "OMP_NUM_THREADS": "2"}
     again = subprocess.run(cmd + ["--out", str(cut), "--no-progress"], capture_output=True, text=True, timeout=300,
                            env=two)

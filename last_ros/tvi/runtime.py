@@ -5,6 +5,7 @@ that a checkpoint may resume, the checkpoint's contents, and the logs."""
 from __future__ import annotations
 
 import csv
+import math
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -79,6 +80,23 @@ def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
             for name, keys in (("train", train_keys), ("val", val_keys))}
 
 
+def schedule_span(state: dict | None, cfg) -> int:
+    """The epochs the warm-up and Gumbel schedules span: --epochs, except past a finished run, whose
+    schedules stay as they ended (its extra epochs train at their final values)."""
+    if state is None:
+        return cfg.epochs
+    planned = state.get("schedule_epochs", state["config"]["epochs"])
+    return planned if state["epoch"] >= planned and cfg.epochs > planned else cfg.epochs
+
+
+def _schedule(cfg, span: int, epochs) -> list[tuple]:
+    """(compress, Gumbel temperature) of each epoch under schedules spanning `span` epochs."""
+    from .loss import gumbel_temperature
+
+    warmup = math.ceil(cfg.warmup * span)
+    return [(e >= warmup, gumbel_temperature(cfg, e, span)) for e in epochs]
+
+
 def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None = None) -> list[str]:
     """What differs between a checkpoint's settings and data and this run's TrainConfig `cfg` (empty: it
     may resume). `digests`: this run's data_digests, compared where the checkpoint has them."""
@@ -86,6 +104,13 @@ def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None
     saved = {**asdict(type(cfg)()), **state["config"]}
     differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
                if k not in RESUME_FREE and saved.get(k) != v]
+    # Another --epochs re-plans the schedules of an unfinished run: the epochs done must have followed the
+    # re-planned ones (a finished run's stay as they ended: schedule_span).
+    planned, span = state.get("schedule_epochs", saved["epochs"]), schedule_span(state, cfg)
+    done = range(state["epoch"])
+    if not differs and span != planned and _schedule(cfg, planned, done) != _schedule(cfg, span, done):
+        differs.append(f"epochs {planned} there, {cfg.epochs} now: the warm-up or Gumbel schedule of the "
+                       f"{state['epoch']} epoch(s) done would differ")
 
     def where(keys):  # episodes by their bag's path below the bags' common folder: moving the data is fine
         keys = [tuple(k) for k in keys]

@@ -57,6 +57,7 @@ from .runtime import (
     restore_threads,
     resume_mismatch,
     rng_states,
+    schedule_span,
     split,
     tensorboard,
     write_csv,
@@ -74,8 +75,8 @@ class TrainConfig:
         "beta_logit_scale": ("multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)", None),
         "pi_history": ("what pi attends to: episode (o_:t, the paper) or skill (the steps since its skill began, "
                        "so the skill alone carries intent across a boundary)", ("episode", "skill"))})
-    epochs: int = option(20, "passes over the training episodes (paper: 80 or 140); on a resume, more than the run "
-                             "began with trains on past its warm-up and Gumbel schedules, at their final values")
+    epochs: int = option(20, "passes over the training episodes (paper: 80 or 140); past a finished run, it "
+                             "trains on with its warm-up and Gumbel schedules at their final values")
     batch_size: int = option(16, "episodes per batch (paper: 16)")
     lr: float = option(3e-4, "AdamW learning rate (paper: 3e-4)")
     kl_weight: float = option(1e-4, "weight of both KL terms of Eq. 3 (paper: 1e-4)")
@@ -180,8 +181,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         log(f"resuming {ckpt_path} after epoch {start_epoch}")
     # what every checkpoint of this run holds besides its epoch's state
     saved = dict(cfg=cfg, method=method, mcfg=mcfg, models=models, opt=opt, vocab=vocab, trajs=trajs, digests=digests,
-                 train_keys=train_keys, val_keys=val_keys, schedule_epochs=(
-                     state.get("schedule_epochs", state["config"]["epochs"]) if state is not None else cfg.epochs))
+                 train_keys=train_keys, val_keys=val_keys, schedule_epochs=schedule_span(state, cfg))
     n_params = sum(p.numel() for p in models.parameters())
     log(f"{method.name}: {len(train_eps)} train / {len(val_eps)} validation episodes, "
         f"{sum(map(len, train_eps))} train steps, {n_params / 1e6:.2f} M parameters, K={cfg.K}, "
@@ -194,9 +194,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         # LISA's path leaves q's beta and k heads unused; DDP must be told, or it waits for their gradients.
         objective = DistributedDataParallel(objective, find_unused_parameters=method.skills and not method.variational)
     writer = tensorboard(out) if rank == 0 else None
-    # The schedules (warm-up, Gumbel temperature) span the epochs the run began with, whatever --epochs a
-    # resume gives: a longer one trains on past them at their final values, a shorter one stops early.
-    span = state.get("schedule_epochs", state["config"]["epochs"]) if state is not None else cfg.epochs
+    span = schedule_span(state, cfg)  # what the warm-up and Gumbel schedules span
     warmup_epochs = math.ceil(cfg.warmup * span)
     rng = state["rng"] if state is not None else rng_states(world, cfg.device)
     for epoch in range(start_epoch, cfg.epochs):
