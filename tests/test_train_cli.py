@@ -220,14 +220,17 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
     r = cli("last-train", moved, "--out", out, *FAST)
     assert r.returncode == 0, r.stderr[-1000:]
     assert "nothing to train: the checkpoint already holds all 3 epochs" in r.stdout, r.stdout
-    # a finished run extends: more epochs, past its schedules at their final values; the first 3 untouched
-    longer = tmp_path / "longer"
-    shutil.copytree(out, longer)
-    r = cli("last-train", segmented, "--out", longer, *FAST[:1], "5", *FAST[2:])
-    assert r.returncode == 0 and "resuming" in r.stdout and "2 of its 5 epochs in" in r.stdout, r.stderr[-800:]
-    state = load_checkpoint(longer / "checkpoint.pt")
-    assert state["epoch"] == 5 and state["schedule_epochs"] == 3 and len(state["history"]) == 5
-    assert state["history"][:3] == load_checkpoint(out / "checkpoint.pt")["history"][:3]
+    # a finished run extends, its first 3 epochs untouched: re-planned over 5 where its schedules agree (then
+    # it is the 5-epoch run), else past them at their final values (a warm-up of half the epochs: 2 of 3, 3 of 5)
+    for warmup, span in (("0.0", 5), ("0.5", 3)):
+        short, longer = tmp_path / f"short{warmup}", tmp_path / f"longer{warmup}"
+        assert cli("last-train", segmented, "--out", short, *FAST, "--warmup", warmup).returncode == 0
+        shutil.copytree(short, longer)
+        r = cli("last-train", segmented, "--out", longer, *FAST[:1], "5", *FAST[2:], "--warmup", warmup)
+        assert r.returncode == 0 and "resuming" in r.stdout and "2 of its 5 epochs in" in r.stdout, r.stderr[-800:]
+        state = load_checkpoint(longer / "checkpoint.pt")
+        assert state["epoch"] == 5 and state["schedule_epochs"] == span and len(state["history"]) == 5
+        assert state["history"][:3] == load_checkpoint(short / "checkpoint.pt")["history"][:3]
     # another recording laid out the same way (one bag folder, the same episode ids), of other seeds: its
     # content differs, and the resume is refused before any of it is read into the model
     from conftest import segment

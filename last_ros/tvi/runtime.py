@@ -81,12 +81,16 @@ def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
 
 
 def schedule_span(state: dict | None, cfg) -> int:
-    """The epochs the warm-up and Gumbel schedules span: --epochs, except past a finished run, whose
-    schedules stay as they ended (its extra epochs train at their final values)."""
+    """The epochs the warm-up and Gumbel schedules span: --epochs, re-planned on a resume when the epochs
+    done followed the same schedules (then the run is the uninterrupted one); past a finished run whose
+    schedules would differ, they stay as they ended and the extra epochs train at their final values."""
     if state is None:
         return cfg.epochs
-    planned = state.get("schedule_epochs", state["config"]["epochs"])
-    return planned if state["epoch"] >= planned and cfg.epochs > planned else cfg.epochs
+    planned, done = state.get("schedule_epochs", state["config"]["epochs"]), range(state["epoch"])
+    if state["epoch"] >= planned and cfg.epochs > planned and _schedule(cfg, planned, done) != _schedule(
+            cfg, cfg.epochs, done):
+        return planned
+    return cfg.epochs
 
 
 def _schedule(cfg, span: int, epochs) -> list[tuple]:
