@@ -95,6 +95,10 @@ def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_pa
     assert r.returncode == 2 and f"{junk}: not a loadable checkpoint" in r.stderr and not out.exists()
     r = cli("last-eval", checkpoints["last"], "--levels", "BabyAI-BosLevel-v0", "--out", out)
     assert r.returncode == 2 and "unknown BabyAI level 'BabyAI-BosLevel-v0'" in r.stderr and not out.exists()
+    r = cli("last-eval", checkpoints["last"], "--levels", "BabyAI-GoTo-v0,BabyAI-GoTo-v0", "--out", out)
+    assert r.returncode == 2 and "BabyAI-GoTo-v0 given more than once" in r.stderr and not out.exists()
+    r = cli("last-eval", checkpoints["last"], "--window", "-5", "--out", out)
+    assert r.returncode == 2 and "--window -5: a number of steps" in r.stderr and "Traceback" not in r.stderr
     out.mkdir()
     (out / "keep").write_text("x")
     r = cli("last-eval", checkpoints["last"], "--out", out)

@@ -36,6 +36,10 @@ def test_last_record_rejects_eval_seeds_and_unknown_levels(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2 and "BabyAI-Nope-v0" in r.stderr
     assert not (tmp_path / "o").exists()
+    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0,BabyAI-PickupLoc-v0,BabyAI-GoToLocal-v0",
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode == 2 and "--levels: BabyAI-GoToLocal-v0 given more than once" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_each_evaluation_level_has_its_own_seeds_below_the_training_range():

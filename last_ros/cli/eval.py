@@ -53,6 +53,11 @@ def main(argv=None) -> int:
     try:
         for lv in levels:
             check_level(lv)
+        twice = sorted({lv for lv in levels if levels.count(lv) > 1})
+        if twice:  # its episodes would count twice in the table
+            raise ValueError(f"--levels: {', '.join(twice)} given more than once; give each level once")
+        if args.window < 0:
+            raise ValueError(f"--window {args.window}: a number of steps >= 1, or 0 for the checkpoint's own")
         seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")

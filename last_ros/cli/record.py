@@ -76,6 +76,9 @@ def main(argv=None) -> int:
     try:
         for lv in levels:
             check_level(lv)
+        twice = sorted({lv for lv in levels if levels.count(lv) > 1})
+        if twice:  # its episodes would be recorded twice, and could land in training and validation both
+            raise ValueError(f"--levels: {', '.join(twice)} given more than once; give each level once")
         check_train_seed(cfg.seed_start)
         if cfg.episodes < 1 or cfg.workers < 1:
             raise ValueError("--episodes and --workers must be >= 1")
