@@ -69,16 +69,17 @@ def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_was_flushed(
                        preexec_fn=small_files)
     assert r.returncode == 1 and "Traceback" not in r.stderr + r.stdout, r.stderr[-3000:]
     m = re.search(rf"recorder exited with status 1, and its bridge was stopped\n\[ERROR\] .*{out}/w0/w0_0.mcap: "
-                  r"cannot write \(File too large; \d+ MiB free on its disk\): recording stopped; the (\d+) "
+                  r"cannot write \(File too large; \d+ MiB free on its disk\): recording stopped; at least the (\d+) "
                   r"episode\(s\) flushed before stay readable", r.stderr)
     assert m, r.stderr
     flushed = int(m.group(1))
     from last_ros.data import DamagedBagWarning
 
     with pytest.warns(DamagedBagWarning, match="unreadable from byte 40000"):  # cut where the limit fell
-        assert 10 < flushed < 80 and len(load_trajectories(out)) == flushed
-    assert f"episodes   {flushed} complete" in r.stdout and f"damaged    {out}/w0/w0_0.mcap: damaged bag" in r.stdout
-    assert f"last-record: recorded {flushed} of the 80 episodes asked for" in r.stderr
+        readable = len(load_trajectories(out))  # the chunk of the write that failed may have landed whole
+        assert 10 < flushed < 80 and flushed <= readable <= flushed + 1, (flushed, readable)
+    assert f"episodes   {readable} complete" in r.stdout and f"damaged    {out}/w0/w0_0.mcap: damaged bag" in r.stdout
+    assert f"last-record: recorded {readable} of the 80 episodes asked for" in r.stderr
 
 
 def test_recording_an_evaluation_level_warns(tmp_path):

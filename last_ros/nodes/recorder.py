@@ -161,8 +161,9 @@ class Recorder(LastNode):
 
         free = shutil.disk_usage(self.folder if self.folder.exists() else self.folder.parent).free / 2**20
         self.get_logger().error(f"{self.bag.path if self.bag else self.folder}: cannot write ({exc.strerror or exc}; "
-                                f"{free:.0f} MiB free on its disk): recording stopped; the {self.completed} "
-                                "episode(s) flushed before stay readable")
+                                f"{free:.0f} MiB free on its disk): recording stopped; at least the "
+                                f"{self.completed} episode(s) flushed before stay readable")  # the failed write may
+        # have landed its episode's chunk and failed after it: one more can read back
         self.write_failed, self.done, self.status = True, True, 1
         if self.bag is not None:
             self.bag.abandon()
