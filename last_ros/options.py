@@ -91,3 +91,10 @@ def to_argv(obj, skip=()) -> list[str]:
         else:
             argv += [flag_of(f), str(value)]
     return argv
+
+
+def differences(there: dict, now: dict, keys=None) -> list[str]:
+    """"name X there, Y now" for each setting (of `keys`, default all of both) that differs between a stored
+    run's settings and this one's: how every refused resume names what it refuses."""
+    keys = sorted(set(there) | set(now)) if keys is None else keys
+    return [f"{k} {there.get(k)!r} there, {now.get(k)!r} now" for k in keys if there.get(k) != now.get(k)]

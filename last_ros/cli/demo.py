@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..envs.levels import TRAIN_SEED_START
 from ..evaluate.config import EvalConfig
-from ..options import add_dataclass_options, dataclass_from_args, option, to_argv
+from ..options import add_dataclass_options, dataclass_from_args, differences, option, to_argv
 from .record import DEMO_EPISODES, DEMO_LEVELS, DEMO_WORKERS
 
 
@@ -129,7 +129,7 @@ def settings_problem(args: DemoConfig, levels: list[str]) -> str:
         if there is not None and sorted(levels) == there["levels"] and set(held.values()) == {args.episodes}:
             there["levels"] = levels  # the same recording, in the order asked
     if there is not None:
-        differ = [f"{k} {there.get(k)!r} there, {asked[k]!r} now" for k in DATA if there.get(k) != asked[k]]
+        differ = differences(there, asked, DATA)
         if differ:
             return (f"{args.out} holds a demo made with other settings ({'; '.join(differ)}); delete it to start "
                     "over, or give another --out")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..envs.expert import PLANNING_BUDGET
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
-from ..options import add_dataclass_options, dataclass_from_args, option
+from ..options import add_dataclass_options, dataclass_from_args, differences, option
 from ..progress import Progress
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
@@ -122,7 +122,7 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
     recorded = defaultdict(list)  # (worker, level) -> seeds
     if path.is_file():
         there = json.loads(path.read_text())
-        differ = [f"{k} {there.get(k)!r} there, {v!r} now" for k, v in asked.items() if there.get(k) != v]
+        differ = differences(there, asked, list(asked))
         if differ:
             raise ValueError(f"{out} holds a recording made with other settings ({'; '.join(differ)}); give its "
                              "own settings to resume it, or another --out")

@@ -14,8 +14,8 @@
                 p replaced)
 
 What it shows: curve.csv/png (held-out success, return and length at each evaluation), train.csv (per
-round of collected episodes: their success, return and length under the sampled policy, and the last
-update's loss terms), the same in TensorBoard (--out/tensorboard, against environment steps), and
+round of collected episodes: their success, return and length under the sampled policy, and the mean
+loss terms of its updates), the same in TensorBoard (--out/tensorboard, against environment steps), and
 progress lines (a bar on a terminal) while it evaluates.
 
 Iterations are whole (every episode collected ends before the updates), so a checkpoint holds no
@@ -24,7 +24,6 @@ episode in the middle and a killed run resumes to exactly what it would have don
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import time
 from dataclasses import asdict, dataclass
@@ -38,11 +37,11 @@ from ..envs.levels import eval_seeds, rl_seeds
 from ..evaluate.graph import failed_member, start_team
 from ..evaluate.rollout import run_episodes
 from ..models.checkpoint import load_checkpoint, save_checkpoint
-from ..options import option
+from ..options import differences, option
 from ..outputs import hold
 from ..plots import plot_rl_curves
 from ..progress import Progress
-from ..tvi.runtime import restore_threads, tensorboard
+from ..tvi.runtime import restore_threads, tensorboard, write_csv
 from .replay import episode_record
 from .sac import ActionChoice, HighLevelSAC
 
@@ -132,8 +131,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             log(f"extending the budget of {state_path} from {there['steps']} to {now['steps']} steps")
             there["steps"] = now["steps"]
         if there != now:
-            differ = [f"{k} {there.get(k)!r} there, {now.get(k)!r} now" for k in sorted(set(there) | set(now))
-                      if there.get(k) != now.get(k)]
+            differ = differences(there, now)
             raise ValueError(f"{state_path}: made with other settings ({'; '.join(differ)}); use another --out")
         if state.get("source", source) != source:  # the same path, another file: the run learned from that one
             raise ValueError(f"{state_path}: made from another {ckpt.path} (its content changed since the run "
@@ -151,7 +149,6 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
         f"{batch_size} {'transitions' if tune == 'heads' else 'episodes'}")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
     t0, owed, collector, timeline = time.perf_counter(), 0.0, None, []
-    _write_rows(out / "train.csv", rounds, TRAIN_FIELDS)  # what a killed sitting wrote past its last save goes
     # a resumed sitting logs past its state's step: what a killed one logged there is dropped
     writer = tensorboard(out, purge_step=done_steps + 1 if curve else None)
     try:
@@ -222,7 +219,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                         "length": sum(len(r["actions"]) for r in records) / len(records)}
                 _scalars(writer, "train", row, ("success", "return", "length"), done_steps)
             rounds.append(row)
-            _write_rows(out / "train.csv", [row], TRAIN_FIELDS, append=True)
+            write_csv(out / "train.csv", rounds, TRAIN_FIELDS)  # whole: a killed sitting's rows past its save go
             _scalars(writer, "loss", terms, terms, done_steps)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
@@ -351,7 +348,7 @@ def _write_curve(out: Path, curve: list[dict], level: str) -> None:
     """curve.csv and curve.png: held-out success (greedy and sampled) against environment steps."""
     if not curve:
         return
-    _write_rows(out / "curve.csv", curve, list(dict.fromkeys(k for c in curve for k in c)))  # older rows: fewer
+    write_csv(out / "curve.csv", curve)  # an older state's rows have fewer fields
     sampled = [{"steps": c["steps"], "success": c["success_sampled"]} for c in curve if "success_sampled" in c]
     plot_rl_curves({"pi_psi, greedy": curve, **({"pi_psi, sampled": sampled} if sampled else {})}, out / "curve.png",
                    f"{level}: held-out success during online RL")
@@ -359,19 +356,6 @@ def _write_curve(out: Path, curve: list[dict], level: str) -> None:
 
 TRAIN_FIELDS = ("steps", "episodes", "updates", "success", "return", "length", "q_loss", "pi_loss", "kl_beta",
                 "kl_cost", "temperature", "q_mean")
-
-
-def _write_rows(path: Path, rows: list[dict], fields, append: bool = False) -> None:
-    """A CSV of rows (a field a row lacks is blank: a round that made no update), written whole, or rows
-    appended to it."""
-    if append and path.exists():
-        with open(path, "a", newline="") as f:
-            csv.DictWriter(f, fields).writerows(rows)
-        return
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fields)
-        w.writeheader()
-        w.writerows(rows)
 
 
 def _scalars(writer, group: str, row: dict, names, step: int) -> None:

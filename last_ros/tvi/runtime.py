@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from ..models.checkpoint import checkpoint
+from ..options import differences
 
 
 def split(keys: list, fraction: float, seed: int) -> tuple[set, set]:
@@ -106,8 +107,8 @@ def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None
     may resume). `digests`: this run's data_digests, compared where the checkpoint has them."""
     # A setting the checkpoint predates was at its default there.
     saved = {**asdict(type(cfg)()), **state["config"]}
-    differs = [f"{k} {saved.get(k)!r} there, {v!r} now" for k, v in asdict(cfg).items()
-               if k not in RESUME_FREE and saved.get(k) != v]
+    now = asdict(cfg)
+    differs = differences(saved, now, [k for k in now if k not in RESUME_FREE])
     # Another --epochs re-plans the schedules of an unfinished run: the epochs done must have followed the
     # re-planned ones (a finished run's stay as they ended: schedule_span).
     planned, span = state.get("schedule_epochs", saved["epochs"]), schedule_span(state, cfg)
@@ -197,8 +198,10 @@ def mean_over_ranks(terms: dict, device) -> dict:
     return {k: v / dist.get_world_size() for k, v in zip(keys, t.tolist())}
 
 
-def write_csv(path: Path, history: list[dict]) -> None:
-    keys = list(dict.fromkeys(k for row in history for k in row))
+def write_csv(path: Path, history: list[dict], fields=None) -> None:
+    """Rows as a CSV, written whole; columns `fields`, default every row's keys in order of appearance (a
+    value a row lacks is blank)."""
+    keys = list(fields or dict.fromkeys(k for row in history for k in row))
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, keys)
         w.writeheader()
