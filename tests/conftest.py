@@ -49,15 +49,26 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.ros)
 
 
-def wait_for(condition, timeout: float, what: str, interval: float = 0.02):
-    """Poll `condition` until it is truthy; fail the test naming `what` after `timeout` s."""
+def wait_for(condition, timeout: float, what: str, interval: float = 0.02, team: dict | None = None):
+    """Poll `condition` until it is truthy; fail the test naming `what` after `timeout` s. With a `team`
+    (name -> NodeProcess) a member that exits first fails it at once, and either failure shows each
+    member's last lines: a timeout on a loaded CI machine must say where the graph stood."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = condition()
         if value:
             return value
+        dead = [p for p in (team or {}).values() if p.poll() is not None]
+        if dead:
+            raise AssertionError(f"{dead[0].name} exited with status {dead[0].poll()} while waiting for {what}"
+                                 + team_tail(team))
         time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}" + team_tail(team or {}))
+
+
+def team_tail(team: dict, lines: int = 6) -> str:
+    """Each member's last output lines, for a failure message."""
+    return "".join(f"\n--- {name}:\n" + "\n".join(p.lines[-lines:]) for name, p in team.items())
 
 
 @contextlib.contextmanager
@@ -271,7 +282,7 @@ def play_team(namespace, checkpoint, skills, level, first_seed, episodes, bag, *
     got, on_line = recorded_counter()
     team = start_team(namespace, checkpoint, skills, [level], [first_seed], episodes, bag, on_line=on_line, **options)
     try:
-        assert finish_team(team, lambda: got[0]) == 0
+        assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
         for p in team.values():
             p.stop()

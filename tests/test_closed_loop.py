@@ -16,7 +16,7 @@ import time
 import pytest
 
 from conftest import (EVAL_LEVEL, ROOT, assert_replays, exits, play_team, recorded_counter, run_node, spinning,
-                      wait_for)
+                      team_tail, wait_for)
 from last_ros.agent import Checkpoint
 from last_ros.nodes.processes import NodeProcess
 from last_ros.data import load_trajectories
@@ -49,7 +49,7 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
     """Kill -9 policy_node inside episode 0 and start another as a launch would respawn it (same run_id): it
     answers the episode it did not see begin with CANNOT_JOIN, the bridge ends episode 0 there, truncated,
     at once (not after its action timeout), and the new node plays the next episodes."""
-    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 120.0
+    level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 240.0
     ckpt = Checkpoint(checkpoints["bc"])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
     assert want[0].steps > 200  # long enough to be killed in the middle (the team plays 300 steps/s)
@@ -58,16 +58,19 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
     team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
                       action_timeout_s=timeout, on_line=on_line, watchers=1, run_id="k1")
     try:
-        wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 60, "step 5 of episode 0")
+        # the model nodes take 14-27 s to start on a loaded 2-core machine, and CI's was slower still
+        wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 180, "step 5 of episode 0",
+                 team=team)
         os.kill(team["policy_node"].proc.pid, signal.SIGKILL)
         team["policy_node"].wait()
         killed = time.monotonic()
         # its actions go to the bridge, the recorder and the watcher: it answers once all three have matched
         team["policy_node"] = again = NodeProcess("policy_node", "/kill", {"checkpoint": str(checkpoints["bc"]),
                                                                           "run_id": "k1", "wait_for_subscribers": 3})
-        wait_for(lambda: any("truncated at step" in x for x in team["env_bridge"].lines), 60, "episode 0's end")
+        wait_for(lambda: any("truncated at step" in x for x in team["env_bridge"].lines), timeout / 2,
+                 "episode 0's end", team=team)
         assert time.monotonic() - killed < timeout / 2  # the restart, not the action timeout
-        assert finish_team(team, lambda: got[0]) == 0
+        assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
         for p in team.values():
             p.stop()

@@ -110,47 +110,100 @@ def test_every_mission_of_a_fast_run_is_recorded(tmp_path):
     assert len(missions) == 30 == len(load_trajectories(tmp_path / "bag"))
 
 
+class _Bridge:
+    """The test's own node on a bridge's topics: it publishes episodes of the bot as a bridge would."""
+
+    def __init__(self, namespace):
+        import rclpy
+        from std_msgs.msg import String
+
+        from last_ros.nodes._common import qos_profile
+        from last_ros_msgs.msg import Action, Observation
+
+        self.Action, self.Observation, self.String = Action, Observation, String
+        rclpy.init()
+        self.node = rclpy.create_node("test_publisher", namespace=namespace)
+        self.pubs = {t: self.node.create_publisher(kind, t, qos_profile(t))
+                     for t, kind in (("action", Action), ("observation", Observation), ("mission", String))}
+
+    def actions(self, episode, actions, subgoals, run="r1", skip=()):
+        for i, (action, subgoal) in enumerate(zip(actions, subgoals)):
+            if i not in skip:
+                self.pubs["action"].publish(self.Action(episode_id=episode, step=i, run_id=run, action=action,
+                                                        source="expert", subgoal=subgoal))
+
+    def observations(self, episode, level, seed, steps, actions, run="r1"):
+        self.pubs["mission"].publish(self.String(data=steps[0].mission))
+        for i, step in enumerate(steps):
+            self.pubs["observation"].publish(self.Observation(
+                episode_id=episode, step=i, run_id=run, level=level, seed=seed, image=step.image.reshape(-1),
+                direction=step.direction, last_action=actions[i - 1] if i else -1, mission=step.mission,
+                reward=step.reward, terminated=step.terminated, truncated=step.truncated))
+
+    def close(self):
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
 def test_actions_that_arrive_before_the_first_observation_are_kept(tmp_path):
     """Topics are not ordered among themselves: a whole episode's actions may reach the recorder before
     the observation that names their run (a first observation resent late). They were refused, the
     episode never completed, and the recording hung; they are held until the run is known."""
     import rclpy
-    from std_msgs.msg import String
 
     from conftest import exits, wait_for
     from last_ros.nodes.processes import NodeProcess
-    from last_ros.nodes._common import qos_profile
-    from last_ros_msgs.msg import Action, Observation
 
     level, seed = "BabyAI-GoToObjS4-v0", SEED
     steps, actions, subgoals = demonstrate(level, seed)
-    rclpy.init()
-    node = rclpy.create_node("test_publisher", namespace="/early")
-    pubs = {t: node.create_publisher(kind, t, qos_profile(t))
-            for t, kind in (("action", Action), ("observation", Observation), ("mission", String))}
+    bridge = _Bridge("/early")
     rec = NodeProcess("recorder", "/early", {"bag": str(tmp_path / "bag"), "episodes": 1})
     try:
-        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), 60,
+        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in bridge.pubs.values()), 60,
                  "the recorder's subscriptions")
-        pubs["mission"].publish(String(data=steps[0].mission))
-        for i, (action, subgoal) in enumerate(zip(actions, subgoals)):
-            pubs["action"].publish(Action(episode_id=0, step=i, run_id="r1", action=action, source="expert",
-                                          subgoal=subgoal))
+        bridge.actions(0, actions, subgoals)
         # In the recorder's queue before any observation: acknowledged means received.
-        assert pubs["action"].wait_for_all_acked(rclpy.duration.Duration(seconds=30))
-        for i, step in enumerate(steps):
-            pubs["observation"].publish(Observation(
-                episode_id=0, step=i, run_id="r1", level=level, seed=seed, image=step.image.reshape(-1),
-                direction=step.direction, last_action=actions[i - 1] if i else -1, mission=step.mission,
-                reward=step.reward, terminated=step.terminated, truncated=step.truncated))
+        assert bridge.pubs["action"].wait_for_all_acked(rclpy.duration.Duration(seconds=30))
+        bridge.observations(0, level, seed, steps, actions)
         assert exits(rec, 30, "after the episode's last observation") == 0, "\n".join(rec.lines)
     finally:
         rec.stop()
-        node.destroy_node()
-        rclpy.shutdown()
+        bridge.close()
     assert not any("refusing" in line for line in rec.lines), "\n".join(rec.lines)
     (traj,) = load_trajectories(tmp_path / "bag")
     assert traj.actions.tolist() == actions and traj.subgoals == subgoals
+
+
+def test_an_episode_whose_last_action_message_was_lost_counts_from_the_bridges_word(tmp_path):
+    """A policy node killed mid-step can have sent its action to the bridge and not to the recorder (a
+    reliable writer that dies cannot resend): the bridge executed it, and its next observation says so.
+    The episode waited for that message forever (CI saw a recording cut off so); once a later episode is
+    whole the recorder counts it, says which message never came, and the reader rebuilds the action."""
+    from conftest import exits, wait_for
+    from last_ros.nodes.processes import NodeProcess
+
+    level = "BabyAI-GoToObjS4-v0"
+    episodes = [demonstrate(level, seed) for seed in (SEED, SEED + 1)]
+    bridge = _Bridge("/lost")
+    rec = NodeProcess("recorder", "/lost", {"bag": str(tmp_path / "bag"), "episodes": 2})
+    try:
+        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in bridge.pubs.values()), 60,
+                 "the recorder's subscriptions")
+        for episode, (steps, actions, subgoals) in enumerate(episodes):
+            bridge.actions(episode, actions, subgoals, skip={len(actions) - 1} if episode == 0 else ())
+            bridge.observations(episode, level, SEED + episode, steps, actions)
+        assert exits(rec, 30, "after the second episode's last observation") == 0, "\n".join(rec.lines)
+    finally:
+        rec.stop()
+        bridge.close()
+    last = len(episodes[0][1]) - 1
+    assert any(f"episode 0: no message came of its actions at steps [{last}]" in x for x in rec.lines), rec.lines
+    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.seed)
+    assert [t.actions.tolist() for t in trajs] == [a for _, a, _ in episodes]
+    assert trajs[0].subgoals[:last] == episodes[0][2][:last] and trajs[0].subgoals[last] == ""  # not recorded
+    assert trajs[0].source == "expert"
 
 
 def test_the_fast_tiers_bag_holds_what_the_nodes_record(recorded, demo_bag):

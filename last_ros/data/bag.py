@@ -81,8 +81,10 @@ class _Episode:
     last: int | None = None  # step of the terminal observation
 
     def complete(self) -> bool:
+        """Ended, every observation, and every step's action: its message, or where that was lost (a node
+        killed mid-step), the next observation's word on what the bridge executed."""
         return (self.last is not None and len(self.obs) == self.last + 1
-                and all(s in self.act for s in range(self.last)))
+                and all(s in self.act or getattr(self.obs[s + 1], "last_action", -1) >= 0 for s in range(self.last)))
 
 
 def _fields(schema_text: str) -> set[str]:
@@ -163,7 +165,8 @@ class _BagFile:
     def trajectory(self, ep: _Episode) -> Trajectory:
         T = ep.last
         obs = [ep.obs[s] for s in range(T + 1)]
-        acts = [self.executed(ep.act[s], obs[s + 1]) for s in range(T)]
+        source = next((answers[0].source for answers in ep.act.values()), "")
+        acts = [self.executed(ep.act.get(s, []), obs[s + 1], source) for s in range(T)]
         image = lambda o: np.frombuffer(bytes(o.image), np.uint8).reshape(contract.IMAGE_SHAPE)  # noqa: E731
         first, final = obs[0], obs[T]
         return Trajectory(
@@ -183,7 +186,7 @@ class _BagFile:
         )
 
     @staticmethod
-    def executed(answers: list, after):
+    def executed(answers: list, after, source: str):
         """The answer the bridge executed: the observation after it states the action applied (bags of
         this version); an action for a step that was not the current one is ignored by the bridge but
         recorded all the same. Older bags: the first answer, which the bridge acts on."""
@@ -191,7 +194,7 @@ class _BagFile:
         if applied >= 0:
             match = next((a for a in answers if a.action == applied), None)
             if match is None:  # the executed action's message is lost: keep what the environment did
-                match = SimpleNamespace(action=applied, source=answers[0].source, subgoal="")
+                match = SimpleNamespace(action=applied, source=source, subgoal="")
             return match
         return answers[0]
 
@@ -315,8 +318,9 @@ class BagTail:
                 for r in inner:
                     self.bag._handle(r)
                 self.offset = f.tell()
+        # A growing bag may yet get an episode's last action and skill messages: wait for them here.
         ready = [key for key, ep in self.bag.open.items()
-                 if ep.complete() and (not skills or all(s in ep.skill for s in range(ep.last)))]
+                 if ep.complete() and all(s in ep.act and (not skills or s in ep.skill) for s in range(ep.last))]
         return [self.bag.trajectory(self.bag.open.pop(key)) for key in ready]
 
 

@@ -55,7 +55,8 @@ class Recorder(LastNode):
         self.make_bag = lambda: BagWriter(self.folder, {names[t]: contract.TYPES[t] for t in contract.TYPES},
                                           {names[t]: contract.qos(t) for t in contract.TYPES},
                                           compression="" if compression == "none" else compression)
-        self.pending: dict[int, list] = {}  # episode id -> [terminal step or None, action steps, skill steps]
+        # episode id -> [terminal step or None, action steps, skill steps, steps whose action an observation told]
+        self.pending: dict[int, list] = {}
         self.completed = 0
         self.run_id: str | None = get("run_id") or None  # None: the first observation's run, once it comes
         self.done_ids: set[int] = set()  # episodes recorded: a second one under the same id is refused
@@ -114,8 +115,10 @@ class Recorder(LastNode):
         self.bag.write(name, data, log_time_ns=t_ns)
         if kind not in (Observation, Action, Skill):
             return
-        entry = self.pending.setdefault(msg.episode_id, [None, set(), set()])
+        entry = self.pending.setdefault(msg.episode_id, [None, set(), set(), set()])
         if kind is Observation:
+            if msg.step > 0 and msg.last_action >= 0:
+                entry[3].add(msg.step - 1)  # the bridge's word on what it executed there
             if not (msg.terminated or msg.truncated):
                 return
             entry[0] = msg.step
@@ -139,16 +142,31 @@ class Recorder(LastNode):
         return not why
 
     def _check(self, episode_id):
-        last, actions, skills = self.pending[episode_id]
+        last, actions, skills, _ = self.pending[episode_id]
         if not all(s in actions for s in range(last)):
             return  # its final action is still in flight on the other topic
         if skills and not all(s in skills for s in range(last)):
             return  # driven by a skill node: its last choices are still in flight too
+        # Older episodes still pending when a later one is whole will get no more messages. One that
+        # ended and whose every executed action is known, if not by its message, lost its last messages
+        # with a node killed mid-step (a reliable writer that dies cannot resend); the reader rebuilds
+        # them from the observations, so it counts. The rest were abandoned (a skipped seed): forgotten.
+        for old in sorted(e for e in self.pending if e < episode_id):
+            o_last, o_actions, o_skills, told = self.pending.pop(old)
+            lost = [s for s in range(o_last or 0) if s not in o_actions]
+            if o_last is not None and all(s in told for s in lost):
+                missing = [s for s in range(o_last) if o_skills and s not in o_skills]
+                self.get_logger().warning(
+                    f"episode {old}: no message came of " + " or ".join(
+                        [f"its actions at steps {lost} (the bridge's observations say what it executed)"] * bool(lost)
+                        + [f"its skill choices at steps {missing}"] * bool(missing))
+                    + "; counted, as the reader will rebuild it")
+                self._count(old, o_last)
         del self.pending[episode_id]
+        self._count(episode_id, last)
+
+    def _count(self, episode_id, last):
         self.done_ids.add(episode_id)
-        # Older episodes still pending were abandoned (a skipped seed): forget them.
-        for old in [e for e in self.pending if e < episode_id]:
-            del self.pending[old]
         self.bag.flush()
         self.completed += 1
         self.get_logger().info(f"recorded {self.completed}/{self.target or '-'} episodes "
@@ -188,7 +206,7 @@ class Recorder(LastNode):
             self.get_logger().info(f"nothing recorded: no bag written to {self.folder}")
             return
         info = self.bag.close()
-        for episode_id, (last, actions, skills) in sorted(self.pending.items()):
+        for episode_id, (last, actions, skills, _) in sorted(self.pending.items()):
             gaps = [] if last is None else [s for s in range(last) if s not in actions]
             missing = ("its end" if last is None else f"actions at steps {gaps}" if gaps else
                        f"skill choices at steps {[s for s in range(last) if s not in skills]}")
