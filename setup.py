@@ -29,6 +29,9 @@ setup(
         "pyyaml>=6",
         "tqdm>=4.66",
         "matplotlib>=3.8",
+        "imageio>=2.28",
+        "pillow>=10.1",  # last-video's captions (a sized default font)
+        "imageio-ffmpeg>=0.4.9",
         "httpx>=0.27,<1",
         "safetensors>=0.4",
         "tokenizers>=0.19",
@@ -59,6 +62,7 @@ setup(
             "last-eval = last_ros.cli.eval:main",
             "last-experiment = last_ros.cli.experiment:main",
             "last-rl = last_ros.cli.rl:main",
+            "last-video = last_ros.cli.video:main",
         ],
     },
 )

@@ -23,7 +23,7 @@ def _rows(out):
 def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"].parent), "--levels",
             f"{EVAL_LEVEL},BabyAI-MiniBossLevel-v0", "--episodes", "3", "--max-steps", "40", "--sample",
-            "--no-progress"]
+            "--no-progress", "--videos", "1"]
     graph = subprocess.run(base + ["--workers", "2", "--out", str(tmp_path / "graph")], capture_output=True,
                            text=True, timeout=600)
     assert graph.returncode == 0, graph.stdout + graph.stderr[-3000:]
@@ -49,6 +49,14 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
         assert (out / f"{name}.png").read_bytes()[:8] == PNG
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["bc", "last"]
     assert "episodes   12 in" in graph.stdout and "through the nodes (2 worker(s))" in graph.stdout
+    # --videos 1: the lowest seed of each level and checkpoint, whatever their outcome; through the
+    # nodes replayed from the bags and checked against them, in-process from the episodes: the same films
+    films = {m: sorted(p.name for p in (out / "videos" / m).iterdir()) for m in ("last", "bc")}
+    assert films == {m: sorted(p.name for p in (tmp_path / "local" / "videos" / m).iterdir()) for m in films}
+    for m, names in films.items():
+        assert len(names) == 2 and all(n.endswith(".mp4") for n in names)
+        assert sum("_seed480000_" in n or "_seed10000_" in n for n in names) == 2, names
+        assert str(out / "videos" / m / names[0]) in graph.stdout  # the summary names them
 
 
 @pytest.mark.slow

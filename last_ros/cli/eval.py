@@ -90,6 +90,31 @@ def main(argv=None) -> int:
     return evaluate(ckpts, labels, levels, seeds, args, probes, progress=not parsed.no_progress)
 
 
+def _videos(results, labels, args: EvalConfig) -> list[Path]:
+    """args.videos episodes per level and row, the lowest seeds (chosen by seed, never by outcome), into
+    --out/videos/<row>/. Through the nodes each is replayed from its bag and checked step by step
+    against the recorded observations; in-process, from its actions."""
+    from ..data import load_trajectories
+    from ..evaluate.report import file_name
+    from ..evaluate.video import episode_frames, result_episode, video_name, write_video
+
+    bags = {} if args.in_process else {
+        (label, t.provenance.level, t.provenance.seed): t for label in labels
+        for t in load_trajectories(args.out / "bags" / file_name(label))}
+    chosen = {}
+    for r in sorted(results, key=lambda r: r.seed):
+        mine = chosen.setdefault((r.method, r.level), [])
+        if len(mine) < args.videos:
+            mine.append(r)
+    written = []
+    for (method, _), rs in chosen.items():
+        for r in rs:
+            traj = bags.get((method, r.level, r.seed)) or result_episode(r)
+            written.append(write_video(episode_frames(traj), args.out / "videos" / file_name(method) /
+                                       video_name(traj, episode_id=False)))
+    return written
+
+
 def _labels(ckpts) -> list[str]:
     """The method's name, and its folder's where two checkpoints share a method."""
     names = [c.name for c in ckpts]
@@ -146,6 +171,14 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}; seeds: each level's own evaluation block "
             f"(envs/levels.py eval_seeds).")
     report = write_report(results, levels, args.out, note, args.max_steps or None)
+    if args.videos:
+        from ..evaluate.video import ReplayMismatch
+
+        try:
+            report["paths"] += _videos(results, labels, args)
+        except ReplayMismatch as exc:  # a bag that does not hold what the simulator does
+            print(f"last-eval: {exc}", file=sys.stderr)
+            return 1
     print(plain_table(report["rows"], levels))
     if list(probes) != ["p"]:  # do the skill ids carry information? each probe against p's own choices
         from ..evaluate.results import probe_table

@@ -28,4 +28,6 @@ class EvalConfig:
                                       "uniformly random kept skill at p's boundaries), shuffled (p's choice "
                                       "through a permutation of the kept skills drawn per episode)")
     labels: list[str] = option([], "names of the checkpoints in the tables (none: their methods)")
+    videos: int = option(0, "videos of this many episodes per level and checkpoint into --out/videos: the "
+                            "lowest seeds, successes and failures as they come (never chosen by outcome)")
     out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")

@@ -100,11 +100,16 @@ def library_markdown(lib: dict) -> str:
     return "\n".join(lines)
 
 
+def skill_labels(lib: dict) -> dict[int, str]:
+    """Each kept skill's name: the annotation it over-represents most, else the one it covers most."""
+    return {r["skill"]: (r["distinctive"] or r["annotations"][0] if r["annotations"] else ("",))[0]
+            for r in lib["skills"]}
+
+
 def library_picture(lib: dict, path: str | Path) -> Path:
     """plot_skill_actions of the kept skills, each titled with the annotation it covers most."""
     per_skill = {r["skill"]: r["actions"] for r in lib["skills"]}
-    titles = {r["skill"]: (r["distinctive"] or r["annotations"][0] if r["annotations"] else ("",))[0]
-              for r in lib["skills"]}
+    titles = skill_labels(lib)
     return plot_skill_actions(per_skill, path, top=12, titles=titles,
                               title=f"{lib['method']}: actions under each kept skill, and the annotation it "
                                     "over-represents most")

@@ -1,0 +1,106 @@
+"""last-video: MP4s (or GIFs) of the episodes in a bag, demonstrations or evaluation runs.
+
+No images are stored in a bag: each episode is replayed in minigrid from its level, seed and recorded
+actions, and each replayed observation is checked against the recorded one (a mismatch is an error
+naming the episode and the step). Over the frames: the mission, the step, the action, and for an
+episode a skill node drove, the skill in force and a mark where beta = 1; with --checkpoint and
+--demos, each skill's label in the skill library (the annotation it over-represents most).
+
+    last-video runs/demo/data                                  # every episode, one MP4 each
+    last-video runs/eval/bags/last --episodes 0,3 --gif         # two episodes as GIFs
+    last-video runs/eval/bags/last --checkpoint runs/train/last --demos data/demos --limit 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ..progress import Progress
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="last-video", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
+    ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
+    ap.add_argument("--out", type=Path, default=Path("runs/videos"), help="where the videos go (default: %(default)s)")
+    ap.add_argument("--episodes", default="", metavar="ID,...",
+                    help="only these episode ids (as the recorder numbered them; default: every episode)")
+    ap.add_argument("--limit", type=int, default=0, help="at most this many videos (0: no limit)")
+    ap.add_argument("--gif", action="store_true", help="animated GIFs instead of MP4s (for READMEs and issues)")
+    ap.add_argument("--fps", type=float, default=4.0, help="steps per second (default: %(default)s)")
+    ap.add_argument("--tile-size", type=int, default=16, help="pixels per grid cell (default: %(default)s)")
+    ap.add_argument("--checkpoint", default="", help="the checkpoint that drove the episodes: labels its skills")
+    ap.add_argument("--demos", nargs="*", type=Path, default=[],
+                    help="with --checkpoint: the demonstrations its skill library is read from")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap, ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    from ..data import BagError, find_bags, load_trajectories
+    from ..evaluate.library import skill_labels, skill_library
+    from ..evaluate.video import ReplayMismatch, episode_frames, video_name, write_video
+    from ..models.checkpoint import CheckpointError
+
+    ap, args = parse_args(argv)
+    try:
+        wanted = {int(x) for x in args.episodes.split(",") if x.strip()}
+    except ValueError:
+        ap.error(f"--episodes {args.episodes!r}: expected episode ids, e.g. 0,3,7")
+    if args.fps <= 0 or args.tile_size < 4 or args.limit < 0:
+        ap.error("--fps must be positive, --tile-size at least 4 and --limit not negative")
+    if args.demos and not args.checkpoint:
+        ap.error("--demos labels a checkpoint's skills: give --checkpoint too")
+    try:
+        trajs = [t for path in find_bags(args.bags) for t in load_trajectories(path)]
+        labels = {}
+        if args.checkpoint and args.demos:
+            labels = skill_labels(skill_library(args.checkpoint, args.demos))
+    except (BagError, CheckpointError, ValueError) as exc:
+        print(f"last-video: {exc}", file=sys.stderr)
+        return 2
+    chosen = [t for t in trajs if not wanted or t.provenance.episode_id in wanted]
+    missing = wanted - {t.provenance.episode_id for t in chosen}
+    if missing:
+        print(f"last-video: no complete episode {', '.join(map(str, sorted(missing)))} in "
+              f"{', '.join(map(str, args.bags))}", file=sys.stderr)
+        return 2
+    chosen = chosen[:args.limit or None]
+    if not chosen:
+        print(f"last-video: no complete episode in {', '.join(map(str, args.bags))}", file=sys.stderr)
+        return 2
+    suffix = ".gif" if args.gif else ".mp4"
+    bar = Progress(len(chosen), "videos", "ep", not args.no_progress)
+    written, frames, t0 = [], 0, time.perf_counter()
+    try:
+        for traj in chosen:
+            pictures = episode_frames(traj, labels, args.tile_size)
+            bag = Path(traj.provenance.bag).parent.name if len(args.bags) > 1 else ""
+            written.append(write_video(pictures, args.out / bag / video_name(traj, suffix), args.fps))
+            frames += len(pictures)
+            bar.update(1)
+    except ReplayMismatch as exc:
+        print(f"last-video: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"last-video: {args.out}: not written ({exc.strerror or exc})", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {len(written)} video(s) written to {args.out}", file=sys.stderr)
+        return 130
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    for path in written:
+        print(f"video      {path}")
+    print(f"videos     {len(written)} episode(s), {frames} frames in {wall:.1f} s ({frames / max(wall, 1e-9):.0f} "
+          f"frames/s), every step replayed as recorded" + (f"; skills labelled from {args.checkpoint}" if labels
+                                                           else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

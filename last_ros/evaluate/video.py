@@ -1,0 +1,170 @@
+"""Videos of recorded episodes, rebuilt by replaying each one's level, seed and actions in minigrid.
+
+ROS-free. A bag holds symbolic observations, not pictures: each frame is minigrid's own rendering of
+the replayed state (the whole grid, the agent's field of view highlighted), and the replayed
+observation must equal the recorded one at every step, so a video never shows what did not happen.
+Over each frame: the mission, the step and the action taken from it, and for an episode a skill node
+drove, the skill in force (with its library label where one is given) and a mark where beta = 1.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from ..data.trajectory import Provenance, Trajectory
+from ..envs import ACTION_NAMES
+from ..envs.babyai import make_env, quiet
+
+LINE = 17  # pixels per caption line; the band above the grid holds the mission (up to 2 lines) and 2 more
+NEW_SKILL = (255, 200, 40)  # the colour of a skill that begins at this step (beta = 1)
+
+
+class ReplayMismatch(ValueError):
+    """The simulator, replaying a recorded episode, reached an observation other than the recorded one."""
+
+
+def replay_frames(traj: Trajectory, tile_size: int = 16) -> list[np.ndarray]:
+    """The T + 1 rendered frames of a recorded episode (before each action, and after the last), its
+    replayed symbolic observation checked against the recorded one at every step."""
+    where = f"{traj.provenance.bag}: episode {traj.provenance.episode_id} ({traj.provenance.level} seed " \
+            f"{traj.provenance.seed})"
+    env = make_env(traj.provenance.level)  # never stepped past the recorded actions: its own limit is enough
+    try:
+        with quiet():
+            obs, _ = env.reset(seed=int(traj.provenance.seed))
+        frames = []
+        for t in range(len(traj) + 1):
+            image, direction = ((traj.final_image, traj.final_direction) if t == len(traj) or traj.images is None
+                                else (traj.images[t], traj.directions[t]))
+            if image is not None and not np.array_equal(obs["image"], image):
+                raise ReplayMismatch(f"{where}: step {t}: the replayed view differs from the recorded one "
+                                     f"({int((obs['image'] != image).any(-1).sum())} of 49 cells)")
+            if direction is not None and int(obs["direction"]) != int(direction):
+                raise ReplayMismatch(f"{where}: step {t}: the replayed agent faces {int(obs['direction'])}, the "
+                                     f"recorded one {int(direction)}")
+            frames.append(env.unwrapped.get_frame(highlight=True, tile_size=tile_size))
+            if t < len(traj):
+                obs, *_ = env.step(int(traj.actions[t]))
+        return frames
+    finally:
+        env.close()
+
+
+def captions(traj: Trajectory, labels: dict[int, str] | None = None) -> list[tuple[list[str], bool]]:
+    """Per frame, its caption lines and whether a skill begins there."""
+    labels = labels or {}
+    outcome = "success" if traj.success else "truncated" if traj.truncated else "failure"
+    out = []
+    for t in range(len(traj) + 1):
+        lines = [f"step {t} | action: {ACTION_NAMES[int(traj.actions[t])]}" if t < len(traj) else
+                 f"step {t} | end: {outcome}"]
+        new = False
+        if traj.skills is not None and t < len(traj):
+            k, new = int(traj.skills[t]), bool(traj.betas[t])
+            name = f"skill {k}" if k >= 0 else "skill (not received)"
+            lines.append(f"{'new ' if new else ''}{name}" + (f": {labels[k]}" if k in labels else ""))
+        elif t < len(traj) and traj.subgoals and traj.subgoals[t]:
+            lines.append(f"expert: {traj.subgoals[t]}")
+        out.append((lines, new))
+    return out
+
+
+def annotate(frame: np.ndarray, mission: str, lines: list[str], new_skill: bool = False) -> np.ndarray:
+    """`frame` below a caption band: the mission (wrapped to two lines), then `lines`, the second of
+    which is the skill's; a skill that begins here is marked in colour. Both sides rounded up to a
+    multiple of 16, which video encoders want."""
+    from PIL import Image, ImageDraw
+
+    h, w = frame.shape[:2]
+    width, height = -(-w // 16) * 16, -(-(h + 4 * LINE + 8) // 16) * 16
+    canvas = Image.new("RGB", (width, height), (20, 20, 20))
+    canvas.paste(Image.fromarray(frame), (0, height - h))
+    draw = ImageDraw.Draw(canvas)
+    font = _font()
+    for i, text in enumerate(_wrap(mission, width - 12, 2)):
+        draw.text((6, 4 + LINE * i), text, fill=(170, 200, 255), font=font)
+    for i, text in enumerate(lines):
+        colour = NEW_SKILL if new_skill and i == 1 else (235, 235, 235)
+        draw.text((6, 4 + LINE * (2 + i)), _wrap(text, width - 12, 1)[0], fill=colour, font=font)
+    if new_skill:
+        draw.rectangle([0, height - h, width - 1, height - 1], outline=NEW_SKILL, width=3)
+    return np.asarray(canvas)
+
+
+@functools.cache
+def _font():
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=13)
+
+
+@functools.lru_cache(maxsize=4096)  # an episode repeats its mission and skill lines frame after frame
+def _wrap(text: str, width: int, most: int) -> tuple[str, ...]:
+    """`text` in lines that fit `width` pixels, at most `most` of them, the last cut with an ellipsis."""
+    from PIL import Image, ImageDraw
+
+    draw, font = ImageDraw.Draw(Image.new("RGB", (1, 1))), _font()
+    lines, words = [], text.split()
+    while words and len(lines) < most:
+        line = words.pop(0)
+        while words and draw.textlength(f"{line} {words[0]}", font=font) <= width:
+            line += " " + words.pop(0)
+        lines.append(line)
+    if words or (lines and draw.textlength(lines[-1], font=font) > width):
+        last = lines[-1]
+        while last and draw.textlength(last + "...", font=font) > width:
+            last = last[:-1]
+        lines[-1] = last + "..."
+    return tuple(lines) or ("",)
+
+
+def episode_frames(traj: Trajectory, labels: dict[int, str] | None = None, tile_size: int = 16) -> list[np.ndarray]:
+    """The captioned frames of one recorded episode (ReplayMismatch if it does not replay)."""
+    return [annotate(f, traj.goal, lines, new)
+            for f, (lines, new) in zip(replay_frames(traj, tile_size), captions(traj, labels))]
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: float = 4.0) -> Path:
+    """MP4 (H.264, by the ffmpeg that imageio-ffmpeg ships) or, for a .gif path, an animated GIF; the
+    last frame held a second so the outcome can be read."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".gif":  # a GIF holds its last frame by its duration (repeats would be merged anyway)
+        durations = [1000 / fps] * (len(frames) - 1) + [1000 / fps + 1000]
+        imageio.mimsave(path, list(frames), duration=durations, loop=0)
+    else:
+        import imageio_ffmpeg  # noqa: F401  (the ffmpeg binary imageio's writer runs: a missing one fails here)
+
+        frames = list(frames) + [frames[-1]] * max(1, round(fps))
+        with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, pixelformat="yuv420p",
+                                macro_block_size=16, ffmpeg_log_level="error") as w:
+            for f in frames:
+                w.append_data(f)
+    return path
+
+
+def result_episode(result, episode_id: int = 0) -> Trajectory:
+    """An in-process evaluation episode (rollout.EpisodeResult) as a Trajectory to film: its actions,
+    skills and outcome, and no recorded observations to check (the simulator made them here)."""
+    T = len(result.actions)
+    rewards = np.zeros(T, np.float32)
+    if T:
+        rewards[-1] = result.reward
+    return Trajectory(goal=result.mission, images=None, directions=None, actions=np.array(result.actions, np.int64),
+                      rewards=rewards, subgoals=[], terminated=not result.truncated, truncated=result.truncated,
+                      provenance=Provenance("(in-process)", episode_id, result.level, result.seed),
+                      skills=np.array(result.skills, np.int64) if result.skills else None,
+                      betas=np.array(result.betas, bool) if result.skills else None)
+
+
+def video_name(traj: Trajectory, suffix: str = ".mp4", episode_id: bool = True) -> str:
+    """<level>_seed<seed>[_ep<episode id in its bag>]_<success|failure><suffix>"""
+    level = traj.provenance.level.removeprefix("BabyAI-").removesuffix("-v0")
+    outcome = "success" if traj.success else "failure"
+    ep = f"_ep{traj.provenance.episode_id}" if episode_id else ""
+    return f"{level}_seed{traj.provenance.seed}{ep}_{outcome}{suffix}"

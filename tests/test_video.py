@@ -1,0 +1,76 @@
+"""last-video: a bag's episodes as videos, each rebuilt by replaying its level, seed and actions, checked
+against the recorded observations at every step."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from last_ros.cli.video import main as video
+from last_ros.data import load_trajectories
+from last_ros.evaluate.video import ReplayMismatch, captions, episode_frames, replay_frames
+
+
+def _frames(path):
+    import imageio.v2 as imageio
+
+    if path.suffix == ".gif":
+        frames = imageio.mimread(path)
+        return len(frames), frames[0]
+    reader = imageio.get_reader(path)
+    try:
+        return reader.count_frames(), reader.get_data(0)
+    finally:
+        reader.close()
+
+
+def test_a_demonstration_bag_gives_one_video_per_episode_of_every_step(demo_bag, tmp_path, capsys):
+    trajs = load_trajectories(demo_bag)
+    assert video([str(demo_bag), "--out", str(tmp_path), "--no-progress", "--fps", "4"]) == 0
+    out = capsys.readouterr().out
+    assert f"videos     {len(trajs)} episode(s)" in out and "every step replayed as recorded" in out
+    for t in trajs:
+        level = t.provenance.level.removeprefix("BabyAI-").removesuffix("-v0")
+        path = tmp_path / f"{level}_seed{t.provenance.seed}_ep{t.provenance.episode_id}_success.mp4"
+        count, first = _frames(path)
+        assert count == len(t) + 1 + 4  # a frame before each action, the end, and the end held a second
+        assert first.shape[0] % 16 == 0 and first.shape[1] % 16 == 0 and first.mean() > 20  # not blank
+    assert video([str(demo_bag), "--out", str(tmp_path / "gif"), "--episodes", "1", "--gif", "--no-progress"]) == 0
+    (gif,) = (tmp_path / "gif").glob("*_ep1_*.gif")
+    assert _frames(gif)[0] == len(trajs[1]) + 1  # its last frame held by its duration
+
+
+def test_an_episode_that_does_not_replay_names_the_episode_and_the_step(demo_bag):
+    traj = next(t for t in load_trajectories(demo_bag) if len(t) > 4)
+    assert len(replay_frames(traj)) == len(traj) + 1
+    actions = traj.actions.copy()
+    actions[2] = 0 if actions[2] != 0 else 1  # another turn, or a turn instead of a step: a different view
+    with pytest.raises(ReplayMismatch, match=rf"episode {traj.provenance.episode_id} .*seed {traj.provenance.seed}\): "
+                                             r"step 3: the replayed"):
+        replay_frames(dataclasses.replace(traj, actions=actions))
+    with pytest.raises(ReplayMismatch, match="step 0"):
+        replay_frames(dataclasses.replace(traj, provenance=dataclasses.replace(traj.provenance, seed=traj.provenance.seed + 1)))
+
+
+def test_a_skill_driven_episode_shows_each_skill_and_marks_where_one_begins(demo_bag):
+    traj = load_trajectories(demo_bag)[0]
+    T = len(traj)
+    skills = np.array([4] * 2 + [9] * (T - 2))
+    betas = np.array([True, False, True] + [False] * (T - 3))
+    driven = dataclasses.replace(traj, skills=skills, betas=betas)
+    lines = captions(driven, {9: "open the door"})
+    assert lines[0] == (["step 0 | action: " + lines[0][0][0].split(": ")[1], "new skill 4"], True)
+    assert lines[2][0][1] == "new skill 9: open the door" and lines[2][1]
+    assert lines[3][0][1] == "skill 9: open the door" and not lines[3][1]
+    assert lines[T][0] == [f"step {T} | end: success"]
+    frames = episode_frames(driven, {9: "open the door"})
+    # the frame where a skill begins is framed in colour; the next is not
+    assert not np.array_equal(frames[2][-2, :], frames[3][-2, :])
+    with pytest.raises(SystemExit):
+        video([str(demo_bag), "--demos", str(demo_bag)])  # labels need the checkpoint they belong to
+
+
+def test_no_such_episode_is_a_clear_error(demo_bag, tmp_path, capsys):
+    assert video([str(demo_bag), "--out", str(tmp_path), "--episodes", "99", "--no-progress"]) == 2
+    assert "no complete episode 99" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
