@@ -10,6 +10,9 @@ ACTION = "action"
 SKILL = "skill"
 TERMINATION = "termination"
 MISSION = "mission"
+# env_bridge's rendered frame of each step, with render:=true: for viewers (rqt_image_view, RViz, Foxglove),
+# stamped as its observation. Bags record it when it is published; videos never need it (last-video replays).
+IMAGE = "image"
 
 # What the messages carry (msg_schemas/msg): Observation.image is the agent's VIEW x VIEW partial view,
 # (object, colour, state) indices per cell, flattened; Action.action is one of minigrid's action ids,
@@ -29,6 +32,7 @@ TYPES = {
     SKILL: "last_ros_msgs/msg/Skill",
     TERMINATION: "last_ros_msgs/msg/Termination",
     MISSION: "std_msgs/msg/String",
+    IMAGE: "sensor_msgs/msg/Image",
 }
 
 # The lockstep loop is reliable and keeps all: a recorder that falls behind a
@@ -42,9 +46,11 @@ def qos(topic: str) -> dict:
     The mission is latched for late joiners, and keeps all: with a depth of 1 a mission published
     before the last one was acknowledged replaced it, and a fast run lost most of them (22 of 30)."""
     latched = topic == MISSION
+    # A frame is a view, not data: the newest few, so that a slow viewer never holds the bridge back.
+    frames = topic == IMAGE
     return {
-        "history": "keep_all",
-        "depth": 0,
+        "history": "keep_last" if frames else "keep_all",
+        "depth": 4 if frames else 0,
         "reliability": "reliable",
         "durability": "transient_local" if latched else "volatile",
         "deadline": dict(_INFINITE),

@@ -36,6 +36,8 @@ ARGUMENTS = {
     "greedy": ("true", "most likely skills and actions; false samples them"),
     "max_steps": ("0", "step limit per episode (0: each level's own)"),
     "action_timeout_s": ("30.0", "an episode whose action does not come in this time ends truncated"),
+    "render": ("true", "the bridge publishes each step's frame on <namespace>/image (sensor_msgs/Image) for a "
+                       "viewer, and a recorder keeps it; false: faster, smaller bags"),
     # A new one per launch: two launches in one namespace each answer and record only their own episodes.
     "run_id": (uuid.uuid4().hex[:12], "the run's id, used by every node of the team (default: a new one)"),
 }
@@ -65,7 +67,7 @@ def nodes(arg):
         "driver": "policy", "levels": levels, "episodes": episodes,
         "seed": [seed if seed >= 0 else eval_seeds(lv, episodes).start for lv in levels],
         "max_steps": int(arg("max_steps")), "action_timeout_s": float(arg("action_timeout_s")),
-        "wait_for_subscribers": len(team), "run_id": run_id}])
+        "wait_for_subscribers": len(team), "run_id": run_id, "render": arg("render").lower() == "true"}])
     # The run is over when the recorder has every episode, or (without one) when the bridge is done.
     last = team[0] if bag else bridge
     return [*team, bridge, *(fail_on_error(n) for n in [*team, bridge]),

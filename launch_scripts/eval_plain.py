@@ -36,6 +36,8 @@ def main() -> int:
     ap.add_argument("--max-steps", type=int, default=0)
     ap.add_argument("--action-timeout", type=float, default=30.0)
     ap.add_argument("--run-id", default="", help="the run's id, used by every node of the team (default: a new one)")
+    ap.add_argument("--no-render", dest="render", action="store_false",
+                    help="no frames on <namespace>/image (faster, smaller bags)")
     args = ap.parse_args()
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     try:
@@ -54,7 +56,7 @@ def main() -> int:
     firsts = [args.seed if args.seed >= 0 else eval_seeds(lv, args.episodes).start for lv in levels]
     team = start_team(args.namespace, args.checkpoint, skills, levels, firsts, args.episodes, args.bag,
                       max_steps=args.max_steps, greedy=not args.sample, device=args.device,
-                      action_timeout_s=args.action_timeout, on_line=show, run_id=args.run_id)
+                      action_timeout_s=args.action_timeout, on_line=show, run_id=args.run_id, render=args.render)
     try:
         return finish_team(team, lambda: recorded[0])
     except GraphRunError as exc:

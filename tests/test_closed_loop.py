@@ -420,3 +420,29 @@ def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkp
         assert "truncated at step" not in outputs[k] and "0 truncated for want of an action" in outputs[k]
     # they did share the graph: a team's nodes saw the other's observations, and left them alone
     assert any("foreign observation" in out for out in outputs.values()), outputs
+    # and each recorder kept the frames (render is on by default) of its own run only, by their stamps
+    for k in runs:
+        stamps = _stamps(tmp_path / k)
+        assert stamps["image"] and stamps["image"] <= stamps["observation"], k
+
+
+def _stamps(bag):
+    """{"observation" | "image": the set of (sec, nanosec) stamps} of a bag's messages on those topics."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out = {"observation": set(), "image": set()}
+    for path in bag.glob("*.mcap"):
+        with open(path, "rb") as f:
+            for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                    topics=[t for t in _topics(path) if t.rsplit("/", 1)[-1] in out]):
+                stamp = msg.header.stamp if channel.topic.endswith("/image") else msg.stamp
+                out[channel.topic.rsplit("/", 1)[-1]].add((stamp.sec, stamp.nanosec))
+    return out
+
+
+def _topics(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [c.topic for c in make_reader(f).get_summary().channels.values()]

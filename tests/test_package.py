@@ -12,7 +12,7 @@ import last_ros
 
 ROOT = Path(last_ros.__file__).parent.parent
 # modules that come with ROS 2 (a ROS install or the ros-jazzy wheels), declared in package.xml
-ROS = {"rclpy", "launch", "launch_ros", "ament_index_python", "rcl_interfaces", "lifecycle_msgs", "std_msgs",
+ROS = {"rclpy", "launch", "launch_ros", "ament_index_python", "rcl_interfaces", "lifecycle_msgs", "std_msgs", "sensor_msgs",
        "builtin_interfaces", "last_ros_msgs"}
 DISTRIBUTION = {"yaml": "pyyaml", "mcap_ros2": "mcap-ros2-support", "PIL": "pillow"}  # import name -> distribution, where they differ
 

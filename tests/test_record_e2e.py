@@ -44,7 +44,7 @@ def test_bag_decodes_identically_with_rosbags(recorded):
         assert {t: c.msgtype for t, c in conns.items()} == {
             "/t/observation": "last_ros_msgs/msg/Observation", "/t/action": "last_ros_msgs/msg/Action",
             "/t/skill": "last_ros_msgs/msg/Skill", "/t/termination": "last_ros_msgs/msg/Termination",
-            "/t/mission": "std_msgs/msg/String"}
+            "/t/mission": "std_msgs/msg/String", "/t/image": "sensor_msgs/msg/Image"}  # no frames without render
         for c in conns.values():
             if c.msgtype.startswith("last_ros_msgs"):
                 store.register(get_types_from_msg(c.msgdef.data.split("=" * 80)[0], c.msgtype))
@@ -108,6 +108,40 @@ def test_every_mission_of_a_fast_run_is_recorded(tmp_path):
     with open(path, "rb") as f:
         missions = [m for _, channel, m in make_reader(f).iter_messages() if channel.topic == "/m/mission"]
     assert len(missions) == 30 == len(load_trajectories(tmp_path / "bag"))
+
+
+def test_render_publishes_each_steps_frame_stamped_as_its_observation_and_the_bag_keeps_it(tmp_path):
+    """env_bridge render:=true: a sensor_msgs/Image (rgb8) per step on `image`, the frame minigrid renders
+    for that step, with its observation's stamp; the recorder keeps them beside the episodes."""
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap.reader import make_reader
+
+    from conftest import record_pair
+    from last_ros.evaluate.video import replay_frames
+
+    level = "BabyAI-GoToObjS4-v0"
+    record_pair(tmp_path / "bag", levels=(level,), episodes=2, namespace="/img", render=True)
+    (path,) = (tmp_path / "bag").glob("*.mcap")
+    obs, frames = {}, {}
+    with open(path, "rb") as f:
+        for _, channel, message, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            stamp = (msg.stamp if channel.topic == "/img/observation" else msg.header.stamp) \
+                if channel.topic in ("/img/observation", "/img/image") else None
+            if channel.topic == "/img/observation":
+                obs[(stamp.sec, stamp.nanosec)] = msg
+            elif channel.topic == "/img/image":
+                assert msg.encoding == "rgb8" and msg.step == 3 * msg.width
+                frames[(stamp.sec, stamp.nanosec)] = np.frombuffer(bytes(msg.data), np.uint8).reshape(
+                    msg.height, msg.width, 3)
+    assert frames and set(frames) <= set(obs)  # every frame is the picture of one observation
+    trajs = {t.provenance.episode_id: t for t in load_trajectories(tmp_path / "bag")}
+    assert len(trajs) == 2
+    replayed = {e: replay_frames(t) for e, t in trajs.items()}
+    for stamp, frame in frames.items():
+        o = obs[stamp]
+        assert np.array_equal(frame, replayed[o.episode_id][o.step]), (o.episode_id, o.step)
+    # a keep-last topic: a recorder that falls behind the bot may miss a frame, never an episode
+    assert len(frames) >= 0.5 * sum(len(t) + 1 for t in trajs.values())
 
 
 class _Bridge:

@@ -32,13 +32,15 @@ class GraphRunError(RuntimeError):
 def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str], first_seeds: list[int],
                episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
-               env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0) -> dict:
+               env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0,
+               render: bool = False) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
     and env_bridge (driver:=policy), each its own process. The model nodes configure and activate
     themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
     share its namespace with another (eval_plain's default /e0). `on_line(node, line)` sees their output. With `episodes` 0 the
     bridge plays until stopped; with `reload` the skill node follows the checkpoint file. `watchers`: more
-    observation subscribers (a viewer, a monitor) the bridge waits for, so they see every episode whole."""
+    observation subscribers (a viewer, a monitor) the bridge waits for, so they see every episode whole;
+    `render`: the bridge publishes each step's frame on `image` (and the recorder keeps it)."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
     # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
@@ -58,7 +60,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
         "driver": "policy", "levels": list(levels), "episodes": episodes, "seed": list(first_seeds),
         "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
-        "wait_for_subscribers": subscribers, "run_id": run_id}, log("env_bridge"), line("env_bridge"), env)
+        "wait_for_subscribers": subscribers, "run_id": run_id, "render": render}, log("env_bridge"),
+        line("env_bridge"), env)
     return team
 
 

@@ -50,7 +50,10 @@ class EnvBridge(LastNode):
         "max_skips": (20, "consecutive skipped seeds before a level is abandoned", POSITIVE),
         "run_id": ("", "this run's id, stamped on every observation (empty: a new random one); only "
                        "actions that carry it are taken"),
+        "render": (False, "publish each step's frame on image (sensor_msgs/Image rgb8: the whole grid, the agent's "
+                          "view highlighted, as minigrid renders it), stamped as its observation"),
     }
+    TILE = 16  # pixels per grid cell of the rendered frame
 
     def setup(self):
         get = self.param
@@ -65,6 +68,7 @@ class EnvBridge(LastNode):
         self.done_ends = bool(get("done_ends_episode"))
         self.max_skips = get("max_skips")
         self.run_id = get("run_id") or uuid.uuid4().hex[:12]
+        self.render = bool(get("render"))
         if self.driver not in ("expert", "policy", "external"):
             raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
         self.first_seeds = self._per_level("seed", "first seed")
@@ -73,6 +77,11 @@ class EnvBridge(LastNode):
 
         self.obs_pub = self.create_publisher(Observation, contract.OBSERVATION, qos_profile(contract.OBSERVATION))
         self.mission_pub = self.create_publisher(String, contract.MISSION, qos_profile(contract.MISSION))
+        if self.render:
+            from sensor_msgs.msg import Image
+
+            self.Image = Image
+            self.image_pub = self.create_publisher(Image, contract.IMAGE, qos_profile(contract.IMAGE))
         if self.driver == "expert":
             self.action_pub = self.create_publisher(Action, contract.ACTION, qos_profile(contract.ACTION))
         else:
@@ -261,6 +270,15 @@ class EnvBridge(LastNode):
         if not again:
             self.waiting_since, self.resends = time.monotonic(), 0
         self.obs_pub.publish(msg)
+        if self.render and not again:  # after its observation, which a recorder needs first to keep it
+            self.publish_frame(msg.stamp)
+
+    def publish_frame(self, stamp):
+        frame = self.env.env.unwrapped.get_frame(highlight=True, tile_size=self.TILE)
+        image = self.Image(height=frame.shape[0], width=frame.shape[1], encoding="rgb8", step=frame.shape[1] * 3,
+                           data=frame.tobytes())
+        image.header.stamp = stamp  # viewers line it up with the observation, skill and action of its step
+        self.image_pub.publish(image)
 
     def end_episode(self, step):
         self.active = False

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 from rclpy.serialization import deserialize_message
@@ -62,6 +62,8 @@ class Recorder(LastNode):
         self.done_ids: set[int] = set()  # episodes recorded: a second one under the same id is refused
         self.refused = Counter()
         self.early: list[tuple] = []  # messages that came before the first observation named the run
+        self.own_stamps: dict = {}  # the stamps of this run's latest observations (an ordered set)
+        self.held_frames = deque(maxlen=8)  # frames whose observation has not come (yet)
         self.write_failed = False  # a write failed (a full disk): recording stopped, the bag left as flushed
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
@@ -70,25 +72,36 @@ class Recorder(LastNode):
 
     @staticmethod
     def _type(topic):
+        from sensor_msgs.msg import Image
         from std_msgs.msg import String
 
         from last_ros_msgs.msg import Termination
 
         return {contract.OBSERVATION: Observation, contract.ACTION: Action, contract.SKILL: Skill,
-                contract.TERMINATION: Termination, contract.MISSION: String}[topic]
+                contract.TERMINATION: Termination, contract.MISSION: String, contract.IMAGE: Image}[topic]
 
     def _callback(self, topic, name):
-        # Every contract message but the mission names its run; completion is judged by an episode's end,
+        # Every contract message but the mission and the frames names its run; completion is judged by an episode's end,
         # every action, and every skill if it has any.
+        # The mission carries no run id: stored as it comes. A frame carries none either, but the stamp of
+        # its observation: kept once that observation is this run's.
         kind = None if topic == contract.MISSION else self._type(topic)
 
         def store(data: bytes):
             if self.done:
                 return
             try:
-                _store_new(data)
+                _store_frame(data) if topic == contract.IMAGE else _store_new(data)
             except OSError as exc:  # a full disk: what was flushed before stays readable
                 self._cannot_write(exc)
+
+        def _store_frame(data: bytes):
+            stamp = deserialize_message(data, kind).header.stamp
+            held = ((stamp.sec, stamp.nanosec), name, data, time.time_ns())
+            if held[0] in self.own_stamps:
+                self._write(*held[1:])
+            else:  # its observation is still in flight, or another run's: kept only if it comes soon
+                self.held_frames.append(held)
 
         def _store_new(data: bytes):
             msg = deserialize_message(data, kind) if kind is not None else None
@@ -107,16 +120,20 @@ class Recorder(LastNode):
                     self._store(*held)
         return store
 
-    def _store(self, topic, name, kind, data, msg, t_ns):
-        if self.done or (msg is not None and not self._ours(topic, msg)):
-            return
+    def _write(self, name, data, t_ns):
         if self.bag is None:
             self.bag = self.make_bag()
         self.bag.write(name, data, log_time_ns=t_ns)
+
+    def _store(self, topic, name, kind, data, msg, t_ns):
+        if self.done or (msg is not None and not self._ours(topic, msg)):
+            return
+        self._write(name, data, t_ns)
         if kind not in (Observation, Action, Skill):
             return
         entry = self.pending.setdefault(msg.episode_id, [None, set(), set(), set()])
         if kind is Observation:
+            self._own_frame((msg.stamp.sec, msg.stamp.nanosec))
             if msg.step > 0 and msg.last_action >= 0:
                 entry[3].add(msg.step - 1)  # the bridge's word on what it executed there
             if not (msg.terminated or msg.truncated):
@@ -126,6 +143,15 @@ class Recorder(LastNode):
             entry[1 if kind is Action else 2].add(msg.step)
         if entry[0] is not None:
             self._check(msg.episode_id)
+
+    def _own_frame(self, stamp) -> None:
+        """This run's observation stamped `stamp`: its frame is this run's too (held, or still to come)."""
+        self.own_stamps[stamp] = None
+        if len(self.own_stamps) > 256:
+            del self.own_stamps[next(iter(self.own_stamps))]
+        for held in [h for h in self.held_frames if h[0] == stamp]:
+            self.held_frames.remove(held)
+            self._write(*held[1:])
 
     def _ours(self, topic, msg) -> bool:
         """Only this run's messages, and no second episode under a recorded id."""
