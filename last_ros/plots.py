@@ -80,10 +80,11 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: str | Path, dpi: int = 120) -> Path:
+def _save(fig, path: str | Path, dpi: int = 120, layout: bool = True) -> Path:
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    if layout:
+        fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
@@ -139,23 +140,37 @@ def plot_curves(history: list[dict], path: str | Path) -> Path:
     return _save(fig, path)
 
 
-def plot_episode(timeline: tuple, frames: list[tuple], path: str | Path, title: str = "", max_steps: int = 80) -> Path:
-    """One episode: its skills over time as coloured spans over the actions (a plot_segments row), and
-    below, frames [(step, rgb image, caption)], one per skill segment."""
+def plot_episode(timeline: tuple, frames: list[tuple], path: str | Path, title: str = "", row_steps: int = 80,
+                 cols: int = 8) -> Path:
+    """One whole episode: its skills over time as coloured spans over the actions (plot_segments rows of
+    `row_steps` steps each, as many as it takes), and below, frames [(step, rgb image, caption)], one per
+    skill segment, `cols` to a row."""
+    import math
+
     plt = _pyplot()
-    cols = max(1, len(frames))
-    width = min(max_steps, max(1, len(timeline[1])))
-    fig = plt.figure(figsize=(max(10, 0.32 * width + 3, 2.3 * cols), 5.2))
-    grid = fig.add_gridspec(2, cols, height_ratios=[1, 2.6])
-    draw_segments(fig.add_subplot(grid[0, :]), [timeline], width)
+    label, actions, spans = timeline
+    chunks = [(a, min(a + row_steps, len(actions))) for a in range(0, max(1, len(actions)), row_steps)]
+    rows = [(f"{label}, steps {a}-{b - 1}" if len(chunks) > 1 else label, actions[a:b],
+             [(max(s, a) - a, min(e, b) - a, d) for s, e, d in spans if e > a and s < b]) for a, b in chunks]
+    if len(frames) > 4 * cols:  # a long episode: more, smaller frames to a row
+        cols = int(cols * 1.5)
+    size = 2.4 * min(1.0, 8 / cols)
+    cols = max(1, min(cols, len(frames)))
+    frame_rows = math.ceil(len(frames) / cols)
+    width = min(row_steps, max(1, len(actions)))
+    top = 0.45 * len(rows) + 0.6
+    fig = plt.figure(figsize=(max(10, 0.32 * width + 3, 0.96 * size * cols), top + size * frame_rows + 0.4))
+    grid = fig.add_gridspec(1 + frame_rows, cols, height_ratios=[top] + [size] * frame_rows)
+    draw_segments(fig.add_subplot(grid[0, :]), rows, width)
     for c, (t, image, caption) in enumerate(frames):
-        ax = fig.add_subplot(grid[1, c])
+        ax = fig.add_subplot(grid[1 + c // cols, c % cols])
         ax.imshow(image)
-        ax.set_title(f"step {t}: {caption}", fontsize=8)
+        ax.set_title(f"step {t}: {caption}", fontsize=8 if size > 2 else 6.5)
         ax.axis("off")
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))  # the title above the timeline, not on it
+    return _save(fig, path, layout=False)
 
 
 def plot_transitions(counts, skills: list[int], path: str | Path, title: str = "") -> Path:

@@ -145,27 +145,29 @@ def segments(skills: list[int], betas: list[int]) -> list[tuple[int, int, int]]:
     return [(s, e, skills[s]) for s, e in zip(starts, starts[1:])]
 
 
-def episode_picture(result: EpisodeResult, path: Path, max_steps: int | None = None, frames: int = 6) -> Path:
-    """The episode's skills over time beside frames of it, replayed in the simulator from its seed and actions."""
+def episode_picture(result: EpisodeResult, path: Path, max_steps: int | None = None) -> Path:
+    """The whole episode's skill segments over time (a new one at every beta_t = 1), and a frame wherever
+    the skill changes (the first step only, for a method without skills), replayed in the simulator from
+    its seed and actions."""
     spans = segments(result.skills, result.betas) if result.skills else [(0, result.steps, -1)]
-    shown = spans[:frames]
-    at = {s for s, _, _ in shown}
+    changes = [t for t in range(len(result.actions)) if t == 0 or (result.skills and
+                                                                  result.skills[t] != result.skills[t - 1])]
     env = make_env(result.level, max_steps)
     pictures = []
     with quiet():
         env.reset(seed=result.seed)
     for t, a in enumerate(result.actions):
-        if t in at:
-            pictures.append(env.unwrapped.get_frame(highlight=True, tile_size=16))
-        if t >= max(at):
+        if t in changes:
+            pictures.append((t, env.unwrapped.get_frame(highlight=True, tile_size=16),
+                             f"skill {result.skills[t]}" if result.skills else "BC"))
+        if t >= changes[-1]:
             break
         env.step(a)
     env.close()
-    labels = [f"skill {k}" if k >= 0 else "BC" for _, _, k in shown]
     timeline = (f"{short(result.level)} seed {result.seed}", result.actions,
                 [(s, e, f"skill {k}" if k >= 0 else "no skills") for s, e, k in spans])
     outcome = "success" if result.success else ("truncated" if result.truncated else "failure")
-    return plot_episode(timeline, [(s, img, lab) for (s, _, _), img, lab in zip(shown, pictures, labels)], path,
+    return plot_episode(timeline, pictures, path,
                         f"{result.method}, {short(result.level)}: \"{result.mission}\" ({outcome}, {result.steps} steps)")
 
 
