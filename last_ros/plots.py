@@ -183,6 +183,13 @@ def plot_transitions(counts, skills: list[int], path: str | Path, title: str = "
     m = np.array([[counts.get((a, b), 0) for b in skills] for a in skills], float)
     share = m / np.maximum(m.sum(1, keepdims=True), 1)
     fig, ax = plt.subplots(figsize=(1.0 + 0.6 * max(n, 3), 0.8 + 0.6 * max(n, 3)))
+    if not m.any():  # one skill, or p never ended one: say so rather than draw an empty matrix
+        ax.text(0.5, 0.5, "no transitions:\np never ended a skill" + (f"\n(one skill kept: {skills[0]})"
+                                                                      if n == 1 else ""),
+                ha="center", va="center", fontsize=9, transform=ax.transAxes)
+        ax.axis("off")
+        ax.set_title(title or "skill transitions", fontsize=9, wrap=True)
+        return _save(fig, path)
     ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
     for i in range(n):
         for j in range(n):
@@ -193,7 +200,7 @@ def plot_transitions(counts, skills: list[int], path: str | Path, title: str = "
     ax.set_yticks(range(n), [str(k) for k in skills], fontsize=8)
     ax.set_xlabel("next skill k_t")
     ax.set_ylabel("skill ended k_t-1")
-    ax.set_title(title or "skill transitions", fontsize=9)
+    ax.set_title(title or "skill transitions", fontsize=9, wrap=True)  # a small matrix must not clip its title
     return _save(fig, path)
 
 

@@ -90,10 +90,15 @@ def report(result, cfg, wall: float) -> str:
         kept = result["kept_skills"]
         total = sum(result["usage"].values()) or 1
         f = result["final"]
-        lines.append(f"segments   {f['segments']:.1f} per trajectory, against the LLM's {f['segments_llm']:.1f} "
-                     "(every episode, skills from q)")
+        initial = cfg.segmentation or result["method"].segmentation  # rules, an LLM's, or the expert's
+        lines.append(f"segments   {f['segments']:.1f} per trajectory, against {f['segments_llm']:.1f} in the initial "
+                     f"segmentation ({initial}) (every episode, skills from q)")
         lines.append(f"skills     {len(kept)} kept of {len(result['usage'])} used (K={cfg.K}, threshold "
                      f"{cfg.prune_threshold:.0%}): " + ", ".join(f"{k} ({n / total:.0%})" for k, n in list(kept.items())[:12]))
+        if len(kept) == 1:  # p has nothing to choose: the hierarchy acts as BC
+            lines.append("warning    one skill kept: p has nothing to choose and LAST acts as BC. Likely cause: too "
+                         f"few demonstrations for K={cfg.K} (the compression term merges everything into one skill); "
+                         "record more, or train with a smaller --lambda")
         pictures += _skill_pictures(result, out, plot_segments, plot_skill_actions)
     lines.append("pictures   " + ", ".join(map(str, pictures)))
     lines.append(f"logs       {out / 'metrics.csv'}, {out / 'tensorboard'}")
