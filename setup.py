@@ -63,6 +63,7 @@ setup(
             "last-experiment = last_ros.cli.experiment:main",
             "last-rl = last_ros.cli.rl:main",
             "last-video = last_ros.cli.video:main",
+            "last-export = last_ros.cli.export:main",
         ],
     },
 )

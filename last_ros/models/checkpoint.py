@@ -55,6 +55,20 @@ def save_checkpoint(path: Path, state: dict) -> None:
     write_whole(path, buf.getbuffer())
 
 
+TRAINING_ONLY = ("optimizer", "rng", "threads")  # what only a resumed training reads
+
+
+def weights_only(state: dict) -> dict:
+    """A checkpoint to act with, not to train on: `state` without the optimiser and random state (two
+    thirds of a LAST training checkpoint) and its lists of training and validation episodes. It loads
+    wherever a checkpoint is taken (last-eval, last-rl, the nodes) and acts exactly as `state` does."""
+    out = {k: v for k, v in state.items() if k not in TRAINING_ONLY}
+    out["provenance"] = {k: v for k, v in state.get("provenance", {}).items()
+                         if k not in ("train_episodes", "val_episodes")}
+    out["weights_only"] = True
+    return out
+
+
 def device_problem(device: str) -> str:
     """Why `device` cannot hold a model on this machine, or "" if it can: the one check of a device
     setting (last-train, last-eval, last-rl, the nodes)."""

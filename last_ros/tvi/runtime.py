@@ -105,6 +105,8 @@ def _schedule(cfg, span: int, epochs) -> list[tuple]:
 def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None = None) -> list[str]:
     """What differs between a checkpoint's settings and data and this run's TrainConfig `cfg` (empty: it
     may resume). `digests`: this run's data_digests, compared where the checkpoint has them."""
+    if state.get("weights_only"):
+        return ["the checkpoint holds weights only (last-export): it acts, but no training resumes from it"]
     # A setting the checkpoint predates was at its default there.
     saved = {**asdict(type(cfg)()), **state["config"]}
     now = asdict(cfg)
