@@ -19,10 +19,16 @@ def test_last_demo_runs_and_reruns_quickly(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for run in ("last", "bc"):
         assert (out / run / "checkpoint.pt").is_file()
-    assert "episodes   10 in" in first.stdout and "through the nodes (1 worker(s))" in first.stdout
+    # its own two models beside pretrained/'s, each row saying which it is, and a film of a pretrained episode
+    assert "episodes   20 in" in first.stdout and "through the nodes (1 worker(s))" in first.stdout
     table = first.stdout.rsplit("== summary ==", 1)[1]
-    assert "LAST (paper)" in table and "\nlast " in table and "\nbc " in table
-    assert sorted(p.name for p in (out / "eval" / "bags").iterdir()) == ["bc", "last"]
+    assert "LAST (paper)" in table and all(f"\n{m} " in table for m in ("last", "bc", "pretrained-last",
+                                                                         "pretrained-bc"))
+    assert "a check that the pipeline runs, not a result" in table and "pretrained/README.md" in table
+    assert sorted(p.name for p in (out / "eval" / "bags").iterdir()) == ["bc", "last", "pretrained-bc",
+                                                                          "pretrained-last"]
+    (film,) = (out / "videos").glob("*.mp4")
+    assert f"video                    {film}" in first.stdout
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "reusing the recording" in again.stdout
     assert "this run   0 episode(s) segmented" in again.stdout and "reusing the evaluation" in again.stdout

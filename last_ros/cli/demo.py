@@ -4,8 +4,10 @@
 2. segment them with the offline rules (last-segment)
 3. train LAST and BC on them (last-train; resumes, so a finished run only reports)
 4. evaluate both zero-shot on the five evaluation levels through the live
-   nodes, env_bridge + skill_node + policy_node + recorder (last-eval), and
-   print the table beside the paper's
+   nodes, env_bridge + skill_node + policy_node + recorder (last-eval),
+   beside the pretrained LAST and BC of pretrained/ (trained on the default
+   set), film one pretrained LAST episode (last-video), and print the table
+   beside the paper's
 
 Each stage reuses what an earlier run left in --out, so a second run is quick;
 delete the folder to start over. The settings are kept in --out/demo.json: a run
@@ -35,6 +37,11 @@ class DemoConfig:
     epochs: int = option(20, "training epochs")
     eval_episodes: int = option(5, "evaluation episodes per level")
     eval_max_steps: int = option(128, "step limit of an evaluation episode (0: each level's own, up to 2,880)")
+    pretrained: bool = option(True, "evaluate pretrained/'s LAST and BC beside the demo's own, and film one episode")
+
+
+# The checkout's pretrained/ (the package's files are symlinks into it under colcon's --symlink-install).
+PRETRAINED = Path(__file__).resolve().parents[2] / "pretrained"
 
 
 def main(argv=None) -> int:
@@ -91,10 +98,27 @@ def main(argv=None) -> int:
         if status:
             return status
 
+    evaluated = dict(runs)
+    if args.pretrained and (PRETRAINED / "last.pt").is_file():
+        evaluated.update({f"pretrained-{m}": PRETRAINED / f"{m}.pt" for m in ("last", "bc")})
+    elif args.pretrained:
+        print(f"(no {PRETRAINED}: only the demo's own models are evaluated)")
     print(f"\n== 4. zero-shot evaluation through the nodes ({args.eval_episodes} episodes per level) ==")
-    status, table = evaluate(runs, args.out / "eval", args.eval_episodes, args.eval_max_steps, args.out / "demo.json")
+    status, table = evaluate(evaluated, args.out / "eval", args.eval_episodes, args.eval_max_steps,
+                             args.out / "demo.json")
     if status:
         return status
+    films = []
+    if "pretrained-last" in evaluated:
+        from . import video
+
+        folder = args.out / "videos"  # removed with the evaluation it films
+        if not any(folder.glob("*.mp4")):
+            status = video.main([str(args.out / "eval" / "bags" / "pretrained-last"), "--limit", "1", "--out",
+                                 str(folder), "--no-progress"])
+            if status:
+                return status
+        films = sorted(folder.glob("*.mp4"))
 
     print("\n== summary ==")
     print(f"{'stage':<24} {'output'}")
@@ -103,7 +127,13 @@ def main(argv=None) -> int:
     for name, out in runs.items():
         print(f"{name.upper():<24} {out / 'checkpoint.pt'}, pictures {out}/*.png")
     print(f"{'evaluation':<24} {args.out / 'eval'}/ (table.md, episodes.jsonl, bags/, pictures)")
+    for film in films:
+        print(f"{'video':<24} {film}")
     print("\n" + table)
+    print(f"\nlast, bc: trained here on {len(trajs)} demonstrations for {args.epochs} epochs, a check that the "
+          "pipeline runs, not a result." + (" pretrained-last, pretrained-bc: pretrained/ (82 training levels x 50 "
+                                            "demonstrations; their figures on 100 episodes per level: "
+                                            "pretrained/README.md)." if films else ""))
     return 0
 
 
@@ -140,22 +170,26 @@ def settings_problem(args: DemoConfig, levels: list[str]) -> str:
 
 
 def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Path) -> tuple[int, str]:
-    """last-eval of the runs through the nodes, or the stored result if it is newer than every checkpoint
-    and than the settings (demo.json, rewritten when they change: other evaluation settings evaluate anew)."""
+    """last-eval of the runs ({label: checkpoint or its folder}) through the nodes, or the stored result if
+    it is of the same runs and newer than every checkpoint and than the settings (demo.json, rewritten when
+    they change: other evaluation settings evaluate anew)."""
     import shutil
 
     from ..envs.levels import EVAL_LEVELS
     from ..evaluate.report import plain_table, read_jsonl, summarise
+    from ..models.checkpoint import checkpoint_file
 
     stored = out / "episodes.jsonl"
-    newest = max([(out_ / "checkpoint.pt").stat().st_mtime for out_ in runs.values()] + [settings.stat().st_mtime])
-    if stored.is_file() and stored.stat().st_mtime > newest:
+    newest = max([checkpoint_file(c).stat().st_mtime for c in runs.values()] + [settings.stat().st_mtime])
+    same = stored.is_file() and {r.method for r in read_jsonl(stored)} == set(runs)
+    if same and stored.stat().st_mtime > newest:
         print(f"reusing the evaluation in {out} (delete it to evaluate anew)")
     else:
         from . import eval as eval_
 
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
-        cfg = EvalConfig(episodes=episodes, out=out, max_steps=max_steps)
+        shutil.rmtree(out.parent / "videos", ignore_errors=True)  # filmed from its bags
+        cfg = EvalConfig(episodes=episodes, out=out, max_steps=max_steps, labels=list(runs))
         status = eval_.main([*map(str, runs.values()), *to_argv(cfg), "--no-progress"])
         if status:
             return status, ""
