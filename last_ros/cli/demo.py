@@ -35,6 +35,8 @@ class DemoConfig:
     episodes: int = option(DEMO_EPISODES, "demonstrations per level")
     workers: int = option(DEMO_WORKERS, "bridge+recorder pairs side by side")
     epochs: int = option(20, "training epochs")
+    lam: float = option(1e-4, "LAST's lambda here: on 60 demonstrations the paper's 0.1, and 0.01, merge every piece "
+                              "into one skill; 1e-4 keeps 2-3 (seeds 0-2)", flag="--lambda")
     eval_episodes: int = option(5, "evaluation episodes per level")
     eval_max_steps: int = option(128, "step limit of an evaluation episode (0: each level's own, up to 2,880)")
     pretrained: bool = option(True, "evaluate pretrained/'s LAST and BC beside the demo's own, and film one episode")
@@ -93,7 +95,8 @@ def main(argv=None) -> int:
     for name, out in runs.items():
         print(f"\n== 3. {'temporal variational inference (LAST' if name == 'last' else 'behaviour cloning (BC'}, "
               f"{args.epochs} epochs) ==")
-        cfg = TrainConfig(method=name, out=str(out), epochs=args.epochs, K=20, batch_size=8)
+        cfg = TrainConfig(method=name, out=str(out), epochs=args.epochs, K=20, batch_size=8,
+                          **({"lam": args.lam} if name == "last" else {}))
         status = train.main([str(bags), *to_argv(cfg, skip=("bags",)), "--no-progress"])
         if status:
             return status
@@ -137,7 +140,7 @@ def main(argv=None) -> int:
     return 0
 
 
-DATA = ("levels", "episodes", "workers", "epochs")  # what the recording and the training depend on
+DATA = ("levels", "episodes", "workers", "epochs", "lam")  # what the recording and the training depend on
 
 
 def settings_problem(args: DemoConfig, levels: list[str]) -> str:
@@ -146,9 +149,9 @@ def settings_problem(args: DemoConfig, levels: list[str]) -> str:
     import json
 
     asked = {"levels": levels, "episodes": args.episodes, "workers": args.workers, "epochs": args.epochs,
-             "eval_episodes": args.eval_episodes, "eval_max_steps": args.eval_max_steps}
+             "lam": args.lam, "eval_episodes": args.eval_episodes, "eval_max_steps": args.eval_max_steps}
     path, bags = args.out / "demo.json", args.out / "bags"
-    there = json.loads(path.read_text()) if path.is_file() else None
+    there = {"lam": 0.1, **json.loads(path.read_text())} if path.is_file() else None  # earlier demos: the default
     if there is None and bags.exists() and any(bags.rglob("*.mcap")):
         from collections import Counter
 
