@@ -24,8 +24,9 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"].parent), "--levels",
             f"{EVAL_LEVEL},BabyAI-MiniBossLevel-v0", "--episodes", "3", "--max-steps", "40", "--sample",
             "--no-progress", "--videos", "1"]
-    graph = subprocess.run(base + ["--workers", "2", "--out", str(tmp_path / "graph")], capture_output=True,
-                           text=True, timeout=600)
+    graph = subprocess.run(base + ["--workers", "2", "--out", str(tmp_path / "graph"), "--namespace", "view/e",
+                                   "--render"],
+                           capture_output=True, text=True, timeout=600)
     assert graph.returncode == 0, graph.stdout + graph.stderr[-3000:]
     local = subprocess.run(base + ["--in-process", "--out", str(tmp_path / "local")], capture_output=True, text=True,
                            timeout=600)
@@ -48,6 +49,18 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     for name in ("success", "episode_last", "transitions_last", "episode_bc"):
         assert (out / f"{name}.png").read_bytes()[:8] == PNG
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["bc", "last"]
+    # --namespace: the teams ran in /view/e/w<i>, a name a viewer's layout can hold across runs
+    from mcap.reader import make_reader
+
+    for worker in (0, 1):
+        (bag,) = (out / "bags" / "last" / f"w{worker}").glob("*.mcap")
+        with open(bag, "rb") as f:
+            topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+        assert f"/view/e/w{worker}/observation" in topics and f"/view/e/w{worker}/skill" in topics, topics
+        stats = make_reader(open(bag, "rb")).get_summary()
+        frames = sum(n for cid, n in stats.statistics.channel_message_counts.items()
+                     if stats.channels[cid].topic.endswith("/image"))
+        assert frames > 0  # --render: the frames went out, and the recorder kept its own
     assert "episodes   12 in" in graph.stdout and "through the nodes (2 worker(s))" in graph.stdout
     # --videos 1: the lowest seed of each level and checkpoint, whatever their outcome; through the
     # nodes replayed from the bags and checked against them, in-process from the episodes: the same films

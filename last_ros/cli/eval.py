@@ -18,6 +18,7 @@ frames (episode_<name>.png) and the skill transition matrix
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from pathlib import Path
@@ -61,6 +62,10 @@ def main(argv=None) -> int:
         seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
+        if args.namespace.strip("/") and not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*",
+                                                          args.namespace.strip("/")):
+            raise ValueError(f"--namespace {args.namespace!r}: a ROS namespace (letters, digits, _ and /, no "
+                             "leading digit)")
         if not 0 < args.action_timeout < float("inf"):  # nan too: every wait has a bound
             raise ValueError(f"--action-timeout {args.action_timeout}: a number of seconds > 0")
         probes = [x.strip() for x in args.skills if x.strip()]
@@ -157,8 +162,8 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
                 results += run_on_graph(ckpt.path, label, {lv: seeds[lv].start for lv in levels}, args.episodes,
                                         args.out / "bags" / file_name(label), args.workers, args.max_steps,
                                         not args.sample, args.device, args.action_timeout, ckpt.method.skills,
-                                        say=bar.write,
-                                        on_episode=lambda w: bar.update(1))
+                                        say=bar.write, on_episode=lambda w: bar.update(1),
+                                        namespace=args.namespace, render=args.render)
             except GraphRunError as exc:
                 bar.close()
                 print(f"last-eval: {exc}", file=sys.stderr)

@@ -28,6 +28,9 @@ class EvalConfig:
                                       "uniformly random kept skill at p's boundaries), shuffled (p's choice "
                                       "through a permutation of the kept skills drawn per episode)")
     labels: list[str] = option([], "names of the checkpoints in the tables (none: their methods)")
+    namespace: str = option("", "graph mode: the teams' namespace, <namespace>/w<i>, for a viewer or a Foxglove "
+                                "layout (empty: a new /e<id> per run; run ids keep runs apart either way)")
+    render: bool = option(False, "graph mode: the bridges publish each step's frame on <namespace>/w<i>/image")
     videos: int = option(0, "videos of this many episodes per level and checkpoint into --out/videos: the "
                             "lowest seeds, successes and failures as they come (never chosen by outcome)")
     out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")

@@ -106,12 +106,15 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
 
 def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], episodes: int, out: Path,
                  workers: int = 1, max_steps: int = 0, greedy: bool = True, device: str = "cpu",
-                 action_timeout_s: float = 30.0, skills: bool = True, say=None, on_episode=None) -> list[EpisodeResult]:
+                 action_timeout_s: float = 30.0, skills: bool = True, say=None, on_episode=None,
+                 namespace: str = "", render: bool = False) -> list[EpisodeResult]:
     """Run `episodes` per level (first seeds `level_seeds`) of `checkpoint` through `workers` teams of nodes;
     the bags go to `out`/w<i>, and the episodes are read back from them.
 
     `skills`: whether the checkpoint's method has skills (else no skill_node runs). `on_episode(worker)`
-    is called as each episode is recorded (progress)."""
+    is called as each episode is recorded (progress). `namespace`: the teams run in <namespace>/w<i>, so
+    a viewer's topics hold across runs (default: /e<a new id>; run ids keep evaluations apart either way);
+    `render`: the bridges publish their frames for it."""
     say = say or (lambda text: print(text, file=sys.stderr))
     levels = list(level_seeds)
     workers = max(1, min(workers, episodes))
@@ -135,10 +138,10 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
                     starved.add((m.group(1), int(m.group(2))))
         return on
 
-    run = uuid.uuid4().hex[:8]  # namespaces of this run's own: evaluations sharing a ROS graph never mix
-    teams = [start_team(f"/e{run}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
+    root = "/" + namespace.strip("/") if namespace.strip("/") else f"/e{uuid.uuid4().hex[:8]}"
+    teams = [start_team(f"{root}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
                         episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps, greedy,
-                        device, action_timeout_s, logs, on_line(w), env) for w in range(workers)]
+                        device, action_timeout_s, logs, on_line(w), env, render=render) for w in range(workers)]
     everyone = [p for team in teams for p in team.values()]
     try:
         for w, team in enumerate(teams):
