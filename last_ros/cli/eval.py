@@ -18,7 +18,6 @@ frames (episode_<name>.png) and the skill transition matrix
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
@@ -62,10 +61,14 @@ def main(argv=None) -> int:
         seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
             raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
-        if args.namespace.strip("/") and not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*",
-                                                          args.namespace.strip("/")):
-            raise ValueError(f"--namespace {args.namespace!r}: a ROS namespace (letters, digits, _ and /, no "
-                             "leading digit)")
+        if args.namespace.strip("/"):
+            from rclpy.exceptions import InvalidNamespaceException
+            from rclpy.validate_namespace import validate_namespace
+
+            try:
+                validate_namespace("/" + args.namespace.strip("/"))
+            except InvalidNamespaceException as exc:
+                raise ValueError(f"--namespace {args.namespace!r}: {str(exc).splitlines()[0].rstrip(':')}") from None
         if not 0 < args.action_timeout < float("inf"):  # nan too: every wait has a bound
             raise ValueError(f"--action-timeout {args.action_timeout}: a number of seconds > 0")
         probes = [x.strip() for x in args.skills if x.strip()]
@@ -114,7 +117,8 @@ def _videos(results, labels, args: EvalConfig) -> list[Path]:
     written = []
     for (method, _), rs in chosen.items():
         for r in rs:
-            traj = bags.get((method, r.level, r.seed)) or result_episode(r)
+            key = (method, r.level, r.seed)
+            traj = bags[key] if key in bags else result_episode(r)
             written.append(write_video(episode_frames(traj), args.out / "videos" / file_name(method) /
                                        video_name(traj, episode_id=False)))
     return written

@@ -166,5 +166,10 @@ class Episode:
         )
         return self.last
 
+    def frame(self, tile_size: int = 16) -> np.ndarray:
+        """The current state as minigrid renders it, (H, W, 3) uint8 RGB: the whole grid, the agent's view
+        highlighted (the image topic's frame, and a video's)."""
+        return self.env.unwrapped.get_frame(highlight=True, tile_size=tile_size)
+
     def close(self) -> None:
         self.env.close()

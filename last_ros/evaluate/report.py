@@ -14,7 +14,7 @@ import math
 from collections import Counter
 from pathlib import Path
 
-from ..envs.babyai import make_env, quiet
+from ..envs.babyai import Episode
 from ..plots import plot_episode, plot_success, plot_transitions
 from .rollout import EpisodeResult
 
@@ -150,17 +150,16 @@ def episode_picture(result: EpisodeResult, path: Path, max_steps: int | None = N
     the skill changes (the first step only, for a method without skills), replayed in the simulator from
     its seed and actions."""
     spans = segments(result.skills, result.betas) if result.skills else [(0, result.steps, -1)]
-    changes = [t for t in range(len(result.actions)) if t == 0 or (result.skills and
-                                                                  result.skills[t] != result.skills[t - 1])]
-    env = make_env(result.level, max_steps)
+    changes = {t for t in range(len(result.actions)) if t == 0 or (result.skills and
+                                                                  result.skills[t] != result.skills[t - 1])}
+    last = max(changes, default=0)
+    env = Episode(result.level, max_steps)
+    env.reset(result.seed)
     pictures = []
-    with quiet():
-        env.reset(seed=result.seed)
     for t, a in enumerate(result.actions):
         if t in changes:
-            pictures.append((t, env.unwrapped.get_frame(highlight=True, tile_size=16),
-                             f"skill {result.skills[t]}" if result.skills else "BC"))
-        if t >= changes[-1]:
+            pictures.append((t, env.frame(16), f"skill {result.skills[t]}" if result.skills else "BC"))
+        if t >= last:
             break
         env.step(a)
     env.close()

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..data.trajectory import Provenance, Trajectory
 from ..envs import ACTION_NAMES
-from ..envs.babyai import make_env, quiet
+from ..envs.babyai import Episode
 
 LINE = 17  # pixels per caption line; the band above the grid holds the mission (up to 2 lines) and 2 more
 NEW_SKILL = (255, 200, 40)  # the colour of a skill that begins at this step (beta = 1)
@@ -31,23 +31,22 @@ def replay_frames(traj: Trajectory, tile_size: int = 16) -> list[np.ndarray]:
     replayed symbolic observation checked against the recorded one at every step."""
     where = f"{traj.provenance.bag}: episode {traj.provenance.episode_id} ({traj.provenance.level} seed " \
             f"{traj.provenance.seed})"
-    env = make_env(traj.provenance.level)  # never stepped past the recorded actions: its own limit is enough
+    env = Episode(traj.provenance.level)  # never stepped past the recorded actions: its own limit is enough
     try:
-        with quiet():
-            obs, _ = env.reset(seed=int(traj.provenance.seed))
+        view = env.reset(traj.provenance.seed)
         frames = []
         for t in range(len(traj) + 1):
             image, direction = ((traj.final_image, traj.final_direction) if t == len(traj) or traj.images is None
                                 else (traj.images[t], traj.directions[t]))
-            if image is not None and not np.array_equal(obs["image"], image):
+            if image is not None and not np.array_equal(view.image, image):
                 raise ReplayMismatch(f"{where}: step {t}: the replayed view differs from the recorded one "
-                                     f"({int((obs['image'] != image).any(-1).sum())} of 49 cells)")
-            if direction is not None and int(obs["direction"]) != int(direction):
-                raise ReplayMismatch(f"{where}: step {t}: the replayed agent faces {int(obs['direction'])}, the "
+                                     f"({int((view.image != image).any(-1).sum())} of 49 cells)")
+            if direction is not None and view.direction != int(direction):
+                raise ReplayMismatch(f"{where}: step {t}: the replayed agent faces {view.direction}, the "
                                      f"recorded one {int(direction)}")
-            frames.append(env.unwrapped.get_frame(highlight=True, tile_size=tile_size))
+            frames.append(env.frame(tile_size))
             if t < len(traj):
-                obs, *_ = env.step(int(traj.actions[t]))
+                view = env.step(int(traj.actions[t]))
         return frames
     finally:
         env.close()

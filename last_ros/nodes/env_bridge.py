@@ -274,7 +274,7 @@ class EnvBridge(LastNode):
             self.publish_frame(msg.stamp)
 
     def publish_frame(self, stamp):
-        frame = self.env.env.unwrapped.get_frame(highlight=True, tile_size=self.TILE)
+        frame = self.env.frame(self.TILE)
         image = self.Image(height=frame.shape[0], width=frame.shape[1], encoding="rgb8", step=frame.shape[1] * 3,
                            data=frame.tobytes())
         image.header.stamp = stamp  # viewers line it up with the observation, skill and action of its step

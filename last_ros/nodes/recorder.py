@@ -91,7 +91,7 @@ class Recorder(LastNode):
             if self.done:
                 return
             try:
-                _store_frame(data) if topic == contract.IMAGE else _store_new(data)
+                handle(data)
             except OSError as exc:  # a full disk: what was flushed before stays readable
                 self._cannot_write(exc)
 
@@ -118,6 +118,7 @@ class Recorder(LastNode):
                 early, self.early = self.early, []
                 for held in early:
                     self._store(*held)
+        handle = _store_frame if topic == contract.IMAGE else _store_new
         return store
 
     def _write(self, name, data, t_ns):
