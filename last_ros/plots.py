@@ -113,7 +113,7 @@ def plot_skill_actions(skill_actions: dict, path: str | Path, top: int = 8, titl
         ax.set_ylim(0, 1)
         extra = (titles or {}).get(s, "")
         ax.set_title(f"skill {s}: {total} steps" + (f"\n\"{extra[:34]}\"" if extra else ""), fontsize=9)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, wrap=True)  # one skill's narrow figure must not clip it
     return _save(fig, path)
 
 
@@ -127,7 +127,7 @@ def plot_curves(history: list[dict], path: str | Path) -> Path:
               # without skills (BC) acc_q and acc_p are both pi's accuracy
               ("action accuracy", [k for k in ("acc_q", "acc_p") if k in history[0]]
                if "segments" in history[0] else ["acc_q"]),
-              ("segments per trajectory", [k for k in ("segments", "segments_llm") if k in history[0]]),
+              ("segments per trajectory", [k for k in ("segments", "segments_initial") if k in history[0]]),
               ("beta = 1 per step", [k for k in ("switch_q", "switch_p") if k in history[0]])]
     panels = [(t, ks) for t, ks in panels if ks]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.2), squeeze=False)
@@ -229,7 +229,7 @@ def plot_success(rows: list[dict], levels: list[str], path: str | Path, title: s
 def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | Path) -> tuple[Path, Path]:
     """The lambda study: skills kept and segments per demonstration against lambda; and validation and
     zero-shot success against lambda; a line per compression term. rows: {"compression", "lambda", "kept",
-    "segments", "segments_llm", "val", "eval": (mean, low, high)}."""
+    "segments", "segments_initial", "val", "eval": (mean, low, high)}."""
     plt = _pyplot()
     terms = list(dict.fromkeys(r["compression"] for r in rows))
     series = {c: sorted((r for r in rows if r["compression"] == c), key=lambda r: r["lambda"]) for c in terms}
@@ -239,7 +239,7 @@ def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | P
         ax.plot(x, [r["kept"] for r in rs], marker="o", ls=ls, color="C0", label=f"skills kept ({c})")
         ax.plot(x, [r["segments"] for r in rs], marker="s", ls=ls, color="C1",
                 label=f"segments per demonstration ({c})")
-    ax.axhline(rows[0]["segments_llm"], ls=":", color="grey", label="the LLM's pieces")
+    ax.axhline(rows[0]["segments_initial"], ls=":", color="grey", label="the initial segmentation's pieces")
     ax.set_xscale("log")
     ax.set_xlabel("lambda")
     ax.legend(fontsize=7)

@@ -138,7 +138,7 @@ def test_the_lambda_study_draws_a_line_per_compression_term(tmp_path):
     from last_ros.plots import plot_lambda
 
     terms = (("mdl", (13, 13, 7), 0.5), ("mdl-prior", (15, 9, 4), 0.6))  # (term, skills kept per lambda, success)
-    rows = [{"compression": c, "lambda": lam, "kept": k, "segments": 6.0 + lam, "segments_llm": 6.9, "val": v,
+    rows = [{"compression": c, "lambda": lam, "kept": k, "segments": 6.0 + lam, "segments_initial": 6.9, "val": v,
              "eval": (v, v - 0.05, v + 0.05)} for c, ks, v in terms for lam, k in zip((0.01, 0.1, 1.0), ks)]
     both = plot_lambda(rows, tmp_path / "skills.png", tmp_path / "success.png")
     alone = plot_lambda(rows[:3], tmp_path / "skills_mdl.png", tmp_path / "success_mdl.png")

@@ -33,10 +33,17 @@ def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
     assert "\r" not in r.stderr and re.search(r"epoch 1/3: \d+/\d+ batch \(100%\)", r.stderr), r.stderr
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert [int(x["epoch"]) for x in rows] == [1, 2, 3]
-    assert {"nll", "kl_beta", "kl_k", "mdl", "acc_q", "acc_p", "segments", "segments_llm", "skills_used"} <= set(rows[0])
+    assert {"nll", "kl_beta", "kl_k", "mdl", "acc_q", "acc_p", "segments", "segments_initial", "skills_used"} <= set(rows[0])
     for png in ("curves.png", "skills.png", "skill_actions.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
-    assert any((out / "tensorboard").iterdir())
+    assert "in the initial segmentation (rules)" in r.stdout  # named, not called the LLM's
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])  # each says whether it is a training loss or a validation measurement
+    assert {"train/nll", "train/kl_beta", "val/acc_q", "val/segments_initial", "run/seconds"} <= tags, tags
+    assert all(t.split("/")[0] in ("train", "val", "run") for t in tags), tags
     state = load_checkpoint(out / "checkpoint.pt")
     assert state["epoch"] == 3 and state["kept_skills"] and state["vocab"]["strings"]
     assert state["provenance"]["segmentation"] == "rules" and state["provenance"]["train_episodes"]

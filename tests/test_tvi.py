@@ -10,7 +10,7 @@ from last_ros.models.transformers import CausalEncoder, ModelConfig, Policy, Var
 from last_ros.models import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
 from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
-from last_ros.models.checkpoint import CheckpointError, build_models, load_checkpoint
+from last_ros.models.checkpoint import CheckpointError, build_models, load_checkpoint, save_checkpoint
 from last_ros.models.transformers import previous_skill
 from last_ros.tvi.loss import losses
 from last_ros.tvi.train import TrainConfig, train
@@ -173,10 +173,16 @@ def test_resume_gives_the_same_result_as_an_uninterrupted_run(segmented, tmp_pat
     quiet = dict(progress=False, log=lambda *_: None)
     whole = train(_cfg(segmented, tmp_path / "whole", epochs=3), **quiet)
     train(_cfg(segmented, tmp_path / "cut", epochs=1), **quiet)  # as if killed after epoch 1's checkpoint
+    # written by a last-train from before segments_llm was renamed: resumed under today's names
+    cut = tmp_path / "cut" / "checkpoint.pt"
+    state = load_checkpoint(cut)
+    state["history"] = [{("segments_llm" if k == "segments_initial" else k): v for k, v in r.items()}
+                        for r in state["history"]]
+    save_checkpoint(cut, state)
     resumed = train(_cfg(segmented, tmp_path / "cut", epochs=3), **quiet)
     a, b = whole["models"].state_dict(), resumed["models"].state_dict()
     assert all(torch.equal(a[n], b[n]) for n in a)
-    assert [r["nll"] for r in whole["history"]] == [r["nll"] for r in resumed["history"]]
+    assert whole["history"] == [{**r, "seconds": w["seconds"]} for r, w in zip(resumed["history"], whole["history"])]
 
 
 @pytest.mark.parametrize("name", sorted(methods.METHODS))

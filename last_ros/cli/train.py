@@ -90,8 +90,10 @@ def report(result, cfg, wall: float) -> str:
         kept = result["kept_skills"]
         total = sum(result["usage"].values()) or 1
         f = result["final"]
-        initial = cfg.segmentation or result["method"].segmentation  # rules, an LLM's, or the expert's
-        lines.append(f"segments   {f['segments']:.1f} per trajectory, against {f['segments_llm']:.1f} in the initial "
+        # rules, an LLM's or the expert's; none: a boundary allowed at every step (LOVE, ablations)
+        initial = (cfg.segmentation or result["method"].segmentation) if result["method"].initial_segmentation \
+            else "none, every step"
+        lines.append(f"segments   {f['segments']:.1f} per trajectory, against {f['segments_initial']:.1f} in the initial "
                      f"segmentation ({initial}) (every episode, skills from q)")
         lines.append(f"skills     {len(kept)} kept of {len(result['usage'])} used (K={cfg.K}, threshold "
                      f"{cfg.prune_threshold:.0%}): " + ", ".join(f"{k} ({n / total:.0%})" for k, n in list(kept.items())[:12]))
@@ -99,13 +101,13 @@ def report(result, cfg, wall: float) -> str:
             lines.append("warning    one skill kept: p has nothing to choose and LAST acts as BC. Likely cause: too "
                          f"few demonstrations for K={cfg.K} (the compression term merges everything into one skill); "
                          "record more, or train with a smaller --lambda")
-        pictures += _skill_pictures(result, out, plot_segments, plot_skill_actions)
+        pictures += _skill_pictures(result, out, plot_segments, plot_skill_actions, initial)
     lines.append("pictures   " + ", ".join(map(str, pictures)))
     lines.append(f"logs       {out / 'metrics.csv'}, {out / 'tensorboard'}")
     return "\n".join(lines)
 
 
-def _skill_pictures(result, out, plot_segments, plot_skill_actions):
+def _skill_pictures(result, out, plot_segments, plot_skill_actions, initial: str):
     from ..tvi.metrics import infer_skills
 
     models, method, eps, vocab = result["models"], result["method"], result["val_eps"], result["vocab"]
@@ -116,12 +118,12 @@ def _skill_pictures(result, out, plot_segments, plot_skill_actions):
             per_skill[int(s)][int(a)] += 1
     for e, (beta, k) in list(zip(eps, decoded))[:4]:
         starts = [t for t in range(len(e)) if e.beta_bar[t] or t == 0] + [len(e)]
-        llm = [(s, t, vocab.strings[e.g[s]]) for s, t in zip(starts, starts[1:])]
+        pieces = [(s, t, vocab.strings[e.g[s]]) for s, t in zip(starts, starts[1:])]
         ours = [t for t in range(len(e)) if t == 0 or k[t] != k[t - 1]] + [len(e)]
         skills = [(s, t, f"skill {k[s]}") for s, t in zip(ours, ours[1:])]
         goal = vocab.strings[e.goal]
-        rows += [(f"LLM: {goal}", list(e.actions), llm), (f"{method.name} skills", list(e.actions), skills)]
-    return [plot_segments(rows, out / "skills.png", "validation: the initial segmentation and the learned skills"),
+        rows += [(f"{initial}: {goal}", list(e.actions), pieces), (f"{method.name} skills", list(e.actions), skills)]
+    return [plot_segments(rows, out / "skills.png", f"validation: the initial segmentation ({initial}) and the learned skills"),
             plot_skill_actions(per_skill, out / "skill_actions.png")]
 
 

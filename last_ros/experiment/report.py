@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..envs.levels import EVAL_LEVELS
 from ..evaluate.library import library_markdown, library_picture, skill_library
+from ..tvi.metrics import current_names
 from ..evaluate.report import read_jsonl, short
 from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
 from ..models.checkpoint import load_checkpoint
@@ -49,7 +50,7 @@ def _metrics(run: dict, epoch: int) -> dict:
 def _final(run: dict, epoch: int) -> dict:
     """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
     state = load_checkpoint(run["folder"] / f"checkpoint_e{epoch}.pt")
-    return {"kept": len(state.get("kept_skills", {})), **state.get("final", {})}
+    return {"kept": len(state.get("kept_skills", {})), **current_names(state.get("final", {}))}
 
 
 def _t95(n: int) -> float:
@@ -224,12 +225,12 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
     names = [m for m in ["last", "last-no-mdl", *cfg.methods] if m in results and m not in ("bc", "love", "lisa")]
     names = list(dict.fromkeys(names))
     md += ["", "## Ablations (App. F)", "", "Skills kept and q's segments per demonstration at the chosen length, "
-           "beside those of the initial segmentation the method trained with (the LLM's, `rules`; the expert's "
+           "beside those of the initial segmentation the method trained with (`rules`; the expert's "
            "subgoals for last-expert-subgoals; every step where there is none).", "",
            "| method | avg | skills kept | segments per demonstration (initial segmentation's) |", "|---|---|---|---|"]
     for m in names:
         f = _final(main[m][0], epoch[m])
-        segs = f"{f.get('segments', 0):.1f} ({f.get('segments_llm', 0):.1f})" if "segments" in f else ""
+        segs = f"{f.get('segments', 0):.1f} ({f.get('segments_initial', 0):.1f})" if "segments" in f else ""
         md.append(f"| {m} | {cell(summary[m]['avg'])} | {f['kept']} | {segs} |")
     # validation: the choices
     md += ["", "## Validation (the choices)", "",
@@ -251,13 +252,13 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
             ev = summarise(from_rows("last", [_rows(plan.evaluation("eval", r, [e]))], levels), levels)["avg"]
             rows.append({"variant": r["variant"], "compression": r["variant"][0], "lambda": r["variant"][1],
                          "kept": f["kept"],
-                         "segments": f.get("segments", 0), "segments_llm": f.get("segments_llm", 0),
+                         "segments": f.get("segments", 0), "segments_initial": f.get("segments_initial", 0),
                          "val": best[("last", r["variant"])][1][e], "eval": ev})
         md += ["", "## LAST's variants: the lambda study, the compression term and the studies (seed 0)", "",
                "| compression | lambda | setting | skills kept | segments per demonstration | validation success | "
                "zero-shot avg |", "|---|---|---|---|---|---|---|"]
         md += [f"| {r['variant'][0]} | {r['lambda']:g} | {r['variant'][2] or 'default'} | {r['kept']} | "
-               f"{r['segments']:.1f} (LLM: {r['segments_llm']:.1f}) | {100 * r['val']:.1f} | {cell(r['eval'])} |"
+               f"{r['segments']:.1f} (initial: {r['segments_initial']:.1f}) | {100 * r['val']:.1f} | {cell(r['eval'])} |"
                for r in rows]
         md += ["", "The paper: 4-5 skills at lambda 1, 9-11 at 0.1, 15-20 at 0.01 (App. E's MDL). The zero-shot "
                "column is reported, not used: the variant was chosen on validation."]
@@ -281,7 +282,7 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
     # the skill libraries
     md += ["", "## The skill libraries", "", "q's segmentation of every demonstration by each method's seed-0 run "
            "at its chosen length; annotations are the pieces of its initial segmentation the skill covers (the "
-           "LLM's, `rules`, where the method trains without one; the expert's subgoals for last-expert-subgoals), "
+           "`rules` pieces, for a method that trains without them too; the expert's subgoals for last-expert-subgoals), "
            "step numbers dropped.", ""]
     for m in names + [x for x in ("love", "lisa") if x in results]:
         lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", plan.bags())

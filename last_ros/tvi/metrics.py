@@ -18,6 +18,15 @@ if TYPE_CHECKING:
     from .train import TrainConfig
 
 
+# metric names that changed, old -> new: a checkpoint or metrics.csv written before keeps the old name
+RENAMED = {"segments_llm": "segments_initial"}  # the initial segmentation may be rules' or the expert's
+
+
+def current_names(row: dict) -> dict:
+    """A metrics row (an epoch of history, a checkpoint's "final") under today's names."""
+    return {RENAMED.get(k, k): v for k, v in row.items()}
+
+
 def q_skills(models, batch, method):
     """q's most likely skills: beta (B, T) long, k (B, T) long (LISA: the LLM's pieces, quantised)."""
     mask = batch["mask"]
@@ -42,7 +51,7 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
 
     `rollout=False` skips p (for skill usage over a whole dataset; acc_p is then not measured)."""
     models.eval()
-    right_q = right_p = steps = segs = segs_llm = switch_q = switch_p = 0
+    right_q = right_p = steps = segs = segs_init = switch_q = switch_p = 0
     usage = Counter()
     for i in range(0, len(eps), 32):
         batch = collate(eps[i:i + 32], table, cfg.device)
@@ -66,14 +75,14 @@ def evaluate(models, eps, table, method, cfg: TrainConfig, K: int, rollout: bool
         # costs no code (its MDL term equals staying) and continues the segment.
         starts = effective_starts(k, mask)
         segs += starts.sum().item()
-        segs_llm += llm_starts(bb, mask).sum().item()
+        segs_init += llm_starts(bb, mask).sum().item()
         usage.update(k[starts].tolist())
     models.train()
     n = max(len(eps), 1)
     # BC has no skills: acc_q = acc_p = pi's accuracy, and no segments to count.
     out = {"acc_q": right_q / max(steps, 1), "acc_p": right_p / max(steps, 1), "usage": dict(usage)}
     if method.skills:
-        out.update(segments=segs / n, segments_llm=segs_llm / n, skills_used=len(usage), switch_q=switch_q / max(steps, 1))
+        out.update(segments=segs / n, segments_initial=segs_init / n, skills_used=len(usage), switch_q=switch_q / max(steps, 1))
         if rollout:
             out["switch_p"] = switch_p / max(steps, 1)
     return out

@@ -11,7 +11,7 @@ The algorithm, top to bottom:
    the compression term (MDL, Sec. 4.3; or LOVE's), with lambda = 0 and no
    compression gradient during warm-up;
 4. each epoch: validation accuracy of pi under q's skills and under a greedy
-   rollout of p, segments per trajectory against the LLM's, skills in use;
+   rollout of p, segments per trajectory against the initial segmentation's, skills in use;
    a checkpoint (resumable to the same result);
 5. at the end (and at each snapshot epoch): prune the skills used less than a
    threshold, list the kept ones.
@@ -46,7 +46,7 @@ from ..progress import Progress
 from ..segment.store import check_fallbacks
 from .data import Vocabulary, collate, episodes
 from .loss import Objective, gumbel_temperature
-from .metrics import evaluate, prune
+from .metrics import current_names, evaluate, prune
 from .runtime import (
     batches,
     checkpoint_state,
@@ -177,7 +177,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         opt.load_state_dict(state["optimizer"])
         restore_rng(state["rng"], rank, world, cfg.device, log)
         restore_threads(state.get("threads"), log)
-        start_epoch, history = state["epoch"], state["history"]
+        start_epoch, history = state["epoch"], [current_names(r) for r in state["history"]]
         log(f"resuming {ckpt_path} after epoch {start_epoch}")
     # what every checkpoint of this run holds besides its epoch's state
     saved = dict(cfg=cfg, method=method, mcfg=mcfg, models=models, opt=opt, vocab=vocab, trajs=trajs, digests=digests,
@@ -237,9 +237,10 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         log("  ".join(f"{k} {v}" for k, v in row.items()))
         write_csv(out / "metrics.csv", history)
         if writer is not None:
+            # train/: the epoch's mean loss terms; val/: measured on the held-out demonstrations; run/: the rest
             for k, v in row.items():
                 if k != "epoch":
-                    writer.add_scalar(k, v, epoch + 1)
+                    writer.add_scalar(f"{'train' if k in sums else 'val' if k in metrics else 'run'}/{k}", v, epoch + 1)
             writer.flush()
         save_checkpoint(ckpt_path, checkpoint_state(**saved, rng=rng, epoch=epoch + 1, history=history,
                                                     usage=metrics.get("usage", {})))
