@@ -12,6 +12,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/launch", glob("launch_scripts/*.launch.py")),
+        (f"share/{package_name}/viewers", ["viewers/foxglove_eval_layout.json"]),  # ros2 pkg prefix finds it
     ],
     # What the package imports, as ranges; the versions it is tested with are pinned in
     # requirements/base.txt, which ./last installs. ROS 2 itself (rclpy, the message packages, launch) is

@@ -57,3 +57,44 @@ def test_the_pinned_versions_satisfy_the_declared_ranges():
             continue
         assert name in pins, f"{name}: required by setup.py, not pinned in requirements/base.txt"
         assert req.specifier.contains(pins[name], prereleases=True), f"{name}=={pins[name]} is outside {req}"
+
+
+def test_the_foxglove_layout_names_topics_and_fields_the_eval_team_publishes():
+    """viewers/foxglove_eval_layout.json is for eval.launch.py's and eval_plain.py's default namespace /e0: every
+    topic a panel names is a contract topic there and every field it plots is in that topic's message (a renamed
+    field fails here, not in a viewer). viewers/check_bag.mjs checks the same against a real bag with Foxglove's
+    own decoder (npm, not run here)."""
+    import importlib
+    import json
+
+    from last_ros import contract
+
+    def get_message(name):  # "pkg/msg/Name" -> the generated class
+        pkg, _, cls = name.split("/")
+        return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+    layout = json.loads((ROOT / "viewers" / "foxglove_eval_layout.json").read_text())
+    named = []
+    for panel, config in layout["configById"].items():
+        named += [config["imageMode"]["imageTopic"]] if "imageMode" in config else []
+        named += [config["topicPath"]] if "topicPath" in config else []
+        named += [p["value"] for p in config.get("paths", [])]
+    assert len(named) >= 6 and contract.IMAGE in {n.split(".")[0].rsplit("/", 1)[1] for n in named}
+    for value in named:
+        topic, *fields = value.split(".")
+        ns, name = topic.rsplit("/", 1)
+        assert ns == "/e0" and name in contract.TYPES, value
+        msg = get_message(contract.TYPES[name])
+        for f in fields:
+            types = msg.get_fields_and_field_types()
+            assert f in types, f"{value}: {msg.__name__} has no field {f} ({', '.join(types)})"
+            msg = get_message(types[f].replace("/", "/msg/", 1)) if "/" in types[f] else None
+    # the layout's panels are all placed
+    placed, stack = set(), [layout["layout"]]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, str):
+            placed.add(node)
+        else:
+            stack += [node["first"], node["second"]]
+    assert placed == set(layout["configById"])

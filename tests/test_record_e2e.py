@@ -142,6 +142,9 @@ def test_render_publishes_each_steps_frame_stamped_as_its_observation_and_the_ba
         assert np.array_equal(frame, replayed[o.episode_id][o.step]), (o.episode_id, o.step)
     # a keep-last topic: a recorder that falls behind the bot may miss a frame, never an episode
     assert len(frames) >= 0.5 * sum(len(t) + 1 for t in trajs.values())
+    # but not the last one, which comes after the observation that completes the run
+    final = max(obs, key=lambda st: (obs[st].episode_id, obs[st].step))
+    assert obs[final].terminated and final in frames
 
 
 class _Bridge:

@@ -64,6 +64,8 @@ class Recorder(LastNode):
         self.early: list[tuple] = []  # messages that came before the first observation named the run
         self.own_stamps: dict = {}  # the stamps of this run's latest observations (an ordered set)
         self.held_frames = deque(maxlen=8)  # frames whose observation has not come (yet)
+        self.framed: dict = {}  # the stamps of the latest frames written (an ordered set)
+        self.closing = None  # the last episode's final stamp, whose frame is still to come: only frames are taken
         self.write_failed = False  # a write failed (a full disk): recording stopped, the bag left as flushed
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
@@ -88,7 +90,7 @@ class Recorder(LastNode):
         kind = None if topic == contract.MISSION else self._type(topic)
 
         def store(data: bytes):
-            if self.done:
+            if self.done or (self.closing is not None and topic != contract.IMAGE):
                 return
             try:
                 handle(data)
@@ -99,7 +101,7 @@ class Recorder(LastNode):
             stamp = deserialize_message(data, kind).header.stamp
             held = ((stamp.sec, stamp.nanosec), name, data, time.time_ns())
             if held[0] in self.own_stamps:
-                self._write(*held[1:])
+                self._write_frame(held)
             else:  # its observation is still in flight, or another run's: kept only if it comes soon
                 self.held_frames.append(held)
 
@@ -152,7 +154,16 @@ class Recorder(LastNode):
             del self.own_stamps[next(iter(self.own_stamps))]
         for held in [h for h in self.held_frames if h[0] == stamp]:
             self.held_frames.remove(held)
-            self._write(*held[1:])
+            self._write_frame(held)
+
+    def _write_frame(self, held) -> None:
+        stamp = held[0]
+        self._write(*held[1:])
+        self.framed[stamp] = None
+        if len(self.framed) > 256:
+            del self.framed[next(iter(self.framed))]
+        if stamp == self.closing:  # the last episode's final picture: the bag is whole
+            self.done = True
 
     def _ours(self, topic, msg) -> bool:
         """Only this run's messages, and no second episode under a recorded id."""
@@ -199,7 +210,19 @@ class Recorder(LastNode):
         self.get_logger().info(f"recorded {self.completed}/{self.target or '-'} episodes "
                                f"(episode {episode_id}, {last} steps)")
         if self.target and self.completed >= self.target:
-            self.done = True
+            # The frame of the final observation comes after it: a recorder that has seen frames waits for it
+            # (at most a second, taking nothing else), so the bag ends on the picture of how the episode ended.
+            final = next(reversed(self.own_stamps), None)
+            if self.framed and final is not None and final not in self.framed:
+                self.closing = final
+                self.create_timer(1.0, self._closed)
+            else:
+                self.done = True
+
+    def _closed(self) -> None:
+        if not self.done:
+            self.get_logger().warning("the last episode's final frame did not come within 1 s: the bag ends without it")
+        self.done = True
 
     def _cannot_write(self, exc: OSError) -> None:
         import shutil
