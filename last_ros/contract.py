@@ -31,7 +31,7 @@ TYPES = {
     ACTION: "last_ros_msgs/msg/Action",
     SKILL: "last_ros_msgs/msg/Skill",
     TERMINATION: "last_ros_msgs/msg/Termination",
-    MISSION: "std_msgs/msg/String",
+    MISSION: "last_ros_msgs/msg/Mission",
     IMAGE: "sensor_msgs/msg/Image",
 }
 

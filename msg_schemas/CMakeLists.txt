@@ -28,6 +28,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Skill.msg"
   "msg/Termination.msg"
   "msg/Action.msg"
+  "msg/Mission.msg"
   DEPENDENCIES builtin_interfaces
 )
 

@@ -29,15 +29,15 @@ def write_bag(folder: Path, levels=LEVELS, episodes: int = 3, seed: int = SEED, 
 
     def put(kind: str, msg: dict) -> None:
         clock[0] += 1_000  # 1 us apart: the order the nodes publish in
-        msg = {"stamp": {"sec": clock[0] // 10**9, "nanosec": clock[0] % 10**9}, **msg} if kind != contract.MISSION \
-            else msg
+        msg = {"stamp": {"sec": clock[0] // 10**9, "nanosec": clock[0] % 10**9}, **msg}
         writer.write(f"{namespace}/{kind}", encode[kind](msg), clock[0])
 
     episode_id = 0
     for level in levels:
         for i in range(episodes):
             steps, actions, subgoals = demonstrate(level, seed + i)
-            put(contract.MISSION, {"data": steps[0].mission})
+            put(contract.MISSION, {"episode_id": episode_id, "run_id": "synthetic", "level": level, "seed": seed + i,
+                                   "mission": steps[0].mission})
             for t, step in enumerate(steps):
                 put(contract.OBSERVATION, {
                     "episode_id": episode_id, "step": step.step, "run_id": "synthetic", "level": level,

@@ -45,31 +45,34 @@ def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills
                    for line in team[name].lines), team[name].lines[-3:]
 
 
-def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path):
-    """Kill -9 policy_node inside episode 0 and start another as a launch would respawn it (same run_id): it
-    answers the episode it did not see begin with CANNOT_JOIN, the bridge ends episode 0 there, truncated,
-    at once (not after its action timeout), and the new node plays the next episodes."""
+@pytest.mark.parametrize("killed", ["policy_node", "skill_node"])
+def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path, killed):
+    """Kill -9 a model node inside episode 0 and start another as a launch would respawn it (same run_id): it
+    says it cannot join the episode it did not see begin (policy_node: a CANNOT_JOIN action; skill_node: a
+    cannot_join Skill, which policy_node passes on), the bridge ends episode 0 there, truncated, at once (not
+    after its action timeout), and the new node plays the next episodes."""
     level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 240.0
-    ckpt = Checkpoint(checkpoints["bc"])
+    method = "bc" if killed == "policy_node" else "last"
+    ckpt = Checkpoint(checkpoints[method])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
     assert want[0].steps > 200  # long enough to be killed in the middle (the team plays 300 steps/s)
     got, on_line = recorded_counter()
     watch = _Driver("/kill", observe=True)  # the bridge waits for it: it sees episode 0 from its first step
-    team = start_team("/kill", checkpoints["bc"], False, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
+    team = start_team("/kill", checkpoints[method], method == "last", [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
                       action_timeout_s=timeout, on_line=on_line, watchers=1, run_id="k1")
     try:
         # the model nodes take 14-27 s to start on a loaded 2-core machine, and CI's was slower still
         wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 180, "step 5 of episode 0",
                  team=team)
-        os.kill(team["policy_node"].proc.pid, signal.SIGKILL)
-        team["policy_node"].wait()
-        killed = time.monotonic()
-        # its actions go to the bridge, the recorder and the watcher: it answers once all three have matched
-        team["policy_node"] = again = NodeProcess("policy_node", "/kill", {"checkpoint": str(checkpoints["bc"]),
-                                                                          "run_id": "k1", "wait_for_subscribers": 3})
+        os.kill(team[killed].proc.pid, signal.SIGKILL)
+        team[killed].wait()
+        killed_at = time.monotonic()
+        # its answers go to the bridge or policy_node, the recorder and the watcher: it answers once all three match
+        team[killed] = again = NodeProcess(killed, "/kill", {"checkpoint": str(checkpoints[method]), "run_id": "k1",
+                                                             "wait_for_subscribers": 3})
         wait_for(lambda: any("truncated at step" in x for x in team["env_bridge"].lines), timeout / 2,
                  "episode 0's end", team=team)
-        assert time.monotonic() - killed < timeout / 2  # the restart, not the action timeout
+        assert time.monotonic() - killed_at < timeout / 2  # the restart, not the action timeout
         assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
         for p in team.values():
@@ -85,8 +88,8 @@ def test_a_policy_node_killed_mid_episode_costs_that_episode_only(checkpoints, t
         assert_replays(t, max_steps)
     finished = next(x for x in team["env_bridge"].lines if "finished:" in x)
     assert "3 episodes" in finished and "0 truncated for want of an action" in finished
-    assert "1 ended by a policy node that could not join them" in finished
-    assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: a policy node that did not "
+    assert "1 ended by a model node that could not join them" in finished
+    assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: a model node that did not "
                          "see it begin cannot play it", x) for x in team["env_bridge"].lines)
     assert any(f"answered {len(trajs[1]) + len(trajs[2])} steps of 2 episodes" in x for x in again.lines)
 
@@ -421,24 +424,30 @@ def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkp
     # they did share the graph: a team's nodes saw the other's observations, and left them alone
     assert any("foreign observation" in out for out in outputs.values()), outputs
     # and each recorder kept the frames (render is on by default) of its own run only, by their stamps
-    for k in runs:
+    # and the missions of its own run only, by their run id (latched: a recorder got the other team's too)
+    for k, (level, n) in runs.items():
         stamps = _stamps(tmp_path / k)
         assert stamps["image"] and stamps["image"] <= stamps["observation"], k
+        assert sorted(stamps["mission"]) == [(level, s) for s in eval_seeds(level, n)], k
 
 
 def _stamps(bag):
-    """{"observation" | "image": the set of (sec, nanosec) stamps} of a bag's messages on those topics."""
+    """{"observation" | "image": the set of (sec, nanosec) stamps} of a bag's messages on those topics, and
+    "mission": the (level, seed) of each mission."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    out = {"observation": set(), "image": set()}
+    out, missions = {"observation": set(), "image": set()}, []
     for path in bag.glob("*.mcap"):
         with open(path, "rb") as f:
             for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
-                    topics=[t for t in _topics(path) if t.rsplit("/", 1)[-1] in out]):
+                    topics=[t for t in _topics(path) if t.rsplit("/", 1)[-1] in (*out, "mission")]):
+                if channel.topic.endswith("/mission"):
+                    missions.append((msg.level, msg.seed))
+                    continue
                 stamp = msg.header.stamp if channel.topic.endswith("/image") else msg.stamp
                 out[channel.topic.rsplit("/", 1)[-1]].add((stamp.sec, stamp.nanosec))
-    return out
+    return {**out, "mission": missions}
 
 
 def _topics(path):

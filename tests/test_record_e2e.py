@@ -1,6 +1,7 @@
 """End to end: env_bridge (expert) and recorder as their own processes write a
 bag that two independent readers decode to exactly the bot's in-process actions."""
 
+import contextlib
 from collections import defaultdict
 
 import numpy as np
@@ -44,7 +45,7 @@ def test_bag_decodes_identically_with_rosbags(recorded):
         assert {t: c.msgtype for t, c in conns.items()} == {
             "/t/observation": "last_ros_msgs/msg/Observation", "/t/action": "last_ros_msgs/msg/Action",
             "/t/skill": "last_ros_msgs/msg/Skill", "/t/termination": "last_ros_msgs/msg/Termination",
-            "/t/mission": "std_msgs/msg/String", "/t/image": "sensor_msgs/msg/Image"}  # no frames without render
+            "/t/mission": "last_ros_msgs/msg/Mission", "/t/image": "sensor_msgs/msg/Image"}  # no frames without render
         for c in conns.values():
             if c.msgtype.startswith("last_ros_msgs"):
                 store.register(get_types_from_msg(c.msgdef.data.split("=" * 80)[0], c.msgtype))
@@ -54,14 +55,15 @@ def test_bag_decodes_identically_with_rosbags(recorded):
                                                          conns["/t/mission"]]):
             msg = store.deserialize_cdr(raw, conn.msgtype)
             if conn.topic == "/t/mission":
-                missions.append(msg.data)
+                missions.append((msg.episode_id, msg.level, msg.seed, msg.mission))
             elif conn.topic == "/t/action":
                 actions[msg.episode_id].setdefault(msg.step, msg.action)
             else:
                 levels[msg.episode_id] = (msg.level, msg.seed)
     assert len(actions) == 6
     ours = {t.provenance.episode_id: t for t in load_trajectories(bag)}
-    assert missions[-1] == ours[5].goal and set(missions) <= {t.goal for t in ours.values()}
+    # each episode's mission, named by its episode, level and seed
+    assert missions == [(e, t.provenance.level, t.provenance.seed, t.goal) for e, t in sorted(ours.items())]
     for episode_id, by_step in actions.items():
         assert [by_step[s] for s in sorted(by_step)] == ours[episode_id].actions.tolist()
         assert levels[episode_id] == (ours[episode_id].provenance.level, ours[episode_id].provenance.seed)
@@ -152,16 +154,14 @@ class _Bridge:
 
     def __init__(self, namespace):
         import rclpy
-        from std_msgs.msg import String
-
         from last_ros.nodes._common import qos_profile
-        from last_ros_msgs.msg import Action, Observation
+        from last_ros_msgs.msg import Action, Mission, Observation
 
-        self.Action, self.Observation, self.String = Action, Observation, String
+        self.Action, self.Observation, self.Mission = Action, Observation, Mission
         rclpy.init()
         self.node = rclpy.create_node("test_publisher", namespace=namespace)
         self.pubs = {t: self.node.create_publisher(kind, t, qos_profile(t))
-                     for t, kind in (("action", Action), ("observation", Observation), ("mission", String))}
+                     for t, kind in (("action", Action), ("observation", Observation), ("mission", Mission))}
 
     def actions(self, episode, actions, subgoals, run="r1", skip=()):
         for i, (action, subgoal) in enumerate(zip(actions, subgoals)):
@@ -170,7 +170,8 @@ class _Bridge:
                                                         source="expert", subgoal=subgoal))
 
     def observations(self, episode, level, seed, steps, actions, run="r1"):
-        self.pubs["mission"].publish(self.String(data=steps[0].mission))
+        self.pubs["mission"].publish(self.Mission(episode_id=episode, run_id=run, level=level, seed=seed,
+                                                  mission=steps[0].mission))
         for i, step in enumerate(steps):
             self.pubs["observation"].publish(self.Observation(
                 episode_id=episode, step=i, run_id=run, level=level, seed=seed, image=step.image.reshape(-1),
@@ -184,33 +185,67 @@ class _Bridge:
         rclpy.shutdown()
 
 
+@contextlib.contextmanager
+def _bridge_and_recorder(namespace, bag, episodes):
+    """The test's bridge and a real recorder process in `namespace`, once the recorder has subscribed."""
+    from conftest import wait_for
+    from last_ros.nodes.processes import NodeProcess
+
+    bridge = _Bridge(namespace)
+    rec = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes})
+    try:
+        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in bridge.pubs.values()), 60,
+                 "the recorder's subscriptions")
+        yield bridge, rec
+    finally:
+        rec.stop()
+        bridge.close()
+
+
 def test_actions_that_arrive_before_the_first_observation_are_kept(tmp_path):
     """Topics are not ordered among themselves: a whole episode's actions may reach the recorder before
     the observation that names their run (a first observation resent late). They were refused, the
     episode never completed, and the recording hung; they are held until the run is known."""
     import rclpy
 
-    from conftest import exits, wait_for
-    from last_ros.nodes.processes import NodeProcess
+    from conftest import exits
 
     level, seed = "BabyAI-GoToObjS4-v0", SEED
     steps, actions, subgoals = demonstrate(level, seed)
-    bridge = _Bridge("/early")
-    rec = NodeProcess("recorder", "/early", {"bag": str(tmp_path / "bag"), "episodes": 1})
-    try:
-        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in bridge.pubs.values()), 60,
-                 "the recorder's subscriptions")
+    with _bridge_and_recorder("/early", tmp_path / "bag", 1) as (bridge, rec):
         bridge.actions(0, actions, subgoals)
         # In the recorder's queue before any observation: acknowledged means received.
         assert bridge.pubs["action"].wait_for_all_acked(rclpy.duration.Duration(seconds=30))
         bridge.observations(0, level, seed, steps, actions)
         assert exits(rec, 30, "after the episode's last observation") == 0, "\n".join(rec.lines)
-    finally:
-        rec.stop()
-        bridge.close()
     assert not any("refusing" in line for line in rec.lines), "\n".join(rec.lines)
     (traj,) = load_trajectories(tmp_path / "bag")
     assert traj.actions.tolist() == actions and traj.subgoals == subgoals
+
+
+def test_a_mission_of_another_run_is_not_recorded(tmp_path):
+    """The mission topic is latched: a recorder that joins late got every mission the topic's publishers
+    had sent, another run's included (a bag of one run held 26 of another's). Missions name their run and
+    episode now, and a recorder keeps its own run's only."""
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap.reader import make_reader
+
+    from conftest import exits
+
+    level, seed = "BabyAI-GoToObjS4-v0", SEED
+    steps, actions, subgoals = demonstrate(level, seed)
+    with _bridge_and_recorder("/mis", tmp_path / "bag", 1) as (bridge, rec):
+        bridge.pubs["mission"].publish(bridge.Mission(episode_id=7, run_id="other", level=level, seed=seed + 9,
+                                                      mission="another run's mission"))
+        bridge.actions(0, actions, subgoals)
+        bridge.observations(0, level, seed, steps, actions)
+        assert exits(rec, 30, "after the episode's last observation") == 0, "\n".join(rec.lines)
+    (path,) = (tmp_path / "bag").glob("*.mcap")
+    with open(path, "rb") as f:
+        missions = [(m.run_id, m.episode_id, m.mission) for _, c, _, m in
+                    make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages() if c.topic == "/mis/mission"]
+    assert missions == [("r1", 0, steps[0].mission)]
+    assert any("refusing another run's messages on mission" in line for line in rec.lines), rec.lines
 
 
 def test_an_episode_whose_last_action_message_was_lost_counts_from_the_bridges_word(tmp_path):
@@ -218,23 +253,15 @@ def test_an_episode_whose_last_action_message_was_lost_counts_from_the_bridges_w
     reliable writer that dies cannot resend): the bridge executed it, and its next observation says so.
     The episode waited for that message forever (CI saw a recording cut off so); once a later episode is
     whole the recorder counts it, says which message never came, and the reader rebuilds the action."""
-    from conftest import exits, wait_for
-    from last_ros.nodes.processes import NodeProcess
+    from conftest import exits
 
     level = "BabyAI-GoToObjS4-v0"
     episodes = [demonstrate(level, seed) for seed in (SEED, SEED + 1)]
-    bridge = _Bridge("/lost")
-    rec = NodeProcess("recorder", "/lost", {"bag": str(tmp_path / "bag"), "episodes": 2})
-    try:
-        wait_for(lambda: all(p.get_subscription_count() >= 1 for p in bridge.pubs.values()), 60,
-                 "the recorder's subscriptions")
+    with _bridge_and_recorder("/lost", tmp_path / "bag", 2) as (bridge, rec):
         for episode, (steps, actions, subgoals) in enumerate(episodes):
             bridge.actions(episode, actions, subgoals, skip={len(actions) - 1} if episode == 0 else ())
             bridge.observations(episode, level, SEED + episode, steps, actions)
         assert exits(rec, 30, "after the second episode's last observation") == 0, "\n".join(rec.lines)
-    finally:
-        rec.stop()
-        bridge.close()
     last = len(episodes[0][1]) - 1
     assert any(f"episode 0: no message came of its actions at steps [{last}]" in x for x in rec.lines), rec.lines
     trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.seed)

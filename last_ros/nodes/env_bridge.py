@@ -18,9 +18,8 @@ import time
 import uuid
 
 from rclpy.duration import Duration
-from std_msgs.msg import String
 
-from last_ros_msgs.msg import Action, Observation
+from last_ros_msgs.msg import Action, Mission, Observation
 
 from .. import contract
 from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
@@ -76,7 +75,7 @@ class EnvBridge(LastNode):
         self.episodes = sum(counts) if all(counts) else 0  # the run's total, 0 if it has none
 
         self.obs_pub = self.create_publisher(Observation, contract.OBSERVATION, qos_profile(contract.OBSERVATION))
-        self.mission_pub = self.create_publisher(String, contract.MISSION, qos_profile(contract.MISSION))
+        self.mission_pub = self.create_publisher(Mission, contract.MISSION, qos_profile(contract.MISSION))
         if self.render:
             from sensor_msgs.msg import Image
 
@@ -189,7 +188,10 @@ class EnvBridge(LastNode):
                 self.expert.start()
             except ExpertError as exc:
                 return self.skip(exc, 0)
-        self.mission_pub.publish(String(data=first.mission))
+        mission = Mission(episode_id=self.episode_id, run_id=self.run_id, level=self.env.level, seed=seed,
+                          mission=first.mission)
+        mission.stamp = self.get_clock().now().to_msg()
+        self.mission_pub.publish(mission)
         self.active = True
         self.publish(first)
 
@@ -216,9 +218,9 @@ class EnvBridge(LastNode):
         if not self.active or msg.episode_id != self.episode_id or msg.step != self.env.last.step:
             self.stats["ignored_actions"] += 1
             return
-        if msg.source == contract.CANNOT_JOIN:  # a policy node restarted in this episode's middle
+        if msg.source == contract.CANNOT_JOIN:  # a model node restarted in this episode's middle
             self.stats["declined"] += 1
-            return self.truncate("a policy node that did not see it begin cannot play it (restarted?)")
+            return self.truncate("a model node that did not see it begin cannot play it (restarted?)")
         self.apply(msg.action)
         if not self.active and not self.done:
             self.begin_episode()  # a driven bridge goes on at once, not on a timer
@@ -313,7 +315,7 @@ class EnvBridge(LastNode):
         timeouts += f", {s['foreign_actions']} actions of other runs ignored" if s["foreign_actions"] else ""
         timeouts += f", {s['malformed_actions']} malformed actions ignored" if s["malformed_actions"] else ""
         timeouts += f", {s['resent']} observations sent again" if s["resent"] else ""
-        timeouts += f", {s['declined']} ended by a policy node that could not join them" if s["declined"] else ""
+        timeouts += f", {s['declined']} ended by a model node that could not join them" if s["declined"] else ""
         return (f"{s['episodes']} episodes, {s['steps']} steps in {dt:.1f} s "
                 f"({s['steps'] / max(dt, 1e-9):.0f} steps/s), {s['successes']} successes, "
                 f"{s['skipped']} seeds skipped, {s['ignored_actions']} stale or duplicate actions ignored{timeouts}")

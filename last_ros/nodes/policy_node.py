@@ -6,7 +6,8 @@ publishes the `action` that answers that step. A checkpoint without skills
 (BC) acts on observations alone. It follows one episode at a time from step
 0: restarted in the middle of one of its run's episodes (`run_id` set), it
 answers that episode once with a `contract.CANNOT_JOIN` action, so the bridge
-ends it at once, and plays from the next. Stale, duplicate and out-of-order
+ends it at once, and plays from the next; a skill_node restarted so says it
+in a Skill (`cannot_join`), which this node passes on the same way. Stale, duplicate and out-of-order
 observations and skills are ignored and counted.
 """
 
@@ -93,6 +94,11 @@ class PolicyNode(ManagedNode):
     def on_skill(self, msg: Skill):
         if self.run_id and msg.run_id != self.run_id:
             return self.order.ignore("foreign", "skill")
+        if msg.cannot_join:  # skill_node restarted in this episode's middle: passed on, the bridge ends it
+            if self.action_pub is not None and self.declined != (msg.run_id, msg.episode_id):
+                self.declined = (msg.run_id, msg.episode_id)
+                self.publish(msg, 0, contract.CANNOT_JOIN)
+            return
         if not 0 <= msg.skill < self.low.K:
             return self.order.ignore("malformed", "skill")  # no such skill in this checkpoint
         key = (msg.run_id, msg.episode_id, msg.step)

@@ -20,7 +20,7 @@ from pathlib import Path
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
 # the bridge's warning of an episode the policy did not play to its end: no answer, or a restarted node's
-STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a policy node that did not see)")
+STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
 
 def executable(node: str) -> Path:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from rclpy.serialization import deserialize_message
 
-from last_ros_msgs.msg import Action, Observation, Skill
+from last_ros_msgs.msg import Action, Mission, Observation, Skill
 
 from .. import contract
 from ..data.writer import BagWriter
@@ -65,7 +65,9 @@ class Recorder(LastNode):
         self.own_stamps: dict = {}  # the stamps of this run's latest observations (an ordered set)
         self.held_frames = deque(maxlen=8)  # frames whose observation has not come (yet)
         self.framed: dict = {}  # the stamps of the latest frames written (an ordered set)
-        self.closing = None  # the last episode's final stamp, whose frame is still to come: only frames are taken
+        self.missions: set[int] = set()  # the episodes whose mission is recorded
+        # the target reached, what is still to come of it (its final frame, a mission): only those are taken
+        self.closing: dict | None = None
         self.write_failed = False  # a write failed (a full disk): recording stopped, the bag left as flushed
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
@@ -75,22 +77,20 @@ class Recorder(LastNode):
     @staticmethod
     def _type(topic):
         from sensor_msgs.msg import Image
-        from std_msgs.msg import String
 
         from last_ros_msgs.msg import Termination
 
         return {contract.OBSERVATION: Observation, contract.ACTION: Action, contract.SKILL: Skill,
-                contract.TERMINATION: Termination, contract.MISSION: String, contract.IMAGE: Image}[topic]
+                contract.TERMINATION: Termination, contract.MISSION: Mission, contract.IMAGE: Image}[topic]
 
     def _callback(self, topic, name):
-        # Every contract message but the mission and the frames names its run; completion is judged by an episode's end,
-        # every action, and every skill if it has any.
-        # The mission carries no run id: stored as it comes. A frame carries none either, but the stamp of
-        # its observation: kept once that observation is this run's.
-        kind = None if topic == contract.MISSION else self._type(topic)
+        # Every contract message but the frames names its run; completion is judged by an episode's end,
+        # every action, and every skill if it has any. A frame carries no run id, but the stamp of its
+        # observation: kept once that observation is this run's.
+        kind = self._type(topic)
 
         def store(data: bytes):
-            if self.done or (self.closing is not None and topic != contract.IMAGE):
+            if self.done or (self.closing is not None and topic not in (contract.IMAGE, contract.MISSION)):
                 return
             try:
                 handle(data)
@@ -106,8 +106,8 @@ class Recorder(LastNode):
                 self.held_frames.append(held)
 
         def _store_new(data: bytes):
-            msg = deserialize_message(data, kind) if kind is not None else None
-            if msg is not None and self.run_id is None and topic != contract.OBSERVATION:
+            msg = deserialize_message(data, kind)
+            if self.run_id is None and topic != contract.OBSERVATION:
                 # The run is the first observation's, and topics are not ordered among themselves: an
                 # action can arrive first (its observation resent late). Refused, it lost its episode.
                 if len(self.early) < self.MAX_EARLY:
@@ -129,9 +129,12 @@ class Recorder(LastNode):
         self.bag.write(name, data, log_time_ns=t_ns)
 
     def _store(self, topic, name, kind, data, msg, t_ns):
-        if self.done or (msg is not None and not self._ours(topic, msg)):
+        if self.done or not self._ours(topic, msg):
             return
         self._write(name, data, t_ns)
+        if kind is Mission:
+            self.missions.add(msg.episode_id)
+            self._closing()
         if kind not in (Observation, Action, Skill):
             return
         entry = self.pending.setdefault(msg.episode_id, [None, set(), set(), set()])
@@ -162,8 +165,7 @@ class Recorder(LastNode):
         self.framed[stamp] = None
         if len(self.framed) > 256:
             del self.framed[next(iter(self.framed))]
-        if stamp == self.closing:  # the last episode's final picture: the bag is whole
-            self.done = True
+        self._closing()
 
     def _ours(self, topic, msg) -> bool:
         """Only this run's messages, and no second episode under a recorded id."""
@@ -210,18 +212,29 @@ class Recorder(LastNode):
         self.get_logger().info(f"recorded {self.completed}/{self.target or '-'} episodes "
                                f"(episode {episode_id}, {last} steps)")
         if self.target and self.completed >= self.target:
-            # The frame of the final observation comes after it: a recorder that has seen frames waits for it
-            # (at most a second, taking nothing else), so the bag ends on the picture of how the episode ended.
+            # Topics are not ordered among themselves: the frame of the final observation comes after it, and an
+            # episode's mission may come after its end. The recorder waits for them (at most a second, taking
+            # nothing else), so the bag holds every mission and ends on the picture of how the episode ended.
             final = next(reversed(self.own_stamps), None)
-            if self.framed and final is not None and final not in self.framed:
-                self.closing = final
+            self.closing = {"frame": final if self.framed and final is not None else None}
+            if not self._closing():
                 self.create_timer(1.0, self._closed)
-            else:
-                self.done = True
+
+    def _awaited(self) -> list[str]:
+        frame = self.closing["frame"]
+        return ([f"mission of episode {e}" for e in sorted(self.done_ids - self.missions)]
+                + ["final frame"] * (frame is not None and frame not in self.framed))
+
+    def _closing(self) -> bool:
+        """Closing, and nothing more to wait for: done (True)."""
+        if self.closing is not None and not self._awaited():
+            self.done = True
+        return self.done
 
     def _closed(self) -> None:
         if not self.done:
-            self.get_logger().warning("the last episode's final frame did not come within 1 s: the bag ends without it")
+            self.get_logger().warning(f"not come within 1 s of the last episode: {', '.join(self._awaited())}; "
+                                      "the bag ends without it")
         self.done = True
 
     def _cannot_write(self, exc: OSError) -> None:

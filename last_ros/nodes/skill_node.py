@@ -5,8 +5,11 @@ beta_1 = 1, the skill held until p terminates it, only kept skills) and
 publishes `skill` (episode, step, k_t, beta_t, p(k_t | .), p(beta_t = 1 | .))
 and `termination` (episode, step, beta_t, its probability). The observation
 carries a_t-1, so no other topic is needed. It follows one episode at a time
-from step 0; stale, duplicate and out-of-order observations, and those of an
-episode it did not see begin (after a restart), are ignored and counted.
+from step 0: restarted in the middle of one of its run's episodes (`run_id`
+set), it answers that episode once with a Skill that says `cannot_join`, which
+policy_node passes on to the bridge as a `contract.CANNOT_JOIN` action, so the
+bridge ends it at once, and it plays from the next. Stale, duplicate and
+out-of-order observations are ignored and counted.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
 from ._common import MODEL_CONFIGURED, ManagedNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
-from .lockstep import CURRENT, NEW, STALE, Lockstep
+from .lockstep import CURRENT, NEW, STALE, UNSEEN, Lockstep
 
 
 class SkillNode(ManagedNode):
@@ -34,6 +37,7 @@ class SkillNode(ManagedNode):
         super().setup()
         self.order, self.reloads, self.path, self.reload = Lockstep(), 0, None, False
         self.last, self.answered_at = None, 0.0  # the Skill and Termination of the step answered last, and when
+        self.declined: tuple[str, int] | None = None  # the (run, episode) last answered cannot_join
 
     def configure(self):
         get = self.param
@@ -80,6 +84,11 @@ class SkillNode(ManagedNode):
                 # lack our answer too
                 self.skill_pub.publish(self.last[0])
                 self.term_pub.publish(self.last[1])
+            elif where == UNSEEN and self.run_id and self.declined != (msg.run_id, msg.episode_id):
+                self.declined = (msg.run_id, msg.episode_id)  # once: the bridge ends the episode on it
+                out = Skill(episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id, cannot_join=True)
+                out.stamp = self.get_clock().now().to_msg()
+                self.skill_pub.publish(out)
             return self.order.ignore(where, "observation")
         choice = self.high.step(image_of(msg)[None], [msg.direction], [msg.last_action])
         beta, k = bool(choice.beta[0]), int(choice.k[0])

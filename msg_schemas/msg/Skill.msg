@@ -17,3 +17,8 @@ bool beta
 # and p(beta_t = 1 | .).
 float32[] skill_probs
 float32 beta_prob
+
+# True when skill_node cannot choose for this episode: restarted in its middle, it did not see it begin
+# (p needs the episode from step 0). policy_node answers the step with a contract.CANNOT_JOIN action and
+# the bridge ends the episode at once; skill and beta mean nothing then.
+bool cannot_join
