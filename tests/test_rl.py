@@ -81,11 +81,11 @@ def _save(path: Path, method: str, mcfg, models, G, kept) -> Path:
     return path
 
 
-def _train(ckpt, tmp_path, pay, steps=480):
+def _train(ckpt, tmp_path, pay, steps=480, **options):
     from last_ros.rl.loop import RLConfig, train_rl
 
     cfg = RLConfig(checkpoint=str(ckpt), level=EVAL_LEVEL, out=str(tmp_path / "rl"), steps=steps, envs=8, batch=16,
-                   updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3, critic_lr=1e-3)
+                   updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3, critic_lr=1e-3, **options)
     return train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(pay)), cfg
 
 
@@ -160,6 +160,14 @@ def test_without_reward_the_policy_stays_at_the_prior(bandit_checkpoint, tmp_pat
     result, _ = _train(bandit_checkpoint, tmp_path, pay=0.0)
     after = _choice(result["checkpoint"])
     assert torch.allclose(after, _choice(bandit_checkpoint), atol=0.02), after
+
+
+def test_before_actor_after_only_the_critics_learn(bandit_checkpoint, tmp_path):
+    """--actor-after: until then the critics learn the prior's returns (half its pulls pay) while pi_psi stays
+    p (test_the_skill_that_pays_is_learned: with 0, the actor learns from the start)."""
+    result, _ = _train(bandit_checkpoint, tmp_path, pay=1.0, actor_after=480)
+    assert torch.allclose(_choice(result["checkpoint"]), _choice(bandit_checkpoint), atol=1e-6)
+    assert result["train"][-1]["q_mean"] > 0.1
 
 
 def _episode(n: int, terminated: bool, G) -> dict:

@@ -82,6 +82,9 @@ class RLConfig:
     n_step: int = option(1, "rewards summed over this many steps before the critics bootstrap (n-step return, "
                             "uncorrected: the steps between follow the replayed choices, and their KL terms are "
                             "left out of the sum)")
+    actor_after: int = option(0, "environment steps before pi_psi and the temperature learn; until then only the "
+                                 "critics do, so the actor starts from critics of the prior's own returns instead "
+                                 "of untrained ones (critic warm-up, as fine-tuning a pretrained policy does)")
     polyak: float = option(0.005, "how fast the target critics follow the critics, per update")
     lr: float = option(3e-4, "Adam learning rate of the actor (pi_psi)")
     critic_lr: float = option(3e-4, "Adam learning rate of the critics")
@@ -204,7 +207,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             # 3. update (the round's terms: their mean over its updates)
             sums, n = {}, 0
             while owed >= 1:
-                for k, v in sac.update(sac.sample(replay, batch_size, cfg.device)).items():
+                for k, v in sac.update(sac.sample(replay, batch_size, cfg.device),
+                                       actor=done_steps > cfg.actor_after).items():
                     sums[k] = sums.get(k, 0.0) + v
                 n, owed = n + 1, owed - 1
             terms = {k: v / n for k, v in sums.items()}

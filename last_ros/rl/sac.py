@@ -286,13 +286,13 @@ class HighLevelSAC:
         out[batch["mask"]] = y
         return out
 
-    def update(self, batch) -> dict:
-        """One gradient step of the critics, then of the actor, then the targets follow. Each network runs
-        once: the actor's distributions (detached) and the critics' values from before their step serve
-        the other's loss."""
-        return self._update(batch)
+    def update(self, batch, actor: bool = True) -> dict:
+        """One gradient step of the critics, then of the actor (and the temperature) unless not `actor`, then
+        the targets follow. Each network runs once: the actor's distributions (detached) and the critics'
+        values from before their step serve the other's loss."""
+        return self._update(batch, actor)
 
-    def _update(self, batch) -> dict:
+    def _update(self, batch, actor: bool = True) -> dict:
         for net in (self.actor, *self.critics):  # acting through the test-time hierarchy set eval mode
             net.train()
         t = self._terms(batch)
@@ -308,9 +308,10 @@ class HighLevelSAC:
         q = torch.min(*t["q"]).detach()
         j = self.value(t["log_beta"], t["log_k"], t["prior_beta"], t["prior_k"], q, t["k_prev"], t["first"])
         pi_loss = -j.mean()
-        self.opt_actor.zero_grad(set_to_none=True)
-        pi_loss.backward()
-        self.opt_actor.step()
+        if actor:
+            self.opt_actor.zero_grad(set_to_none=True)
+            pi_loss.backward()
+            self.opt_actor.step()
 
         with torch.no_grad():
             for q_net, tq in zip(self.critics, self.targets):
@@ -318,7 +319,7 @@ class HighLevelSAC:
                     wt.lerp_(w, self.coef.polyak)
             kl_beta = categorical_kl(t["log_beta"], t["prior_beta"]).mean()
             cost = self.kl_cost(t["log_beta"], t["log_k"], t["prior_beta"], t["prior_k"], t["first"]).mean()
-        if self.opt_temperature is not None:
+        if self.opt_temperature is not None and actor:
             t_loss = -self.log_temperature * (cost - self.coef.target_kl)
             self.opt_temperature.zero_grad(set_to_none=True)
             t_loss.backward()
