@@ -333,16 +333,21 @@ def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoint
                 bad = drv.obs(5, 3, views[3], ep.actions[2], run="r5")
                 bad.direction = 9  # no such direction: ignored, not a crash
                 drv.obs_pub.publish(bad)
-        drv.obs_pub.publish(drv.obs(6, 2, views[0], run="r5"))  # unseen
+        # unseen (begun before this node started): answered once, "cannot join", so the bridge can end it
+        drv.obs_pub.publish(drv.obs(6, 2, views[0], run="r5"))
+        wait_for(lambda: len(drv.skills) == n + 1, 20, "the answer to an unseen episode")
+        drv.obs_pub.publish(drv.obs(6, 3, views[0], run="r5"))  # and not again
         ignored = _ignored(skill)
     finally:
         skill.stop()
         drv.close()
-    assert [(s.episode_id, s.step) for s in drv.skills] == [(5, t) for t in range(n)]
-    assert [s.skill for s in drv.skills] == ep.skills[:n] and [int(s.beta) for s in drv.skills] == ep.betas[:n]
-    assert all(len(s.skill_probs) == ckpt.config.K for s in drv.skills)
+    played, declined = drv.skills[:n], drv.skills[n:]
+    assert [(s.episode_id, s.step) for s in played] == [(5, t) for t in range(n)] and not any(s.cannot_join for s in played)
+    assert [s.skill for s in played] == ep.skills[:n] and [int(s.beta) for s in played] == ep.betas[:n]
+    assert all(len(s.skill_probs) == ckpt.config.K for s in played)
+    assert [(s.episode_id, s.step, s.cannot_join) for s in declined] == [(6, 2, True)]
     assert ignored == ("1 ahead observation, 1 foreign observation, 1 malformed observation, 2 stale observation, "
-                       "1 unseen observation")
+                       "2 unseen observation")
 
 
 def test_bad_checkpoints_are_clear_errors_at_start_up(checkpoints, tmp_path):

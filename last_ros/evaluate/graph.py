@@ -39,12 +39,13 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
     share its namespace with another (eval_plain's default /e0). `on_line(node, line)` sees their output. With `episodes` 0 the
     bridge plays until stopped; with `reload` the skill node follows the checkpoint file. `watchers`: more
-    observation subscribers (a viewer, a monitor) the bridge waits for, so they see every episode whole;
+    nodes subscribed to the team's topics (a viewer, a monitor) that the bridge and the model nodes wait
+    for, so they see every episode whole;
     `render`: the bridge publishes each step's frame on `image` (and the recorder keeps it)."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
     # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
-             "wait_for_subscribers": 1 + (bag is not None)}
+             "wait_for_subscribers": 1 + (bag is not None) + watchers}
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}
