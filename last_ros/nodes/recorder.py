@@ -233,7 +233,7 @@ class Recorder(LastNode):
 
     def _closed(self) -> None:
         if not self.done:
-            self.get_logger().warning(f"not come within 1 s of the last episode: {', '.join(self._awaited())}; "
+            self.get_logger().warning(f"still missing 1 s after the last episode: {', '.join(self._awaited())}; "
                                       "the bag ends without it")
         self.done = True
 
