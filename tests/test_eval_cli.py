@@ -55,11 +55,11 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     for worker in (0, 1):
         (bag,) = (out / "bags" / "last" / f"w{worker}").glob("*.mcap")
         with open(bag, "rb") as f:
-            topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+            summary = make_reader(f).get_summary()
+        topics = {c.topic for c in summary.channels.values()}
         assert f"/view/e/w{worker}/observation" in topics and f"/view/e/w{worker}/skill" in topics, topics
-        stats = make_reader(open(bag, "rb")).get_summary()
-        frames = sum(n for cid, n in stats.statistics.channel_message_counts.items()
-                     if stats.channels[cid].topic.endswith("/image"))
+        frames = sum(n for cid, n in summary.statistics.channel_message_counts.items()
+                     if summary.channels[cid].topic.endswith("/image"))
         assert frames > 0  # --render: the frames went out, and the recorder kept its own
     assert "episodes   12 in" in graph.stdout and "through the nodes (2 worker(s))" in graph.stdout
     # --videos 1: the lowest seed of each level and checkpoint, whatever their outcome; through the

@@ -17,11 +17,11 @@ from pathlib import Path
 
 from ..envs.levels import EVAL_LEVELS
 from ..evaluate.library import library_markdown, library_picture, skill_library
-from ..tvi.metrics import current_names
 from ..evaluate.report import read_jsonl, short
 from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
 from ..models.checkpoint import load_checkpoint
 from ..plots import plot_lambda, plot_rl_curves, plot_success
+from ..tvi.metrics import current_names
 from .plan import Plan, results_path, variant_order, variant_text
 
 PAPER_LAST, PAPER_BC = 43, 34

@@ -66,8 +66,9 @@ class Recorder(LastNode):
         self.held_frames = deque(maxlen=8)  # frames whose observation has not come (yet)
         self.framed: dict = {}  # the stamps of the latest frames written (an ordered set)
         self.missions: set[int] = set()  # the episodes whose mission is recorded
-        # the target reached, what is still to come of it (its final frame, a mission): only those are taken
-        self.closing: dict | None = None
+        # the target reached: only the frames and missions still to come are taken (final_frame: the stamp of
+        # the last observation's frame, where frames are published)
+        self.closing, self.final_frame = False, None
         self.write_failed = False  # a write failed (a full disk): recording stopped, the bag left as flushed
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
@@ -90,7 +91,7 @@ class Recorder(LastNode):
         kind = self._type(topic)
 
         def store(data: bytes):
-            if self.done or (self.closing is not None and topic not in (contract.IMAGE, contract.MISSION)):
+            if self.done or (self.closing and topic not in (contract.IMAGE, contract.MISSION)):
                 return
             try:
                 handle(data)
@@ -134,7 +135,7 @@ class Recorder(LastNode):
         self._write(name, data, t_ns)
         if kind is Mission:
             self.missions.add(msg.episode_id)
-            self._closing()
+            self._close_if_whole()
         if kind not in (Observation, Action, Skill):
             return
         entry = self.pending.setdefault(msg.episode_id, [None, set(), set(), set()])
@@ -165,7 +166,7 @@ class Recorder(LastNode):
         self.framed[stamp] = None
         if len(self.framed) > 256:
             del self.framed[next(iter(self.framed))]
-        self._closing()
+        self._close_if_whole()
 
     def _ours(self, topic, msg) -> bool:
         """Only this run's messages, and no second episode under a recorded id."""
@@ -216,18 +217,17 @@ class Recorder(LastNode):
             # episode's mission may come after its end. The recorder waits for them (at most a second, taking
             # nothing else), so the bag holds every mission and ends on the picture of how the episode ended.
             final = next(reversed(self.own_stamps), None)
-            self.closing = {"frame": final if self.framed and final is not None else None}
-            if not self._closing():
+            self.closing, self.final_frame = True, final if self.framed else None
+            if not self._close_if_whole():
                 self.create_timer(1.0, self._closed)
 
     def _awaited(self) -> list[str]:
-        frame = self.closing["frame"]
         return ([f"mission of episode {e}" for e in sorted(self.done_ids - self.missions)]
-                + ["final frame"] * (frame is not None and frame not in self.framed))
+                + ["final frame"] * (self.final_frame is not None and self.final_frame not in self.framed))
 
-    def _closing(self) -> bool:
+    def _close_if_whole(self) -> bool:
         """Closing, and nothing more to wait for: done (True)."""
-        if self.closing is not None and not self._awaited():
+        if self.closing and not self._awaited():
             self.done = True
         return self.done
 
