@@ -84,6 +84,23 @@ def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_
     assert seeds == [0, 10000, 20000, 30000, 40000]  # one seed block per level: no map shared by two levels
 
 
+@pytest.mark.slow
+def test_first_episode_gives_unused_episodes_and_checkpoints_a_paired_table(checkpoints, tmp_path):
+    r = cli("last-eval", checkpoints["bc"], checkpoints["last"], "--levels", EVAL_LEVEL, "--episodes", "4",
+            "--first-episode", "200", "--max-steps", "20", "--sample", "--in-process", "--out", tmp_path / "e",
+            "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = _rows(tmp_path / "e")
+    assert sorted({s for _, _, s in rows}) == [480200, 480201, 480202, 480203]  # after the 200 every table uses
+    won = {m: sum(r["success"] for k, r in rows.items() if k[0] == m) for m in ("bc", "last")}
+    paired = (tmp_path / "e" / "paired.md").read_text()
+    assert paired.startswith("| checkpoint - bc, paired | GoToLocal | avg |"), paired
+    assert f"| last | {100 * (won['last'] - won['bc']) / 4:+.1f} [" in paired and paired in r.stdout
+    assert "from its episode 200" in (tmp_path / "e" / "table.md").read_text()
+    r = cli("last-eval", checkpoints["bc"], "--first-episode", "9999", "--episodes", "2", "--out", tmp_path / "f")
+    assert r.returncode == 2 and "--first-episode 9999 --episodes 2" in r.stderr and not (tmp_path / "f").exists()
+
+
 @pytest.mark.ros
 def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_path):
     base = ["last-eval", str(checkpoints["last"]), str(checkpoints["bc"]), "--levels", EVAL_LEVEL, "--episodes", "2",

@@ -51,8 +51,10 @@ def test_each_evaluation_level_has_its_own_seeds_below_the_training_range():
         for b in ranges:
             assert a == b or not ranges[a] & ranges[b], (a, b)
     assert list(eval_seeds("BabyAI-BossLevel-v0", 3)) == [0, 1, 2]  # stable: results stay comparable
-    with pytest.raises(ValueError):
-        eval_seeds("BabyAI-BossLevel-v0", 10_001)
+    assert list(eval_seeds("BabyAI-MiniBossLevel-v0", 2, first=9_998)) == [19_998, 19_999]  # the block's last two
+    for n, first in ((10_001, 0), (2, 9_999), (1, -1)):
+        with pytest.raises(ValueError):
+            eval_seeds("BabyAI-BossLevel-v0", n, first)
 
 
 def test_agent_view_equals_minigrids_observation_at_every_step():

@@ -5,6 +5,8 @@
     last-eval runs/last --levels BabyAI-GoTo-v0 --workers 2    # any levels; node triplets side by side
     last-eval runs/last --in-process --skills p,fixed,random,shuffled --levels BabyAI-GoTo-v0
                                                                # do p's skill ids carry information?
+    last-eval runs/last runs/rl/checkpoint.pt --in-process --levels BabyAI-GoTo-v0 --episodes 1000 --first-episode 200
+                                                               # did RL help? unused episodes, paired with the start
 
 Each level draws its seeds from its own block of the evaluation range (below
 the demonstrations' seeds; envs/levels.py). Writes, into --out: table.md and
@@ -12,7 +14,8 @@ table.csv (the shape of the paper's Table 1, its rows beside ours, success
 with 95% intervals), episodes.jsonl (level, seed, success, steps, skills used,
 switches), success.png, and per checkpoint an episode's skills beside its
 frames (episode_<name>.png) and the skill transition matrix
-(transitions_<name>.png); through the nodes, the bags too.
+(transitions_<name>.png); through the nodes, the bags too. With two or more
+checkpoints, paired.md: each against the first on the same episodes.
 """
 
 from __future__ import annotations
@@ -58,9 +61,12 @@ def main(argv=None) -> int:
             raise ValueError(f"--levels: {', '.join(twice)} given more than once; give each level once")
         if args.window < 0:
             raise ValueError(f"--window {args.window}: a number of steps >= 1, or 0 for the checkpoint's own")
-        seeds = {lv: eval_seeds(lv, args.episodes) for lv in levels}
-        if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0:
-            raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps >= 0")
+        if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0 or args.first_episode < 0:
+            raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps and --first-episode >= 0")
+        try:
+            seeds = {lv: eval_seeds(lv, args.episodes, args.first_episode) for lv in levels}
+        except ValueError as exc:
+            raise ValueError(f"--first-episode {args.first_episode} --episodes {args.episodes}: {exc}") from None
         if args.namespace.strip("/"):
             from rclpy.exceptions import InvalidNamespaceException
             from rclpy.validate_namespace import validate_namespace
@@ -177,8 +183,9 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     steps = sum(r.steps for r in results)
     missing = total - len(results)
     cap = f"episodes capped at {args.max_steps} steps" if args.max_steps else "each level's own step limit"
-    note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}; seeds: each level's own evaluation block "
-            f"(envs/levels.py eval_seeds).")
+    first = f", from its episode {args.first_episode}" if args.first_episode else ""
+    note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}; seeds: each level's own evaluation block"
+            f"{first} (envs/levels.py eval_seeds).")
     report = write_report(results, levels, args.out, note, args.max_steps or None)
     if args.videos:
         from ..evaluate.video import ReplayMismatch
@@ -195,6 +202,13 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
         table = probe_table([r.row() for r in results], levels)
         (args.out / "probes.md").write_text(table + "\n")
         report["paths"].append(args.out / "probes.md")
+        print("\n" + table)
+    if len(labels) > 1 and list(probes) == ["p"] and not missing:  # did a change (RL, another seed) help?
+        from ..evaluate.results import paired_table
+
+        table = paired_table([r.row() for r in results], labels, levels)
+        (args.out / "paired.md").write_text(table + "\n")
+        report["paths"].append(args.out / "paired.md")
         print("\n" + table)
     print(f"\nepisodes   {len(results)} in {wall:.0f} s ({steps / max(wall, 1e-9):.0f} episode-steps/s), {mode}"
           + (f"; {missing} missing (see the logs)" if missing else ""))

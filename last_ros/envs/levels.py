@@ -140,16 +140,17 @@ def check_train_seed(seed: int) -> None:
 EVAL_SEED_BLOCK = 10_000
 
 
-def eval_seeds(level: str, n: int) -> range:
-    """The first `n` evaluation seeds of `level` (n <= EVAL_SEED_BLOCK)."""
+def eval_seeds(level: str, n: int, first: int = 0) -> range:
+    """`n` evaluation seeds of `level` from the `first`-th of its block (first + n <= EVAL_SEED_BLOCK). Every
+    table starts at 0; a later range is a fresh look at a result those episodes helped choose."""
     import zlib
 
-    if not 0 <= n <= EVAL_SEED_BLOCK:
-        raise ValueError(f"{n} evaluation episodes per level: at most {EVAL_SEED_BLOCK}")
+    if not (0 <= n and 0 <= first and first + n <= EVAL_SEED_BLOCK):
+        raise ValueError(f"evaluation episodes {first} to {first + n} of a level: its block holds {EVAL_SEED_BLOCK}")
     blocks = EVAL_SEED_END // EVAL_SEED_BLOCK
     block = EVAL_LEVELS.index(level) if level in EVAL_LEVELS else \
         len(EVAL_LEVELS) + zlib.crc32(level.encode()) % (blocks - len(EVAL_LEVELS))
-    return range(block * EVAL_SEED_BLOCK, block * EVAL_SEED_BLOCK + n)
+    return range(block * EVAL_SEED_BLOCK + first, block * EVAL_SEED_BLOCK + first + n)
 
 
 # Online RL on a downstream task plays seeds of its own, above the demonstrations' (which stay below

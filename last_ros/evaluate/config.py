@@ -13,6 +13,8 @@ from ..options import option
 class EvalConfig:
     levels: list[str] = option(list(EVAL_LEVELS), "BabyAI ids (default: Table 1's)")
     episodes: int = option(100, "episodes per level")
+    first_episode: int = option(0, "the first episode of each level's seed block (0: the episodes every table "
+                                   "uses; a later one gives unused episodes, for a second look at a choice)")
     in_process: bool = option(False, "batched in this process instead of through the nodes")
     workers: int = option(1, "node triplets side by side (graph mode)")
     batch: int = option(32, "environments stepped at once (in-process)")

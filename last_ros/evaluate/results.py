@@ -81,8 +81,8 @@ def paired_difference(a: MethodResult, b: MethodResult, levels, draws: int = 200
     return out
 
 
-def cell(c, sign: bool = False) -> str:
-    fmt = "{:+.0f}" if sign else "{:.0f}"
+def cell(c, sign: bool = False, digits: int = 0) -> str:
+    fmt = f"{{:{'+' if sign else ''}.{digits}f}}"
     return f"{fmt.format(100 * c[0])} [{fmt.format(100 * c[1])}, {fmt.format(100 * c[2])}]"
 
 
@@ -105,6 +105,19 @@ def from_rows(name: str, per_seed_rows: list[list[dict]], levels) -> MethodResul
         by = {lv: sorted((r for r in rows if r["level"] == lv), key=lambda r: r["seed"]) for lv in levels}
         successes.append({lv: np.array([float(r["success"]) for r in by[lv]]) for lv in levels})
     return MethodResult(name, successes)
+
+
+def paired_table(rows: list[dict], labels: list[str], levels) -> str:
+    """Markdown: each checkpoint after the first against the first, on the same episodes (level and seed),
+    per level and on the average. One training seed each: the intervals are over episodes."""
+    runs = {label: from_rows(label, [[r for r in rows if r["method"] == label]], levels) for label in labels}
+    base = runs[labels[0]]
+    lines = [f"| checkpoint - {labels[0]}, paired | " + " | ".join(short(lv) for lv in levels) + " | avg |",
+             "|---|" + "---|" * (len(levels) + 1)]
+    for label in labels[1:]:
+        diff = paired_difference(runs[label], base, levels)
+        lines.append(f"| {label} | " + " | ".join(cell(diff[c], sign=True, digits=1) for c in [*levels, "avg"]) + " |")
+    return "\n".join(lines)
 
 
 def probe_table(rows: list[dict], levels) -> str:
