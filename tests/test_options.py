@@ -11,7 +11,7 @@ import pytest
 from last_ros.cli.demo import DemoConfig
 from last_ros.cli.record import RecordConfig
 from last_ros.evaluate.config import EvalConfig
-from last_ros.experiment.plan import ExperimentConfig, Plan
+from last_ros.experiment.plan import ExperimentConfig, Plan, digest
 from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.loop import RLConfig
 from last_ros.segment.llm import LLMConfig
@@ -82,7 +82,12 @@ def test_the_plan_runs_what_it_hashed(tmp_path):
     assert studies["last-lam0.1-warmup0.1-s0"].warmup == 0.1
     assert studies["last-lam0.1-beta-logit-scale0.1-s0"].model == {"beta_logit_scale": 0.1}
     choice = {"variant": ("mdl", 0.1, ""), "best": {(r["method"], r["variant"]): (40, {}) for r in runs}}
-    for r in plan.rl_runs(runs, choice):
+    rl = plan.rl_runs(runs, choice)
+    before = digest([{"steps": 20_000, "eval_every": 2_000, "eval_episodes": 32}, rl[0]["config"].checkpoint])
+    assert rl[0]["folder"] == tmp_path / f"rl-{before}" / "SynthLoc-v0" / "last-s0"  # named as before --rl-max-steps
+    capped = Plan(replace(plan.cfg, rl_max_steps=64)).rl_runs(runs, choice)[0]
+    assert capped["config"].max_steps == 64 and capped["folder"] != rl[0]["folder"]
+    for r in rl:
         ap = argparse.ArgumentParser()
         add_dataclass_options(ap, RLConfig)
         assert dataclass_from_args(RLConfig, ap.parse_args(plan.rl_argv(r)[3:])) == r["config"]

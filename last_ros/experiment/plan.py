@@ -80,6 +80,8 @@ class ExperimentConfig:
     rl_steps: int = option(20_000, "RL budget in environment steps")
     rl_eval_every: int = option(2_000, "RL: environment steps between held-out evaluations")
     rl_eval_episodes: int = option(32, "RL: held-out evaluation episodes")
+    rl_max_steps: int = option(256, "RL: step limit of every episode, training and held-out (the level's own if "
+                                    "smaller)")
     quick: bool = option(False, "a smoke run: 3 levels x 6 demonstrations, 2 epochs, tiny evaluations")
     status: bool = option(False, "print what is done, running (in another last-experiment) and still to do, "
                                  "stage by stage, and exit: runs nothing")
@@ -92,7 +94,7 @@ def quick(cfg: ExperimentConfig) -> ExperimentConfig:
     small = {"root": QUICK_ROOT, "levels": levels, "demos_per_level": 6, "epochs": 2, "snapshots": [1, 2], "seeds": 2, "studies": [],
              "val_levels": levels[:2], "val_episodes": 3, "val_max_steps": 32, "eval_episodes": 3,
              "eval_max_steps": 32,  # untrained models would play every episode to each level's full limit
-             "rl_seeds": 2, "rl_steps": 120, "rl_eval_every": 60, "rl_eval_episodes": 3}
+             "rl_seeds": 2, "rl_steps": 120, "rl_eval_every": 120, "rl_eval_episodes": 3, "rl_max_steps": 32}
     default = ExperimentConfig()
     for name, value in small.items():
         if getattr(cfg, name) == getattr(default, name):
@@ -261,6 +263,8 @@ class Plan:
             if r["seed"] == 0 and (r["method"] != "last" or r["variant"] == choice["variant"]):
                 start[r["method"]] = r["folder"] / f"checkpoint_e{choice['best'][(r['method'], r['variant'])][0]}.pt"
         settings = {"steps": cfg.rl_steps, "eval_every": cfg.rl_eval_every, "eval_episodes": cfg.rl_eval_episodes}
+        if cfg.rl_max_steps != RLConfig.max_steps:  # at the default, the folders of earlier roots stay theirs
+            settings["max_steps"] = cfg.rl_max_steps
         out = []
         for task in cfg.rl_tasks:
             for m in cfg.rl_methods:
@@ -272,7 +276,8 @@ class Plan:
                               / f"{m}-s{seed}")
                     rc = RLConfig(checkpoint=str(start[source]), method=m if m in ("bc", "flat") else "hierarchical",
                                   level=task, out=str(folder), steps=cfg.rl_steps, eval_every=cfg.rl_eval_every,
-                                  eval_episodes=cfg.rl_eval_episodes, seed=seed, device=cfg.device)
+                                  eval_episodes=cfg.rl_eval_episodes, max_steps=cfg.rl_max_steps, seed=seed,
+                                  device=cfg.device)
                     out.append({"task": task, "method": m, "seed": seed, "config": rc, "folder": folder,
                                 "name": f"{task.removeprefix('BabyAI-')} {m}-s{seed}"})
         return out
