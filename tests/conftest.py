@@ -37,6 +37,11 @@ os.environ.setdefault("ROS_LOG_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) 
 os.environ.setdefault("LAST_ROS_SENTENCE_CACHE",
                       str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_sentences_{os.getpid()}.npz"))
 
+# One torch thread in this process and every one it starts, unless the caller chose: tests run a learner here
+# beside node processes, and OpenMP threads that outnumber the cores spin-wait (a 4 s RL test took 86 s
+# beside two busy processes on 2 cores). Tests of the thread count itself set it for their processes.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 from synthetic import LEVELS, SEED, write_bag  # noqa: E402  (after the environment above)
 
 ROOT = Path(__file__).resolve().parents[1]
