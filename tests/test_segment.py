@@ -199,12 +199,17 @@ def test_our_minilm_gives_sentence_transformers_vectors_bit_for_bit():
         texts |= {env.reset(seed=seed)[0]["mission"] for seed in range(60)}
     texts = sorted(texts) + ["", "  go to the red ball ", "Pick up THE key!", "open the door, then " * 80]
     assert len(texts) > 128  # more than one batch
-    ours = SentenceEncoder().encode(texts)
-    with torch.inference_mode():
-        model = SentenceTransformer(str(get_model_path()), device="cpu")
-        new = sorted(set(texts))  # as the encoder asked it
-        ref = dict(zip(new, model.encode(new, batch_size=128, convert_to_numpy=True, normalize_embeddings=True,
-                                         show_progress_bar=False)))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # nothing runs beside it, and the 256-token string's batch is most of its time
+    try:
+        ours = SentenceEncoder().encode(texts)
+        with torch.inference_mode():
+            model = SentenceTransformer(str(get_model_path()), device="cpu")
+            new = sorted(set(texts))  # as the encoder asked it
+            ref = dict(zip(new, model.encode(new, batch_size=128, convert_to_numpy=True, normalize_embeddings=True,
+                                             show_progress_bar=False)))
+    finally:
+        torch.set_num_threads(threads)
     mismatched = [t for t, v in zip(texts, ours) if not np.array_equal(v, ref[t])]
     assert not mismatched, f"{len(mismatched)} of {len(texts)} differ, e.g. {mismatched[:3]}"
 
