@@ -1,6 +1,7 @@
 """Parsing LLM replies, the rules and expert backends on recorded demonstrations,
 the stored output read back with the trajectories, and the sentence encoder."""
 
+import os
 import shutil
 
 import numpy as np
@@ -200,7 +201,9 @@ def test_our_minilm_gives_sentence_transformers_vectors_bit_for_bit():
     texts = sorted(texts) + ["", "  go to the red ball ", "Pick up THE key!", "open the door, then " * 80]
     assert len(texts) > 128  # more than one batch
     threads = torch.get_num_threads()
-    torch.set_num_threads(2)  # nothing runs beside it, and the 256-token string's batch is most of its time
+    # the 256-token string's batch is most of its time: 2 threads where nothing runs beside it, 1 beside
+    # another pytest-xdist worker (more threads than cores spin-wait)
+    torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)
     try:
         ours = SentenceEncoder().encode(texts)
         with torch.inference_mode():
