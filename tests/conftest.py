@@ -52,6 +52,10 @@ def pytest_collection_modifyitems(items):
     for item in items:
         if NEEDS_ROS & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.ros)
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # The minutes-long tests first, so that no worker starts one while the other runs out of work: the
+        # order is a function of the collection alone, as pytest-xdist needs it to be the same in each worker
+        items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 def wait_for(condition, timeout: float, what: str, interval: float = 0.02, team: dict | None = None):

@@ -61,6 +61,7 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
 
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "start " not in again.stdout  # every stage reused
+    assert again.stdout.count("] written ") == 1  # the report once: no "so far" table of a study already trained
 
     more = subprocess.run(cmd + ["--eval-episodes", "4"], capture_output=True, text=True, timeout=600)
     assert more.returncode == 0, more.stdout[-3000:]

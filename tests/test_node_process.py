@@ -3,6 +3,8 @@ SIGINT with an exit status that tells the truth, its errors logged as ROS logs t
 says."""
 
 import re
+import subprocess
+import sys
 import time
 
 import pytest
@@ -22,6 +24,10 @@ def test_a_node_is_ready_in_seconds_and_gone_within_a_second_of_sigint(node, che
     interpreter finalization turns a run that finished every episode into `exited with status -9`."""
     params = {"env_bridge": {"driver": "policy", "levels": EVAL_LEVEL, "episodes": 2},
               "recorder": {"bag": str(tmp_path / "bag")}}.get(node, {"checkpoint": str(checkpoints["last"])})
+    if node in ("skill_node", "policy_node"):  # what any process pays before a model node's own work starts
+        floor = time.monotonic()
+        subprocess.run([sys.executable, "-c", "import torch, rclpy, last_ros.models"], check=True)
+        floor = time.monotonic() - floor
     started = time.monotonic()
     proc = NodeProcess(node, "/life", params)
     wait_for(lambda: any("[INFO]" in x for x in proc.lines), 60, f"{node}'s first line")
@@ -34,8 +40,11 @@ def test_a_node_is_ready_in_seconds_and_gone_within_a_second_of_sigint(node, che
     status = proc.wait(10)
     gone = time.monotonic() - interrupted
     assert gone < 1.0, f"{node} took {gone:.2f} s to exit after SIGINT"
-    if node in ("skill_node", "policy_node"):  # the checkpoint and the sentence encoder included
-        assert ready < 5.0, f"{node} took {ready:.1f} s to start"
+    if node in ("skill_node", "policy_node"):
+        # The checkpoint, the sentence encoder, DDS: 3 s past the imports' floor, measured just before, so the
+        # bound holds beside other load (another pytest-xdist worker) as on a quiet machine, where it is 5 s
+        # in all (docs/BENCHMARKS.md, bench/node_lifecycle.py). Importing sentence-transformers alone cost 7.
+        assert ready < floor + 3.0, f"{node} took {ready:.1f} s to start, {floor:.1f} s of it importing torch"
     if node == "env_bridge":  # two episodes asked for, none played: not a success
         assert status == 1 and any("interrupted before the first episode, waiting for 1 subscriber(s)" in x
                                    for x in proc.lines), proc.lines

@@ -283,3 +283,22 @@ def test_the_fast_tiers_bag_holds_what_the_nodes_record(recorded, demo_bag):
                                                                                r.truncated, r.source)
         for field in ("images", "directions", "actions", "rewards", "final_image"):
             assert np.array_equal(getattr(t, field), getattr(r, field)), (key(t), field)
+
+
+def test_a_recorder_killed_after_closing_its_bag_whole_has_not_failed(recorded):
+    """Under load a recorder can take longer to leave than its caller waits (interpreter and DDS teardown
+    after the bag is closed): the kill then cut short nothing the run needed. A kill before the closing
+    line, or a close that lacks some of the episodes its bridge finished, is a failure as before."""
+    from last_ros.nodes.processes import FINISHED, recorder_failed
+
+    _, bridge, rec = recorded
+    lines = list(rec.lines)
+    finished = int(next(FINISHED.search(x) for x in bridge.lines if FINISHED.search(x)).group(1))
+    closing = next(i for i, x in enumerate(lines) if "bag closed:" in x)
+    assert not recorder_failed(0, lines, killed=False, finished=finished)
+    assert not recorder_failed(-9, lines, killed=True, finished=finished)  # killed in its teardown: stands
+    assert recorder_failed(-9, lines[:closing], killed=True, finished=finished)  # killed before its bag closed
+    assert recorder_failed(-9, lines, killed=True, finished=finished + 1)  # the bag lacks an episode
+    assert recorder_failed(-9, lines, killed=True, finished=None)  # its bridge never said what it finished
+    assert recorder_failed(-9, lines, killed=False, finished=finished)  # a kill not ours: a crash
+    assert recorder_failed(1, lines, killed=False, finished=finished)  # its own failure (a write error)

@@ -198,23 +198,27 @@ def test_our_minilm_gives_sentence_transformers_vectors_bit_for_bit():
     for level in ("BabyAI-GoToLocal-v0", "BabyAI-PutNextLocal-v0", "BabyAI-Synth-v0", "BabyAI-BossLevel-v0"):
         env = make_env(level)
         texts |= {env.reset(seed=seed)[0]["mission"] for seed in range(60)}
-    texts = sorted(texts) + ["", "  go to the red ball ", "Pick up THE key!", "open the door, then " * 80]
-    assert len(texts) > 128  # more than one batch
+    texts = sorted(texts) + ["", "  go to the red ball ", "Pick up THE key!"]
+    assert len(texts) > 128  # more than one batch of the default size
+    # One string past the 256-token limit, in a batch of its own size (8): in one of 128 it pads all 128
+    # strings to 256 tokens, half a minute of each encoder on one thread, for no more of the code
+    long = ["open the door, then " * 80] + texts[:7]
     threads = torch.get_num_threads()
-    # the 256-token string's batch is most of its time: 2 threads where nothing runs beside it, 1 beside
-    # another pytest-xdist worker (more threads than cores spin-wait)
-    torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)
+    torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)  # 1 beside another worker
     try:
-        ours = SentenceEncoder().encode(texts)
+        ours = [SentenceEncoder(batch_size=n).encode(t) for t, n in ((texts, 128), (long, 8))]
         with torch.inference_mode():
             model = SentenceTransformer(str(get_model_path()), device="cpu")
-            new = sorted(set(texts))  # as the encoder asked it
-            ref = dict(zip(new, model.encode(new, batch_size=128, convert_to_numpy=True, normalize_embeddings=True,
-                                             show_progress_bar=False)))
+            ref = {}
+            for t, n in ((texts, 128), (long, 8)):
+                new = sorted(set(t))  # as the encoder asked it
+                ref[n] = dict(zip(new, model.encode(new, batch_size=n, convert_to_numpy=True,
+                                                    normalize_embeddings=True, show_progress_bar=False)))
     finally:
         torch.set_num_threads(threads)
-    mismatched = [t for t, v in zip(texts, ours) if not np.array_equal(v, ref[t])]
-    assert not mismatched, f"{len(mismatched)} of {len(texts)} differ, e.g. {mismatched[:3]}"
+    mismatched = [t for (strings, n), vs in zip(((texts, 128), (long, 8)), ours) for t, v in zip(strings, vs)
+                  if not np.array_equal(v, ref[n][t])]
+    assert not mismatched, f"{len(mismatched)} of {len(texts) + len(long)} differ, e.g. {mismatched[:3]}"
 
 
 def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(demo_bag, tmp_path):

@@ -162,10 +162,10 @@ def _cfg(bag, out, **kw):
 
 @pytest.mark.slow
 def test_a_few_trajectories_overfit(segmented, tmp_path):
-    result = train(_cfg(segmented, tmp_path, epochs=150, batch_size=6, lam=0.01, lr=3e-3), progress=False,
+    result = train(_cfg(segmented, tmp_path, epochs=80, batch_size=6, lam=0.01, lr=3e-3), progress=False,
                    log=lambda *_: None)
     last = result["history"][-1]
-    assert last["acc_q"] >= 0.99, last
+    assert last["acc_q"] >= 0.99, last  # 1.0 over its last 20 epochs (60 reach it at epoch 47)
     assert last["skills_used"] >= 1 and result["kept_skills"]
 
 

@@ -236,7 +236,9 @@ class Experiment:
             self.stage("== 2. segment"), self.segment()
         runs = self.plan.runs()
         table1, study = [r for r in runs if not r["study"]], [r for r in runs if r["study"]]
-        if study:  # Table 1 with App. E's LAST first: a run stopped during the variant study has its table
+        if not all((r["folder"] / "DONE").exists() for r in study):
+            # Table 1 with App. E's LAST first, so a run stopped during the variant study has its table
+            # (once the study is trained, the report below follows at once: it is written once, not twice)
             self.stage(f"== 3. train: Table 1's {len(table1)} runs, then the variant study's {len(study)}")
             self.train(table1)
             self.stage("== 4. validate"), self.evaluate("val", [(r, self.cfg.snapshots) for r in table1])

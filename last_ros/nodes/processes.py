@@ -19,6 +19,7 @@ from pathlib import Path
 
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
+CLOSED = re.compile(r"bag closed: .* \((\d+) messages, (\d+) complete episodes")  # the recorder's last word on its bag
 # the bridge's warning of an episode the policy did not play to its end: no answer, or a restarted node's
 STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
@@ -62,6 +63,7 @@ class NodeProcess:
         self.name = f"{namespace.strip('/') + '/' if namespace else ''}{node}"
         self.lines: list[str] = []
         self.exited: float | None = None
+        self.killed = False  # stop() had to SIGKILL it
         self._log = open(log, "a") if log else None
         self._on_line = on_line
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -106,6 +108,7 @@ class NodeProcess:
             return self.wait(grace)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+            self.killed = True
             return self.wait()
 
 
@@ -146,13 +149,25 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
         say(f"{rec.name} did not get all episodes in 30 s; stopping it")
         rec.stop()
         status = 1
-    if rec.wait() != 0:
+    if recorder_failed(rec.wait(), rec.lines, rec.killed, m and int(m.group(1))):
         status = 1
         error = [x for x in rec.lines if "[ERROR]" in x or "[FATAL]" in x][-1:]  # its own word on why, if it said
         tail = "\n".join(error or rec.lines[-3:])
         say(f"{rec.name} exited with status {rec.proc.returncode}" + (", and its bridge was stopped" if stopped else "")
             + f"\n{tail}")
+    elif rec.proc.returncode != 0:
+        say(f"{rec.name} closed its bag whole, then was slow to exit and was killed: its recording stands")
     return status
+
+
+def recorder_failed(code: int, lines: list[str], killed: bool, finished: int | None) -> bool:
+    """Whether a recorder's run failed. A non-zero exit does, except a kill of ours that came after it
+    closed its bag with every episode its bridge finished: under load a process can take longer to exit
+    than we wait (interpreter and DDS teardown), and what the kill cut short was only that teardown."""
+    if code == 0:
+        return False
+    closed = next((CLOSED.search(x) for x in reversed(lines) if CLOSED.search(x)), None)
+    return not (killed and closed is not None and finished is not None and int(closed.group(2)) >= finished)
 
 
 _signalled: list[int] = []  # the signal that ended the run, as stop_on_signals() saw it
