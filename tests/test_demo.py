@@ -5,6 +5,8 @@ import subprocess
 
 import pytest
 
+from conftest import cli
+
 pytestmark = [pytest.mark.ros, pytest.mark.slow]  # records and evaluates through the nodes
 
 
@@ -29,7 +31,7 @@ def test_last_demo_runs_and_reruns_quickly(tmp_path):
                                                                           "pretrained-last"]
     (film,) = (out / "videos").glob("*.mp4")
     assert f"video                    {film}" in first.stdout
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    again = cli(*cmd)  # reuses every stage, so it starts no node: in this process, as are the refusals below
     assert again.returncode == 0 and "reusing the recording" in again.stdout
     assert "this run   0 episode(s) segmented" in again.stdout and "reusing the evaluation" in again.stdout
     assert again.stdout.rsplit("== summary ==", 1)[1] == table
@@ -38,10 +40,10 @@ def test_last_demo_runs_and_reruns_quickly(tmp_path):
     for change, says in [(["--episodes", "3"], "episodes 2 there, 3 now"), (["--epochs", "3"], "epochs 2 there, 3 now"),
                          (["--levels", "BabyAI-GoToLocal-v0"], "levels ['BabyAI-GoToLocal-v0', 'BabyAI-PickupLoc-v0'] "
                                                               "there, ['BabyAI-GoToLocal-v0'] now")]:
-        r = subprocess.run(cmd + change, capture_output=True, text=True, timeout=60)
+        r = cli(*cmd + change)
         assert r.returncode == 2 and r.stderr.strip() == (
             f"last-demo: {out} holds a demo made with other settings ({says}); delete it to start over, or give "
             "another --out"), (change, r.stdout, r.stderr)
     (out / "demo.json").unlink()  # a folder from before the settings were kept: judged by its recording
-    r = subprocess.run(cmd + ["--episodes", "3"], capture_output=True, text=True, timeout=60)
+    r = cli(*cmd + ["--episodes", "3"])
     assert r.returncode == 2 and "(episodes 2 there, 3 now)" in r.stderr, r.stderr

@@ -28,8 +28,7 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
                                    "--render"],
                            capture_output=True, text=True, timeout=600)
     assert graph.returncode == 0, graph.stdout + graph.stderr[-3000:]
-    local = subprocess.run(base + ["--in-process", "--out", str(tmp_path / "local")], capture_output=True, text=True,
-                           timeout=600)
+    local = cli(*base + ["--in-process", "--out", str(tmp_path / "local")])  # the same code, no new interpreter
     assert local.returncode == 0, local.stdout + local.stderr[-3000:]
     g, i = _rows(tmp_path / "graph"), _rows(tmp_path / "local")
     assert len(g) == 12 and g.keys() == i.keys()

@@ -3,6 +3,7 @@ that reuses every stage, a changed evaluation setting that reruns the evaluation
 added on top of the trained checkpoints."""
 
 import csv
+import re
 import subprocess
 
 import pytest
@@ -35,9 +36,9 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     root, results = tmp_path / "x", tmp_path / "docs" / "RESULTS.md"
     cmd = ["last-experiment", "--quick", "--root", str(root), "--results", str(results), "--methods", "last,bc",
            "--seeds", "1", "--lambdas", "0.1", "--studies", "tau_final=0.5"]
-    bad = subprocess.run(cmd[:-1] + ["tau_finale=0.5"], capture_output=True, text=True, timeout=120)
+    bad = cli(*cmd[:-1] + ["tau_finale=0.5"])  # the refusal and the status run no job: in this process
     assert bad.returncode == 2 and "--studies 'tau_finale=0.5': give setting=value" in bad.stderr
-    before = subprocess.run(cmd + ["--status"], capture_output=True, text=True, timeout=120)
+    before = cli(*cmd + ["--status"])
     assert before.returncode == 0, before.stderr[-2000:]
     assert "record    0 of 1 chunks" in before.stdout and "train     3 jobs: 3 to do" in before.stdout
     assert "evaluate  after validation" in before.stdout and not list(root.glob("demos-*"))
@@ -59,21 +60,19 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     assert (results.parent / "results" / "success.png").read_bytes()[:4] == b"\x89PNG"
     assert (results.parent / "results" / "last_library.png").exists()
 
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    again = cli(*cmd)  # runs no job (or it would fail below): in this process
     assert again.returncode == 0 and "start " not in again.stdout  # every stage reused
     assert again.stdout.count("] written ") == 1  # the report once: no "so far" table of a study already trained
 
-    more = subprocess.run(cmd + ["--eval-episodes", "4"], capture_output=True, text=True, timeout=600)
-    assert more.returncode == 0, more.stdout[-3000:]
-    assert "start eval" in more.stdout and "start train" not in more.stdout and "start val" not in more.stdout
-
+    # another evaluation setting, and online RL added: the evaluation and RL run, nothing before them (that
+    # RL settings leave the evaluations' folders alone: test_options.py)
     rl_flags = ["--rl-tasks", "BabyAI-GoToLocal-v0", "--rl-methods", "last,flat"]
-    rl = subprocess.run(cmd + ["--eval-episodes", "4", *rl_flags],
-                        capture_output=True, text=True, timeout=600)
+    rl = subprocess.run(cmd + ["--eval-episodes", "4", *rl_flags], capture_output=True, text=True, timeout=600)
     assert rl.returncode == 0, rl.stdout[-3000:] + rl.stderr[-3000:]
-    assert "start rl GoToLocal-v0 last-s1" in rl.stdout and "start eval" not in rl.stdout
-    status = subprocess.run(cmd + ["--eval-episodes", "4", *rl_flags, "--status"], capture_output=True, text=True,
-                            timeout=120).stdout
+    assert "start eval" in rl.stdout and "start train" not in rl.stdout and "start val" not in rl.stdout
+    assert "start rl GoToLocal-v0 last-s1" in rl.stdout
+    assert rl.stdout.index("start rl") > max(m.start() for m in re.finditer("done  eval", rl.stdout))
+    status = cli(*cmd + ["--eval-episodes", "4", *rl_flags, "--status"]).stdout
     for line in ("record    1 of 1 chunks", "train     3 jobs: 3 done", "validate  3 jobs: 3 done",
                  "chosen    LAST with", "evaluate  3 jobs: 3 done", "rl        4 jobs: 4 done", "report    "):
         assert line in status, status

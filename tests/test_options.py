@@ -85,6 +85,9 @@ def test_the_plan_runs_what_it_hashed(tmp_path):
     rl = plan.rl_runs(runs, choice)
     before = digest([{"steps": 20_000, "eval_every": 2_000, "eval_episodes": 32}, rl[0]["config"].checkpoint])
     assert rl[0]["folder"] == tmp_path / f"rl-{before}" / "SynthLoc-v0" / "last-s0"  # named as before --rl-max-steps
+    # RL settings name RL's folders only: adding or changing them leaves every evaluation where it is
+    without = Plan(replace(plan.cfg, rl_tasks=[], rl_steps=5, rl_seeds=1))
+    assert all(without.evaluation(k, r, [40]) == plan.evaluation(k, r, [40]) for r in runs for k in ("val", "eval"))
     capped = Plan(replace(plan.cfg, rl_max_steps=64)).rl_runs(runs, choice)[0]
     assert capped["config"].max_steps == 64 and capped["folder"] != rl[0]["folder"]
     for r in rl:

@@ -296,7 +296,7 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     base = ["last-rl", "--checkpoint", str(checkpoints["last"]), "--level", EVAL_LEVEL, "--steps", "360", "--envs",
             "4", "--eval-every", "120", "--eval-episodes", "4", "--updates-per-step", "0.1", "--batch", "32",
             "--max-steps", "24"]  # rounds of at most 4 x 24 steps: some end whole before the grid cuts one
-    whole = subprocess.run(base + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=600)
+    whole = cli(*base, "--out", tmp_path / "whole")  # the kill below needs a process; the whole run does not
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
     log = tmp_path / "cut.log"
@@ -315,7 +315,7 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
     assert re.search(r"last-rl: interrupted; \S+rl_state.pt, written at [\d:]+ \(at the last evaluation\), is kept; "
                      "the same command resumes from it", err), err
-    again = subprocess.run(base + ["--out", str(cut)], capture_output=True, text=True, timeout=600)
+    again = cli(*base, "--out", cut)
     assert again.returncode == 0 and "resuming" in again.stdout, again.stderr[-2000:]
     a, b = (torch.load(d / "rl_state.pt", weights_only=True) for d in (tmp_path / "whole", cut))
     assert a["curve"] == b["curve"] and a["steps"] == b["steps"] == 360  # the budget, exactly
