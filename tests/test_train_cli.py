@@ -54,8 +54,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
     where the rerun's environment gives it another number of CPU threads."""
     cmd = ["last-train", str(segmented), *FAST[:-1]]
     one = {**os.environ, "OMP_NUM_THREADS": "1"}  # as torchrun and last-experiment's jobs set it
-    whole = subprocess.run(cmd + ["--out", str(tmp_path / "whole"), "--no-progress"], capture_output=True, text=True,
-                           timeout=300, env=one)
+    whole = cli(*cmd, "--out", tmp_path / "whole", "--no-progress")  # in this process, on its one thread
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
     # First a kill -9 while the first checkpoint is being written: the rerun starts over from nothing.
@@ -219,7 +218,8 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
         r = cli(*base, *change)
         assert r.returncode == 2 and says in r.stderr and "--no-resume" in r.stderr, (change, r.stderr[-800:])
         assert "Traceback" not in r.stderr
-    assert all(torch.equal(before[n], _weights(out)[n]) for n in before)  # nothing was touched
+    after = _weights(out)  # once: a load per tensor compared took 36 s
+    assert all(torch.equal(before[n], after[n]) for n in before)  # nothing was touched
     # the same settings resume (here: finished, so nothing more to do), wherever the data is read from
     moved = tmp_path / "moved"
     import shutil

@@ -282,13 +282,13 @@ def model_parameters(checkpoint: str, greedy: str) -> dict:
 def load_checkpoint_parameter(path: str, device: str, window: int = 0):
     """The `checkpoint` parameter as a last_ros.agent.Checkpoint, ready to act at once (the sentence
     encoder loaded, so the first new mission does not stall the loop); a bad one is a ParameterError."""
+    if not path:  # before importing torch: a forgotten parameter is said at once, not seconds later
+        raise ParameterError("parameter checkpoint: required (a checkpoint.pt written by last-train)")
     import torch
 
     from ..agent import Checkpoint
     from ..models.checkpoint import CheckpointError, device_problem
 
-    if not path:
-        raise ParameterError("parameter checkpoint: required (a checkpoint.pt written by last-train)")
     if device_problem(device):
         raise ParameterError(f"parameter device={device!r}: {device_problem(device)}")
     torch.set_num_threads(1)  # one step of a small net: threads cost more than they give, beside other nodes
