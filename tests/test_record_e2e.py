@@ -289,11 +289,11 @@ def test_a_recorder_killed_after_closing_its_bag_whole_has_not_failed(recorded):
     """Under load a recorder can take longer to leave than its caller waits (interpreter and DDS teardown
     after the bag is closed): the kill then cut short nothing the run needed. A kill before the closing
     line, or a close that lacks some of the episodes its bridge finished, is a failure as before."""
-    from last_ros.nodes.processes import FINISHED, recorder_failed
+    from last_ros.nodes.processes import FINISHED, last_match, recorder_failed
 
     _, bridge, rec = recorded
     lines = list(rec.lines)
-    finished = int(next(FINISHED.search(x) for x in bridge.lines if FINISHED.search(x)).group(1))
+    finished = int(last_match(FINISHED, bridge.lines).group(1))
     closing = next(i for i, x in enumerate(lines) if "bag closed:" in x)
     assert not recorder_failed(0, lines, killed=False, finished=finished)
     assert not recorder_failed(-9, lines, killed=True, finished=finished)  # killed in its teardown: stands

@@ -203,20 +203,21 @@ def test_our_minilm_gives_sentence_transformers_vectors_bit_for_bit():
     # One string past the 256-token limit, in a batch of its own size (8): in one of 128 it pads all 128
     # strings to 256 tokens, half a minute of each encoder on one thread, for no more of the code
     long = ["open the door, then " * 80] + texts[:7]
+    cases = [(texts, 128), (long, 8)]  # (strings, batch size)
     threads = torch.get_num_threads()
     torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)  # 1 beside another worker
     try:
-        ours = [SentenceEncoder(batch_size=n).encode(t) for t, n in ((texts, 128), (long, 8))]
+        ours = [SentenceEncoder(batch_size=n).encode(t) for t, n in cases]
         with torch.inference_mode():
             model = SentenceTransformer(str(get_model_path()), device="cpu")
             ref = {}
-            for t, n in ((texts, 128), (long, 8)):
+            for t, n in cases:
                 new = sorted(set(t))  # as the encoder asked it
                 ref[n] = dict(zip(new, model.encode(new, batch_size=n, convert_to_numpy=True,
                                                     normalize_embeddings=True, show_progress_bar=False)))
     finally:
         torch.set_num_threads(threads)
-    mismatched = [t for (strings, n), vs in zip(((texts, 128), (long, 8)), ours) for t, v in zip(strings, vs)
+    mismatched = [t for (strings, n), vs in zip(cases, ours) for t, v in zip(strings, vs)
                   if not np.array_equal(v, ref[n][t])]
     assert not mismatched, f"{len(mismatched)} of {len(texts) + len(long)} differ, e.g. {mismatched[:3]}"
 

@@ -54,7 +54,8 @@ def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):
     where the rerun's environment gives it another number of CPU threads."""
     cmd = ["last-train", str(segmented), *FAST[:-1]]
     one = {**os.environ, "OMP_NUM_THREADS": "1"}  # as torchrun and last-experiment's jobs set it
-    whole = cli(*cmd, "--out", tmp_path / "whole", "--no-progress")  # in this process, on its one thread
+    whole = subprocess.run(cmd + ["--out", str(tmp_path / "whole"), "--no-progress"], capture_output=True, text=True,
+                           timeout=300, env=one)  # a process: on one thread whatever the caller's OMP_NUM_THREADS
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
     # First a kill -9 while the first checkpoint is being written: the rerun starts over from nothing.

@@ -19,7 +19,7 @@ from pathlib import Path
 
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
-CLOSED = re.compile(r"bag closed: .* \((\d+) messages, (\d+) complete episodes")  # the recorder's last word on its bag
+CLOSED = re.compile(r"bag closed: .* \(\d+ messages, (\d+) complete episodes")  # the recorder's last word on its bag
 # the bridge's warning of an episode the policy did not play to its end: no answer, or a restarted node's
 STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
@@ -132,7 +132,7 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
         status = 1
         say(f"{bridge.name} exited with status {bridge.proc.returncode}")
         rec.stop()  # nothing more will come; it keeps what it has
-    m = next((FINISHED.search(x) for x in reversed(bridge.lines) if FINISHED.search(x)), None)
+    m = last_match(FINISHED, bridge.lines)
     deadline = time.monotonic() + 30
     while rec.poll() is None and time.monotonic() < deadline:
         if m is not None and recorded() >= int(m.group(1)):
@@ -166,8 +166,13 @@ def recorder_failed(code: int, lines: list[str], killed: bool, finished: int | N
     than we wait (interpreter and DDS teardown), and what the kill cut short was only that teardown."""
     if code == 0:
         return False
-    closed = next((CLOSED.search(x) for x in reversed(lines) if CLOSED.search(x)), None)
-    return not (killed and closed is not None and finished is not None and int(closed.group(2)) >= finished)
+    closed = last_match(CLOSED, lines)
+    return not (killed and closed is not None and finished is not None and int(closed.group(1)) >= finished)
+
+
+def last_match(pattern: re.Pattern, lines: list[str]) -> re.Match | None:
+    """The match of `pattern` in the last of a node's output lines that has one."""
+    return next(filter(None, map(pattern.search, reversed(lines))), None)
 
 
 _signalled: list[int] = []  # the signal that ended the run, as stop_on_signals() saw it
