@@ -8,11 +8,15 @@ over `--iterations` iterations after one warm-up iteration:
             pi_psi's step and pi's step (pi's share is timed around agent.low.step, which is what a
             frozen pi costs); with `minigrid`, the environments make their observations with minigrid's
             own gen_obs instead of envs.babyai.agent_view (as the loop did before agent_view)
-  update    for each of `--configs` (TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:minigrid]], e.g.
+  update    for each of `--configs` (TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:MORE...]], e.g.
             all:0.02:8:8:minigrid, the first loop: whole padded episodes, every weight, minigrid's
-            observations; heads:0.25:256:16, single transitions on the frozen trunk's stored state), its
-            gradient steps per collected step on its own replay of its own episodes; storing them (the
-            trunk pass of --tune heads) counts as its update time
+            observations; heads:0.25:256:16, single transitions on the frozen trunk's stored state;
+            all:0.25:8:16:window16:span32, spans of 32 steps of episodes with the history a 16-step
+            attention window lets reach them, last-rl's --window and --update-span), its gradient steps per
+            collected step on its own replay of its own episodes; storing them (the trunk pass of --tune
+            heads) counts as its update time
+
+With `--method flat` (a BC checkpoint), the learner is last-rl's flat SAC from scratch over actions.
 
 Each configuration's figure is collected environment steps over the wall time of collection and its
 updates, in the same iterations (interleaved, so the machine's load hits all alike); the ratio to the
@@ -46,8 +50,11 @@ def main() -> int:
     ap.add_argument("--envs", type=int, default=8, help="episodes at once where a configuration gives no ENVS")
     ap.add_argument("--max-steps", type=int, default=256)
     ap.add_argument("--configs", default="all:0.02:8:8:minigrid,heads:0.25:256:8,heads:0.25:256:16,heads:1:256:16",
-                    help="TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:minigrid]], comma-separated; the first is the baseline "
-                         "of the ratios")
+                    help="TUNE:UPDATES_PER_STEP:BATCH[:ENVS[:MORE...]] (MORE: minigrid, windowN, spanN), "
+                         "comma-separated; the first is the baseline of the ratios")
+    ap.add_argument("--method", default="hierarchical", choices=("hierarchical", "flat"),
+                    help="hierarchical: pi_psi over the checkpoint's skills; flat: SAC over actions from scratch "
+                         "(a BC checkpoint)")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--loop-steps", type=int, default=3000, help="budget of each whole-loop run (0: skip them)")
@@ -56,24 +63,29 @@ def main() -> int:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
-    from last_ros.agent import Checkpoint
+    from last_ros.agent import Agent, Checkpoint
     from last_ros.envs import Episode
     from last_ros.envs.levels import rl_seeds
     from last_ros.evaluate.rollout import run_episodes
     from last_ros.rl import HighLevelSAC, episode_record
-    from last_ros.rl.loop import RLConfig
+    from last_ros.rl.loop import RLConfig, _policy_and_prior
 
     torch.set_num_threads(args.threads)
-    ckpt = Checkpoint(args.checkpoint)
-    ckpt.goals.warm()
-    configs = []
+    configs, names, learners, ckpts = [], [], [], {}
     for c in args.configs.split(","):
         tune, ratio, batch, *rest = c.split(":")
-        configs.append((tune, float(ratio), int(batch), int(rest[0]) if rest else args.envs,
-                        len(rest) > 1 and rest[1] == "minigrid"))
-    names = [f"{t}:{u:g}:{b}:{e}" + (":minigrid" if m else "") for t, u, b, e, m in configs]
-    learners = [HighLevelSAC(ckpt.models["p"], ckpt.kept, RLConfig(), tune=t) for t, *_ in configs]
-    replays = [sac.new_replay(100_000) for sac in learners]
+        more = rest[1:]
+        window = next((int(m[6:]) for m in more if m.startswith("window")), 0)
+        span = next((int(m[4:]) for m in more if m.startswith("span")), 0)
+        configs.append((tune, float(ratio), int(batch), int(rest[0]) if rest else args.envs, "minigrid" in more))
+        names.append(c)
+        if window not in ckpts:
+            ckpts[window] = Checkpoint(args.checkpoint, window=window or None)
+        cfg = RLConfig(checkpoint=str(args.checkpoint), method=args.method, tune=tune, update_span=span, window=window)
+        start, kept, prior = _policy_and_prior(cfg, ckpts[window])
+        learners.append((HighLevelSAC(start, kept, cfg, prior=prior, tune=tune), ckpts[window]))
+    next(iter(ckpts.values())).goals.warm()
+    replays = [sac.new_replay(100_000) for sac, _ in learners]
 
     def minigrid_episode():  # minigrid's own observations: the instance's agent_view hook removed
         episode = Episode(args.level, args.max_steps)
@@ -83,8 +95,8 @@ def main() -> int:
     rows = []
     for it in range(args.iterations + 1):
         row = {}
-        for name, (tune, ratio, batch, envs, minigrid), sac, replay in zip(names, configs, learners, replays):
-            agent = ckpt.agent(envs, greedy=False, p=sac.actor)
+        for name, (tune, ratio, batch, envs, minigrid), (sac, ckpt), replay in zip(names, configs, learners, replays):
+            agent = Agent(ckpt, envs, False, sac.actor, primitive=args.method == "flat")
             pi_time = [0.0]
             step = agent.low.step
 
@@ -134,7 +146,9 @@ def main() -> int:
         print(f"  {name:26s} {rate:6.0f} environment steps/s ({rel:.2f}x the first); collection alone {collect:.0f} "
               f"steps/s (pi {pi_share:.0%} of it); {per_update * 1000:.1f} ms per update, updates {share:.0%} of "
               f"the time")
-    if args.loop_steps:
+    if args.loop_steps and args.method == "flat":
+        print("the whole-loop runs are hierarchical (over the graph: skill nodes); skipped with --method flat")
+    elif args.loop_steps:
         summary["loop"] = loops(args, configs[-1])
     if args.json:
         args.json.write_text(json.dumps(summary, indent=1))

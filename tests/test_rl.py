@@ -171,10 +171,10 @@ def test_before_actor_after_only_the_critics_learn(bandit_checkpoint, tmp_path):
 
 
 def _episode(n: int, terminated: bool, G) -> dict:
-    """A replay record of n random steps over skills 0 and 2 (of 3), rewards 0 .. n-1."""
+    """A replay record of n random steps over skills 0 and 2 (of 3), rewards 0 .. n-1 (each step's index)."""
     return {"images": torch.randint(0, 3, (n + 1, 7, 7, 3), dtype=torch.uint8),
             "directions": torch.randint(0, 4, (n + 1,)), "actions": torch.randint(0, 7, (n,)),
-            "skills": torch.tensor([0, 0, 2, 2, 0][:n]), "rewards": torch.arange(n).float(),
+            "skills": torch.tensor([0, 0, 2, 2, 0] * (n // 5 + 1))[:n], "rewards": torch.arange(n).float(),
             "terminated": terminated, "goal": G}
 
 
@@ -223,6 +223,66 @@ def test_targets_keep_the_intra_option_bookkeeping(n_step):
             rewards = sum(c.gamma ** i * float(t + i) for i in range(ahead))  # r_t = t in _episode
             want = rewards + (0.0 if cut else c.gamma ** ahead * float(u))
             assert abs(y[b, t].item() - want) < 1e-5, (b, t, y[b, t].item(), want)
+
+
+def test_spans_of_episodes_give_what_whole_episodes_give_at_their_steps():
+    """--update-span: a span with the history the attention window lets reach it gives the whole episode's
+    distributions, Q values and targets at every step of the span (first steps, n-step returns, terminated
+    and time-limited ends included), and one step less of history does not."""
+    from last_ros.models.transformers import CausalEncoder, ModelConfig
+    from last_ros.rl import HighLevelSAC, Replay, collate_episodes
+    from last_ros.rl.loop import RLConfig
+    from last_ros.rl.replay import collate_spans
+
+    torch.manual_seed(3)
+    p = CausalEncoder(ModelConfig(**{**SMALL_MODEL, "n_layers": 2}, K=3, window=4))
+    sac = HighLevelSAC(p, [0, 2], RLConfig(alpha_1=0.5, alpha_2=0.3, gamma=0.9, temperature=2.0, n_step=3,
+                                           update_span=6), tune="all")
+    assert sac.context == 2 * (4 - 1) + 1
+    for q in (*sac.targets, *sac.critics):  # Q heads away from 0
+        torch.nn.init.normal_(q.k_head[-1].bias)
+    G = F.normalize(torch.randn(384), dim=0)
+    records = [_episode(20, True, G), _episode(17, False, G), _episode(3, True, G)]  # told apart by length
+    replay = Replay(1000)
+    for r in records:
+        replay.add(r)
+
+    def per_step(episodes, batch):
+        """[(row, (episode length, step), log pi(beta), log pi(k), Q_1, Q_2 and y there)] at the batch's loss
+        steps (r_t = t names the step; an episode may be drawn twice)."""
+        with torch.no_grad():
+            t = sac._terms(batch)
+            y = sac._y(t)
+        rows = torch.arange(len(episodes)).unsqueeze(1).expand_as(batch["mask"])[batch["mask"]].tolist()
+        steps = batch["rewards"][batch["mask"]].long().tolist()
+        return [(row, (len(episodes[row]["actions"]), step),
+                 torch.cat([t["log_beta"][i], t["log_k"][i], t["q"][0][i], t["q"][1][i], y[i:i + 1]]))
+                for i, (row, step) in enumerate(zip(rows, steps))]
+
+    whole = {name: v for _, name, v in per_step(records, collate_episodes(records, 3, "cpu"))}
+    assert len(whole) == 40
+    seen, cut = set(), 0
+    for _ in range(30):
+        episodes = replay.sample(4, sac.generator, by_length=True)
+        state = sac.generator.get_state()
+        got = per_step(episodes, collate_spans(episodes, 6, sac.context, 3, sac.generator, 3, "cpu"))
+        assert 0 < len(got) <= 4 * 6
+        for _, name, values in got:
+            assert torch.allclose(values, whole[name], atol=1e-5), (name, values, whole[name])
+        seen |= {name for _, name, _ in got}
+        sac.generator.set_state(state)  # the same spans with one step less of history before them
+        batch = collate_spans(episodes, 6, sac.context - 1, 3, sac.generator, 3, "cpu")
+        firsts = {}  # each span's first step: where it is late enough, the crop cut its history
+        for row, name, values in per_step(episodes, batch):
+            firsts.setdefault(row, (name, values))
+        cuts = [(name, v) for name, v in firsts.values() if name[1] >= sac.context]
+        assert all(not torch.allclose(v, whole[name], atol=1e-5) for name, v in cuts), cuts
+        cut += len(cuts)
+    assert {(3, 0), (20, 19), (17, 16)} <= seen  # a first step, a terminated end and a time limit's end
+    assert cut >= 12
+    batch = sac.sample(replay, 4, "cpu")  # what an update replays: 4 spans, only their steps counted
+    assert int(batch["mask"].sum()) <= 4 * 6 and batch["mask"].shape[1] <= 6 + sac.context + 3
+    sac.update(batch)
 
 
 def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
@@ -390,18 +450,20 @@ def _action_probs(path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["bc", "flat"])
-def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_path, method):
+@pytest.mark.parametrize("method, more", [("bc", {}), ("flat", {}), ("flat", {"window": 3, "update_span": 2})])
+def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_path, method, more):
     """BC fine-tuned with SAC (kept near BC) and SAC from scratch learn the paying action; the result is a BC
-    checkpoint that policy_node runs."""
+    checkpoint that policy_node runs, with the attention window it learned with."""
+    from last_ros.models.checkpoint import load_checkpoint
     from last_ros.rl.loop import RLConfig, train_rl
 
     cfg = RLConfig(checkpoint=str(bc_bandit_checkpoint), method=method, level=EVAL_LEVEL, out=str(tmp_path / "rl"),
                    steps=480, envs=8, batch=16, updates_per_step=0.25, eval_every=480, eval_episodes=8, lr=1e-3,
-                   critic_lr=1e-3)
+                   critic_lr=1e-3, **more)
     result = train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(1.0))
     assert result["curve"][-1]["success"] == 1.0
     assert _action_probs(result["checkpoint"])[1] > 0.9
+    assert load_checkpoint(result["checkpoint"])["model_config"]["window"] == more.get("window", 8)
 
 
 @pytest.mark.ros
@@ -432,6 +494,8 @@ def test_collection_over_the_graph_feeds_the_learner_and_the_skill_nodes_follow_
     (["--temperature", "0"], "--temperature 0.0: must be a finite number > 0"),
     (["--lr", "nan"], "--lr nan: must be a finite number > 0"),
     (["--device", "tpu"], "--device tpu: not a torch device"),
+    (["--window", "-1"], "--window -1: must be >= 0"),
+    (["--update-span", "32"], "--update-span 32: spans of episodes are for --tune all"),
 ])
 def test_impossible_rl_settings_are_refused_before_anything_runs(flags, says, tmp_path):
     r = cli("last-rl", "--checkpoint", tmp_path / "none.pt", "--level", "BabyAI-GoToLocal-v0", "--out", tmp_path / "o",

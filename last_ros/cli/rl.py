@@ -19,7 +19,7 @@ def main(argv=None) -> int:
 
     stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
 
-    from ..rl.loop import RLConfig, train_rl
+    from ..rl.loop import RLConfig, resolved_tune, train_rl
 
     ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
@@ -40,6 +40,10 @@ def main(argv=None) -> int:
                      "max_steps", "workers"):
             if getattr(cfg, name) < 1:
                 raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 1")
+        for name in ("window", "update_span"):  # 0: off
+            if getattr(cfg, name) < 0:
+                raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 0 (0: off)")
+        resolved_tune(cfg)
         import math
 
         bounds = {"updates_per_step": (0, False), "alpha_1": (0, True), "alpha_2": (0, True), "target_kl": (0, True),

@@ -65,7 +65,12 @@ class RLConfig:
                                "episodes); auto: heads, but all for --method flat, which has no trunk to keep",
                        choices=("auto", "heads", "all"))
     batch: int = option(256, "replayed transitions per gradient step (--tune heads)")
-    batch_episodes: int = option(8, "replayed whole episodes per gradient step (--tune all)")
+    batch_episodes: int = option(8, "replayed whole episodes (or spans, --update-span) per gradient step (--tune all)")
+    update_span: int = option(0, "--tune all: replay a span of this many steps of each episode, with the history "
+                                 "before it that the attention window lets reach it, instead of the whole "
+                                 "episode: the same values there, at a cost bounded by --window; 0: whole episodes")
+    window: int = option(0, "causal attention span in steps of the networks that act and learn (0: the "
+                            "checkpoint's); it stays in the policy's checkpoint")
     updates_per_step: float = option(0.25, "gradient steps per collected environment step")
     replay: int = option(100_000, "replay capacity in steps")
     eval_every: int = option(5_000, "environment steps between evaluations")
@@ -104,13 +109,11 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     out = Path(cfg.out)
     held = hold(out, "last-rl")  # noqa: F841 (held while this runs: a second last-rl on it is refused)
     torch.manual_seed(cfg.seed)
-    ckpt = Checkpoint(cfg.checkpoint, cfg.device)
+    tune = resolved_tune(cfg)
+    ckpt = Checkpoint(cfg.checkpoint, cfg.device, window=cfg.window or None)
     if cfg.graph and cfg.method != "hierarchical":
         raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
     start, kept, prior = _policy_and_prior(cfg, ckpt)
-    tune = ("all" if cfg.method == "flat" else "heads") if cfg.tune == "auto" else cfg.tune
-    if cfg.method == "flat" and tune != "all":
-        raise ValueError("--method flat learns from scratch: its trunk must learn too (--tune all)")
     sac = HighLevelSAC(start, kept, cfg, prior=prior, tune=tune)
     batch_size = cfg.batch if tune == "heads" else cfg.batch_episodes
     flat = cfg.method != "hierarchical"
@@ -242,6 +245,17 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     return {"curve": curve, "train": rounds, "checkpoint": str(out / "checkpoint.pt"), "timeline": timeline}
 
 
+def resolved_tune(cfg: RLConfig) -> str:
+    """What learns ("heads" or "all"), --tune auto resolved; ValueError for settings that contradict it."""
+    tune = ("all" if cfg.method == "flat" else "heads") if cfg.tune == "auto" else cfg.tune
+    if cfg.method == "flat" and tune != "all":
+        raise ValueError("--method flat learns from scratch: its trunk must learn too (--tune all)")
+    if cfg.update_span and tune != "all":
+        raise ValueError(f"--update-span {cfg.update_span}: spans of episodes are for --tune all; --tune heads "
+                         "replays single transitions")
+    return tune
+
+
 def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
     """(the policy pi_psi starts from, the skills it chooses among, the prior it is kept near)."""
     import copy
@@ -343,6 +357,8 @@ def _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkp
     else:  # the flat policy where BC's pi was
         replaced = {f"pi.{k}": v for k, v in sac.actor.policy.state_dict().items()}
     policy["models"] = {**policy["models"], **replaced}
+    if cfg.window:  # the span it learned to act with
+        policy["model_config"] = {**policy["model_config"], "window": cfg.window}
     policy["rl"] = {"from": str(ckpt.path), "level": cfg.level, "steps": steps, "updates": sac.updates,
                     "success": curve[-1]["success"] if curve else None}
     save_checkpoint(out / "checkpoint.pt", policy)

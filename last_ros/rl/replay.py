@@ -21,8 +21,14 @@ class Replay:
         while self.steps > self.capacity and len(self.episodes) > 1:
             self.steps -= len(self.episodes.pop(0)["actions"])
 
-    def sample(self, n: int, generator: torch.Generator) -> list[dict]:
-        idx = torch.randint(len(self.episodes), (n,), generator=generator).tolist()
+    def sample(self, n: int, generator: torch.Generator, by_length: bool = False) -> list[dict]:
+        """`n` episodes drawn uniformly, or in proportion to their steps (`by_length`: one span of each is
+        replayed, and each stored step is then as likely to be in the batch as SAC's uniform sampling makes it)."""
+        if by_length:
+            weights = torch.tensor([len(e["actions"]) for e in self.episodes], dtype=torch.float)
+            idx = torch.multinomial(weights, n, replacement=True, generator=generator).tolist()
+        else:
+            idx = torch.randint(len(self.episodes), (n,), generator=generator).tolist()
         return [self.episodes[i] for i in idx]
 
     def state(self) -> dict:
@@ -64,6 +70,31 @@ def collate_episodes(eps: list[dict], K: int, device) -> dict:
              "G": torch.stack([e["goal"] for e in eps])}
     batch = {n: v.to(device) for n, v in batch.items()}
     batch["net_mask"] = torch.ones(B, T + 1, dtype=torch.bool, device=device)  # causal nets: padding never read
+    return batch
+
+
+def collate_spans(eps: list[dict], span: int, context: int, n_step: int, generator: torch.Generator, K: int,
+                  device) -> dict:
+    """collate_episodes over one span of `span` steps of each episode (where it starts drawn uniformly),
+    cropped to the `context` steps before it that a causal network of that reach reads there and the n_step
+    after it that the targets bootstrap from, with only the span's steps in `mask`. The networks then give
+    at those steps exactly what they give on the whole episode (and what acting computes), at the cost of
+    span + context steps. An episode no longer than `span` is its own span."""
+    crops, spans = [], []
+    for e in eps:
+        n = len(e["actions"])
+        start = int(torch.randint(max(n - span, 0) + 1, (1,), generator=generator))
+        stop = min(start + span, n)
+        first, end = max(start - context, 0), min(stop - 1 + n_step, n)  # rows first .. end, the final observation
+        crops.append({"images": e["images"][first:end + 1], "directions": e["directions"][first:end + 1],
+                      "actions": e["actions"][first:end], "skills": e["skills"][first:end],
+                      "rewards": e["rewards"][first:end], "terminated": e["terminated"] and end == n,
+                      "goal": e["goal"]})  # a crop short of the end bootstraps there: never terminated
+        spans.append((start - first, stop - first))
+    batch = collate_episodes(crops, K, device)
+    lo, hi = torch.tensor(spans, device=device).T.unsqueeze(-1)
+    steps = torch.arange(batch["mask"].shape[1], device=device)
+    batch["mask"] &= (steps >= lo) & (steps < hi)
     return batch
 
 

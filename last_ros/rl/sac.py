@@ -27,7 +27,9 @@ trains pi_psi's two heads on it, with the critics as Q heads on the same trunk s
 replayed step is computed once, when its episode is stored (Transitions), and an update is SAC's usual
 one over single transitions sampled uniformly. "all" trains every weight, with whole-transformer critics
 that start from p's trunk: the replay holds whole episodes and a batch is a padded set of them, as in
-training, at about 80 times the cost of an update (docs/BENCHMARKS.md).
+training, at about 80 times the cost of an update (docs/BENCHMARKS.md); or, with an `update_span`, one span
+of each with the history before it that the networks' attention window lets reach it (rl/replay.py
+collate_spans): the same values at those steps, at a cost bounded by the window instead of the episode.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import torch.nn.functional as F
 
 from ..models.transformers import previous_skill
 from ..tvi.objective import categorical_kl
-from .replay import PRIOR_FIELDS, Replay, Transitions, collate_episodes
+from .replay import PRIOR_FIELDS, Replay, Transitions, collate_episodes, collate_spans
 
 
 class ActionChoice(torch.nn.Module):
@@ -135,6 +137,10 @@ class HighLevelSAC:
         self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=cfg.temperature_lr) if learned else None
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.updates = 0
+        # what reaches step t of a causal network: each layer attends to the window - 1 steps before, and one
+        # step more, since the first step of a crop reads "no previous action or skill yet"
+        net = self.actor.cfg
+        self.context = net.n_layers * (net.window - 1) + 1
 
     # -- replay --------------------------------------------------------------------------------------------
     def new_replay(self, capacity: int):
@@ -170,10 +176,14 @@ class HighLevelSAC:
         replay.add({n: v.cpu() for n, v in steps.items()})
 
     def sample(self, replay, n: int, device) -> dict:
-        """A batch of `n` transitions ("heads") or `n` padded whole episodes ("all")."""
+        """A batch of `n` transitions ("heads"), or of `n` padded whole episodes or spans of episodes ("all")."""
         if self.tune == "heads":
             return replay.sample(n, self.generator, device)
-        return collate_episodes(replay.sample(n, self.generator), self.actor.cfg.K, device)
+        K, span = self.actor.cfg.K, self.coef.update_span
+        if span:
+            return collate_spans(replay.sample(n, self.generator, by_length=True), span, self.context,
+                                 self.coef.n_step, self.generator, K, device)
+        return collate_episodes(replay.sample(n, self.generator), K, device)
 
     # -- the quantities of the objective ------------------------------------------------------------------
     def _inputs(self, batch):
