@@ -290,7 +290,7 @@ def test_the_lifecycle_manager_brings_nodes_up_in_order_and_names_the_one_that_f
     try:
         up = NodeProcess("lifecycle_manager", "/lm", {"node_names": ["skill_node", "policy_node"]})
         bad = NodeProcess("lifecycle_manager", "/lm2", {"node_names": "policy_node"})
-        assert exits(up, 120, "bringing up /lm") == 0 and "active: skill_node, policy_node" in up.lines[-1]
+        assert exits(up, 120, "bringing up /lm") == 0 and "active: skill_node, policy_node" in up.lines[-2]
         assert exits(bad, 120, "bringing up /lm2") == 1
         assert "policy_node failed to configure: it is unconfigured (its log says why)" in "\n".join(bad.lines)
         assert any("[ERROR]" in x and "not a loadable checkpoint" in x for x in nodes[2].lines)

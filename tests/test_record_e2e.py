@@ -285,20 +285,25 @@ def test_the_fast_tiers_bag_holds_what_the_nodes_record(recorded, demo_bag):
             assert np.array_equal(getattr(t, field), getattr(r, field)), (key(t), field)
 
 
-def test_a_recorder_killed_after_closing_its_bag_whole_has_not_failed(recorded):
-    """Under load a recorder can take longer to leave than its caller waits (interpreter and DDS teardown
-    after the bag is closed): the kill then cut short nothing the run needed. A kill before the closing
-    line, or a close that lacks some of the episodes its bridge finished, is a failure as before."""
-    from last_ros.nodes.processes import FINISHED, last_match, recorder_failed
+def test_a_node_killed_after_declaring_its_status_exits_with_it(recorded):
+    """Every node logs the status it will exit with once its work is closed, before its teardown (DDS, the
+    interpreter), which under load can take longer than its caller waits: a kill of ours after that line
+    cut short nothing the run needed, and the declared status stands. A kill before it, or one not ours
+    (a crash), is the process's status as before."""
+    from last_ros.nodes.processes import DECLARED, exit_status
 
     _, bridge, rec = recorded
+    for node in (bridge, rec):
+        declared = [i for i, x in enumerate(node.lines) if DECLARED.search(x)]
+        assert len(declared) == 1 and node.lines[declared[0]].endswith("exiting with status 0"), node.lines[-3:]
     lines = list(rec.lines)
-    finished = int(last_match(FINISHED, bridge.lines).group(1))
     closing = next(i for i, x in enumerate(lines) if "bag closed:" in x)
-    assert not recorder_failed(0, lines, killed=False, finished=finished)
-    assert not recorder_failed(-9, lines, killed=True, finished=finished)  # killed in its teardown: stands
-    assert recorder_failed(-9, lines[:closing], killed=True, finished=finished)  # killed before its bag closed
-    assert recorder_failed(-9, lines, killed=True, finished=finished + 1)  # the bag lacks an episode
-    assert recorder_failed(-9, lines, killed=True, finished=None)  # its bridge never said what it finished
-    assert recorder_failed(-9, lines, killed=False, finished=finished)  # a kill not ours: a crash
-    assert recorder_failed(1, lines, killed=False, finished=finished)  # its own failure (a write error)
+    assert closing < declared[0]  # its bag was closed before it declared
+    assert exit_status(0, lines, killed=False) == 0
+    assert exit_status(-9, lines, killed=True) == 0  # killed in its teardown: stands
+    assert exit_status(-9, lines[:declared[0]], killed=True) == -9  # killed before it said
+    assert exit_status(-9, lines, killed=False) == -9  # a kill not ours: a crash
+    assert exit_status(1, lines, killed=False) == 1  # its own failure (a write error)
+    failed = [*lines[:declared[0]], lines[declared[0]].replace("status 0", "status 1")]
+    assert exit_status(-9, failed, killed=True) == 1
+    assert exit_status(None, lines, killed=False) is None  # still running

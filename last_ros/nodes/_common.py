@@ -19,6 +19,7 @@ from rclpy.timer import Timer
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import contract
+from .processes import exit_line
 
 
 def qos_profile(topic: str) -> QoSProfile:
@@ -384,11 +385,15 @@ def run(node_class, args=None) -> int:
         node.trigger_activate()
     executor = make_executor()
     executor.add_node(node)
+    ended = False  # the spin ended, not a crash in a callback
     try:
         while not stop and not node.done:
             executor.spin_once(timeout_sec=0.1)
+        ended = True
     finally:
         node.finish()  # may set the status: an interrupted run says so
+        if ended:  # before the teardown, which under load can take longer than a supervisor waits
+            node.get_logger().info(exit_line(node.status))
         executor.remove_node(node)
         executor.shutdown()
         node.destroy_node()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
-CLOSED = re.compile(r"bag closed: .* \(\d+ messages, (\d+) complete episodes")  # the recorder's last word on its bag
+DECLARED = re.compile(r"\]: exiting with status (-?\d+)$")  # every node's last word before its teardown
 # the bridge's warning of an episode the policy did not play to its end: no answer, or a restarted node's
 STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
@@ -102,14 +102,34 @@ class NodeProcess:
             self.proc.send_signal(signal.SIGINT)
 
     def stop(self, grace: float = 10.0) -> int:
-        """SIGINT, then SIGKILL if it has not exited within `grace` seconds."""
+        """SIGINT, then SIGKILL if it has not exited within `grace` seconds; its `status`."""
         self.interrupt()
         try:
-            return self.wait(grace)
+            self.wait(grace)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.killed = True
-            return self.wait()
+            self.wait()
+        return self.status
+
+    @property
+    def status(self) -> int | None:
+        """Its exit status (None while it runs); see exit_status."""
+        return exit_status(self.proc.poll(), self.lines, self.killed)
+
+
+def exit_line(status: int) -> str:
+    """What a node logs once its work is closed (nodes/_common.run), before its teardown."""
+    return f"exiting with status {status}"
+
+
+def exit_status(code: int | None, lines: list[str], killed: bool) -> int | None:
+    """A node's exit status: its process's, except where our stop() killed it after it logged the status
+    it would exit with (exit_line): then its work was closed (bag, statistics) and the kill cut short only
+    its teardown (DDS, the interpreter), which under load can outlast the grace; the declared status
+    stands."""
+    declared = last_match(DECLARED, lines) if killed and code is not None else None
+    return int(declared.group(1)) if declared else code
 
 
 def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], int], say=None) -> int:
@@ -128,9 +148,10 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
             break
         time.sleep(0.05)
     status = 0
-    if bridge.wait() != 0 and not stopped:
+    bridge.wait()
+    if bridge.status != 0 and not stopped:
         status = 1
-        say(f"{bridge.name} exited with status {bridge.proc.returncode}")
+        say(f"{bridge.name} exited with status {bridge.status}")
         rec.stop()  # nothing more will come; it keeps what it has
     m = last_match(FINISHED, bridge.lines)
     deadline = time.monotonic() + 30
@@ -149,25 +170,17 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
         say(f"{rec.name} did not get all episodes in 30 s; stopping it")
         rec.stop()
         status = 1
-    if recorder_failed(rec.wait(), rec.lines, rec.killed, m and int(m.group(1))):
+    rec.wait()
+    if rec.status != 0:
         status = 1
         error = [x for x in rec.lines if "[ERROR]" in x or "[FATAL]" in x][-1:]  # its own word on why, if it said
         tail = "\n".join(error or rec.lines[-3:])
-        say(f"{rec.name} exited with status {rec.proc.returncode}" + (", and its bridge was stopped" if stopped else "")
+        say(f"{rec.name} exited with status {rec.status}" + (", and its bridge was stopped" if stopped else "")
             + f"\n{tail}")
-    elif rec.proc.returncode != 0:
-        say(f"{rec.name} closed its bag whole, then was slow to exit and was killed: its recording stands")
+    elif rec.killed:
+        say(f"{rec.name} closed its bag and declared status 0, then was slow to exit and was killed: its recording "
+            "stands")
     return status
-
-
-def recorder_failed(code: int, lines: list[str], killed: bool, finished: int | None) -> bool:
-    """Whether a recorder's run failed. A non-zero exit does, except a kill of ours that came after it
-    closed its bag with every episode its bridge finished: under load a process can take longer to exit
-    than we wait (interpreter and DDS teardown), and what the kill cut short was only that teardown."""
-    if code == 0:
-        return False
-    closed = last_match(CLOSED, lines)
-    return not (killed and closed is not None and finished is not None and int(closed.group(1)) >= finished)
 
 
 def last_match(pattern: re.Pattern, lines: list[str]) -> re.Match | None:
