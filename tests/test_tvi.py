@@ -260,12 +260,13 @@ def _episode_queue_through_slots(net, eps, table, n_slots, k_of, beta_of=None):
                 running[s] = None
 
 
-@pytest.mark.parametrize("window", [512, 7])
-def test_cached_steps_equal_the_batch_forward_pass(batch_data, window):
+@pytest.mark.parametrize("window, layers", [(512, 1), (7, 1), (7, 2)])
+def test_cached_steps_equal_the_batch_forward_pass(batch_data, window, layers):
     """KV-cached steps of ragged episodes in shared slots give the batch forward's outputs at every step,
-    within the window and past it (window 7: most steps of these episodes see a cut history)."""
+    within the window and past it (window 7: most steps of these episodes see a cut history; with two
+    layers, the second attends to states that the first computed under its own window)."""
     eps, table = batch_data
-    cfg = ModelConfig(**SMALL, window=window)
+    cfg = ModelConfig(**{**SMALL, "n_layers": layers}, window=window)
     torch.manual_seed(5)
     p, pi = CausalEncoder(cfg).eval(), Policy(cfg).eval()
     ks = {i: F.one_hot(torch.randint(0, cfg.K, (len(e),)), cfg.K).float() for i, e in enumerate(eps)}
