@@ -43,7 +43,7 @@ from ..plots import plot_rl_curves
 from ..progress import Progress
 from ..tvi.runtime import restore_threads, tensorboard, write_csv
 from .replay import episode_record
-from .sac import ActionChoice, HighLevelSAC
+from .sac import ActionChoice, HighLevelSAC, UniformChoice
 
 
 @dataclass
@@ -274,10 +274,7 @@ def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
     for m in fresh.modules():  # from scratch: new weights, the checkpoint's shape
         if hasattr(m, "reset_parameters") and m is not fresh:
             m.reset_parameters()
-    uniform = copy.deepcopy(fresh)
-    torch.nn.init.zeros_(uniform.action_head[-1].weight)
-    torch.nn.init.zeros_(uniform.action_head[-1].bias)
-    return ActionChoice(fresh), None, ActionChoice(uniform)
+    return ActionChoice(fresh), None, UniformChoice(fresh)
 
 
 class GraphCollector:

@@ -78,6 +78,19 @@ class ActionChoice(torch.nn.Module):
         return self._ends(logits), logits
 
 
+class UniformChoice(ActionChoice):
+    """The prior of flat SAC from scratch: every action equally likely at every step. Its logits are 0 without
+    running the policy's trunk, one of the six transformer passes of an update."""
+
+    def features(self, batch, k_prev=None):
+        images = batch["images"]
+        return torch.zeros(*images.shape[:2], self.policy.cfg.d_model, device=images.device)
+
+    def heads(self, h):
+        logits = h.new_zeros(*h.shape[:-1], self.cfg.K)
+        return self._ends(logits), logits
+
+
 TUNE = ("heads", "all")
 
 
@@ -362,4 +375,4 @@ class HighLevelSAC:
             self.opt_temperature.load_state_dict(state["opt_temperature"])
 
 
-__all__ = ["ActionChoice", "TUNE", "HighLevelSAC"]
+__all__ = ["ActionChoice", "TUNE", "HighLevelSAC", "UniformChoice"]
