@@ -106,10 +106,10 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     """Run (or resume) online RL; returns {"curve": [...], "train": [...], "checkpoint": path, "timeline": this
     sitting's [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark
     times}."""
+    tune = resolved_tune(cfg)  # before --out is made: contradictory settings leave nothing behind
     out = Path(cfg.out)
     held = hold(out, "last-rl")  # noqa: F841 (held while this runs: a second last-rl on it is refused)
     torch.manual_seed(cfg.seed)
-    tune = resolved_tune(cfg)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device, window=cfg.window or None)
     if cfg.graph and cfg.method != "hierarchical":
         raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
