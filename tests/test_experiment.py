@@ -1,9 +1,9 @@
-"""last-experiment end to end on its --quick setting: every stage through to RESULTS.md, then a rerun
-that reuses every stage, a changed evaluation setting that reruns the evaluation only, and online RL
-added on top of the trained checkpoints."""
+"""last-experiment end to end on its --quick setting: every stage through to RESULTS.md from two
+processes on one root, then a rerun that reuses every stage, online RL added on top of the trained
+checkpoints, and a changed evaluation setting that plans the evaluation only."""
 
 import csv
-import re
+import json
 import subprocess
 
 import pytest
@@ -33,6 +33,10 @@ def test_a_smoke_run_writes_only_under_its_own_root(tmp_path, monkeypatch):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
+    """Two last-experiment --quick on one root at once (a second terminal, a resumed sitting while one still
+    runs): each job runs once, the second waiting for the first's instead of running or deleting them, and both
+    write the same report. Then a rerun reuses every stage, online RL added runs RL only, and a changed
+    evaluation setting plans the evaluation only. (One test: two experiments would record and train twice.)"""
     root, results = tmp_path / "x", tmp_path / "docs" / "RESULTS.md"
     cmd = ["last-experiment", "--quick", "--root", str(root), "--results", str(results), "--methods", "last,bc",
            "--seeds", "1", "--lambdas", "0.1", "--studies", "tau_final=0.5"]
@@ -42,39 +46,67 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     assert before.returncode == 0, before.stderr[-2000:]
     assert "record    0 of 1 chunks" in before.stdout and "train     3 jobs: 3 to do" in before.stdout
     assert "evaluate  after validation" in before.stdout and not list(root.glob("demos-*"))
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
-    for stage in ("start train last-lam0.1-s0", "start train bc-s0", "start val bc-s0", "start eval bc-s0",
-                  "start train last-lam0.1-tau-final0.5-s0", "start eval last-lam0.1-tau-final0.5-s0"):
-        assert stage in first.stdout, stage
+    # one job at a time each, so that each has the other's jobs to wait for; logs are files: neither waits on
+    # a full pipe of the other's
+    other = tmp_path / "b" / "RESULTS.md"
+    logs = [tmp_path / f"{name}.log" for name in ("a", "b")]
+    procs = [subprocess.Popen(argv + ["--jobs", "1"], stdout=log.open("w"), stderr=subprocess.STDOUT)
+             for argv, log in zip((cmd, cmd[:5] + [str(other)] + cmd[6:]), logs)]
+    for p in procs:
+        p.wait(900)
+    outs = [log.read_text() for log in logs]
+    assert [p.returncode for p in procs] == [0, 0], outs[0][-3000:] + outs[1][-3000:]
+    both = outs[0] + outs[1]
+    assert both.count("] record 3 levels") == 1
+    for job in ("train last-lam0.1-s0", "train bc-s0", "val bc-s0 ", "eval bc-s0 ", "val last-lam0.1-s0 ",
+                "eval last-lam0.1-s0 ", "train last-lam0.1-tau-final0.5-s0", "val last-lam0.1-tau-final0.5-s0 ",
+                "eval last-lam0.1-tau-final0.5-s0 "):
+        assert both.count(f"start {job}") == 1, job
     # Table 1 with App. E's LAST is written before the variant study trains
-    assert first.stdout.index("Table 1 so far") < first.stdout.index("start train last-lam0.1-tau-final0.5-s0")
+    study = "start train last-lam0.1-tau-final0.5-s0"
+    assert all(out.index("Table 1 so far") < out.index(study) for out in outs if study in out)
+    # a job's log keeps every sitting's run of it, each under a heading; one log per evaluation (the seeds'
+    # names hold a "."; they once shared "last-lam0.log")
+    assert all(p.read_text().startswith("== ") for p in root.glob("train/*/train.log"))
+    assert len(list(root.glob("val-*/*.log"))) == 3 and len(list(root.glob("eval-*/*.log"))) == 3
     tau = [float(r["tau"]) for r in csv.DictReader(open(next(root.glob("train/last-lam0.1-tau-final0.5-s0-*"))
                                                             / "metrics.csv"))]
     assert tau == [1.0, 0.5]  # annealed from --tau to --tau-final over the epochs
     text = results.read_text()
+    assert text.split("## Table 1")[1].split("##")[0] == other.read_text().split("## Table 1")[1].split("##")[0]
     assert "| mdl | 0.1 | tau_final=0.5 |" in text
     assert "| LAST (paper) | | 36 | 34 | 48 | 66 | 32 | 43 |" in text and "| **last** | 1 |" in text
     assert "## LAST - BC, paired by level and evaluation seed" in text and "The claims, checked:" in text
     assert "## Validation (the choices)" in text and "## The skill libraries" in text
     assert (results.parent / "results" / "success.png").read_bytes()[:4] == b"\x89PNG"
     assert (results.parent / "results" / "last_library.png").exists()
+    # the report's wall time is the union of the sittings' intervals: the two ran at once and count once
+    from last_ros.experiment.report import wall_time
+
+    timings = json.loads((root / "timings.json").read_text())
+    spans = list(timings["sittings"].values())
+    assert len(spans) == 2 and wall_time(timings) < sum(b - a for a, b in spans)
+    assert wall_time({"sittings": {"a": [0, 10], "b": [5, 20], "c": [30, 31]}, "total": 4}) == 25
 
     again = cli(*cmd)  # runs no job (or it would fail below): in this process
     assert again.returncode == 0 and "start " not in again.stdout  # every stage reused
     assert again.stdout.count("] written ") == 1  # the report once: no "so far" table of a study already trained
 
-    # another evaluation setting, and online RL added: the evaluation and RL run, nothing before them (that
-    # RL settings leave the evaluations' folders alone: test_options.py)
+    # online RL added: RL runs, nothing before it (that RL settings leave the evaluations' folders alone:
+    # test_options.py)
     rl_flags = ["--rl-tasks", "BabyAI-GoToLocal-v0", "--rl-methods", "last,flat"]
-    rl = subprocess.run(cmd + ["--eval-episodes", "4", *rl_flags], capture_output=True, text=True, timeout=600)
+    rl = subprocess.run(cmd + rl_flags, capture_output=True, text=True, timeout=600)
     assert rl.returncode == 0, rl.stdout[-3000:] + rl.stderr[-3000:]
-    assert "start eval" in rl.stdout and "start train" not in rl.stdout and "start val" not in rl.stdout
     assert "start rl GoToLocal-v0 last-s1" in rl.stdout
-    assert rl.stdout.index("start rl") > max(m.start() for m in re.finditer("done  eval", rl.stdout))
-    status = cli(*cmd + ["--eval-episodes", "4", *rl_flags, "--status"]).stdout
+    assert "start eval" not in rl.stdout and "start train" not in rl.stdout and "start val" not in rl.stdout
+    status = cli(*cmd + rl_flags, "--status").stdout
     for line in ("record    1 of 1 chunks", "train     3 jobs: 3 done", "validate  3 jobs: 3 done",
                  "chosen    LAST with", "evaluate  3 jobs: 3 done", "rl        4 jobs: 4 done", "report    "):
+        assert line in status, status
+    # another evaluation setting: the evaluations are to do again, and nothing before them
+    status = cli(*cmd + rl_flags, "--eval-episodes", "4", "--status").stdout
+    for line in ("train     3 jobs: 3 done", "validate  3 jobs: 3 done", "evaluate  3 jobs: 3 to do",
+                 "rl        4 jobs: 4 done"):
         assert line in status, status
     text = results.read_text()
     assert "## Online RL on downstream tasks (step 4)" in text and "| method | GoToLocal | avg |" in text
@@ -92,44 +124,6 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
             assert abs(float(r["success"]) - sum(c[i]["success"] for c in curves) / 2) < 1e-4
         assert all(float(r["low95"]) <= float(r["success"]) <= float(r["high95"]) and r["seeds"] == "2"
                    for r in mine)
-
-
-@pytest.mark.ros
-@pytest.mark.slow
-def test_two_experiments_on_one_root_run_each_job_once(tmp_path):
-    """A second last-experiment on a root (a second terminal, a resumed sitting while one still runs) waits
-    for the first's jobs instead of running them again or deleting them half-written."""
-    import subprocess as sp
-
-    root = tmp_path / "x"
-    cmd = ["last-experiment", "--quick", "--root", str(root), "--methods", "last", "--lambdas", "0.1",
-           "--jobs", "1"]
-    logs = [tmp_path / f"{name}.log" for name in ("a", "b")]  # files: neither waits on a full pipe of the other's
-    procs = [sp.Popen(cmd + ["--results", str(tmp_path / name / "RESULTS.md")], stdout=log.open("w"),
-                      stderr=sp.STDOUT) for name, log in zip(("a", "b"), logs)]
-    for p in procs:
-        p.wait(900)
-    outs = [log.read_text() for log in logs]
-    assert [p.returncode for p in procs] == [0, 0], outs[0][-3000:] + outs[1][-3000:]
-    both = outs[0] + outs[1]
-    assert both.count("] record 3 levels") == 1
-    for job in ("train last-lam0.1-s0", "train last-lam0.1-s1", "val last-lam0.1-s0 ", "val last-lam0.1-s1 ",
-                "eval last-lam0.1-s0 ", "eval last-lam0.1-s1 "):
-        assert both.count(f"start {job}") == 1, job
-    # a job's log keeps every sitting's run of it, each under a heading
-    assert all(p.read_text().startswith("== ") for p in root.glob("train/*/train.log"))
-    # one log per evaluation (the seeds' names hold a "."; they once shared "last-lam0.log")
-    assert len(list(root.glob("val-*/*.log"))) == 2 and len(list(root.glob("eval-*/*.log"))) == 2
-    table = [(tmp_path / n / "RESULTS.md").read_text().split("## Table 1")[1].split("##")[0] for n in "ab"]
-    assert table[0] == table[1] and "| **last** | 2 |" in table[0]
-    # the report's wall time is the union of the sittings' intervals: the two ran at once and count once
-    import json
-
-    from last_ros.experiment.report import wall_time
-    timings = json.loads((root / "timings.json").read_text())
-    spans = list(timings["sittings"].values())
-    assert len(spans) == 2 and wall_time(timings) < sum(b - a for a, b in spans)
-    assert wall_time({"sittings": {"a": [0, 10], "b": [5, 20], "c": [30, 31]}, "total": 4}) == 25
 
 
 def test_the_lambda_study_draws_a_line_per_compression_term(tmp_path):
