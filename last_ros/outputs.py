@@ -12,6 +12,7 @@ import fcntl
 import os
 import shutil
 import tempfile
+import zipfile
 from pathlib import Path
 
 
@@ -68,3 +69,22 @@ def write_whole(path: Path, data: bytes | memoryview) -> None:
 
 
 __all__ = ["FolderInUse", "hold", "try_lock", "write_whole"]
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    """The one rule for a checkpoint argument, wherever one is taken (last-eval, last-rl, the nodes): a
+    file, or a training or RL output folder, meaning its checkpoint.pt."""
+    path = Path(path)
+    return path / "checkpoint.pt" if path.is_dir() else path
+
+
+def checkpoint_problem(path: str | Path) -> str:
+    """Why the checkpoint argument `path` cannot be a checkpoint, said without torch ("" if it may be one):
+    missing, or not the zip archive torch.save writes. A node says so at once instead of after importing
+    torch; load_checkpoint says the same."""
+    path = checkpoint_file(path)
+    if not path.is_file():
+        return f"{path}: no such checkpoint"
+    if not zipfile.is_zipfile(path):
+        return f"{path}: not a loadable checkpoint (damaged, or not a torch file: not a zip archive)"
+    return ""

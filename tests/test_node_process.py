@@ -74,6 +74,26 @@ def test_a_bridge_interrupted_mid_run_reports_what_it_played_and_fails(tmp_path)
     assert len(load_trajectories(tmp_path / "bag")) >= played - 1
 
 
+def test_a_missing_or_foreign_checkpoint_is_refused_before_torch_is_imported(tmp_path):
+    """A model node says what is wrong with its checkpoint in its first second, not after the seconds an
+    interpreter takes to import torch: the file's absence and a file that is no torch archive need no torch."""
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    code = ("import sys\nfrom last_ros.nodes._common import ParameterError, load_checkpoint_parameter\n"
+            "for path in sys.argv[1:]:\n"
+            "    try:\n        load_checkpoint_parameter(path, 'cpu')\n"
+            "    except ParameterError as exc:\n        print(exc)\n"
+            "print('torch imported:', 'torch' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "none.pt"), str(junk), str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [
+        f"parameter checkpoint: {tmp_path / 'none.pt'}: no such checkpoint",
+        f"parameter checkpoint: {junk}: not a loadable checkpoint (damaged, or not a torch file: not a zip archive)",
+        f"parameter checkpoint: {tmp_path / 'checkpoint.pt'}: no such checkpoint",  # a folder: its checkpoint.pt
+        "torch imported: False"]
+
+
 def test_start_up_errors_are_ros_log_lines_with_the_full_node_name(tmp_path):
     cut = tmp_path / "cut.pt"
     cut.write_bytes(b"PK\x03\x04" + b"\0" * 100)  # the start of a zip archive, as a torch file begins

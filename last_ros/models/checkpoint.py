@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 
 from ..models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
-from ..outputs import write_whole
+from ..outputs import checkpoint_file, checkpoint_problem, write_whole
 from . import methods as methods_
 
 # 2: nanoGPT-style blocks with rotary positions (format 1 had nn.TransformerEncoderLayer and a learned
@@ -79,19 +79,12 @@ def device_problem(device: str) -> str:
     return "CUDA is not available on this machine" if kind == "cuda" and not torch.cuda.is_available() else ""
 
 
-def checkpoint_file(path: str | Path) -> Path:
-    """The one rule for a checkpoint argument, wherever one is taken (last-eval, last-rl, the nodes): a
-    file, or a training or RL output folder, meaning its checkpoint.pt."""
-    path = Path(path)
-    return path / "checkpoint.pt" if path.is_dir() else path
-
-
 def load_checkpoint(path: str | Path, device="cpu") -> dict:
     """A checkpoint (a file, or a folder's checkpoint.pt), loaded with weights_only=True; CheckpointError
     names the file and the problem."""
     path = checkpoint_file(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint")
+    if problem := checkpoint_problem(path):
+        raise CheckpointError(problem)
     try:
         state = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:

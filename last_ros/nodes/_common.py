@@ -19,6 +19,7 @@ from rclpy.timer import Timer
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import contract
+from ..outputs import checkpoint_problem
 from .processes import exit_line
 
 
@@ -283,8 +284,10 @@ def model_parameters(checkpoint: str, greedy: str) -> dict:
 def load_checkpoint_parameter(path: str, device: str, window: int = 0):
     """The `checkpoint` parameter as a last_ros.agent.Checkpoint, ready to act at once (the sentence
     encoder loaded, so the first new mission does not stall the loop); a bad one is a ParameterError."""
-    if not path:  # before importing torch: a forgotten parameter is said at once, not seconds later
+    if not path:  # before importing torch: a forgotten or missing checkpoint is said at once, not seconds later
         raise ParameterError("parameter checkpoint: required (a checkpoint.pt written by last-train)")
+    if problem := checkpoint_problem(path):
+        raise ParameterError(f"parameter checkpoint: {problem}")
     import torch
 
     from ..agent import Checkpoint
