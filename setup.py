@@ -63,6 +63,7 @@ setup(
             "last-eval = last_ros.cli.eval:main",
             "last-experiment = last_ros.cli.experiment:main",
             "last-rl = last_ros.cli.rl:main",
+            "last-rl-report = last_ros.cli.rl_report:main",
             "last-video = last_ros.cli.video:main",
             "last-export = last_ros.cli.export:main",
         ],

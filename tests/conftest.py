@@ -205,7 +205,7 @@ def cli(command: str, *argv, env: dict | None = None, check: bool = False) -> su
 
     import torch
 
-    main = importlib.import_module("last_ros.cli." + command.removeprefix("last-")).main
+    main = importlib.import_module("last_ros.cli." + command.removeprefix("last-").replace("-", "_")).main
     out, err = io.StringIO(), io.StringIO()
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     threads, saved = torch.get_num_threads(), {k: os.environ.get(k) for k in env or {}}

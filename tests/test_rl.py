@@ -84,8 +84,9 @@ def _save(path: Path, method: str, mcfg, models, G, kept) -> Path:
 def _train(ckpt, tmp_path, pay, steps=480, **options):
     from last_ros.rl.loop import RLConfig, train_rl
 
-    cfg = RLConfig(checkpoint=str(ckpt), level=EVAL_LEVEL, out=str(tmp_path / "rl"), steps=steps, envs=8, batch=16,
-                   updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3, critic_lr=1e-3, **options)
+    cfg = RLConfig(**{**dict(checkpoint=str(ckpt), level=EVAL_LEVEL, out=str(tmp_path / "rl"), steps=steps, envs=8,
+                             batch=16, updates_per_step=0.25, eval_every=steps, eval_episodes=8, lr=1e-3,
+                             critic_lr=1e-3), **options})
     return train_rl(cfg, log=lambda *_: None, make_env=lambda: Bandit(pay)), cfg
 
 
@@ -107,6 +108,38 @@ def test_the_skill_that_pays_is_learned(bandit_checkpoint, tmp_path):
     after = _choice(result["checkpoint"])
     assert after[1] > 0.95, after
     assert result["curve"][0]["success"] < 1 and result["curve"][-1]["success"] == 1.0
+
+
+@pytest.mark.slow
+def test_the_report_puts_runs_side_by_side_paired_on_their_episodes(bandit_checkpoint, tmp_path):
+    """last-rl-report: each seed's curve, the bands over seeds, the change paired on the same held-out episodes
+    and the steps to a target, from the runs' own rl_state.pt; what it cannot compare is refused by name."""
+    runs = {}
+    for name, pay, seed in (("pays", 1.0, 0), ("pays", 1.0, 1), ("unpaid", 0.0, 0)):
+        result, cfg = _train(bandit_checkpoint, tmp_path / f"{name}{seed}", pay=pay, steps=160, eval_every=80,
+                             seed=seed)
+        runs.setdefault(name, []).append((cfg.out, f"{name}{seed}/rl", result["curve"]))
+    argv = [f"{m}={','.join(out for out, _, _ in rs)}" for m, rs in runs.items()]
+    r = cli("last-rl-report", *argv, "--target", "100", "--out", tmp_path / "report")
+    assert r.returncode == 0, r.stderr
+    for m, rs in runs.items():
+        for _, run, curve in rs:  # each run named by what tells it from the others
+            assert [p["steps"] for p in curve] == [0, 80, 160]
+            cells = " | ".join(f"{100 * p['success']:.1f}" for p in curve)
+            assert f"| {m} | {run} | {cells} | " in r.stdout, (m, cells, r.stdout)
+        curves = [c for _, _, c in rs]
+        change = np.mean([np.mean([int(b) - int(a) for a, b in zip(c[0]["won"], c[-1]["won"])]) for c in curves])
+        reach = [next((f"{p['steps']:,}" for p in c if p["success"] == 1.0), "not by 160") for c in curves]
+        row = next(x for x in r.stdout.splitlines() if x.startswith(f"| {m} | {len(rs)} | "))
+        assert f"| {100 * change:+.1f} [" in row and row.endswith(" | " + ", ".join(reach) + " |"), row
+    assert "not by 160" in r.stdout and "| pays | 2 |" in r.stdout  # the unpaid run never gets there
+    assert (tmp_path / "report" / "report.md").read_text() in r.stdout
+    assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    for bad, says in [(["x=" + str(tmp_path / "nope")], f"x: {tmp_path / 'nope'}: no such run folder"),
+                      (["x=" + str(tmp_path)], f"{tmp_path}: no rl_state.pt"),
+                      ([*argv, "--budget", "320"], "--budget 320: ")]:
+        r = cli("last-rl-report", *bad)
+        assert r.returncode == 2 and says in r.stderr, (bad, r.stderr)
 
 
 @pytest.mark.slow

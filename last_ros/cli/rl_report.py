@@ -1,0 +1,177 @@
+"""last-rl-report: last-rl runs side by side, a method per name and a run (a seed) per folder.
+
+    last-rl-report flat=runs/rl/MiniBoss/flat-s0,runs/rl/MiniBoss/flat-s1 last='runs/rl/MiniBoss/last-s*' \\
+        --target 47 --out runs/rl/MiniBoss/report
+
+Each method's held-out success (greedy, every evaluation of every seed); its start and its end of the
+budget, with a 95% t-interval over the seeds; the change from start to end paired on the same held-out
+episodes (every evaluation of a run plays its level's same evaluation seeds), a bootstrap over the seeds and
+their episodes; and the steps each seed needs to reach --target (sample efficiency, the paper's Sec. 4.5
+claim). Written to --out: report.md, the same tables, and curves.png, the bands over the seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..options import add_dataclass_options, dataclass_from_args, option
+
+
+@dataclass
+class ReportConfig:
+    out: str = option("", "folder for report.md and curves.png (none: the tables are printed only)")
+    target: float = option(0.0, "held-out success (%) whose first crossing each seed's steps are counted to; "
+                                "0: the best start among the methods plus 5 points")
+    budget: int = option(0, "environment steps the comparison ends at (0: the shortest run's last evaluation)")
+    title: str = option("", "the picture's title (none: the runs' level)")
+    draws: int = option(2000, "bootstrap draws of the paired change")
+
+
+def runs_of(spec: str) -> tuple[str, list[Path]]:
+    """NAME=FOLDER[,FOLDER...] (each may be a glob) as the method's name and its run folders, sorted."""
+    name, sep, folders = spec.partition("=")
+    if not sep or not name or not folders:
+        raise ValueError(f"{spec!r}: give NAME=FOLDER[,FOLDER...] (a folder may be a glob)")
+    found = []
+    for pattern in folders.split(","):
+        matches = sorted(glob.glob(pattern)) or ([pattern] if Path(pattern).exists() else [])
+        if not matches:
+            raise ValueError(f"{name}: {pattern}: no such run folder")
+        found += [Path(m) for m in matches]
+    return name, found
+
+
+def load_run(folder: Path) -> dict:
+    """A run's level, settings and curve, from the rl_state.pt last-rl writes at each evaluation."""
+    import torch
+
+    path = folder / "rl_state.pt"
+    if not path.is_file():
+        raise ValueError(f"{folder}: no rl_state.pt (not a last-rl --out folder, or it has not evaluated yet)")
+    try:
+        # mapped, not read: the state holds the whole replay, the report needs only the curve
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        curve, config = state["curve"], state["config"]
+    except Exception as exc:
+        raise ValueError(f"{path}: not a last-rl state ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") \
+            from None
+    if not curve:
+        raise ValueError(f"{path}: no evaluation yet")
+    return {"folder": folder, "level": config["level"], "curve": curve}
+
+
+def cut(curve: list[dict], budget: int) -> list[dict]:
+    """The evaluations at or below `budget` steps."""
+    return [p for p in curve if p["steps"] <= budget]
+
+
+def paired_change(curves: list[list[dict]], draws: int, seed: int = 0) -> str:
+    """End minus start on the same held-out episodes, over the seeds, in points: the mean of each seed's mean
+    change, and a 95% bootstrap interval drawing seeds, then each drawn seed's episodes."""
+    if any("won" not in c[0] or "won" not in c[-1] for c in curves):
+        return "(no episode outcomes kept)"  # runs from before the curve kept them
+    diffs = []
+    for c in curves:
+        a, b = c[0]["won"], c[-1]["won"]
+        if len(a) != len(b):
+            raise ValueError("a run's first and last evaluations played different numbers of episodes")
+        diffs.append(np.array([int(y) - int(x) for x, y in zip(a, b)], float))
+    rng = np.random.default_rng(seed)
+    reps = [np.mean([diffs[i][rng.integers(len(diffs[i]), size=len(diffs[i]))].mean()
+                     for i in rng.integers(len(diffs), size=len(diffs))]) for _ in range(draws)]
+    low, high = np.percentile(reps, [2.5, 97.5])
+    return f"{100 * np.mean([d.mean() for d in diffs]):+.1f} [{100 * low:+.1f}, {100 * high:+.1f}]"
+
+
+def steps_to(curve: list[dict], target: float) -> int | None:
+    """The first evaluation's steps at which held-out success reaches `target` (a fraction), or None."""
+    return next((p["steps"] for p in curve if p["success"] >= target - 1e-9), None)
+
+
+def report(methods: dict[str, list[dict]], cfg: ReportConfig) -> tuple[list[str], dict]:
+    """The markdown lines of the comparison and the bands to draw ({method: band})."""
+    from ..experiment.report import rl_band
+
+    budget = cfg.budget or min(r["curve"][-1]["steps"] for runs in methods.values() for r in runs)
+    short = [r for runs in methods.values() for r in runs if r["curve"][-1]["steps"] < budget]
+    if short:  # its end would be an earlier point than the others'
+        raise ValueError(f"--budget {budget:,}: {short[0]['folder']} has evaluated only to "
+                         f"{short[0]['curve'][-1]['steps']:,} steps")
+    curves = {m: [cut(r["curve"], budget) for r in runs] for m, runs in methods.items()}
+    target = cfg.target / 100 if cfg.target else max(
+        float(np.mean([c[0]["success"] for c in cs])) for cs in curves.values()) + 0.05
+    grid = sorted({p["steps"] for cs in curves.values() for c in cs for p in c})
+    folders = [r["folder"].resolve() for runs in methods.values() for r in runs]
+    top = Path(os.path.commonpath(folders)) if len(folders) > 1 else folders[0].parent
+    name = lambda r: r["folder"].resolve().relative_to(top).as_posix()  # noqa: E731  the part that tells runs apart
+    pct = lambda v: f"{100 * v:.1f}"  # noqa: E731
+    md = ["Greedy held-out success (%) of each seed at each evaluation:", "",
+          "| method | run | " + " | ".join(f"{g / 1000:g}k" for g in grid) + " | end - start, paired |",
+          "|---" * (len(grid) + 3) + "|"]
+    for m, cs in curves.items():
+        for r, c in zip(methods[m], cs):
+            at = {p["steps"]: p["success"] for p in c}
+            md.append(f"| {m} | {name(r)} | " + " | ".join(pct(at[g]) if g in at else "" for g in grid)
+                      + f" | {paired_change([c], cfg.draws)} |")
+    md += ["", f"Over the seeds, to {budget:,} steps (t-interval over the seeds; the paired change a bootstrap over "
+               f"the seeds and their episodes); steps to {100 * target:.1f}% held-out success:", "",
+           "| method | seeds | start | end | end - start, paired | steps to the target, per seed |",
+           "|---|---|---|---|---|---|"]
+    bands = {}
+    for m, cs in curves.items():
+        every = min(b["steps"] - a["steps"] for c in cs for a, b in zip(c, c[1:])) if max(map(len, cs)) > 1 else 1
+        bands[m] = band = rl_band(cs, int(every), budget)
+        reach = [steps_to(c, target) for c in cs]
+        spread = f" [{pct(band[-1]['low'])}, {pct(band[-1]['high'])}]" if len(cs) > 1 else " (one seed)"
+        md.append(f"| {m} | {len(cs)} | {pct(band[0]['success'])} | {pct(band[-1]['success'])}{spread} | "
+                  f"{paired_change(cs, cfg.draws)} | "
+                  + ", ".join(f"{s:,}" if s is not None else f"not by {budget:,}" for s in reach) + " |")
+    return md, bands
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="last-rl-report", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("runs", nargs="+", metavar="NAME=FOLDER[,FOLDER...]", help="a method and its runs (globs allowed)")
+    add_dataclass_options(ap, ReportConfig)
+    args = ap.parse_args(argv)
+    cfg = dataclass_from_args(ReportConfig, args)
+    try:
+        if cfg.target < 0 or cfg.target > 100 or cfg.budget < 0 or cfg.draws < 1:
+            raise ValueError("--target is a success in % (0-100), --budget steps >= 0, --draws >= 1")
+        methods = {}
+        for spec in args.runs:
+            name, folders = runs_of(spec)
+            if name in methods:
+                raise ValueError(f"{name}: given twice; give each method once, its runs comma-separated")
+            methods[name] = [load_run(f) for f in folders]
+        levels = sorted({r["level"] for runs in methods.values() for r in runs})
+        if len(levels) > 1:  # their held-out episodes differ: nothing is paired or comparable
+            raise ValueError(f"runs of different levels ({', '.join(levels)}): compare the runs of one level")
+        md, bands = report(methods, cfg)
+    except ValueError as exc:
+        print(f"last-rl-report: {exc}", file=sys.stderr)
+        return 2
+    text = "\n".join([f"# Online RL on {levels[0]}", "", *md, ""])
+    print(text)
+    if cfg.out:
+        from ..plots import plot_rl_curves
+
+        out = Path(cfg.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.md").write_text(text)
+        plot_rl_curves(bands, out / "curves.png", cfg.title or f"{levels[0]}: mean and 95% interval over the seeds")
+        print(f"written    {out / 'report.md'}, {out / 'curves.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
