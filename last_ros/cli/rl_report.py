@@ -105,6 +105,8 @@ def report(methods: dict[str, list[dict]], cfg: ReportConfig) -> tuple[list[str]
         raise ValueError(f"--budget {budget:,}: {short[0]['folder']} has evaluated only to "
                          f"{short[0]['curve'][-1]['steps']:,} steps")
     curves = {m: [cut(r["curve"], budget) for r in runs] for m, runs in methods.items()}
+    if any(not c for cs in curves.values() for c in cs):
+        raise ValueError(f"--budget {budget:,}: before a run's first evaluation")
     target = cfg.target / 100 if cfg.target else max(
         float(np.mean([c[0]["success"] for c in cs])) for cs in curves.values()) + 0.05
     grid = sorted({p["steps"] for cs in curves.values() for c in cs for p in c})
