@@ -2,8 +2,10 @@
 stays at the prior; the targets keep the intra-option bookkeeping; a killed last-rl resumes to the same
 result, and skill_node runs its policy on the live graph unchanged."""
 
+import csv
 import dataclasses
 import re
+import shutil
 import signal
 import subprocess
 from dataclasses import asdict
@@ -113,12 +115,25 @@ def test_the_skill_that_pays_is_learned(bandit_checkpoint, tmp_path):
 @pytest.mark.slow
 def test_the_report_puts_runs_side_by_side_paired_on_their_episodes(bandit_checkpoint, tmp_path):
     """last-rl-report: each seed's curve, the bands over seeds, the change paired on the same held-out episodes
-    and the steps to a target, from the runs' own rl_state.pt; what it cannot compare is refused by name."""
+    and the steps to a target, from the runs' curve.csv (or a copy of it alone); what it cannot compare is
+    refused by name."""
     runs = {}
     for name, pay, seed in (("pays", 1.0, 0), ("pays", 1.0, 1), ("unpaid", 0.0, 0)):
         result, cfg = _train(bandit_checkpoint, tmp_path / f"{name}{seed}", pay=pay, steps=160, eval_every=80,
                              seed=seed)
         runs.setdefault(name, []).append((cfg.out, f"{name}{seed}/rl", result["curve"]))
+    # a copy of one curve.csv alone stands for its run; one without its level column (as written before it
+    # had one) takes the level from the rl_state.pt beside it
+    (tmp_path / "copy").mkdir()
+    shutil.copy(Path(runs["pays"][1][0]) / "curve.csv", tmp_path / "copy" / "curve.csv")
+    runs["pays"][1] = (str(tmp_path / "copy"), "copy", runs["pays"][1][2])
+    older = Path(runs["unpaid"][0][0]) / "curve.csv"
+    rows = list(csv.DictReader(open(older)))
+    assert {r["level"] for r in rows} == {EVAL_LEVEL}
+    with open(older, "w", newline="") as f:
+        w = csv.DictWriter(f, [k for k in rows[0] if k != "level"], extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
     argv = [f"{m}={','.join(out for out, _, _ in rs)}" for m, rs in runs.items()]
     r = cli("last-rl-report", *argv, "--target", "100", "--out", tmp_path / "report")
     assert r.returncode == 0, r.stderr
@@ -136,7 +151,7 @@ def test_the_report_puts_runs_side_by_side_paired_on_their_episodes(bandit_check
     assert (tmp_path / "report" / "report.md").read_text() in r.stdout
     assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
     for bad, says in [(["x=" + str(tmp_path / "nope")], f"x: {tmp_path / 'nope'}: no such run folder"),
-                      (["x=" + str(tmp_path)], f"{tmp_path}: no rl_state.pt"),
+                      (["x=" + str(tmp_path)], f"{tmp_path}: no curve.csv"),
                       ([*argv, "--budget", "320"], "--budget 320: ")]:
         r = cli("last-rl-report", *bad)
         assert r.returncode == 2 and says in r.stderr, (bad, r.stderr)

@@ -7,7 +7,9 @@ Each method's held-out success (greedy, every evaluation of every seed); its sta
 budget, with a 95% t-interval over the seeds; the change from start to end paired on the same held-out
 episodes (every evaluation of a run plays its level's same evaluation seeds), a bootstrap over the seeds and
 their episodes; and the steps each seed needs to reach --target (sample efficiency, the paper's Sec. 4.5
-claim). Written to --out: report.md, the same tables, and curves.png, the bands over the seeds.
+claim). Written to --out: report.md, the same tables, and curves.png, the bands over the seeds. A run is
+read from its curve.csv, which carries every evaluation with the outcome of each held-out episode: the file
+copied alone to a folder (a results folder, another machine) stands for its run.
 """
 
 from __future__ import annotations
@@ -49,22 +51,41 @@ def runs_of(spec: str) -> tuple[str, list[Path]]:
 
 
 def load_run(folder: Path) -> dict:
-    """A run's level, settings and curve, from the rl_state.pt last-rl writes at each evaluation."""
+    """A run's level and curve, from the curve.csv last-rl writes at each evaluation (a copy of the file alone
+    will do); the level from rl_state.pt where curve.csv is older than its level column."""
+    import csv
+
+    path = folder / "curve.csv"
+    if not path.is_file():
+        raise ValueError(f"{folder}: no curve.csv (not a last-rl --out folder, or it has not evaluated yet)")
+    text = ("level", "won", "won_sampled")
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        missing = {"steps", "success"} - set(rows[0] if rows else ())
+        if rows and missing:
+            raise ValueError(f"without the columns {', '.join(sorted(missing))}")
+        curve = [{k: v if k in text else float(v) for k, v in r.items() if v not in ("", None)} for r in rows]
+        for p in curve:
+            p["steps"] = int(p["steps"])
+    except (ValueError, csv.Error) as exc:
+        raise ValueError(f"{path}: not a last-rl curve ({exc})") from None
+    if not curve:
+        raise ValueError(f"{path}: no evaluation yet")
+    level = curve[0].get("level") or _level_of_state(folder)
+    return {"folder": folder, "level": level, "curve": curve}
+
+
+def _level_of_state(folder: Path) -> str:
     import torch
 
     path = folder / "rl_state.pt"
     if not path.is_file():
-        raise ValueError(f"{folder}: no rl_state.pt (not a last-rl --out folder, or it has not evaluated yet)")
-    try:
-        # mapped, not read: the state holds the whole replay, the report needs only the curve
-        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        curve, config = state["curve"], state["config"]
+        raise ValueError(f"{folder}: its curve.csv names no level and there is no rl_state.pt beside it")
+    try:  # mapped, not read: the state holds the whole replay
+        return torch.load(path, map_location="cpu", weights_only=True, mmap=True)["config"]["level"]
     except Exception as exc:
-        raise ValueError(f"{path}: not a last-rl state ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") \
-            from None
-    if not curve:
-        raise ValueError(f"{path}: no evaluation yet")
-    return {"folder": folder, "level": config["level"], "curve": curve}
+        raise ValueError(f"{path}: not a last-rl state ({type(exc).__name__})") from None
 
 
 def cut(curve: list[dict], budget: int) -> list[dict]:

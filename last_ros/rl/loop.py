@@ -365,7 +365,9 @@ def _write_curve(out: Path, curve: list[dict], level: str) -> None:
     """curve.csv and curve.png: held-out success (greedy and sampled) against environment steps."""
     if not curve:
         return
-    write_csv(out / "curve.csv", curve)  # an older state's rows have fewer fields
+    # an older state's rows have fewer fields; the level on every row, so that the file alone says what it
+    # measured (last-rl-report reads it, here or copied elsewhere)
+    write_csv(out / "curve.csv", [{"level": level, **c} for c in curve])
     sampled = [{"steps": c["steps"], "success": c["success_sampled"]} for c in curve if "success_sampled" in c]
     plot_rl_curves({"pi_psi, greedy": curve, **({"pi_psi, sampled": sampled} if sampled else {})}, out / "curve.png",
                    f"{level}: held-out success during online RL")
