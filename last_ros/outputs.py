@@ -68,9 +68,6 @@ def write_whole(path: Path, data: bytes | memoryview) -> None:
         raise OSError(f"{path}: not written ({exc.strerror or exc}); {free:.0f} MiB free on its disk") from None
 
 
-__all__ = ["FolderInUse", "hold", "try_lock", "write_whole"]
-
-
 def checkpoint_file(path: str | Path) -> Path:
     """The one rule for a checkpoint argument, wherever one is taken (last-eval, last-rl, the nodes): a
     file, or a training or RL output folder, meaning its checkpoint.pt."""
@@ -88,3 +85,6 @@ def checkpoint_problem(path: str | Path) -> str:
     if not zipfile.is_zipfile(path):
         return f"{path}: not a loadable checkpoint (damaged, or not a torch file: not a zip archive)"
     return ""
+
+
+__all__ = ["FolderInUse", "checkpoint_file", "checkpoint_problem", "hold", "try_lock", "write_whole"]
