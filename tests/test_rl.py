@@ -152,7 +152,8 @@ def test_the_report_puts_runs_side_by_side_paired_on_their_episodes(bandit_check
     assert (tmp_path / "report" / "curves.png").read_bytes()[:4] == b"\x89PNG"
     for bad, says in [(["x=" + str(tmp_path / "nope")], f"x: {tmp_path / 'nope'}: no such run folder"),
                       (["x=" + str(tmp_path)], f"{tmp_path}: no curve.csv"),
-                      ([*argv, "--budget", "320"], "--budget 320: ")]:
+                      ([*argv, "--budget", "320"], "--budget 320: "),
+                      ([*argv, "again=" + runs["pays"][0][0]], f"{runs['pays'][0][0]}: given more than once")]:
         r = cli("last-rl-report", *bad)
         assert r.returncode == 2 and says in r.stderr, (bad, r.stderr)
 

@@ -176,6 +176,10 @@ def main(argv=None) -> int:
             if name in methods:
                 raise ValueError(f"{name}: given twice; give each method once, its runs comma-separated")
             methods[name] = [load_run(f) for f in folders]
+        seen = [r["folder"].resolve() for runs in methods.values() for r in runs]
+        twice = sorted({str(f) for f in seen if seen.count(f) > 1})
+        if twice:  # a run counted twice would count as two seeds
+            raise ValueError(f"{twice[0]}: given more than once; give each run once")
         levels = sorted({r["level"] for runs in methods.values() for r in runs})
         if len(levels) > 1:  # their held-out episodes differ: nothing is paired or comparable
             raise ValueError(f"runs of different levels ({', '.join(levels)}): compare the runs of one level")
