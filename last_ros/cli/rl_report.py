@@ -15,6 +15,7 @@ copied alone to a folder (a results folder, another machine) stands for its run.
 from __future__ import annotations
 
 import argparse
+import csv
 import glob
 import os
 import sys
@@ -53,8 +54,6 @@ def runs_of(spec: str) -> tuple[str, list[Path]]:
 def load_run(folder: Path) -> dict:
     """A run's level and curve, from the curve.csv last-rl writes at each evaluation (a copy of the file alone
     will do); the level from rl_state.pt where curve.csv is older than its level column."""
-    import csv
-
     path = folder / "curve.csv"
     if not path.is_file():
         raise ValueError(f"{folder}: no curve.csv (not a last-rl --out folder, or it has not evaluated yet)")
@@ -93,22 +92,19 @@ def cut(curve: list[dict], budget: int) -> list[dict]:
     return [p for p in curve if p["steps"] <= budget]
 
 
-def paired_change(curves: list[list[dict]], draws: int, seed: int = 0) -> str:
+def paired_change(curves: list[list[dict]], draws: int) -> str:
     """End minus start on the same held-out episodes, over the seeds, in points: the mean of each seed's mean
-    change, and a 95% bootstrap interval drawing seeds, then each drawn seed's episodes."""
+    change, and a 95% interval of the project's paired bootstrap (evaluate.results), each seed's start and end
+    drawn together and the same episodes for both."""
+    from ..evaluate.results import MethodResult, paired_difference
+
     if any("won" not in c[0] or "won" not in c[-1] for c in curves):
         return "(no episode outcomes kept)"  # runs from before the curve kept them
-    diffs = []
-    for c in curves:
-        a, b = c[0]["won"], c[-1]["won"]
-        if len(a) != len(b):
-            raise ValueError("a run's first and last evaluations played different numbers of episodes")
-        diffs.append(np.array([int(y) - int(x) for x, y in zip(a, b)], float))
-    rng = np.random.default_rng(seed)
-    reps = [np.mean([diffs[i][rng.integers(len(diffs[i]), size=len(diffs[i]))].mean()
-                     for i in rng.integers(len(diffs), size=len(diffs))]) for _ in range(draws)]
-    low, high = np.percentile(reps, [2.5, 97.5])
-    return f"{100 * np.mean([d.mean() for d in diffs]):+.1f} [{100 * low:+.1f}, {100 * high:+.1f}]"
+    if any(len(c[0]["won"]) != len(c[-1]["won"]) or len(c[0]["won"]) != len(curves[0][0]["won"]) for c in curves):
+        raise ValueError("the runs' evaluations played different numbers of held-out episodes")
+    at = lambda i: MethodResult("", [{"": np.array([int(x) for x in c[i]["won"]])} for c in curves])  # noqa: E731
+    d, low, high = paired_difference(at(-1), at(0), [""], draws, same_seeds=True)[""]
+    return f"{100 * d:+.1f} [{100 * low:+.1f}, {100 * high:+.1f}]"
 
 
 def steps_to(curve: list[dict], target: float) -> int | None:

@@ -30,10 +30,11 @@ class MethodResult:
         return len(self.successes)
 
 
-def _replicates(m: MethodResult, levels, draws: int, rng, episode_idx=None):
-    """(draws, L) per-level means of bootstrap replicates; episode_idx[level] (draws, n) shared if given."""
+def _replicates(m: MethodResult, levels, draws: int, rng, episode_idx=None, seeds=None):
+    """(draws, L) per-level means of bootstrap replicates; episode_idx[level] (draws, n) and seeds (draws, S)
+    shared if given."""
     out = np.zeros((draws, len(levels)))
-    seeds = rng.integers(0, m.seeds, size=(draws, m.seeds))
+    seeds = seeds if seeds is not None else rng.integers(0, m.seeds, size=(draws, m.seeds))
     for j, lv in enumerate(levels):
         stack = np.stack([s[lv] for s in m.successes])  # (S, n)
         idx = episode_idx[lv] if episode_idx is not None else rng.integers(0, stack.shape[1], (draws, stack.shape[1]))
@@ -67,12 +68,15 @@ def summarise(m: MethodResult, levels, draws: int = 2000, seed: int = 0) -> dict
     return out
 
 
-def paired_difference(a: MethodResult, b: MethodResult, levels, draws: int = 2000, seed: int = 0) -> dict:
-    """a - b per level and on the average: (mean, low, high), the same episodes drawn for both."""
+def paired_difference(a: MethodResult, b: MethodResult, levels, draws: int = 2000, seed: int = 0,
+                      same_seeds: bool = False) -> dict:
+    """a - b per level and on the average: (mean, low, high), the same episodes drawn for both. With
+    `same_seeds` a's seed i and b's seed i are one run (an RL run at its start and at its end), drawn together."""
     rng = np.random.default_rng(seed)
     n = {lv: len(a.successes[0][lv]) for lv in levels}
     idx = {lv: rng.integers(0, n[lv], (draws, n[lv])) for lv in levels}
-    ra, rb = _replicates(a, levels, draws, rng, idx), _replicates(b, levels, draws, rng, idx)
+    both = rng.integers(0, a.seeds, size=(draws, a.seeds)) if same_seeds else None
+    ra, rb = _replicates(a, levels, draws, rng, idx, both), _replicates(b, levels, draws, rng, idx, both)
     diff = ra - rb
     pa = [np.mean([s[lv].mean() for s in a.successes]) for lv in levels]
     pb = [np.mean([s[lv].mean() for s in b.successes]) for lv in levels]
