@@ -409,23 +409,31 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     assert whole.returncode == 0, whole.stderr[-2000:]
     cut = tmp_path / "cut"
     log = tmp_path / "cut.log"
-    proc = subprocess.Popen(base + ["--out", str(cut)], stdout=subprocess.DEVNULL, stderr=log.open("w"))
+    # it also saves between evaluations, which changes nothing it learns; it is frozen on the first state
+    # saved between two evaluations, so that the resume starts there, mid-way
+    proc = subprocess.Popen(base + ["--out", str(cut), "--save-every", "50"], stdout=subprocess.DEVNULL,
+                            stderr=log.open("w"))
+    saved = lambda: torch.load(cut / "rl_state.pt", weights_only=True)["steps"]  # noqa: E731
     try:  # Ctrl-C: one line that says what is kept, no traceback
-        wait_for(lambda: (cut / "rl_state.pt").exists() and torch.load(cut / "rl_state.pt", weights_only=True)
-                 ["steps"] >= 120, 300, "the first saved state after the start", interval=0.2)
+        wait_for(lambda: (cut / "rl_state.pt").exists() and saved() > 120, 300, "a state saved past the first "
+                 "evaluation", interval=0.05)
+        proc.send_signal(signal.SIGSTOP)
+        at = saved()  # what the resume starts from: it is written whole, and nothing writes while frozen
         second = cli(*base, "--out", cut)  # a second last-rl on the same --out meanwhile: refused, naming the holder
         assert second.returncode == 2 and f"{cut}: in use by last-rl (pid {proc.pid})" in second.stderr, second.stderr
         proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGCONT)
         proc.wait(60)
     finally:
         proc.kill()
         proc.wait()
     err = log.read_text()
     assert proc.returncode == 130 and "Traceback" not in err, err[-2000:]
-    assert re.search(r"last-rl: interrupted; \S+rl_state.pt, written at [\d:]+ \(at the last evaluation\), is kept; "
-                     "the same command resumes from it", err), err
-    again = cli(*base, "--out", cut)
-    assert again.returncode == 0 and "resuming" in again.stdout, again.stderr[-2000:]
+    assert re.search(r"last-rl: interrupted; \S+rl_state.pt, written at [\d:]+ \(it is saved at each evaluation "
+                     r"and every 50 steps\), is kept; the same command resumes from it", err), err
+    again = cli(*base, "--out", cut)  # without --save-every: when it saves is not a setting of the run
+    assert again.returncode == 0 and f"resuming {cut / 'rl_state.pt'} at {at} steps" in again.stdout, again.stdout
+    assert at % 120, f"frozen on the state of an evaluation ({at} steps), not one between"
     a, b = (torch.load(d / "rl_state.pt", weights_only=True) for d in (tmp_path / "whole", cut))
     assert a["curve"] == b["curve"] and a["steps"] == b["steps"] == 360  # the budget, exactly
     other = cli(*base, "--out", cut, "--gamma", "0.9")  # a resume under other settings names them

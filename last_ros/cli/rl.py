@@ -40,7 +40,7 @@ def main(argv=None) -> int:
                      "max_steps", "workers"):
             if getattr(cfg, name) < 1:
                 raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 1")
-        for name in ("window", "update_span"):  # 0: off
+        for name in ("window", "update_span", "save_every"):  # 0: off
             if getattr(cfg, name) < 0:
                 raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 0 (0: off)")
         resolved_tune(cfg)
@@ -71,9 +71,9 @@ def main(argv=None) -> int:
         from pathlib import Path
 
         state = Path(cfg.out) / "rl_state.pt"
-        kept = (f"{state}, written at {time.strftime('%H:%M:%S', time.localtime(state.stat().st_mtime))} (at the "
-                "last evaluation), is kept" if state.exists() else "nothing was saved yet (the state is written "
-                "at each evaluation)")
+        when = "at each evaluation" + (f" and every {cfg.save_every} steps" if cfg.save_every else "")
+        kept = (f"{state}, written at {time.strftime('%H:%M:%S', time.localtime(state.stat().st_mtime))} (it is "
+                f"saved {when}), is kept" if state.exists() else f"nothing was saved yet (the state is written {when})")
         print(f"\nlast-rl: interrupted; {kept}; the same command resumes from it", file=sys.stderr)
         return 130
     first, last = result["curve"][0], result["curve"][-1]

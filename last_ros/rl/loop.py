@@ -11,7 +11,7 @@
     4. evaluate every `eval_every` steps: greedy, on the task's held-out evaluation seeds
     5. save     the learner, the replay, the random state and the curve (rl_state.pt), and pi_psi as a
                 checkpoint that skill_node runs unchanged (checkpoint.pt: the offline checkpoint with
-                p replaced)
+                p replaced), at each evaluation and, with `save_every`, between them
 
 What it shows: curve.csv/png (held-out success, return and length at each evaluation), train.csv (per
 round of collected episodes: their success, return and length under the sampled policy, and the mean
@@ -75,6 +75,10 @@ class RLConfig:
     replay: int = option(100_000, "replay capacity in steps")
     eval_every: int = option(5_000, "environment steps between evaluations")
     eval_episodes: int = option(32, "held-out evaluation episodes")
+    save_every: int = option(0, "environment steps between saves of rl_state.pt besides the one at each evaluation "
+                                "(at the end of the round that passes each multiple), so that a killed run loses at "
+                                "most about this many; it does not change the run, and may differ on resume. "
+                                "0: at evaluations only")
     alpha_1: float = option(0.01, "weight of KL(pi_psi(k) || p(k)) (paper: 0.01)")
     alpha_2: float = option(1.0, "weight of KL(pi_psi(beta) || p(beta)) (paper: 1)")
     gamma: float = option(0.99, "discount (paper: 0.99)")
@@ -117,7 +121,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     sac = HighLevelSAC(start, kept, cfg, prior=prior, tune=tune)
     batch_size = cfg.batch if tune == "heads" else cfg.batch_episodes
     flat = cfg.method != "hierarchical"
-    replay, done_steps, episodes, curve, rounds = sac.new_replay(cfg.replay), 0, 0, [], []
+    replay, done_steps, episodes, curve, rounds, owed = sac.new_replay(cfg.replay), 0, 0, [], [], 0.0
     state_path = out / "rl_state.pt"
     source = hashlib.sha256(Path(ckpt.path).read_bytes()).hexdigest()  # what the run starts from, by content
     if state_path.exists():
@@ -131,6 +135,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                              "another --out") from None
         # a setting the state predates was at its default there
         there, now = {**asdict(RLConfig()), **state["config"]}, asdict(cfg)
+        there["save_every"] = now["save_every"]  # when it saves is not what it learns
         # The budget may grow: a run whose budget fell on its evaluation grid was, up to there, exactly what
         # the longer run does (collection stops at every grid step either way).
         if there["steps"] != now["steps"] and there["steps"] % cfg.eval_every == 0 and now["steps"] >= state["steps"]:
@@ -145,7 +150,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
         sac.load(state["learner"])
         replay = sac.restore_replay(state["replay"], state_path)
         done_steps, episodes, curve = state["steps"], state["episodes"], state["curve"]
-        rounds = state.get("train", [])  # rounds collected after its last evaluation are collected again
+        rounds = state.get("train", [])  # rounds collected after its last save are collected again
+        owed = state.get("owed", 0.0)  # the fraction of an update the steps so far owe
         torch.set_rng_state(state["rng"])
         restore_threads(state.get("threads"), log)
         log(f"resuming {state_path} at {done_steps} steps")
@@ -154,7 +160,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
         f"budget {cfg.steps} steps, {cfg.envs} episodes at once, {cfg.updates_per_step} updates per step on "
         f"{batch_size} {'transitions' if tune == 'heads' else 'episodes'}")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
-    t0, owed, collector, timeline = time.perf_counter(), 0.0, None, []
+    t0, collector, timeline = time.perf_counter(), None, []
     # a resumed sitting logs past its state's step: what a killed one logged there is dropped
     writer = tensorboard(out, purge_step=done_steps + 1 if curve else None)
     try:
@@ -184,8 +190,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                     f"{time.perf_counter() - t0:.0f} s")
                 _scalars(writer, "eval", curve[-1], ("success", "return", "length", "success_sampled"), done_steps)
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
-                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, source, ckpt, load_checkpoint,
-                      save_checkpoint)
+                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, owed, source, ckpt)
             if final:
                 break
             # 1. collect, 2. replay
@@ -228,13 +233,18 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             rounds.append(row)
             write_csv(out / "train.csv", rounds, TRAIN_FIELDS)  # whole: a killed sitting's rows past its save go
             _scalars(writer, "loss", terms, terms, done_steps)
+            # 5. save between evaluations (one that falls due on an evaluation's step is that evaluation's)
+            before = done_steps - sum(len(r["actions"]) for r in records)
+            if (cfg.save_every and done_steps // cfg.save_every > before // cfg.save_every
+                    and done_steps < min(next_eval, cfg.steps)):
+                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, owed, source, ckpt)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
                 said = f"train success {row['success']:.0%} over {len(records)}" if whole else "a round cut short"
                 log(f"steps {done_steps}: {said}  "
                     + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
                 if cfg.graph:  # the skill nodes take it up at their next episode
-                    _save_policy(out, cfg, sac, done_steps, curve, ckpt, load_checkpoint, save_checkpoint)
+                    _save_policy(out, cfg, sac, done_steps, curve, ckpt)
     finally:
         if writer is not None:
             writer.close()
@@ -336,17 +346,16 @@ def _record(traj, goal: torch.Tensor) -> dict:
             "rewards": torch.as_tensor(traj.rewards), "terminated": bool(traj.terminated), "goal": goal.cpu()}
 
 
-def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, source, ckpt, load_checkpoint,
-          save_checkpoint) -> None:
+def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, owed, source, ckpt) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
-             "episodes": episodes, "curve": curve, "train": rounds, "source": source, "rng": torch.get_rng_state(),
-             "threads": torch.get_num_threads()}
+             "episodes": episodes, "curve": curve, "train": rounds, "owed": owed, "source": source,
+             "rng": torch.get_rng_state(), "threads": torch.get_num_threads()}
     save_checkpoint(out / "rl_state.pt", state)
-    _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkpoint)
+    _save_policy(out, cfg, sac, steps, curve, ckpt)
     _write_curve(out, curve, cfg.level)
 
 
-def _save_policy(out, cfg, sac, steps, curve, ckpt, load_checkpoint, save_checkpoint) -> None:
+def _save_policy(out, cfg, sac, steps, curve, ckpt) -> None:
     """The policy as a checkpoint skill_node (or, flat, policy_node) loads and runs unchanged."""
     policy = load_checkpoint(ckpt.path)
     if cfg.method == "hierarchical":  # pi_psi where p was
