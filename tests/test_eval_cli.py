@@ -48,6 +48,15 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     for name in ("success", "episode_last", "transitions_last", "episode_bc"):
         assert (out / f"{name}.png").read_bytes()[:8] == PNG
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["bc", "last"]
+    # one policy_node per worker played both checkpoints, BC's swapped in through its lifecycle; the skill
+    # node, which BC has no use for, was left unconfigured
+    assert not list((out / "bags" / "bc" / "logs").glob("*_node_*.log"))
+    for worker in (0, 1):
+        logs = {n: (out / "bags" / "last" / "logs" / f"{n}_w{worker}.log").read_text() for n in ("policy_node",
+                                                                                               "skill_node")}
+        loaded = [line for line in logs["policy_node"].splitlines() if "pi of " in line]
+        assert len(loaded) == 2 and "(last," in loaded[0] and "(bc," in loaded[1], loaded
+        assert logs["skill_node"].count("p of ") == 1 and "ignored: none" in logs["policy_node"], logs
     # --namespace: the teams ran in /view/e/w<i>, a name a viewer's layout can hold across runs
     from mcap.reader import make_reader
 

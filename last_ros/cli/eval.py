@@ -157,7 +157,7 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
     total = sum(len(r) for r in runs.values()) * len(levels) * args.episodes
     bar = Progress(total, "evaluating", "ep", progress)
-    results, t0, steps = [], time.perf_counter(), 0
+    results, t0, steps, graph = [], time.perf_counter(), 0, []
     for ckpt, label in zip(ckpts, labels):
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
         bar.write(f"{label}: {ckpt.path} ({kept}), {mode}")
@@ -167,17 +167,19 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
                     bar.set_postfix(level=lv.removeprefix("BabyAI-"), skills=skills)
                     results += run_in_process(ckpt, lv, seeds[lv], row, args.max_steps or None, args.batch,
                                               not args.sample, on_episode=lambda r: bar.update(1), skills=skills)
-        else:
-            try:
-                results += run_on_graph(ckpt.path, label, {lv: seeds[lv].start for lv in levels}, args.episodes,
-                                        args.out / "bags" / file_name(label), args.workers, args.max_steps,
-                                        not args.sample, args.device, args.action_timeout, ckpt.method.skills,
-                                        say=bar.write, on_episode=lambda w: bar.update(1),
-                                        namespace=args.namespace, render=args.render)
-            except GraphRunError as exc:
-                bar.close()
-                print(f"last-eval: {exc}", file=sys.stderr)
-                return 1
+        else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle
+            graph.append((ckpt.path, label, ckpt.method.skills, args.out / "bags" / file_name(label)))
+    if graph:
+        try:
+            for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, args.episodes, args.workers,
+                                       args.max_steps, not args.sample, args.device, args.action_timeout,
+                                       say=bar.write, on_episode=lambda w: bar.update(1), namespace=args.namespace,
+                                       render=args.render):
+                results += played
+        except GraphRunError as exc:
+            bar.close()
+            print(f"last-eval: {exc}", file=sys.stderr)
+            return 1
     bar.close()
     wall = time.perf_counter() - t0
     steps = sum(r.steps for r in results)

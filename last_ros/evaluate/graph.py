@@ -6,6 +6,9 @@ namespace /e<run>/w<i> (a run of its own), as `ros2 run` would start them; worke
 first+i, first+i+W, ... of every level, so the episodes are exactly those of
 the in-process evaluation with the same seeds. The recorder's bags are the
 result: the reader decodes each episode with the skills it was run under.
+Checkpoints evaluated one after another keep their model nodes: each takes the
+next checkpoint through its lifecycle (as nav2 swaps a map), and a new bridge
+and recorder play and record its run.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from .rollout import EpisodeResult
 
 
 BRIDGE_AFTER_BAG_S = 30  # the bridge's last delivery takes at most 10 s
+MODEL_NODES = ("skill_node", "policy_node")
 
 
 class GraphRunError(RuntimeError):
@@ -33,7 +37,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
                episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
                env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0,
-               render: bool = False) -> dict:
+               render: bool = False, running: dict | None = None) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
     and env_bridge (driver:=policy), each its own process. The model nodes configure and activate
     themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
@@ -41,7 +45,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     bridge plays until stopped; with `reload` the skill node follows the checkpoint file. `watchers`: more
     nodes subscribed to the team's topics (a viewer, a monitor) that the bridge and the model nodes wait
     for, so they see every episode whole;
-    `render`: the bridge publishes each step's frame on `image` (and the recorder keeps it)."""
+    `render`: the bridge publishes each step's frame on `image` (and the recorder keeps it). `running`: model
+    nodes already up in `namespace` with this checkpoint and run id (run_on_graph's), taken instead of new ones."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
     # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
@@ -52,10 +57,12 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     if bag is not None:
         team["recorder"] = NodeProcess("recorder", namespace, {"bag": str(bag), "episodes": episodes * len(levels),
                                                                "run_id": run_id}, log("recorder"), line("recorder"), env)
+    running = running or {}
     if skills:
-        team["skill_node"] = NodeProcess("skill_node", namespace, {**model, "reload": reload}, log("skill_node"),
-                                         line("skill_node"), env)
-    team["policy_node"] = NodeProcess("policy_node", namespace, model, log("policy_node"), line("policy_node"), env)
+        team["skill_node"] = running.get("skill_node") or NodeProcess(
+            "skill_node", namespace, {**model, "reload": reload}, log("skill_node"), line("skill_node"), env)
+    team["policy_node"] = running.get("policy_node") or NodeProcess("policy_node", namespace, model,
+                                                                    log("policy_node"), line("policy_node"), env)
     subscribers = len(team) + watchers
     # The bridge starts its first episode once the recorder, skill_node and policy_node are matched.
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
@@ -76,11 +83,12 @@ def failed_member(team: dict, skip=("env_bridge",)):
     return None
 
 
-def finish_team(team: dict, recorded=None, say=None) -> int:
+def finish_team(team: dict, recorded=None, say=None, keep: bool = False) -> int:
     """Wait for the team's bridge to play its episodes (a model node or recorder that dies first is a
     GraphRunError), let the recorder take them all (`recorded()`: its count so far), stop the model
-    nodes. 0 if every node succeeded. A bridge still running `BRIDGE_AFTER_BAG_S` after its recorder closed
-    a bag of every episode is stopped (its interrupt line says what it was doing) and the run fails."""
+    nodes (unless `keep`: they go on to another run). 0 if every node succeeded. A bridge still running
+    `BRIDGE_AFTER_BAG_S` after its recorder closed a bag of every episode is stopped (its interrupt line says
+    what it was doing) and the run fails."""
     bridge, rec = team["env_bridge"], team.get("recorder")
     while bridge.poll() is None:
         proc = failed_member(team)
@@ -100,56 +108,103 @@ def finish_team(team: dict, recorded=None, say=None) -> int:
     else:
         status = int(bridge.wait() != 0)
     for name, proc in team.items():  # the model nodes
-        if proc.stop() != 0 and name in ("skill_node", "policy_node"):
+        if not (keep and name in MODEL_NODES) and proc.stop() != 0 and name in MODEL_NODES:
             status = 1
     return status
 
 
-def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], episodes: int, out: Path,
+def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str, int], episodes: int,
                  workers: int = 1, max_steps: int = 0, greedy: bool = True, device: str = "cpu",
-                 action_timeout_s: float = 30.0, skills: bool = True, say=None, on_episode=None,
-                 namespace: str = "", render: bool = False) -> list[EpisodeResult]:
-    """Run `episodes` per level (first seeds `level_seeds`) of `checkpoint` through `workers` teams of nodes;
-    the bags go to `out`/w<i>, and the episodes are read back from them.
+                 action_timeout_s: float = 30.0, say=None, on_episode=None, namespace: str = "",
+                 render: bool = False) -> list[list[EpisodeResult]]:
+    """Run `episodes` per level (first seeds `level_seeds`) of each run (checkpoint, label, whether its
+    method has skills, its folder) in turn, through `workers` teams of nodes; each run's bags go to
+    <folder>/w<i>, and its episodes, read back from them, are its list of the result.
 
-    `skills`: whether the checkpoint's method has skills (else no skill_node runs). `on_episode(worker)`
-    is called as each episode is recorded (progress). `namespace`: the teams run in <namespace>/w<i>, so
-    a viewer's topics hold across runs (default: /e<a new id>; run ids keep evaluations apart either way);
-    `render`: the bridges publish their frames for it."""
+    A worker's skill_node and policy_node start once, with the first run that needs them, and each later
+    run swaps their checkpoint and run id through their lifecycle: a run without skills leaves the skill
+    node unconfigured (its model freed) until one with skills. Their logs go to the first run's folder.
+    `on_episode(worker)` is called as each episode is recorded (progress). `namespace`: the teams run in
+    <namespace>/w<i>, so a viewer's topics hold across runs (default: /e<a new id>; run ids keep
+    evaluations apart either way); `render`: the bridges publish their frames for it."""
     say = say or (lambda text: print(text, file=sys.stderr))
     levels = list(level_seeds)
     workers = max(1, min(workers, episodes))
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
-    done, starved = Counter(), set()
-
-    def on_line(w):
-        def on(node, line):
-            m = RECORDED.search(line) if node == "recorder" else None
-            if m:
-                for _ in range(int(m.group(1)) - done[w]):
-                    if on_episode is not None:
-                        on_episode(w)
-                done[w] = int(m.group(1))
-            elif node == "env_bridge" and ("truncated at step" in line or "[ERROR]" in line or "[FATAL]" in line):
-                say(line)
-                m = STARVED.search(line)
-                if m:
-                    starved.add((m.group(1), int(m.group(2))))
-        return on
-
     root = "/" + namespace.strip("/") if namespace.strip("/") else f"/e{uuid.uuid4().hex[:8]}"
-    teams = [start_team(f"{root}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
-                        episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps, greedy,
-                        device, action_timeout_s, logs, on_line(w), env, render=render) for w in range(workers)]
-    everyone = [p for team in teams for p in team.values()]
+    models = [{} for _ in range(workers)]  # worker -> {name: its NodeProcess}, kept across runs
+    active = [set() for _ in range(workers)]  # the names configured with the current run
+    client, everyone, results = None, [], []
     try:
-        for w, team in enumerate(teams):
-            if finish_team(team, lambda: done[w], lambda text: say(f"{text}; logs in {logs}")):
-                raise GraphRunError(f"worker {w} failed; logs in {logs}")
-    except GraphRunError as exc:
-        raise GraphRunError(f"{exc}\n(logs in {logs})") from None
+        for checkpoint, label, skills, out in runs:
+            logs = out / "logs"
+            logs.mkdir(parents=True, exist_ok=True)
+            env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
+            done, starved = Counter(), set()
+
+            def on_line(w, done=done, starved=starved):
+                def on(node, line):
+                    m = RECORDED.search(line) if node == "recorder" else None
+                    if m:
+                        for _ in range(int(m.group(1)) - done[w]):
+                            if on_episode is not None:
+                                on_episode(w)
+                        done[w] = int(m.group(1))
+                    elif node == "env_bridge" and ("truncated at step" in line or "[ERROR]" in line
+                                                   or "[FATAL]" in line):
+                        say(line)
+                        m = STARVED.search(line)
+                        if m:
+                            starved.add((m.group(1), int(m.group(2))))
+                return on
+
+            run_id = uuid.uuid4().hex[:12]
+            need = ["skill_node", "policy_node"] if skills else ["policy_node"]
+            kept = {w: [n for n in need if n in models[w]] for w in range(workers)}
+            swap = [f"{root}/w{w}/{n}" for w in range(workers) for n in kept[w] if n in active[w]]
+            wake = [f"{root}/w{w}/{n}" for w in range(workers) for n in kept[w] if n not in active[w]]
+            idle = [f"{root}/w{w}/{n}" for w in range(workers) for n in active[w] if n not in need]
+            if swap or wake or idle:
+                if client is None:
+                    from ..nodes.lifecycle_manager import LifecycleClient
+
+                    client = LifecycleClient(root)
+                params = {"checkpoint": str(Path(checkpoint).resolve()), "run_id": run_id}
+                try:
+                    if idle:
+                        client.transition(idle, "deactivate")
+                        client.transition(idle, "cleanup")
+                    if swap:
+                        client.swap(swap, params)
+                    if wake:
+                        client.start(wake, params)
+                except RuntimeError as exc:
+                    raise GraphRunError(f"{label}: {exc}; logs in {logs}") from None
+            teams = []
+            for w in range(workers):
+                team = start_team(f"{root}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
+                                  episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps,
+                                  greedy, device, action_timeout_s, logs, on_line(w), env, run_id=run_id,
+                                  render=render, running=models[w])
+                models[w].update({n: team[n] for n in need})
+                everyone += [p for n, p in team.items() if n not in MODEL_NODES]
+                active[w] = set(need)
+                teams.append(team)
+            everyone += [p for m in models for p in m.values() if p not in everyone]
+            try:
+                for w, team in enumerate(teams):
+                    if finish_team(team, lambda: done[w], lambda text: say(f"{text}; logs in {logs}"), keep=True):
+                        raise GraphRunError(f"worker {w} failed; logs in {logs}")
+            except GraphRunError as exc:
+                raise GraphRunError(f"{exc}\n(logs in {logs})") from None
+            mine = [result_of(t, label) for t in sorted(load_trajectories(out), key=lambda t: (t.provenance.level,
+                                                                                                  t.provenance.seed))]
+            for r in mine:
+                r.starved = (r.level, r.seed) in starved
+            results.append(mine)
+        for w, m in enumerate(models):  # the model nodes, once every run is played
+            if any(p.stop() != 0 for p in m.values()):
+                raise GraphRunError(f"worker {w}: {', '.join(p.name for p in m.values() if p.status)} did not exit "
+                                    "cleanly")
     except KeyboardInterrupt:
         say("interrupted: closing the bags (recorded episodes are kept)")
         stop_after_interrupt(everyone)
@@ -157,10 +212,8 @@ def run_on_graph(checkpoint: Path, label: str, level_seeds: dict[str, int], epis
     finally:
         for p in everyone:
             p.stop()
-    results = [result_of(t, label) for t in sorted(load_trajectories(out), key=lambda t: (t.provenance.level,
-                                                                                             t.provenance.seed))]
-    for r in results:
-        r.starved = (r.level, r.seed) in starved
+        if client is not None:
+            client.close()
     return results
 
 

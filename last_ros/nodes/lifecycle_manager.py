@@ -12,10 +12,14 @@ autostart:=false:
     ros2 run last_ros policy_node --ros-args -r __ns:=/e0 -p autostart:=false -p checkpoint:=...
 
     ros2 run last_ros lifecycle_manager --ros-args -r __ns:=/e0 -p node_names:="['skill_node', 'policy_node']"
+
+LifecycleClient drives the same transitions, and sets parameters, from a process that is not a node
+of its own (last-eval on the graph, which swaps the checkpoint of its running model nodes).
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from lifecycle_msgs.msg import Transition
@@ -90,6 +94,83 @@ class LifecycleManager(LastNode):
     def fail(self, why: str):
         self.get_logger().error(why)
         self.status, self.done = 1, True
+
+
+class LifecycleClient:
+    """Transitions and parameter changes of running managed nodes (fully qualified names), from the calling
+    process: an rclpy context of its own without signal handlers (the caller's Ctrl-C stays its
+    KeyboardInterrupt), one call to every node at once, each step answered by all within `timeout_s` or a
+    RuntimeError naming the node."""
+
+    def __init__(self, namespace: str = "", timeout_s: float = 60.0):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(f"lifecycle_client_{os.getpid()}", namespace=namespace or "/",
+                                      context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.timeout_s, self.clients = timeout_s, {}
+
+    def swap(self, names: list[str], params: dict) -> None:
+        """Active nodes take `params` (a checkpoint, a run id: what they read at configure) without a new
+        process: deactivate, cleanup, set, configure, activate (ManagedNode)."""
+        self.transition(names, "deactivate")
+        self.transition(names, "cleanup")
+        self.start(names, params)
+
+    def start(self, names: list[str], params: dict) -> None:
+        """Unconfigured nodes take `params` and come up."""
+        self.set(names, params)
+        self.transition(names, "configure")
+        self.transition(names, "activate")
+
+    def transition(self, names: list[str], label: str) -> None:
+        request = ChangeState.Request(transition=Transition(label=label))
+        for name, reply in zip(names, self._call(names, ChangeState, "change_state", request)):
+            if not reply.success:
+                raise RuntimeError(f"{name} failed to {label} (its log says why)")
+
+    def set(self, names: list[str], params: dict) -> None:
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                    for k, v in params.items()])
+        for name, reply in zip(names, self._call(names, SetParameters, "set_parameters", request)):
+            refused = [r.reason for r in reply.results if not r.successful]
+            if refused:
+                raise RuntimeError(f"{name} refused its parameters: {refused[0]}")
+
+    def _call(self, names, srv_type, service: str, request) -> list:
+        deadline = time.monotonic() + self.timeout_s
+        clients = []
+        for name in names:
+            key = (name, service)
+            if key not in self.clients:
+                self.clients[key] = self.node.create_client(srv_type, f"{name}/{service}")
+            clients.append(self.clients[key])
+        while not all(c.service_is_ready() for c in clients):
+            self._spin(deadline, lambda: next(f"no service {c.srv_name}" for c in clients if not c.service_is_ready()))
+        futures = [c.call_async(request) for c in clients]
+        while not all(f.done() for f in futures):
+            self._spin(deadline, lambda: next(f"{c.srv_name} did not answer" for c, f in zip(clients, futures)
+                                              if not f.done()))
+        return [f.result() for f in futures]
+
+    def _spin(self, deadline: float, why) -> None:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{why()} within {self.timeout_s:g} s")
+        self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
 
 
 def main(args=None):
