@@ -191,6 +191,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 _scalars(writer, "eval", curve[-1], ("success", "return", "length", "success_sampled"), done_steps)
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
                 _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, owed, source, ckpt)
+                _write_curve(out, curve, cfg.level)
             if final:
                 break
             # 1. collect, 2. replay
@@ -251,7 +252,6 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
         if collector is not None:
             collector.close()
             log(f"graph: {episodes} episodes learned from, {collector.passed_over} older ones passed over")
-    _write_curve(out, curve, cfg.level)
     return {"curve": curve, "train": rounds, "checkpoint": str(out / "checkpoint.pt"), "timeline": timeline}
 
 
@@ -352,7 +352,6 @@ def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, owed, source, c
              "rng": torch.get_rng_state(), "threads": torch.get_num_threads()}
     save_checkpoint(out / "rl_state.pt", state)
     _save_policy(out, cfg, sac, steps, curve, ckpt)
-    _write_curve(out, curve, cfg.level)
 
 
 def _save_policy(out, cfg, sac, steps, curve, ckpt) -> None:
