@@ -151,6 +151,7 @@ def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_pa
     assert r.returncode == 2 and "never overwritten" in r.stderr and (out / "keep").read_text() == "x"
 
 
+@pytest.mark.ros
 def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path):
     """`kill <last-eval>` left its recorder, skill_node, policy_node and env_bridge running with ppid 1."""
     import signal

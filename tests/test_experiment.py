@@ -194,6 +194,7 @@ def test_the_rl_band_aligns_seeds_that_evaluate_at_other_steps():
     assert all(b["low"] <= b["success"] <= b["high"] for b in band)
 
 
+@pytest.mark.ros
 def test_a_signal_stops_the_experiments_jobs_and_a_rerun_resumes(tmp_path):
     """`kill <last-experiment>` left its training jobs running on, unwatched."""
     import os

@@ -1,9 +1,8 @@
 """The level lists and seed ranges: one place, consistent with minigrid's registry."""
 
-import subprocess
-
 import pytest
 
+from conftest import cli
 from last_ros.envs.babyai import babyai_levels
 from last_ros.envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
 
@@ -23,21 +22,19 @@ def test_evaluation_seeds_are_refused_for_demonstrations():
 
 
 def test_list_levels_prints_the_training_set():
-    r = subprocess.run(["last-record", "--list-levels"], capture_output=True, text=True, check=True)
+    r = cli("last-record", "--list-levels", check=True)
     assert r.stdout.split() == list(TRAIN_LEVELS)
     assert "BabyAI-BossLevel-v0" in r.stderr  # named as held out
 
 
 def test_last_record_rejects_eval_seeds_and_unknown_levels(tmp_path):
-    r = subprocess.run(["last-record", "--levels", "BabyAI-GoTo-v0", "--seed-start", "5", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
+    r = cli("last-record", "--levels", "BabyAI-GoTo-v0", "--seed-start", "5", "--out", tmp_path / "o")
     assert r.returncode == 2 and "reserved for evaluation" in r.stderr
-    r = subprocess.run(["last-record", "--levels", "BabyAI-Nope-v0", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True)
+    r = cli("last-record", "--levels", "BabyAI-Nope-v0", "--out", tmp_path / "o")
     assert r.returncode == 2 and "BabyAI-Nope-v0" in r.stderr
     assert not (tmp_path / "o").exists()
-    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0,BabyAI-PickupLoc-v0,BabyAI-GoToLocal-v0",
-                        "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    r = cli("last-record", "--levels", "BabyAI-GoToLocal-v0,BabyAI-PickupLoc-v0,BabyAI-GoToLocal-v0", "--out",
+            tmp_path / "o")
     assert r.returncode == 2 and "--levels: BabyAI-GoToLocal-v0 given more than once" in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
 
