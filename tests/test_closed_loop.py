@@ -45,34 +45,36 @@ def test_three_nodes_play_the_in_process_episodes_and_the_bag_keeps_their_skills
                    for line in team[name].lines), team[name].lines[-3:]
 
 
-@pytest.mark.parametrize("killed", ["policy_node", "skill_node"])
-def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path, killed):
-    """Kill -9 a model node inside episode 0 and start another as a launch would respawn it (same run_id): it
-    says it cannot join the episode it did not see begin (policy_node: a CANNOT_JOIN action; skill_node: a
-    cannot_join Skill, which policy_node passes on), the bridge ends episode 0 there, truncated, at once (not
-    after its action timeout), and the new node plays the next episodes."""
+def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tmp_path):
+    """Kill -9 a model node inside an episode and start another as a launch would respawn it (same run_id): it
+    says it cannot join the episode it did not see begin (skill_node: a cannot_join Skill, which policy_node
+    passes on; policy_node: a CANNOT_JOIN action), the bridge ends that episode there, truncated, at once (not
+    after its action timeout), and the new node plays the next episodes. One team: the skill node is killed in
+    episode 0, the policy node in episode 1."""
     level, max_steps, timeout = "BabyAI-MiniBossLevel-v0", 500, 240.0
-    method = "bc" if killed == "policy_node" else "last"
-    ckpt = Checkpoint(checkpoints[method])
+    ckpt = Checkpoint(checkpoints["last"])
     want = run_in_process(ckpt, level, [0, 1, 2], max_steps=max_steps)
-    assert want[0].steps > 200  # long enough to be killed in the middle (the team plays 300 steps/s)
+    assert want[0].steps > 200 and want[1].steps > 200  # long enough to be killed in the middle
     got, on_line = recorded_counter()
-    watch = _Driver("/kill", observe=True)  # the bridge waits for it: it sees episode 0 from its first step
-    team = start_team("/kill", checkpoints[method], method == "last", [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
+    watch = _Driver("/kill", observe=True)  # the bridge waits for it: it sees every episode from its first step
+    team = start_team("/kill", checkpoints["last"], True, [level], [0], 3, tmp_path / "bag", max_steps=max_steps,
                       action_timeout_s=timeout, on_line=on_line, watchers=1, run_id="k1")
+    restarted = {}
     try:
-        # the model nodes take 14-27 s to start on a loaded 2-core machine, and CI's was slower still
-        wait_for(lambda: any(a.episode_id == 0 and a.step >= 5 for a in watch.actions), 180, "step 5 of episode 0",
-                 team=team)
-        os.kill(team[killed].proc.pid, signal.SIGKILL)
-        team[killed].wait()
-        killed_at = time.monotonic()
-        # its answers go to the bridge or policy_node, the recorder and the watcher: it answers once all three match
-        team[killed] = again = NodeProcess(killed, "/kill", {"checkpoint": str(checkpoints[method]), "run_id": "k1",
-                                                             "wait_for_subscribers": 3})
-        wait_for(lambda: any("truncated at step" in x for x in team["env_bridge"].lines), timeout / 2,
-                 "episode 0's end", team=team)
-        assert time.monotonic() - killed_at < timeout / 2  # the restart, not the action timeout
+        for episode, killed in enumerate(("skill_node", "policy_node")):
+            # the model nodes take 14-27 s to start on a loaded 2-core machine, and CI's was slower still
+            wait_for(lambda: any(a.episode_id == episode and a.step >= 5 for a in watch.actions), 180,
+                     f"step 5 of episode {episode}", team=team)
+            os.kill(team[killed].proc.pid, signal.SIGKILL)
+            team[killed].wait()
+            killed_at = time.monotonic()
+            # its answers go to the next node (policy_node; the bridge), the recorder and the watcher: it answers
+            # once all three match
+            team[killed] = restarted[killed] = NodeProcess(killed, "/kill", {
+                "checkpoint": str(checkpoints["last"]), "run_id": "k1", "wait_for_subscribers": 3})
+            wait_for(lambda: sum("truncated at step" in x for x in team["env_bridge"].lines) == episode + 1,
+                     timeout / 2, f"episode {episode}'s end", team=team)
+            assert time.monotonic() - killed_at < timeout / 2  # the restart, not the action timeout
         assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
         for p in team.values():
@@ -80,18 +82,22 @@ def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tm
         watch.close()
     trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.episode_id)
     assert [t.provenance.seed for t in trajs] == [0, 1, 2]
-    cut = trajs[0]
-    assert cut.truncated and not cut.success and 5 <= len(cut) < want[0].steps
-    assert cut.actions.tolist() == want[0].actions[:len(cut)]  # until the kill it was the real policy
-    assert [t.actions.tolist() for t in trajs[1:]] == [r.actions for r in want[1:]]
+    for cut, whole in zip(trajs[:2], want):
+        assert cut.truncated and not cut.success and 5 <= len(cut) < whole.steps
+        assert cut.actions.tolist() == whole.actions[:len(cut)]  # until the kill it was the real policy
+    assert trajs[2].actions.tolist() == want[2].actions
     for t in trajs:
         assert_replays(t, max_steps)
     finished = next(x for x in team["env_bridge"].lines if "finished:" in x)
     assert "3 episodes" in finished and "0 truncated for want of an action" in finished
-    assert "1 ended by a model node that could not join them" in finished
-    assert any(re.search(rf"episode 0 \({level} seed 0\) truncated at step {len(cut)}: a model node that did not "
-                         "see it begin cannot play it", x) for x in team["env_bridge"].lines)
-    assert any(f"answered {len(trajs[1]) + len(trajs[2])} steps of 2 episodes" in x for x in again.lines)
+    assert "2 ended by a model node that could not join them" in finished
+    for t in trajs[:2]:
+        assert any(re.search(rf"episode {t.provenance.episode_id} \({level} seed {t.provenance.seed}\) truncated at "
+                             rf"step {len(t)}: a model node that did not see it begin cannot play it", x)
+                   for x in team["env_bridge"].lines), team_tail(team, 12)
+    # each new node played from the episode after the one it could not join
+    assert any(re.search(r"answered \d+ steps of 2 episodes", x) for x in restarted["skill_node"].lines)
+    assert any(f"answered {len(trajs[2])} steps of 1 episodes" in x for x in restarted["policy_node"].lines)
 
 
 class _Driver:
