@@ -163,22 +163,21 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
             swap = [f"{root}/w{w}/{n}" for w in range(workers) for n in kept[w] if n in active[w]]
             wake = [f"{root}/w{w}/{n}" for w in range(workers) for n in kept[w] if n not in active[w]]
             idle = [f"{root}/w{w}/{n}" for w in range(workers) for n in active[w] if n not in need]
-            if swap or wake or idle:
-                if client is None:
-                    from ..nodes.lifecycle_manager import LifecycleClient
+            if (swap or wake or idle) and client is None:
+                from ..nodes.lifecycle_manager import LifecycleClient
 
-                    client = LifecycleClient(root)
-                params = {"checkpoint": str(Path(checkpoint).resolve()), "run_id": run_id}
+                client = LifecycleClient(root)
+
+            def lifecycle(step):
                 try:
-                    if idle:
-                        client.transition(idle, "deactivate")
-                        client.transition(idle, "cleanup")
-                    if swap:
-                        client.swap(swap, params)
-                    if wake:
-                        client.start(wake, params)
+                    step()
                 except RuntimeError as exc:
                     raise GraphRunError(f"{label}: {exc}; logs in {logs}") from None
+
+            # Deactivated, the model nodes answer nothing and take no observations, so the new bridge waits for
+            # them: it and its recorder start while the nodes load the next checkpoint
+            if swap + idle:
+                lifecycle(lambda: client.transition(swap + idle, "deactivate"))
             teams = []
             for w in range(workers):
                 team = start_team(f"{root}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
@@ -189,6 +188,11 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                 everyone += [p for n, p in team.items() if n not in MODEL_NODES]
                 active[w] = set(need)
                 teams.append(team)
+            if swap + idle:
+                lifecycle(lambda: client.transition(swap + idle, "cleanup"))
+            if swap + wake:
+                lifecycle(lambda: client.start(swap + wake, {"checkpoint": str(Path(checkpoint).resolve()),
+                                                             "run_id": run_id}))
             everyone += [p for m in models for p in m.values() if p not in everyone]
             try:
                 for w, team in enumerate(teams):

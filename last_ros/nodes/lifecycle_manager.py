@@ -116,15 +116,10 @@ class LifecycleClient:
         self.executor.add_node(self.node)
         self.timeout_s, self.clients = timeout_s, {}
 
-    def swap(self, names: list[str], params: dict) -> None:
-        """Active nodes take `params` (a checkpoint, a run id: what they read at configure) without a new
-        process: deactivate, cleanup, set, configure, activate (ManagedNode)."""
-        self.transition(names, "deactivate")
-        self.transition(names, "cleanup")
-        self.start(names, params)
-
     def start(self, names: list[str], params: dict) -> None:
-        """Unconfigured nodes take `params` and come up."""
+        """Unconfigured nodes take `params` (a checkpoint, a run id: what they read at configure) and come up;
+        after deactivate and cleanup, this swaps an active node's checkpoint without a new process
+        (ManagedNode)."""
         self.set(names, params)
         self.transition(names, "configure")
         self.transition(names, "activate")
