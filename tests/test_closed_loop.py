@@ -288,6 +288,8 @@ def test_a_managed_policy_node_walks_its_transitions_and_swaps_its_checkpoint_be
 
 
 def test_the_lifecycle_manager_brings_nodes_up_in_order_and_names_the_one_that_failed(checkpoints, tmp_path):
+    """lifecycle_manager, the node, and LifecycleClient, what last-eval swaps checkpoints with: a transition
+    that fails, parameters refused, a node that is not there, each named with why."""
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     model = {"checkpoint": str(checkpoints["last"]), "autostart": False}
@@ -306,6 +308,26 @@ def test_the_lifecycle_manager_brings_nodes_up_in_order_and_names_the_one_that_f
         assert stamps[0] < stamps[1]
         with spinning("/lm") as node:  # and active: policy_node answers on /lm/action
             wait_for(lambda: node.count_publishers("/lm/action") == 1, 20, "policy_node's action publisher")
+        # last-eval's LifecycleClient on the same nodes: each refusal names the node and why
+        from last_ros.nodes.lifecycle_manager import LifecycleClient
+
+        client = LifecycleClient("/lm")
+        try:
+            with pytest.raises(RuntimeError, match="^/lm/policy_node refused its parameters: checkpoint: read at "
+                                                   "configure: deactivate and clean up first"):
+                client.set(["/lm/policy_node"], {"checkpoint": str(junk)})  # active
+            with pytest.raises(RuntimeError, match=r"^/lm2/policy_node failed to configure \(its log says why\)$"):
+                client.start(["/lm2/policy_node"], {"checkpoint": str(junk)})
+            client.start(["/lm2/policy_node"], {"checkpoint": str(checkpoints["last"])})  # unconfigured: it takes one
+            assert any("pi of" in x and "(last," in x for x in nodes[2].lines), nodes[2].lines[-3:]
+        finally:
+            client.close()
+        client = LifecycleClient("/lm", timeout_s=1.0)
+        try:
+            with pytest.raises(RuntimeError, match="^no service /nowhere/policy_node/change_state within 1 s$"):
+                client.transition(["/nowhere/policy_node"], "deactivate")
+        finally:
+            client.close()
     finally:
         for n in nodes:
             n.stop()

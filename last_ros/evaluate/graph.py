@@ -188,12 +188,12 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                 everyone += [p for n, p in team.items() if n not in MODEL_NODES]
                 active[w] = set(need)
                 teams.append(team)
+            everyone += [p for m in models for p in m.values() if p not in everyone]  # new ones, if any
             if swap + idle:
                 lifecycle(lambda: client.transition(swap + idle, "cleanup"))
             if swap + wake:
                 lifecycle(lambda: client.start(swap + wake, {"checkpoint": str(Path(checkpoint).resolve()),
                                                              "run_id": run_id}))
-            everyone += [p for m in models for p in m.values() if p not in everyone]
             try:
                 for w, team in enumerate(teams):
                     if finish_team(team, lambda: done[w], lambda text: say(f"{text}; logs in {logs}"), keep=True):
