@@ -31,6 +31,9 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 # process it starts: Ctrl-C tests would then test nothing. Handled here, it is default again in the children.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+# What the run makes in $TMPDIR for itself (set here, not by the caller; xdist's workers inherit the controller's):
+# removed when the run passes, kept to read when it fails (pytest_sessionfinish)
+_SCRATCH = [k for k in ("ROS_LOG_DIR", "LAST_ROS_SENTENCE_CACHE") if k not in os.environ]
 os.environ.setdefault("ROS_LOG_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / f"last_ros_test_logs_{os.getpid()}"))
 # One sentence-embedding cache for the run and every process it starts: a trainer, evaluator or learner whose
 # strings are all in it never loads the encoder (seconds each); test_a_real_sentence_embedding loads it.
@@ -46,6 +49,13 @@ from synthetic import LEVELS, SEED, write_bag  # noqa: E402  (after the environm
 
 ROOT = Path(__file__).resolve().parents[1]
 NEEDS_ROS = {"recorded", "bag_copy"}  # fixtures that record through the nodes
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if exitstatus == 0:
+        for key in _SCRATCH:
+            path = Path(os.environ[key])
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
 
 
 def pytest_collection_modifyitems(items):
