@@ -108,7 +108,9 @@ def finish_team(team: dict, recorded=None, say=None, keep: bool = False) -> int:
     else:
         status = int(bridge.wait() != 0)
     for name, proc in team.items():  # the model nodes
-        if not (keep and name in MODEL_NODES) and proc.stop() != 0 and name in MODEL_NODES:
+        if keep and name in MODEL_NODES:
+            continue  # they go on to the next run
+        if proc.stop() != 0 and name in MODEL_NODES:
             status = 1
     return status
 
@@ -132,7 +134,7 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
     workers = max(1, min(workers, episodes))
     root = "/" + namespace.strip("/") if namespace.strip("/") else f"/e{uuid.uuid4().hex[:8]}"
     models = [{} for _ in range(workers)]  # worker -> {name: its NodeProcess}, kept across runs
-    active = [set() for _ in range(workers)]  # the names configured with the current run
+    started, previous = set(), []  # the model nodes every worker has, and those the last run configured
     client, everyone, results = None, [], []
     try:
         for checkpoint, label, skills, out in runs:
@@ -159,10 +161,10 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
 
             run_id = uuid.uuid4().hex[:12]
             need = ["skill_node", "policy_node"] if skills else ["policy_node"]
-            kept = {w: [n for n in need if n in models[w]] for w in range(workers)}
-            swap = [f"{root}/w{w}/{n}" for w in range(workers) for n in kept[w] if n in active[w]]
-            wake = [f"{root}/w{w}/{n}" for w in range(workers) for n in kept[w] if n not in active[w]]
-            idle = [f"{root}/w{w}/{n}" for w in range(workers) for n in active[w] if n not in need]
+            every = lambda names: [f"{root}/w{w}/{n}" for w in range(workers) for n in names]  # noqa: E731
+            swap = every([n for n in need if n in previous])  # active with the last run
+            wake = every([n for n in need if n in started and n not in previous])  # left unconfigured
+            idle = every([n for n in previous if n not in need])
             if (swap or wake or idle) and client is None:
                 from ..nodes.lifecycle_manager import LifecycleClient
 
@@ -184,11 +186,11 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                                   episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps,
                                   greedy, device, action_timeout_s, logs, on_line(w), env, run_id=run_id,
                                   render=render, running=models[w])
-                models[w].update({n: team[n] for n in need})
-                everyone += [p for n, p in team.items() if n not in MODEL_NODES]
-                active[w] = set(need)
+                fresh = {n: team[n] for n in need if n not in models[w]}
+                models[w].update(fresh)
+                everyone += [p for n, p in team.items() if n not in MODEL_NODES] + list(fresh.values())
                 teams.append(team)
-            everyone += [p for m in models for p in m.values() if p not in everyone]  # new ones, if any
+            started, previous = started | set(need), need
             if swap + idle:
                 lifecycle(lambda: client.transition(swap + idle, "cleanup"))
             if swap + wake:
@@ -206,9 +208,9 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                 r.starved = (r.level, r.seed) in starved
             results.append(mine)
         for w, m in enumerate(models):  # the model nodes, once every run is played
-            if any(p.stop() != 0 for p in m.values()):
-                raise GraphRunError(f"worker {w}: {', '.join(p.name for p in m.values() if p.status)} did not exit "
-                                    "cleanly")
+            failed = [p.name for p in m.values() if p.stop() != 0]
+            if failed:
+                raise GraphRunError(f"worker {w}: {', '.join(failed)} did not exit cleanly")
     except KeyboardInterrupt:
         say("interrupted: closing the bags (recorded episodes are kept)")
         stop_after_interrupt(everyone)

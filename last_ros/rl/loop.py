@@ -209,6 +209,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 records = [episode_record(r, ckpt.goals(r.mission)) for r in res]
                 used = max(seeds.index(r.seed) for r in res) + 1  # the seeds up to the last that played
             sac.remember(replay, records)
+            before = done_steps
             for record in records:
                 done_steps += len(record["actions"])
                 owed += len(record["actions"]) * cfg.updates_per_step
@@ -235,16 +236,16 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             write_csv(out / "train.csv", rounds, TRAIN_FIELDS)  # whole: a killed sitting's rows past its save go
             _scalars(writer, "loss", terms, terms, done_steps)
             # 5. save between evaluations (one that falls due on an evaluation's step is that evaluation's)
-            before = done_steps - sum(len(r["actions"]) for r in records)
-            if (cfg.save_every and done_steps // cfg.save_every > before // cfg.save_every
-                    and done_steps < min(next_eval, cfg.steps)):
+            due = bool(cfg.save_every) and done_steps // cfg.save_every > before // cfg.save_every \
+                and done_steps < min(next_eval, cfg.steps)
+            if due:  # the policy too, which --graph's skill nodes follow
                 _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, owed, source, ckpt)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
                 said = f"train success {row['success']:.0%} over {len(records)}" if whole else "a round cut short"
                 log(f"steps {done_steps}: {said}  "
                     + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
-                if cfg.graph:  # the skill nodes take it up at their next episode
+                if cfg.graph and not due:  # the skill nodes take it up at their next episode
                     _save_policy(out, cfg, sac, done_steps, curve, ckpt)
     finally:
         if writer is not None:
