@@ -45,20 +45,38 @@ def test_truncated_bag_yields_its_complete_episodes_and_warns(recorded, bag_copy
     assert stats.damaged == [str(path)]
 
 
-def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
+def _observed_in(path, index) -> set:
+    """The episodes with an observation in one chunk, read from the chunk's own records by mcap's reader.
+    Observations, not every message: an episode that loses only an action's message stays complete (the
+    next observation says what the bridge executed), and a chunk's time range can overlap another's."""
     from mcap.reader import make_reader
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap_ros2.decoder import DecoderFactory
 
+    from last_ros import contract
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        f.seek(index.chunk_start_offset)
+        chunk = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+    ids, factory = set(), DecoderFactory()
+    for record in breakup_chunk(chunk):
+        if isinstance(record, Message):
+            channel = summary.channels[record.channel_id]
+            schema = summary.schemas[channel.schema_id]
+            if schema.name == contract.TYPES[contract.OBSERVATION]:
+                ids.add(factory.decoder_for(channel.message_encoding, schema)(record.data).episode_id)
+    return ids
+
+
+def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
     full = load_trajectories(recorded[0])
     path = _mcap(bag_copy)
     chunks = _chunks(path)
     assert len(chunks) >= len(full)  # a chunk per completed episode
-    victim = chunks[2]
-    with open(path, "rb") as f:  # the episodes with a message in that chunk
-        touched = {m.decoded_message.episode_id for m in make_reader(f, decoder_factories=[DecoderFactory()])
-                   .iter_decoded_messages(starting_at=victim.message_start_time, ending_at=victim.message_end_time)
-                   if hasattr(m.decoded_message, "episode_id")}
-    assert 0 < len(touched) < len(full)
+    # past the first chunks (the schemas' and the first episode's), one that holds some episodes' observations
+    victim, touched = next((c, ids) for c in chunks[2:] if 0 < len(ids := _observed_in(path, c)) < len(full))
     data = bytearray(path.read_bytes())
     middle = victim.chunk_start_offset + victim.chunk_length // 2
     data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])
