@@ -68,6 +68,20 @@ def pytest_collection_modifyitems(items):
         items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """A test outside the ros tier, its fixtures and the processes it starts may start no node (the fast tier's
+    promise, kept by nodes.processes.executable instead of by hand)."""
+    from last_ros.nodes.processes import OUTSIDE_ROS_TIER
+
+    if item.get_closest_marker("ros") is None:
+        os.environ[OUTSIDE_ROS_TIER] = item.nodeid
+    try:
+        yield
+    finally:
+        os.environ.pop(OUTSIDE_ROS_TIER, None)
+
+
 def wait_for(condition, timeout: float, what: str, interval: float = 0.02, team: dict | None = None):
     """Poll `condition` until it is truthy; fail the test naming `what` after `timeout` s. With a `team`
     (name -> NodeProcess) a member that exits first fails it at once, and either failure shows each

@@ -1,15 +1,20 @@
 """last-eval: through the nodes (two teams) and in-process give the same episodes; the table, the
-per-episode rows and the pictures; bad input is a clear error that leaves nothing behind."""
+per-episode rows and the pictures; bad input is a clear error that leaves nothing behind; two evaluations on
+one graph keep to their own runs."""
 
 import csv
 import json
 import os
+import signal
 import subprocess
+import sys
 
 import pytest
 
-from conftest import EVAL_LEVEL, cli
+from conftest import EVAL_LEVEL, ROOT, cli, wait_for
 from last_ros.agent import Checkpoint
+from last_ros.data import load_trajectories
+from last_ros.envs.levels import eval_seeds
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -180,3 +185,65 @@ def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path
     assert proc.returncode != 0 and "interrupted: closing the bags" in stderr, stderr[-2000:]
     left = [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
     assert left == [], left  # every node it started is gone, none left to ppid 1
+
+
+@pytest.mark.ros
+def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkpoints, tmp_path):
+    """Both teams in /e0 on one domain, as two launches with the default namespace would be: each answers,
+    plays and records only its own run (before, the recorders took the first run id they saw and the teams
+    answered each other: stale actions, episodes truncated at step 0)."""
+    runs = {"a": (EVAL_LEVEL, 4), "b": ("BabyAI-MiniBossLevel-v0", 3)}
+    logs = {k: tmp_path / f"{k}.log" for k in runs}  # files, not pipes: one team's output never waits on the other's
+    procs = {k: subprocess.Popen([sys.executable, str(ROOT / "launch_scripts" / "eval_plain.py"), "--checkpoint",
+                                  str(checkpoints["last"]), "--levels", level, "--episodes", str(n), "--max-steps",
+                                  "40", "--bag", str(tmp_path / k)], stdout=logs[k].open("w"), stderr=subprocess.STDOUT)
+             for k, (level, n) in runs.items()}
+    try:
+        wait_for(lambda: all(p.poll() is not None for p in procs.values()), 300, "both teams to end")
+    finally:
+        for k, p in procs.items():
+            if p.poll() is None:  # stopped, its nodes' closing lines say where each stood
+                p.send_signal(signal.SIGINT)
+                p.wait(30)
+                print(f"--- {k}, still running after 300 s:\n{logs[k].read_text()}")
+    outputs = {k: log.read_text() for k, log in logs.items()}
+    for k, (level, n) in runs.items():
+        assert procs[k].returncode == 0, outputs
+        trajs = load_trajectories(tmp_path / k)
+        assert sorted((t.provenance.level, t.provenance.seed) for t in trajs) == \
+            [(level, s) for s in eval_seeds(level, n)]
+        assert "truncated at step" not in outputs[k] and "0 truncated for want of an action" in outputs[k]
+    # they did share the graph: a team's nodes saw the other's observations, and left them alone
+    assert any("foreign observation" in out for out in outputs.values()), outputs
+    # and each recorder kept the frames (render is on by default) of its own run only, by their stamps
+    # and the missions of its own run only, by their run id (latched: a recorder got the other team's too)
+    for k, (level, n) in runs.items():
+        stamps = _stamps(tmp_path / k)
+        assert stamps["image"] and stamps["image"] <= stamps["observation"], k
+        assert sorted(stamps["mission"]) == [(level, s) for s in eval_seeds(level, n)], k
+
+
+def _stamps(bag):
+    """{"observation" | "image": the set of (sec, nanosec) stamps} of a bag's messages on those topics, and
+    "mission": the (level, seed) of each mission."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out, missions = {"observation": set(), "image": set()}, []
+    for path in bag.glob("*.mcap"):
+        with open(path, "rb") as f:
+            for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                    topics=[t for t in _topics(path) if t.rsplit("/", 1)[-1] in (*out, "mission")]):
+                if channel.topic.endswith("/mission"):
+                    missions.append((msg.level, msg.seed))
+                    continue
+                stamp = msg.header.stamp if channel.topic.endswith("/image") else msg.stamp
+                out[channel.topic.rsplit("/", 1)[-1]].add((stamp.sec, stamp.nanosec))
+    return {**out, "mission": missions}
+
+
+def _topics(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [c.topic for c in make_reader(f).get_summary().channels.values()]

@@ -24,9 +24,17 @@ DECLARED = re.compile(r"\]: exiting with status (-?\d+)$")  # every node's last 
 STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
 
+# Set by the test suite (tests/conftest.py) to the test that runs, for a test outside its `ros` tier: no node may
+# start there, nor in any process the test starts, so the fast tier never waits on DDS or the bot unnoticed.
+OUTSIDE_ROS_TIER = "LAST_ROS_TEST_OUTSIDE_ROS_TIER"
+
+
 def executable(node: str) -> Path:
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
+    if os.environ.get(OUTSIDE_ROS_TIER):
+        raise RuntimeError(f"{node} not started: {os.environ[OUTSIDE_ROS_TIER]} starts nodes, so it belongs to "
+                           "the ros tier (mark it pytest.mark.ros)")
     try:
         prefix = get_package_prefix("last_ros")
     except (PackageNotFoundError, KeyError, ValueError) as exc:
