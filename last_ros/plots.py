@@ -5,6 +5,7 @@ ROS-free; matplotlib with the Agg backend (no display needed).
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -145,7 +146,6 @@ def plot_episode(timeline: tuple, frames: list[tuple], path: str | Path, title: 
     """One whole episode: its skills over time as coloured spans over the actions (plot_segments rows of
     `row_steps` steps each, as many as it takes), and below, frames [(step, rgb image, caption)], one per
     skill segment, `cols` to a row."""
-    import math
 
     plt = _pyplot()
     label, actions, spans = timeline

@@ -18,7 +18,10 @@ the settings that differ; other evaluation settings evaluate anew.
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
 import sys
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,15 +149,11 @@ DATA = ("levels", "episodes", "workers", "epochs", "lam")  # what the recording 
 def settings_problem(args: DemoConfig, levels: list[str]) -> str:
     """Why this run cannot reuse --out ("" if it can), recording its settings there when it can. A folder
     from before demo.json is judged by its recording: the levels and episodes per level it holds."""
-    import json
-
     asked = {"levels": levels, "episodes": args.episodes, "workers": args.workers, "epochs": args.epochs,
              "lam": args.lam, "eval_episodes": args.eval_episodes, "eval_max_steps": args.eval_max_steps}
     path, bags = args.out / "demo.json", args.out / "bags"
     there = {"lam": 0.1, **json.loads(path.read_text())} if path.is_file() else None  # earlier demos: the default
     if there is None and bags.exists() and any(bags.rglob("*.mcap")):
-        from collections import Counter
-
         from ..data import load_trajectories
 
         held = Counter(t.provenance.level for t in load_trajectories(bags))
@@ -176,8 +175,6 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
     """last-eval of the runs ({label: checkpoint or its folder}) through the nodes, or the stored result if
     it is of the same runs and newer than every checkpoint and than the settings (demo.json, rewritten when
     they change: other evaluation settings evaluate anew)."""
-    import shutil
-
     from ..envs.levels import EVAL_LEVELS
     from ..evaluate.report import plain_table, read_jsonl, summarise
     from ..models.checkpoint import checkpoint_file

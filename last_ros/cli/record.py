@@ -11,11 +11,12 @@ graph. Ends with a summary read back from the bags themselves.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
 import uuid
-from collections import Counter
+from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,9 +112,6 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
     unfinished resumes after the last seed it recorded there, and the episodes of all sittings together
     are those of one uninterrupted run. Every recorded episode is checked against that plan first:
     ValueError names one that does not belong, or settings other than the first sitting's."""
-    import json
-    from collections import defaultdict
-
     from ..data import load_trajectories
 
     asked = {"levels": list(levels), "episodes": episodes, "workers": workers, "seed_start": seed_start,

@@ -10,6 +10,7 @@ them, kept near p by the KL terms. Progress, a held-out evaluation every --eval-
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 
@@ -44,8 +45,6 @@ def main(argv=None) -> int:
             if getattr(cfg, name) < 0:
                 raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 0 (0: off)")
         resolved_tune(cfg)
-        import math
-
         bounds = {"updates_per_step": (0, False), "alpha_1": (0, True), "alpha_2": (0, True), "target_kl": (0, True),
                   "temperature": (0, False), "lr": (0, False), "critic_lr": (0, False), "temperature_lr": (0, False),
                   "gamma": (0, False),

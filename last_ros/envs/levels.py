@@ -5,6 +5,8 @@ registered BabyAI level that minigrid's BabyAIBot solves reliably, minus the
 paper's five zero-shot evaluation levels and their variants (Sec. 5.1).
 """
 
+import zlib
+
 # Zero-shot evaluation (paper Table 1).
 EVAL_LEVELS = (
     "BabyAI-BossLevel-v0",
@@ -143,8 +145,6 @@ EVAL_SEED_BLOCK = 10_000
 def eval_seeds(level: str, n: int, first: int = 0) -> range:
     """`n` evaluation seeds of `level` from the `first`-th of its block (first + n <= EVAL_SEED_BLOCK). Every
     table starts at 0; a later range is a fresh look at a result those episodes helped choose."""
-    import zlib
-
     if not (0 <= n and 0 <= first and first + n <= EVAL_SEED_BLOCK):
         raise ValueError(f"evaluation episodes {first} to {first + n} of a level: its block holds {EVAL_SEED_BLOCK}")
     blocks = EVAL_SEED_END // EVAL_SEED_BLOCK
@@ -160,7 +160,5 @@ RL_SEED_START = 2_000_000
 
 def rl_seeds(level: str, start: int, n: int) -> range:
     """Training seeds of online RL on `level`: episodes start .. start + n of its own block."""
-    import zlib
-
     block = zlib.crc32(level.encode()) % 1000
     return range(RL_SEED_START + block * 1_000_000 + start, RL_SEED_START + block * 1_000_000 + start + n)

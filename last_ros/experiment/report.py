@@ -7,6 +7,7 @@ store but statistics.
 
 from __future__ import annotations
 
+import csv
 import platform
 import shlex
 import shutil
@@ -40,8 +41,6 @@ def _rows(path: Path) -> list[dict]:
 
 def _metrics(run: dict, epoch: int) -> dict:
     """The run's metrics.csv row of `epoch`, numbers as floats."""
-    import csv
-
     with open(run["folder"] / "metrics.csv") as f:
         row = next(r for r in csv.DictReader(f) if int(r["epoch"]) == epoch)
     return {k: float(v) for k, v in row.items() if v not in ("", None)}
@@ -117,8 +116,6 @@ def rl_table(curves: dict) -> list[str]:
 
 def rl_section(plan: Plan, rl: list[dict], pics: Path) -> list[str]:
     """Online RL: success against environment steps per task, mean and 95% interval over seeds."""
-    import csv
-
     import torch
 
     cfg = plan.cfg

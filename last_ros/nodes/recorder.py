@@ -9,6 +9,7 @@ survive a crash of this process. SIGINT or SIGTERM finishes the file.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -238,8 +239,6 @@ class Recorder(LastNode):
         self.done = True
 
     def _cannot_write(self, exc: OSError) -> None:
-        import shutil
-
         free = shutil.disk_usage(self.folder if self.folder.exists() else self.folder.parent).free / 2**20
         self.get_logger().error(f"{self.bag.path if self.bag else self.folder}: cannot write ({exc.strerror or exc}; "
                                 f"{free:.0f} MiB free on its disk): recording stopped; at least the "
