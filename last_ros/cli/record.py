@@ -16,6 +16,7 @@ import os
 import sys
 import time
 import uuid
+import warnings
 from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -229,8 +230,6 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
 def summary(out: Path, wall: float, skipped: list[str], before: int = 0) -> tuple[str, int]:
     """The closing table, read back from the bags themselves (every sitting's), and the number of complete
     episodes; `before`: those earlier sittings recorded."""
-    import warnings
-
     from ..data import BagError, DamagedBagWarning, ReadStats, load_trajectories
 
     stats = ReadStats()

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
+from pathlib import Path
 
 
 def main(argv=None) -> int:
@@ -66,9 +68,6 @@ def main(argv=None) -> int:
         print(f"last-rl: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # its nodes, if any, are stopped by then
-        import time
-        from pathlib import Path
-
         state = Path(cfg.out) / "rl_state.pt"
         when = "at each evaluation" + (f" and every {cfg.save_every} steps" if cfg.save_every else "")
         kept = (f"{state}, written at {time.strftime('%H:%M:%S', time.localtime(state.stat().st_mtime))} (it is "

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import difflib
 import io
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,8 +53,6 @@ def quiet():
 def make_env(level: str, max_steps: int | None = None):
     """A gymnasium BabyAI env. `max_steps` overrides the level's own limit. Its observations come from
     `agent_view`, equal to minigrid's own and about 2.6 times faster to make."""
-    import types
-
     import gymnasium as gym
 
     check_level(level)

@@ -8,6 +8,7 @@ store but statistics.
 from __future__ import annotations
 
 import csv
+import os
 import platform
 import shlex
 import shutil
@@ -318,8 +319,6 @@ def _commit(own: tuple[Path, ...], repo: Path | None = None) -> str:
 
 
 def _machine() -> str:
-    import os
-
     import torch
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"

@@ -4,6 +4,7 @@ contract QoS as rclpy profiles, the model nodes' checkpoint parameters, a clean 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 from collections.abc import Callable
@@ -44,8 +45,6 @@ def declare(node, parameters: dict, writable=()) -> Callable[[str], object]:
     ParameterError naming the parameter and its value. A parameter is read once, at start-up, so it is
     read-only (`ros2 param set` is refused instead of answering "successful" and changing nothing), except
     the `writable` ones, which a managed node reads again at each configure."""
-    import re
-
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
     from rclpy.exceptions import InvalidParameterValueException
 

@@ -24,8 +24,10 @@ episode in the middle and a killed run resumes to exactly what it would have don
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import time
+import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -269,8 +271,6 @@ def resolved_tune(cfg: RLConfig) -> str:
 
 def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
     """(the policy pi_psi starts from, the skills it chooses among, the prior it is kept near)."""
-    import copy
-
     if cfg.method == "hierarchical":
         if not ckpt.method.skills:
             raise ValueError(f"{cfg.checkpoint}: a {ckpt.name} checkpoint has no skills to choose among; "
@@ -296,8 +296,6 @@ class GraphCollector:
     over the graph resumes, but not to the identical result."""
 
     def __init__(self, cfg: RLConfig, out: Path, episodes_done: int):
-        import uuid
-
         run = uuid.uuid4().hex[:8]
         self.bags = out / "bags" / run
         (out / "logs").mkdir(parents=True, exist_ok=True)

@@ -35,6 +35,7 @@ collate_spans): the same values at those steps, at a cost bounded by the window 
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import torch
 import torch.nn.functional as F
@@ -52,8 +53,6 @@ class ActionChoice(torch.nn.Module):
 
     def __init__(self, policy):
         super().__init__()
-        import dataclasses
-
         self.policy = policy
         self.cfg = dataclasses.replace(policy.cfg, K=policy.cfg.n_actions)
         self.trunk, self.k_head = policy.trunk, policy.action_head  # what the cache and the critics use

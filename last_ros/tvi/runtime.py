@@ -5,6 +5,7 @@ that a checkpoint may resume, the checkpoint's contents, and the logs."""
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 import os
 from dataclasses import asdict
@@ -67,8 +68,6 @@ def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
     actions and stored segmentation (the observations follow from level, seed and actions), in no order.
     Paths and episode ids name episodes; these say what is in them, so another recording laid out the same
     way does not pass for this one."""
-    import hashlib
-
     def one(t) -> bytes:
         h = hashlib.sha256(f"{t.provenance.level}\0{t.provenance.seed}\0".encode())
         h.update(np.asarray(t.actions, np.int64).tobytes())
