@@ -32,27 +32,32 @@ def _overrides(f: dataclasses.Field) -> list[tuple[str, object, str, tuple | Non
     return [(n, getattr(keys(), n), *about) for n, about in f.metadata["names"].items()] if keys else []
 
 
+def _plain(text) -> str:
+    """Help text as written: argparse %-formats every help string, so a "%" of ours is doubled."""
+    return str(text).replace("%", "%%")
+
+
 def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
     """An option per field of `cls` (the rule above), typed by its default."""
     defaults = cls()
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        default, flag, text = getattr(defaults, f.name), flag_of(f), f.metadata.get("help", "")
+        default, flag, text = getattr(defaults, f.name), flag_of(f), _plain(f.metadata.get("help", ""))
         if isinstance(default, dict):
             for name, inner, help_, choices in _overrides(f):
                 ap.add_argument("--" + name.replace("_", "-"), dest=f"{f.name}.{name}", type=type(inner),
-                                default=None, choices=choices, help=f"{help_} (default: {inner})")
+                                default=None, choices=choices, help=_plain(f"{help_} (default: {inner})"))
         elif isinstance(default, bool):
             ap.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default, help=text)
         elif isinstance(default, list):
             kind = f.metadata.get("item", str)
             ap.add_argument(flag, dest=f.name, default=default, metavar="A,B,...",
                             type=lambda text, kind=kind: [kind(x) for x in text.split(",") if x.strip()],
-                            help=f"{text} (default: {','.join(map(str, default)) or 'none'})")
+                            help=f"{text} (default: {_plain(','.join(map(str, default)) or 'none')})")
         else:
             ap.add_argument(flag, dest=f.name, type=type(default), default=default,
-                            choices=f.metadata.get("choices"), help=f"{text} (default: {default})")
+                            choices=f.metadata.get("choices"), help=f"{text} (default: {_plain(default)})")
 
 
 def dataclass_from_args(cls, args, **extra):

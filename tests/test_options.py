@@ -1,13 +1,15 @@
 """One source for every setting, both ways: a config's options parse back to the config (to_argv is the
 inverse of the parser add_dataclass_options builds), and the experiment's plan runs each command with
-exactly the settings it hashed."""
+exactly the settings it hashed; every tool prints its help."""
 
 import argparse
+import re
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import pytest
 
+from conftest import ROOT, cli
 from last_ros.cli.demo import DemoConfig
 from last_ros.cli.record import RecordConfig
 from last_ros.evaluate.config import EvalConfig
@@ -95,3 +97,19 @@ def test_the_plan_runs_what_it_hashed(tmp_path):
         add_dataclass_options(ap, RLConfig)
         assert dataclass_from_args(RLConfig, ap.parse_args(plan.rl_argv(r)[3:])) == r["config"]
         assert Path(r["config"].checkpoint).name == "checkpoint_e40.pt" and r["config"].device == "cuda:1"
+
+
+TOOLS = re.findall(r'"(last-[a-z-]+) = last_ros\.cli\.', (ROOT / "setup.py").read_text())
+
+
+@pytest.mark.parametrize("tool", TOOLS)
+def test_every_tool_prints_its_help(tool):
+    """Every console script's --help, from the options its dataclass declares (a "%" in a help text once
+    made argparse's formatting fail: last-rl-report --help was a traceback)."""
+    r = cli(tool, "--help")
+    assert r.returncode == 0 and r.stdout.startswith(f"usage: {tool}"), r.stderr[-2000:]
+    assert "--" in r.stdout.split("usage:", 1)[1]  # its options are listed
+
+
+def test_the_tools_are_found():
+    assert len(TOOLS) >= 10 and "last-rl-report" in TOOLS
