@@ -165,15 +165,16 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
             for skills, row in runs[label]:
                 for lv in levels:
                     bar.set_postfix(level=lv.removeprefix("BabyAI-"), skills=skills)
-                    results += run_in_process(ckpt, lv, seeds[lv], row, args.max_steps or None, args.batch,
-                                              not args.sample, on_episode=lambda r: bar.update(1), skills=skills)
+                    results += run_in_process(ckpt, lv, seeds[lv], row, max_steps=args.max_steps or None,
+                                              batch=args.batch, greedy=not args.sample,
+                                              on_episode=lambda r: bar.update(1), skills=skills)
         else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle
             graph.append((ckpt.path, label, ckpt.method.skills, args.out / "bags" / file_name(label)))
     if graph:
         try:
-            for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, args.episodes, args.workers,
-                                       args.max_steps, not args.sample, args.device, args.action_timeout,
-                                       say=bar.write, on_episode=lambda w: bar.update(1), namespace=args.namespace,
+            for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, args.episodes,
+                                       workers=args.workers, max_steps=args.max_steps, greedy=not args.sample,
+                                       device=args.device, action_timeout_s=args.action_timeout, say=bar.write, on_episode=lambda w: bar.update(1), namespace=args.namespace,
                                        render=args.render):
                 results += played
         except GraphRunError as exc:

@@ -34,7 +34,7 @@ class GraphRunError(RuntimeError):
 
 
 def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str], first_seeds: list[int],
-               episodes: int, bag: Path | None = None, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
+               episodes: int, bag: Path | None = None, *, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
                env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0,
                render: bool = False, running: dict | None = None) -> dict:
@@ -115,7 +115,7 @@ def finish_team(team: dict, recorded=None, say=None, keep: bool = False) -> int:
     return status
 
 
-def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str, int], episodes: int,
+def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str, int], episodes: int, *,
                  workers: int = 1, max_steps: int = 0, greedy: bool = True, device: str = "cpu",
                  action_timeout_s: float = 30.0, say=None, on_episode=None, namespace: str = "",
                  render: bool = False) -> list[list[EpisodeResult]]:
@@ -183,9 +183,10 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
             teams = []
             for w in range(workers):
                 team = start_team(f"{root}/w{w}", checkpoint, skills, levels, [level_seeds[lv] + w for lv in levels],
-                                  episodes // workers + (w < episodes % workers), out / f"w{w}", workers, max_steps,
-                                  greedy, device, action_timeout_s, logs, on_line(w), env, run_id=run_id,
-                                  render=render, running=models[w])
+                                  episodes // workers + (w < episodes % workers), out / f"w{w}", seed_stride=workers,
+                                  max_steps=max_steps, greedy=greedy, device=device, action_timeout_s=action_timeout_s,
+                                  logs=logs, on_line=on_line(w), env=env, run_id=run_id, render=render,
+                                  running=models[w])
                 fresh = {n: team[n] for n in need if n not in models[w]}
                 models[w].update(fresh)
                 everyone += [p for n, p in team.items() if n not in MODEL_NODES] + list(fresh.values())

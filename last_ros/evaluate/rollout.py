@@ -51,7 +51,7 @@ class EpisodeResult:
         return row
 
 
-def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | None = None, batch: int = 32,
+def run_in_process(ckpt, level: str, seeds, label: str = "", *, max_steps: int | None = None, batch: int = 32,
                    greedy: bool = True, on_episode=None, skills: str = "p") -> list[EpisodeResult]:
     """Episodes of `ckpt` (an agent.Checkpoint) on `level`, one per seed, in the order of `seeds`.
 
@@ -59,10 +59,10 @@ def run_in_process(ckpt, level: str, seeds, label: str = "", max_steps: int | No
     as each one ends (progress)."""
     seeds = list(seeds)
     agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy, skills=skills)
-    return run_episodes(agent, level, seeds, label or ckpt.name, max_steps, on_episode)
+    return run_episodes(agent, level, seeds, label or ckpt.name, max_steps=max_steps, on_episode=on_episode)
 
 
-def run_episodes(agent, level: str, seeds, label: str, max_steps: int | None = None, on_episode=None,
+def run_episodes(agent, level: str, seeds, label: str, *, max_steps: int | None = None, on_episode=None,
                  trace: bool = False, make_env=None, budget: int | None = None) -> list[EpisodeResult]:
     """Episodes of an agent.Agent (as many at once as its batch) on `level`, one per seed, in order.
 

@@ -174,8 +174,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 # seeded per episode: the same episodes every time, the training's random state untouched)
                 bar = Progress(2 * cfg.eval_episodes, f"evaluating at {done_steps} steps", "ep", progress)
                 res, sampled = (run_episodes(Agent(ckpt, min(cfg.eval_episodes, 32), greedy, sac.actor, primitive=flat),
-                                             cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl", cfg.max_steps,
-                                             make_env=make_env, on_episode=lambda r: bar.update(1))
+                                             cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl",
+                                             max_steps=cfg.max_steps, make_env=make_env, on_episode=lambda r: bar.update(1))
                                 for greedy in (True, False))
                 bar.close()
                 # per held-out seed too ("won", in seed order): two points of a curve pair up episode by episode
@@ -192,7 +192,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                     f"{time.perf_counter() - t0:.0f} s")
                 _scalars(writer, "eval", curve[-1], ("success", "return", "length", "success_sampled"), done_steps)
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
-                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, owed, source, ckpt)
+                _save(out, cfg, sac, replay, steps=done_steps, episodes=episodes, curve=curve, rounds=rounds,
+                      owed=owed, source=source, ckpt=ckpt)
                 _write_curve(out, curve, cfg.level)
             if final:
                 break
@@ -206,7 +207,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 seeds = rl_seeds(cfg.level, episodes, cfg.envs)
                 # collection stops on the step of the next evaluation or the end of the budget, cutting the
                 # episodes still running there as a time limit would
-                res = run_episodes(agent, cfg.level, seeds, "rl", cfg.max_steps, trace=True, make_env=make_env,
+                res = run_episodes(agent, cfg.level, seeds, "rl", max_steps=cfg.max_steps, trace=True, make_env=make_env,
                                    budget=min(next_eval, cfg.steps) - done_steps)
                 records = [episode_record(r, ckpt.goals(r.mission)) for r in res]
                 used = max(seeds.index(r.seed) for r in res) + 1  # the seeds up to the last that played
@@ -241,7 +242,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             due = bool(cfg.save_every) and done_steps // cfg.save_every > before // cfg.save_every \
                 and done_steps < min(next_eval, cfg.steps)
             if due:  # the policy too, which --graph's skill nodes follow
-                _save(out, cfg, sac, replay, done_steps, episodes, curve, rounds, owed, source, ckpt)
+                _save(out, cfg, sac, replay, steps=done_steps, episodes=episodes, curve=curve, rounds=rounds,
+                      owed=owed, source=source, ckpt=ckpt)
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
                 said = f"train success {row['success']:.0%} over {len(records)}" if whole else "a round cut short"
@@ -345,7 +347,7 @@ def _record(traj, goal: torch.Tensor) -> dict:
             "rewards": torch.as_tensor(traj.rewards), "terminated": bool(traj.terminated), "goal": goal.cpu()}
 
 
-def _save(out, cfg, sac, replay, steps, episodes, curve, rounds, owed, source, ckpt) -> None:
+def _save(out, cfg, sac, replay, *, steps, episodes, curve, rounds, owed, source, ckpt) -> None:
     state = {"config": asdict(cfg), "learner": sac.state(), "replay": replay.state(), "steps": steps,
              "episodes": episodes, "curve": curve, "train": rounds, "owed": owed, "source": source,
              "rng": torch.get_rng_state(), "threads": torch.get_num_threads()}
