@@ -109,8 +109,8 @@ def main() -> int:
             agent.low.step = timed
             t0 = time.perf_counter()
             # each configuration its own seeds, the same in every run
-            results = run_episodes(agent, args.level, rl_seeds(args.level, it * 64, envs), "bench", max_steps=args.max_steps,
-                                   trace=True, make_env=minigrid_episode if minigrid else None)
+            results = run_episodes(agent, args.level, rl_seeds(args.level, it * 64, envs), "bench",
+                                   max_steps=args.max_steps, trace=True, make_env=minigrid_episode if minigrid else None)
             collect = time.perf_counter() - t0
             records = [episode_record(r, ckpt.goals(r.mission)) for r in results]
             steps = sum(r.steps for r in results)

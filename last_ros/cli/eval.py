@@ -174,7 +174,8 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
         try:
             for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, args.episodes,
                                        workers=args.workers, max_steps=args.max_steps, greedy=not args.sample,
-                                       device=args.device, action_timeout_s=args.action_timeout, say=bar.write, on_episode=lambda w: bar.update(1), namespace=args.namespace,
+                                       device=args.device, action_timeout_s=args.action_timeout, say=bar.write,
+                                       on_episode=lambda w: bar.update(1), namespace=args.namespace,
                                        render=args.render):
                 results += played
         except GraphRunError as exc:

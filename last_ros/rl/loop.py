@@ -175,7 +175,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 bar = Progress(2 * cfg.eval_episodes, f"evaluating at {done_steps} steps", "ep", progress)
                 res, sampled = (run_episodes(Agent(ckpt, min(cfg.eval_episodes, 32), greedy, sac.actor, primitive=flat),
                                              cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl",
-                                             max_steps=cfg.max_steps, make_env=make_env, on_episode=lambda r: bar.update(1))
+                                             max_steps=cfg.max_steps, make_env=make_env,
+                                             on_episode=lambda r: bar.update(1))
                                 for greedy in (True, False))
                 bar.close()
                 # per held-out seed too ("won", in seed order): two points of a curve pair up episode by episode
@@ -207,8 +208,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 seeds = rl_seeds(cfg.level, episodes, cfg.envs)
                 # collection stops on the step of the next evaluation or the end of the budget, cutting the
                 # episodes still running there as a time limit would
-                res = run_episodes(agent, cfg.level, seeds, "rl", max_steps=cfg.max_steps, trace=True, make_env=make_env,
-                                   budget=min(next_eval, cfg.steps) - done_steps)
+                res = run_episodes(agent, cfg.level, seeds, "rl", max_steps=cfg.max_steps, trace=True,
+                                   make_env=make_env, budget=min(next_eval, cfg.steps) - done_steps)
                 records = [episode_record(r, ckpt.goals(r.mission)) for r in res]
                 used = max(seeds.index(r.seed) for r in res) + 1  # the seeds up to the last that played
             sac.remember(replay, records)
