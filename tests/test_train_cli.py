@@ -124,9 +124,10 @@ def test_ddp_with_two_cpu_processes_matches_one(segmented, tmp_path):
     args = [str(segmented), "--epochs", "2", "--batch-size", "6", "--K", "8", "--no-progress"]
     one = cli("last-train", *args, "--out", tmp_path / "one")
     assert one.returncode == 0, one.stderr[-2000:]
+    # TMPDIR: torchrun's agent makes a torchelastic_* log folder there and leaves it behind
     two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "-m",
                           "last_ros.cli.train", *args, "--out", str(tmp_path / "two")], capture_output=True, text=True,
-                         timeout=300)
+                         timeout=300, env={**os.environ, "TMPDIR": str(tmp_path)})
     assert two.returncode == 0, two.stderr[-3000:]
     rows = lambda d: list(csv.DictReader(open(tmp_path / d / "metrics.csv")))  # noqa: E731
     for a, b in zip(rows("one"), rows("two")):
@@ -139,8 +140,8 @@ def test_every_method_trains_under_ddp_and_a_resumed_ddp_run_matches_an_uninterr
     tests = os.path.dirname(__file__)
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
                         os.path.join(tests, "ddp_worker.py"), str(segmented), str(tmp_path)], capture_output=True,
-                       text=True, timeout=600, env={**os.environ, "PYTHONPATH": tests + os.pathsep +
-                                                    os.environ.get("PYTHONPATH", "")})
+                       text=True, timeout=600, env={**os.environ, "TMPDIR": str(tmp_path), "PYTHONPATH": tests +
+                                                    os.pathsep + os.environ.get("PYTHONPATH", "")})
     assert r.returncode == 0, r.stderr[-4000:]
     for name in methods.METHODS:
         (row,) = list(csv.DictReader(open(tmp_path / name / "metrics.csv")))
