@@ -66,6 +66,7 @@ setup(
             "last-rl-report = last_ros.cli.rl_report:main",
             "last-video = last_ros.cli.video:main",
             "last-export = last_ros.cli.export:main",
+            "last-skills = last_ros.cli.skills:main",
         ],
     },
 )

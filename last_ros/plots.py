@@ -277,3 +277,23 @@ def plot_rl_curves(curves: dict, path: str | Path, title: str = "") -> Path:
     ax.legend(fontsize=8)
     ax.set_title(title or "online RL", fontsize=9)
     return _save(fig, path)
+
+
+def plot_skill_events(summary: dict, path: str | Path, title: str = "") -> Path:
+    """Steerability (evaluate/steer.py) as a picture: per kept skill (rows), the share of its forced rollouts
+    that led first to each event kind (columns). A steerable library has rows that differ."""
+    plt = _pyplot()
+    rows = summary["skills"]
+    kinds = sorted({k for r in rows for k in r["kinds"]}, key=lambda k: (k == "none", k))
+    share = [[r["kinds"].get(k, 0) / max(r["rollouts"], 1) for k in kinds] for r in rows]
+    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(kinds), 1.2 + 0.42 * len(rows)))
+    ax.imshow(share, cmap="Blues", vmin=0, vmax=1, aspect="auto")
+    ax.set_xticks(range(len(kinds)), kinds, rotation=35, ha="right", fontsize=8)
+    ax.set_yticks(range(len(rows)), [f"skill {r['skill']}" for r in rows], fontsize=8)
+    for i, line in enumerate(share):
+        for j, v in enumerate(line):
+            if v >= 0.01:
+                ax.text(j, i, f"{v:.0%}", ha="center", va="center", fontsize=7, color="white" if v > 0.5 else "black")
+    ax.set_title(title or f"first event within H = {summary['horizon']} steps, per forced skill "
+                          f"(NMI {summary['nmi_kind']:.3f})", fontsize=9)
+    return _save(fig, path)

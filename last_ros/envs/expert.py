@@ -59,6 +59,27 @@ def describe_subgoal(subgoal) -> str:
         return f"{name}({datum})"
 
 
+def bound_bot(bot, budget: int):
+    """`bot` with every search refused once its searches have expanded `budget` grid cells in all
+    (ExpertOverBudget), checked before a search, so the budget is overshot by at most one search of the grid.
+    The bound is an attribute of this one bot: `unbound_bot` takes it off before the bot is copied."""
+    search = type(bot)._breadth_first_search.__get__(bot)  # every search of the bot goes through it (minigrid 3.2)
+
+    def bounded_search(*args, **kwargs):
+        if bot.bfs_step_counter >= budget:
+            raise ExpertOverBudget(f"{bot.bfs_step_counter} cells searched, budget {budget}")
+        return search(*args, **kwargs)
+
+    bot._breadth_first_search = bounded_search
+    return bot
+
+
+def unbound_bot(bot):
+    """`bot` without bound_bot's bound (a deep copy of a bound bot would search through the original)."""
+    bot.__dict__.pop("_breadth_first_search", None)
+    return bot
+
+
 def _raise_stalled(signum, frame):
     raise ExpertStalled()
 
@@ -88,16 +109,7 @@ class Expert:
 
         self.bot = None
         bot = self._guarded(lambda: BabyAIBot(self.episode.env))
-        search = bot._breadth_first_search  # every search of the bot goes through it (minigrid 3.2)
-
-        def bounded_search(*args, **kwargs):
-            # Checked before a search, so the budget is overshot by at most one search of the grid.
-            if bot.bfs_step_counter >= self.budget:
-                raise ExpertOverBudget(f"{bot.bfs_step_counter} cells searched, budget {self.budget}")
-            return search(*args, **kwargs)
-
-        bot._breadth_first_search = bounded_search
-        self.bot = bot
+        self.bot = bound_bot(bot, self.budget)
 
     def act(self) -> tuple[int, str]:
         action = self._guarded(self.bot.replan)

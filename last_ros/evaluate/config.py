@@ -36,3 +36,51 @@ class EvalConfig:
     videos: int = option(0, "videos of this many episodes per level and checkpoint into --out/videos: the "
                             "lowest seeds, successes and failures as they come (never chosen by outcome)")
     out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")
+
+
+@dataclass
+class SkillsConfig:
+    """last-skills: two measures of a skill library (evaluate/steer.py, evaluate/oracle.py) and its gallery."""
+
+    demos: list[str] = option([], "held-out demonstrations on validation levels (bag folders, segmented): the "
+                                  "start states, and the gallery's segments")
+    segmentation: str = option("", "the stored segmentation q reads (default: the run's own)")
+    starts: int = option(200, "start states per level: q's segment starts, drawn with --seed where there are more")
+    horizon: int = option(0, "H, the steps a skill is forced for (0: twice q's median segment length, at least 8)")
+    seed: int = option(0, "draws the start states")
+    oracle: bool = option(False, "also the look-ahead oracle's zero-shot success on --levels, beside p's (minutes "
+                                 "to hours: every decision tries every kept skill)")
+    levels: list[str] = option(list(EVAL_LEVELS), "oracle: levels (default: Table 1's)")
+    episodes: int = option(100, "oracle: episodes per level, on last-eval's seeds")
+    first_episode: int = option(0, "oracle: the first episode of each level's seed block")
+    max_steps: int = option(0, "oracle: step limit per episode (0: each level's own)")
+    baseline: str = option("", "oracle: a checkpoint (BC) played on the same episodes for comparison")
+    gallery: bool = option(True, "an HTML page of the kept skills (gallery/index.html) with GIFs")
+    workers: int = option(2, "oracle: processes side by side")
+    batch: int = option(64, "forced rollouts stepped at once")
+    out: Path = option(Path("runs/skills"), "folder for the results (new or empty)")
+
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot run; touches nothing."""
+        from ..envs.babyai import check_level
+        from ..envs.levels import eval_seeds
+
+        if not self.demos:
+            raise ValueError("--demos: give the held-out demonstrations (bag folders) the start states come from")
+        for d in self.demos:
+            if not Path(d).exists():
+                raise ValueError(f"--demos {d}: no such folder")
+        if self.starts < 1 or self.episodes < 1 or self.workers < 1 or self.batch < 1:
+            raise ValueError("--starts, --episodes, --workers and --batch must be >= 1")
+        if self.horizon < 0 or self.max_steps < 0 or self.first_episode < 0:
+            raise ValueError("--horizon, --max-steps and --first-episode must be >= 0")
+        if self.oracle:
+            if len(set(self.levels)) != len(self.levels) or not self.levels:
+                raise ValueError(f"--levels {','.join(self.levels)}: give each level once")
+            for lv in self.levels:
+                check_level(lv)
+                eval_seeds(lv, self.episodes, self.first_episode)
+            if self.baseline and not Path(self.baseline).exists():
+                raise ValueError(f"--baseline {self.baseline}: no such file")
+        if self.out.exists() and any(self.out.iterdir()):
+            raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten")

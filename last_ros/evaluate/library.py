@@ -27,13 +27,12 @@ from ..tvi.data import Vocabulary, collate, episodes
 from ..tvi.metrics import q_skills
 
 
-def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None, max_episodes: int = 0) -> dict:
-    """{"method", "segmentation", "skills": [{skill, segments, share, steps, length_median, length_mean,
-    actions (Counter), annotations [(text, share)]}], "episodes", "segments_per_episode"} over the
-    demonstrations in `bags`; `segmentation`: the stored one to read (default: the run's own, else rules)."""
-    ckpt = Checkpoint(checkpoint)
+def q_decoded(ckpt: Checkpoint, bags, segmentation: str | None = None, max_episodes: int = 0):
+    """(trajectories, q's k_t per step of each, the segmentation read): q decodes every demonstration in
+    `bags` under the constraint, as pruning does; `segmentation` is the stored one to read (default: the
+    run's own, else rules). Trajectories in a fixed order (bag, episode id)."""
     if not ckpt.method.skills:
-        raise ValueError(f"{checkpoint}: a {ckpt.name} checkpoint has no skills")
+        raise ValueError(f"{ckpt.path}: a {ckpt.name} checkpoint has no skills")
     # Under another segmentation than its run's, q would decode inputs it never trained on.
     segmentation = segmentation or (ckpt.method.segmentation if ckpt.method.initial_segmentation else "rules")
     trajs = sorted(load_trajectories(bags, segmentation=segmentation), key=lambda t: t.key)
@@ -44,27 +43,37 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None,
                                                  else set()))
     vocab = Vocabulary(strings, np.stack([ckpt.goals(s).cpu().numpy() for s in strings]))
     eps = episodes(trajs, vocab, ckpt.method.initial_segmentation)
-    table = torch.from_numpy(vocab.vectors)
-    starts, steps, lengths, actions, notes = Counter(), Counter(), defaultdict(list), defaultdict(Counter), \
-        defaultdict(Counter)
+    table = torch.from_numpy(vocab.vectors).to(ckpt.device)
+    skills = []
     with torch.no_grad():
         for i in range(0, len(eps), 64):
             chunk = eps[i:i + 64]
-            _, k = q_skills(ckpt.models, collate(chunk, table), ckpt.method)
-            for j, (e, traj) in enumerate(zip(chunk, trajs[i:i + 64])):
-                ks = k[j, :len(e)].tolist()
+            _, k = q_skills(ckpt.models, collate(chunk, table, ckpt.device), ckpt.method)
+            skills += [k[j, :len(e)].tolist() for j, e in enumerate(chunk)]
+    return trajs, skills, segmentation
+
+
+def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None, max_episodes: int = 0) -> dict:
+    """{"method", "segmentation", "skills": [{skill, segments, share, steps, length_median, length_mean,
+    actions (Counter), annotations [(text, share)]}], "episodes", "segments_per_episode"} over the
+    demonstrations in `bags`; `segmentation`: the stored one to read (default: the run's own, else rules)."""
+    ckpt = Checkpoint(checkpoint)
+    trajs, decoded, segmentation = q_decoded(ckpt, bags, segmentation, max_episodes)
+    starts, steps, lengths, actions, notes = Counter(), Counter(), defaultdict(list), defaultdict(Counter), \
+        defaultdict(Counter)
+    for traj, ks in zip(trajs, decoded):
+        run = 0
+        for t, skill in enumerate(ks):
+            steps[skill] += 1
+            actions[skill][int(traj.actions[t])] += 1
+            notes[skill][kind(traj.g[t])] += 1
+            if t == 0 or skill != ks[t - 1]:
+                starts[skill] += 1
+                if t:
+                    lengths[ks[t - 1]].append(run)
                 run = 0
-                for t, skill in enumerate(ks):
-                    steps[skill] += 1
-                    actions[skill][int(e.actions[t])] += 1
-                    notes[skill][kind(traj.g[t])] += 1
-                    if t == 0 or skill != ks[t - 1]:
-                        starts[skill] += 1
-                        if t:
-                            lengths[ks[t - 1]].append(run)
-                        run = 0
-                    run += 1
-                lengths[ks[-1]].append(run)
+            run += 1
+        lengths[ks[-1]].append(run)
     total = sum(starts.values()) or 1
     overall = sum(notes.values(), Counter())
     N = sum(overall.values()) or 1
@@ -80,8 +89,8 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None,
                      "length_mean": float(np.mean(lengths[s])) if lengths[s] else 0.0, "actions": actions[s],
                      "annotations": [(text, n / covered) for text, n in notes[s].most_common(3)],
                      "distinctive": max(lift.items(), key=lambda kv: kv[1]) if lift else None})
-    return {"method": ckpt.name, "segmentation": segmentation, "skills": rows, "episodes": len(eps),
-            "segments_per_episode": total / max(len(eps), 1)}
+    return {"method": ckpt.name, "segmentation": segmentation, "skills": rows, "episodes": len(trajs),
+            "segments_per_episode": total / max(len(trajs), 1)}
 
 
 def library_markdown(lib: dict) -> str:

@@ -1,0 +1,71 @@
+"""last-skills: is a skill library worth steering? Two measures of a checkpoint's kept skills, and a gallery.
+
+    last-skills runs/last --demos runs/val_demos                        # steerability and the gallery (a minute)
+    last-skills runs/last --demos runs/val_demos --oracle --baseline runs/bc
+                                                                        # and the look-ahead oracle on Table 1's levels
+
+Steerability: from q's segment starts in held-out demonstrations (record them
+on validation levels with seeds no training run used, e.g. `last-record
+--levels ... --seed-start 1900000`, then `last-segment`), each kept skill is
+forced for H steps with pi, and the first subgoal event the simulator shows
+is counted: does the choice of skill change what happens? The oracle: zero-
+shot success when a look-ahead over every kept skill, judged by the bot's
+current subgoal, chooses the skills (pi executes as usual), beside p's own
+choices and the baseline's on the same episodes. Writes, into --out:
+steer.md, steer.json, skill_events.png, gallery/index.html (GIFs in
+gallery/gifs/), and with --oracle, oracle/ (table.md, paired.md, oracle.json,
+episodes.jsonl, success.png).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..evaluate.config import SkillsConfig
+from ..options import add_dataclass_options, dataclass_from_args
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="last-skills", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("checkpoint", type=Path, help="a checkpoint.pt of a method with skills, or its last-train folder")
+    add_dataclass_options(ap, SkillsConfig)
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    return ap, ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    ap, parsed = parse_args(argv)
+    cfg = dataclass_from_args(SkillsConfig, parsed)
+    try:
+        cfg.check()
+    except ValueError as exc:
+        ap.error(str(exc))
+    from ..evaluate.skills import run
+    from ..models.checkpoint import CheckpointError
+
+    try:
+        result = run(cfg, parsed.checkpoint, progress=not parsed.no_progress)
+    except (CheckpointError, ValueError) as exc:
+        print(f"last-skills: {exc}", file=sys.stderr)
+        return 2
+    s = result.steer
+    print(f"\nsteerability  {s['verdict']}")
+    print(f"              NMI(skill; event kind) {s['nmi_kind']:.3f}; the choice changes the event kind at "
+          f"{s['differs_kind']:.0%} of {s['starts']} start states (H = {s['horizon']}, {s['seconds']:.0f} s)")
+    for r in s["skills"]:
+        print(f"  skill {r['skill']:>3}: {r['dominant']} {r['dominant_share']:.0%}, no event {r['none_share']:.0%}")
+    if result.oracle_table:
+        print("\n" + result.oracle_table + "\n\n" + result.paired)
+        blind = sum(v["blind"] for v in result.oracle_stats.values())
+        decisions = sum(v["decisions"] for v in result.oracle_stats.values())
+        print(f"\noracle        {decisions} decisions, {blind} without a bot's plan (the skill in force kept)")
+    print(f"written       {', '.join(str(p) for p in result.paths[:3])} and {len(result.paths) - 3} more in {cfg.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,237 @@
+"""A look-ahead oracle over a skill library: what a high level could reach with it (ROS-free).
+
+The oracle replaces p; pi executes as usual. A decision is due at the start
+of an episode and whenever the skill in force has run H steps or caused a
+subgoal event (envs/events.py). At each decision it tries every kept skill in
+a copy of the environment (pi's key/value cache copied with it, the copies in
+one batch), each until its first event, H steps or the episode's end, and
+keeps the skill that completes the bot's current subgoal soonest; if none
+does, the one after which the bot's remaining path to success is shortest.
+
+"The bot" is minigrid's BabyAIBot built on the true state at the decision,
+planning only the mission's clauses not yet done (the level's instruction
+verifier says which), knowing what the agent has seen so far. Its current
+subgoal is the topmost non-exploratory subgoal on its stack after one replan
+("go next to the red ball", "open the door", "pick up"). A copy completes it
+when, with a copy of the bot told each action the copy took (replan with
+action_taken, the bot's advising mode), that subgoal has left the stack, or
+the mission is accomplished. The remaining path is the copied bot's own
+steps from there to success, at most REMAINING_MAX; a bot that raises
+("nothing left to explore", an assertion on a state it did not expect) or
+overruns its planning budget leaves that copy unranked. Where the bot cannot
+plan on the true state at all, the skill in force is kept (counted).
+
+A strong reference for what p or RL could reach with this library, not a
+proof: if the oracle cannot beat BC, choosing skills better cannot help.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..envs import Episode
+from ..envs.events import EventWatch
+from ..envs.expert import ExpertOverBudget, bound_bot, unbound_bot
+
+REMAINING_MAX = 256  # bot steps a remaining path is followed for before it counts as too far
+BOT_BUDGET = 200_000  # grid cells one decision's bot (and each copy of it) may expand
+
+
+@dataclass
+class OracleEpisode:
+    level: str
+    seed: int
+    success: bool
+    steps: int
+    mission: str = ""
+    skills: list[int] = field(default_factory=list)  # k_t per step
+    decisions: int = 0
+    completed: int = 0  # decisions where some skill completed the bot's subgoal
+    ranked: int = 0  # decisions settled by the remaining path
+    blind: int = 0  # decisions where the bot could not plan on the true state: the skill in force kept
+    truncated: bool = False  # the level's step limit ended it
+
+
+def _pending(bot, instr) -> None:
+    """Push onto the bot's stack the subgoals of the clauses of `instr` not yet done, in the bot's own order
+    (minigrid's BabyAIBot._process_instr, which plans the whole mission)."""
+    from minigrid.envs.babyai.core.verifier import AfterInstr, AndInstr, BeforeInstr, PutNextInstr
+    from minigrid.utils.baby_ai_bot import DropSubgoal, GoNextToSubgoal
+
+    if isinstance(instr, (BeforeInstr, AndInstr)):  # a then b: b is pushed first
+        for part, done in ((instr.instr_b, instr.b_done), (instr.instr_a, instr.a_done)):
+            if done != "success":
+                _pending(bot, part)
+    elif isinstance(instr, AfterInstr):  # a after b
+        for part, done in ((instr.instr_a, instr.a_done), (instr.instr_b, instr.b_done)):
+            if done != "success":
+                _pending(bot, part)
+    elif isinstance(instr, PutNextInstr) and any(o is bot.mission.unwrapped.carrying for o in instr.desc_move.obj_set):
+        bot.stack += [DropSubgoal(bot), GoNextToSubgoal(bot, instr.desc_fixed, reason="PutNext")]  # half done
+    else:
+        bot._process_instr(instr)
+
+
+def planning_bot(env, seen: np.ndarray):
+    """A BabyAIBot on `env`'s current state that plans the clauses not yet done, with `seen` (W, H) as what
+    it has seen; an object carried that the plan has no use for is put down first."""
+    from minigrid.utils.baby_ai_bot import BabyAIBot, DropSubgoal, GoNextToSubgoal
+
+    u = env.unwrapped
+    bot = BabyAIBot(env)
+    bot.stack = []
+    _pending(bot, u.instrs)
+    bot.vis_mask |= seen
+    bound_bot(bot, bot.bfs_step_counter + BOT_BUDGET)
+    if u.carrying is not None and not any(isinstance(s, DropSubgoal) for s in bot.stack[-2:]):
+        bot.stack += [DropSubgoal(bot), GoNextToSubgoal(bot, bot._find_drop_pos())]
+    return bot
+
+
+def current_subgoal(bot):
+    """The topmost non-exploratory subgoal after one replan, or None (nothing left: the bot would say done)."""
+    bot.replan()
+    for subgoal in reversed(bot.stack):
+        if not subgoal.is_exploratory() and type(subgoal).__name__ != "ExploreSubgoal":
+            return subgoal
+    return None
+
+
+def _copy(episode: Episode, bot, target):
+    """A deep copy of the episode's env, with a copy of the bot that plans on it (bounded as the original) and
+    that copy's own `target` subgoal."""
+    unbound_bot(bot)
+    env, twin, twin_target = copy.deepcopy((episode.env, bot, target))
+    bound_bot(bot, bot.bfs_step_counter + BOT_BUDGET)
+    bound_bot(twin, twin.bfs_step_counter + BOT_BUDGET)
+    clone = copy.copy(episode)
+    clone.env = env
+    return clone, twin, twin_target
+
+
+def remaining_path(episode: Episode, bot, limit: int = REMAINING_MAX) -> int | None:
+    """The bot's own steps from `episode`'s state to success (it drives the env), or None past `limit` or
+    where it cannot plan."""
+    try:
+        for n in range(limit):
+            step = episode.step(int(bot.replan()))
+            if step.terminated:
+                return n + 1 if step.reward > 0 else None
+            if step.truncated:
+                return None
+    except (AssertionError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError, AttributeError):
+        return None
+    return None
+
+
+class Oracle:
+    """Episodes of a checkpoint's pi under the look-ahead oracle, one at a time."""
+
+    def __init__(self, ckpt, horizon: int, max_steps: int | None = None):
+        self.ckpt, self.H, self.max_steps = ckpt, int(horizon), max_steps
+        self.kept = list(ckpt.kept)
+        self.low = ckpt.low_level(1, greedy=True)
+        self.look = ckpt.low_level(len(self.kept), greedy=True)
+
+    def _decide(self, episode: Episode, seen: np.ndarray, k_now: int, ep: OracleEpisode) -> int:
+        ep.decisions += 1
+        try:
+            bot = planning_bot(episode.env, seen)
+            target = current_subgoal(bot)
+        except (AssertionError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError, AttributeError):
+            ep.blind += 1
+            return k_now
+        n = len(self.kept)
+        copies = [_copy(episode, bot, target) for _ in range(n)]
+        cache, main = self.look.cache, self.low.cache
+        cache.k[:, :n], cache.v[:, :n] = main.k[:, :1], main.v[:, :1]
+        cache.length[:n] = main.length[0]
+        self.look.goal[:n] = self.low.goal[0]
+        watches = [EventWatch(c.env) for c, _, _ in copies]
+        done_at: list[int | None] = [None] * n  # step at which copy j completed the subgoal
+        alive = [True] * n  # still running (no event, not past H, episode not over)
+        bots_ok = [True] * n
+        ks = torch.tensor(self.kept)
+        for h in range(self.H):
+            images = np.stack([c.last.image for c, _, _ in copies])
+            actions, _ = self.look.step(images, [c.last.direction for c, _, _ in copies], ks,
+                                        torch.full((n,), h == 0))
+            for j, (c, twin, mine) in enumerate(copies):
+                if not alive[j]:
+                    continue
+                a = int(actions[j])
+                step = c.step(a)
+                event = watches[j].step(a)
+                if bots_ok[j]:
+                    try:
+                        twin.replan(a)
+                    except (AssertionError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError,
+                            AttributeError):
+                        bots_ok[j] = False
+                gone = mine is not None and bots_ok[j] and not any(s is mine for s in twin.stack)
+                if (step.terminated and step.reward > 0) or gone:
+                    done_at[j] = h + 1
+                if done_at[j] is not None or event or step.done:
+                    alive[j] = False
+            if any(d is not None for d in done_at) or not any(alive):
+                break
+        finished = [j for j in range(n) if done_at[j] is not None]
+        if finished:
+            ep.completed += 1
+            return self.kept[min(finished, key=lambda j: (done_at[j], j))]
+        paths = [remaining_path(c, twin) if bots_ok[j] and not c.last.done else None
+                 for j, (c, twin, _) in enumerate(copies)]
+        ranked = [j for j in range(n) if paths[j] is not None]
+        if not ranked:
+            ep.blind += 1
+            return k_now
+        ep.ranked += 1
+        return self.kept[min(ranked, key=lambda j: (paths[j], j))]
+
+    @torch.no_grad()
+    def episode(self, level: str, seed: int) -> OracleEpisode:
+        episode = Episode(level, self.max_steps)
+        try:
+            first = episode.reset(seed)
+            self.low.reset(0, self.ckpt.goals(first.mission), seed)
+            for j in range(len(self.kept)):
+                self.look.reset(j, self.ckpt.goals(first.mission), seed)
+            u = episode.env.unwrapped
+            seen = np.zeros((u.width, u.height), bool)
+            ep = OracleEpisode(level, seed, False, 0, first.mission)
+            watch, k, ran, step = EventWatch(episode.env), self.kept[0], 0, first
+            due = True
+            while not step.done:
+                _mark_seen(u, seen)
+                if due:
+                    k, ran, due = self._decide(episode, seen, k, ep), 0, False
+                    begins = True
+                else:
+                    begins = False
+                a, _ = self.low.step(step.image[None], [step.direction], torch.tensor([k]), torch.tensor([begins]))
+                a = int(a[0])
+                step = episode.step(a)
+                ep.skills.append(k)
+                ran += 1
+                due = bool(watch.step(a)) or ran >= self.H
+            ep.success, ep.steps, ep.truncated = bool(step.terminated and step.reward > 0), step.step, step.truncated
+            return ep
+        finally:
+            episode.close()
+
+
+def _mark_seen(u, seen: np.ndarray) -> None:
+    """What the agent sees now, added to `seen` (the bot's own bookkeeping, BabyAIBot._process_obs)."""
+    _, vis = u.gen_obs_grid()
+    size = u.agent_view_size
+    top = u.agent_pos + u.dir_vec * (size - 1) - u.right_vec * (size // 2)
+    for j in range(size):
+        for i in range(size):
+            if vis[i, j]:
+                x, y = top - u.dir_vec * j + u.right_vec * i
+                if 0 <= x < seen.shape[0] and 0 <= y < seen.shape[1]:
+                    seen[x, y] = True

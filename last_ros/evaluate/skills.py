@@ -1,0 +1,149 @@
+"""last-skills' work: a checkpoint's skill library measured and shown (ROS-free).
+
+    run(cfg, checkpoint) -> SkillsResult
+
+1. q decodes the held-out demonstrations; its segment starts are the start states.
+2. Steerability (steer.py): every kept skill forced from every start state.
+3. The gallery (gallery.py): demonstration segments and forced rollouts per skill.
+4. With cfg.oracle, the look-ahead oracle (oracle.py) on cfg.levels, beside p's own choices and a
+   baseline's (BC), on the same episodes: what choosing skills well could reach.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from ..progress import Progress
+from .config import SkillsConfig
+from .rollout import EpisodeResult
+
+
+@dataclass
+class SkillsResult:
+    steer: dict  # steer.summarise's figures
+    oracle_table: str = ""  # the oracle, p and the baseline per level (plain text), with cfg.oracle
+    paired: str = ""  # the oracle against p (and the baseline) on the same episodes
+    oracle_stats: dict = field(default_factory=dict)  # per level: decisions and how each was settled
+    paths: list[Path] = field(default_factory=list)
+
+
+def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> SkillsResult:
+    from ..agent import Checkpoint
+    from ..plots import plot_skill_events
+    from .gallery import PER_ROW, demo_segments, write_gallery
+    from .library import q_decoded
+    from .steer import forced_rollouts, horizon_for, start_states, steer_markdown, summarise
+
+    cfg.check()
+    ckpt = Checkpoint(checkpoint)
+    if not ckpt.method.skills or not ckpt.kept:
+        raise ValueError(f"{ckpt.path}: a {ckpt.name} checkpoint has no kept skills to measure")
+    trajs, decoded, segmentation = q_decoded(ckpt, cfg.demos, cfg.segmentation or None)
+    starts, median = start_states(trajs, decoded, cfg.starts, cfg.seed)
+    if not starts:
+        raise ValueError(f"--demos {','.join(cfg.demos)}: no demonstrations there")
+    H = horizon_for(median, cfg.horizon)
+    levels = sorted({s.level for s in starts})
+    short = [lv for lv in levels if sum(s.level == lv for s in starts) < cfg.starts]
+    say(f"{ckpt.name}: {len(ckpt.kept)} kept skills {ckpt.kept}; {len(starts)} start states on {len(levels)} levels "
+        f"from {len(trajs)} demonstrations ({segmentation}); q's median segment {median:g} steps, H = {H}"
+        + (f"; fewer than {cfg.starts} start states on {', '.join(short)} (record more demonstrations)" if short
+           else ""))
+    film = set(np.linspace(0, len(starts) - 1, min(PER_ROW, len(starts))).round().astype(int).tolist())
+    bar = Progress(len(starts) * len(ckpt.kept), "forcing skills", "rollout", progress)
+    t0 = time.perf_counter()
+    rollouts = forced_rollouts(ckpt, starts, ckpt.kept, H, batch=cfg.batch, film=film, on_done=lambda r: bar.update())
+    bar.close()
+    summary = summarise(rollouts, starts, ckpt.kept, H)
+    summary.update(checkpoint=str(ckpt.path), method=ckpt.name, segmentation=segmentation, seconds=time.perf_counter() - t0,
+                   demos=[str(d) for d in cfg.demos])
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    name = f"{ckpt.name} ({ckpt.path})"
+    (cfg.out / "steer.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (cfg.out / "steer.md").write_text(steer_markdown(summary, name) + "\n")
+    result = SkillsResult(summary, paths=[cfg.out / "steer.md", cfg.out / "steer.json",
+                                          plot_skill_events(summary, cfg.out / "skill_events.png")])
+    if cfg.gallery:
+        segments = {k: demo_segments(trajs, decoded, k) for k in ckpt.kept}
+        filmed = {k: [r for r in rollouts if r.skill == k and r.frames is not None] for k in ckpt.kept}
+        result.paths.append(write_gallery(cfg.out / "gallery", name, summary, segments, filmed, starts))
+    if cfg.oracle:
+        _oracle(cfg, ckpt, H, result, progress, say)
+    return result
+
+
+def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: bool, say) -> None:
+    from ..agent import Checkpoint
+    from ..envs.levels import eval_seeds
+    from .report import plain_table, write_report
+    from .results import paired_table
+    from .rollout import run_in_process
+
+    seeds = {lv: list(eval_seeds(lv, cfg.episodes, cfg.first_episode)) for lv in cfg.levels}
+    jobs = [(lv, s) for lv in cfg.levels for s in seeds[lv]]
+    labels = [f"{ckpt.name} oracle", f"{ckpt.name} p"]
+    results: list[EpisodeResult] = []
+    baseline = Checkpoint(cfg.baseline) if cfg.baseline else None
+    if baseline is not None:
+        labels.append(baseline.name if baseline.name not in (ckpt.name,) else f"{baseline.name} (baseline)")
+    bar = Progress(len(jobs) * len(labels), "oracle, p and baseline", "ep", progress)
+    for lv in cfg.levels:  # p's own choices (and the baseline), batched: minutes against the oracle's hour
+        results += run_in_process(ckpt, lv, seeds[lv], labels[1], max_steps=cfg.max_steps or None,
+                                  on_episode=lambda r: bar.update())
+        if baseline is not None:
+            results += run_in_process(baseline, lv, seeds[lv], labels[2], max_steps=cfg.max_steps or None,
+                                      on_episode=lambda r: bar.update())
+    stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0} for lv in cfg.levels}
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                             initargs=(str(ckpt.path), H, cfg.max_steps or None)) as pool:
+        for ep in pool.map(_worker_episode, jobs):
+            bar.update()
+            for key in ("decisions", "completed", "ranked", "blind"):
+                stats[ep.level][key] += getattr(ep, key)
+            results.append(EpisodeResult(labels[0], ep.level, ep.seed, ep.success, ep.steps, float(ep.success),
+                                         ep.truncated, ep.mission, [], ep.skills, []))
+    bar.close()
+    for lv in cfg.levels:
+        stats[lv]["success"] = float(np.mean([r.success for r in results if r.method == labels[0] and r.level == lv]))
+    out = cfg.out / "oracle"
+    note = (f"The look-ahead oracle over {ckpt.name}'s {len(ckpt.kept)} kept skills (H = {H}) beside p's own choices"
+            f"{' and ' + labels[2] if baseline else ''}, greedy, on last-eval's seeds"
+            f"{f' from episode {cfg.first_episode}' if cfg.first_episode else ''}; the oracle took "
+            f"{time.perf_counter() - t0:.0f} s.")
+    report = write_report(results, cfg.levels, out, note, cfg.max_steps or None)
+    result.oracle_table = plain_table(report["rows"], cfg.levels)
+    rows = [r.row() for r in results]
+    result.paired = paired_table(rows, labels, cfg.levels)
+    (out / "paired.md").write_text(result.paired + "\n")
+    result.oracle_stats = stats
+    (out / "oracle.json").write_text(json.dumps({"horizon": H, "labels": labels, "levels": stats,
+                                                 "config": {k: str(v) for k, v in asdict(cfg).items()}}, indent=1) + "\n")
+    result.paths += report["paths"] + [out / "paired.md", out / "oracle.json"]
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(path: str, horizon: int, max_steps: int | None) -> None:
+    import torch
+
+    from ..agent import Checkpoint
+    from .oracle import Oracle
+
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _WORKER["oracle"] = Oracle(Checkpoint(path), horizon, max_steps)
+
+
+def _worker_episode(job):
+    level, seed = job
+    return _WORKER["oracle"].episode(level, seed)
