@@ -37,6 +37,14 @@ def _plain(text) -> str:
     return str(text).replace("%", "%%")
 
 
+def _boolean(text: str) -> bool:
+    """An override's true or false (bool("false") would be True)."""
+    value = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}.get(text.strip().lower())
+    if value is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected true or false")
+    return value
+
+
 def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
     """An option per field of `cls` (the rule above), typed by its default."""
     defaults = cls()
@@ -46,8 +54,10 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
         default, flag, text = getattr(defaults, f.name), flag_of(f), _plain(f.metadata.get("help", ""))
         if isinstance(default, dict):
             for name, inner, help_, choices in _overrides(f):
-                ap.add_argument("--" + name.replace("_", "-"), dest=f"{f.name}.{name}", type=type(inner),
-                                default=None, choices=choices, help=_plain(f"{help_} (default: {inner})"))
+                kind = _boolean if isinstance(inner, bool) else type(inner)
+                ap.add_argument("--" + name.replace("_", "-"), dest=f"{f.name}.{name}", type=kind,
+                                default=None, choices=choices, help=_plain(f"{help_} (default: {inner})"),
+                                metavar="true|false" if kind is _boolean else None)
         elif isinstance(default, bool):
             ap.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default, help=text)
         elif isinstance(default, list):

@@ -139,3 +139,17 @@ def test_skill_probes_replace_p_s_ids_and_keep_the_rest(checkpoints):
         run(f"fixed:{ckpt.config.K}")
     with pytest.raises(ValueError, match="expected p, fixed:K"):
         run("sometimes")
+
+
+def test_skills_that_last_are_held_at_least_their_minimum(checkpoints):
+    """min_steps: p's beta_t = 1 is ignored until the skill in force has run that long; the first step still
+    chooses, and with a minimum of 1 the episodes are p's own."""
+    ckpt = Checkpoint(checkpoints["last"])
+    seeds = eval_seeds(EVAL_LEVEL, 6)
+    own = run_in_process(ckpt, EVAL_LEVEL, seeds, batch=3)
+    assert [r.row() for r in run_in_process(ckpt, EVAL_LEVEL, seeds, batch=3, min_steps=1)] == [r.row() for r in own]
+    lasting = run_in_process(ckpt, EVAL_LEVEL, seeds, batch=3, min_steps=4)
+    for r in lasting:
+        starts = [t for t, b in enumerate(r.betas) if b]
+        assert starts[0] == 0 and all(b - a >= 4 for a, b in zip(starts, starts[1:])), (r.seed, starts)
+    assert sum(r.switches for r in lasting) <= sum(r.switches for r in own)

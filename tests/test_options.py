@@ -28,7 +28,7 @@ def round_trip(cfg, skip=()):
 
 @pytest.mark.parametrize("cfg", [
     TrainConfig(method="bc", lam=0.01, K=12, snapshots=[2, 4], tau_final=0.1, model={"beta_logit_scale": 0.1}),
-    TrainConfig(model={"pi_history": "skill"}, seed=3, compression="mdl-prior"),
+    TrainConfig(model={"pi_history": "skill", "pi_goal": False}, seed=3, compression="mdl-prior"),
     RLConfig(checkpoint="x/checkpoint.pt", method="flat", graph=True, target_kl=0.5, lr=1e-4, steps=123),
     ExperimentConfig(levels=["BabyAI-GoTo-v0"], methods=["last"], lambdas=[0.1], studies=[], quick=True,
                      rl_tasks=["BabyAI-SynthLoc-v0"]),
@@ -52,6 +52,10 @@ def test_a_model_override_is_stored_only_when_given():
     assert dataclass_from_args(TrainConfig, ap.parse_args(["--beta-logit-scale", "1.0"])).model == {}
     with pytest.raises(SystemExit):
         ap.parse_args(["--pi-history", "skills"])
+    assert dataclass_from_args(TrainConfig, ap.parse_args(["--pi-goal", "false"])).model == {"pi_goal": False}
+    assert dataclass_from_args(TrainConfig, ap.parse_args(["--pi-goal", "true"])).model == {}  # its default
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--pi-goal", "maybe"])
     with pytest.raises(ValueError, match="model"):
         to_argv(TrainConfig(model={"window": 4}))
 

@@ -96,6 +96,30 @@ def test_rules_interactions_end_segments_and_follow_the_goal():
     assert [p.actions for p in pieces[:3]] == [(L, F, F, F, F), (F, F, F), (R, F, PICK)]
 
 
+def test_rules_subtasks_are_one_piece_per_clause_and_interaction(demos, demo_bag, tmp_path):
+    """--rules subtasks: no 5-action cap; every piece ends at an interaction or a goal's goto, so there are at
+    most as many pieces as interactions and gotos; stored under its own name and settings."""
+    for t in demos:
+        pieces = rules.segment(t.goal, t.actions, subtasks=True)
+        check(pieces, t.actions, max_len=None)
+        interactions = sum(int(a) in rules.INTERACTIONS for a in t.actions)
+        gotos = sum(e[0] == "goto" for e in rules.goal_events(t.goal))
+        assert len(pieces) <= interactions + max(gotos, 1) and len(pieces) <= len(rules.segment(t.goal, t.actions))
+        assert all(p.actions[-1] in rules.INTERACTIONS for p in pieces[:-1] if not p.description.startswith("go to"))
+    pieces = rules.segment("pick up the red ball", [0, 2, 2, 2, 2, 2, 2, 1, 2, 3], subtasks=True)
+    assert [(p.description, len(p.actions)) for p in pieces] == [("pick up the red ball", 10)]
+    assert Segmenter("rules", rules_mode="subtasks").settings["rules"] == "subtasks"
+    with pytest.raises(ValueError, match="rules mode"):
+        Segmenter("expert", rules_mode="subtasks")
+    bag = tmp_path / "bag"
+    shutil.copytree(demo_bag, bag)
+    assert cli("last-segment", bag, "--rules", "subtasks", "--no-progress").returncode == 0
+    stored = load_trajectories(bag, segmentation="subtasks")
+    for t in stored:
+        assert np.array_equal(t.beta_bar, beta_bar_and_g(rules.segment(t.goal, t.actions, subtasks=True))[0])
+    assert cli("last-segment", bag, "--rules", "subtasks", "--backend", "expert").returncode == 2
+
+
 def test_rules_sequence_order_after_you():
     events = rules.goal_events("pick up a blue key after you open a yellow door and go to a blue box")
     assert events == [("toggle", "the yellow door"), ("goto", "the blue box"), ("pickup", "the blue key")]

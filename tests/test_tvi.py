@@ -398,3 +398,21 @@ def test_lisas_codebook_restarts_codes_no_segment_picks():
         idx, _, _ = book.eval()(centres, torch.ones(4, dtype=torch.bool))
         used[restart_below] = len(set(idx.tolist()))
     assert used == {0.0: 1, 0.1: 4}
+
+
+def test_a_pi_without_the_goal_reads_only_the_grid_and_the_skill(batch_data):
+    """pi_goal=False (G in p only): another goal changes nothing pi does, as the same skill does; BC refuses it."""
+    eps, table = batch_data
+    cfg = ModelConfig(**SMALL, pi_goal=False)
+    torch.manual_seed(7)
+    pi = Policy(cfg).eval()
+    b = collate(eps[:2], table)
+    k = F.one_hot(torch.randint(0, cfg.K, b["actions"].shape), cfg.K).float()
+    with torch.no_grad():
+        a = pi(b, k)
+        other = pi({**b, "G": torch.randn_like(b["G"])}, k)
+        skill = pi(b, F.one_hot((k.argmax(-1) + 1) % cfg.K, cfg.K).float())
+    assert torch.equal(a, other) and not torch.allclose(a, skill)
+    assert pi.trunk.inp.in_features == 2 * cfg.d_modality
+    with pytest.raises(ValueError, match="must read the goal"):
+        Policy(cfg, use_skills=False)

@@ -22,7 +22,8 @@ holds kept skill K for the whole episode (p's beta is ignored), "random"
 takes a uniformly random kept skill at each of p's boundaries, "shuffled"
 maps p's choice through a permutation of the kept skills drawn per episode.
 p is fed the skill in force, as always. Their draws come from a stream of
-their own, seeded per episode.
+their own, seeded per episode. `min_steps` makes skills last: p's beta_t = 1 is
+ignored until the skill in force has run that many steps (p decides less often).
 
 `HighLevel` (p) and `LowLevel` (pi) run apart in skill_node and policy_node;
 `Agent` runs both in one process (last-eval --in-process, the RL). Training's
@@ -95,7 +96,7 @@ class HighLevel:
     """p for B episodes: chooses beta_t and k_t under Eq. 4, with the skill held until beta_t = 1.
     `skills` is "p" or a probe that replaces p's skill ids (see the module's docstring)."""
 
-    def __init__(self, p, kept=None, batch: int = 1, greedy: bool = True, skills: str = "p"):
+    def __init__(self, p, kept=None, batch: int = 1, greedy: bool = True, skills: str = "p", min_steps: int = 0):
         self.p = p.eval()
         cfg = p.cfg
         self.K, self.none_action = cfg.K, cfg.n_actions
@@ -111,6 +112,9 @@ class HighLevel:
         self.kept = self.allowed.nonzero().squeeze(1)  # (n_kept,)
         self.perm = torch.arange(cfg.K, device=self.device).repeat(batch, 1)  # (B, K): "shuffled"'s maps
         self.draws = Sampler(batch, greedy=False, stream=2)  # the probe's own draws, never p's or pi's
+        # Skills that last: p's beta_t = 1 is ignored until the skill in force has run min_steps steps.
+        self.min_steps = int(min_steps)
+        self.ran = torch.zeros(batch, dtype=torch.long, device=self.device)  # steps the skill in force has run
 
     def reset(self, i: int, goal: torch.Tensor, seed: int = 0) -> None:
         """Episode slot i starts anew with the embedded goal G."""
@@ -132,6 +136,8 @@ class HighLevel:
         beta_logits, k_logits = self.p.step(self.cache, image, direction, a_prev, k_prev, self.goal)
         k_logits = k_logits.masked_fill(~self.allowed, float("-inf"))
         beta = (self.sampler.pick(beta_logits) == 1) | first  # beta_1 = 1
+        if self.min_steps > 1:
+            beta = beta & ((self.ran >= self.min_steps) | first)
         k = self.sampler.pick(k_logits)
         if self.probe == "fixed":
             beta, k = first, torch.full_like(k, self.fixed)
@@ -140,6 +146,7 @@ class HighLevel:
         elif self.probe == "shuffled":
             k = self.perm.gather(1, k[:, None]).squeeze(1)
         self.k = torch.where(beta, k, self.k)
+        self.ran = torch.where(beta, 1, self.ran + 1)
         return Choice(beta, self.k.clone(), k_logits.softmax(-1), beta_logits.softmax(-1)[:, 1])
 
 
@@ -233,14 +240,14 @@ class Checkpoint:
         self.name = state.get("config", {}).get("method", self.method.name)
         self.device = device
 
-    def high_level(self, batch: int = 1, greedy: bool = True, skills: str = "p") -> HighLevel | None:
-        return HighLevel(self.models["p"], self.kept, batch, greedy, skills) if self.method.skills else None
+    def high_level(self, batch: int = 1, greedy: bool = True, skills: str = "p", min_steps: int = 0) -> HighLevel | None:
+        return HighLevel(self.models["p"], self.kept, batch, greedy, skills, min_steps) if self.method.skills else None
 
     def low_level(self, batch: int = 1, greedy: bool = True) -> LowLevel:
         return LowLevel(self.models["pi"], batch, greedy)
 
-    def agent(self, batch: int = 1, greedy: bool = True, p=None, skills: str = "p") -> "Agent":
-        return Agent(self, batch, greedy, p, skills=skills)
+    def agent(self, batch: int = 1, greedy: bool = True, p=None, skills: str = "p", min_steps: int = 0) -> "Agent":
+        return Agent(self, batch, greedy, p, skills=skills, min_steps=min_steps)
 
 
 class Agent:
@@ -249,11 +256,11 @@ class Agent:
     the actions themselves (flat RL: rl/sac.py ActionChoice), skill k taking action k."""
 
     def __init__(self, ckpt: Checkpoint, batch: int = 1, greedy: bool = True, p=None, primitive: bool = False,
-                 skills: str = "p"):
+                 skills: str = "p", min_steps: int = 0):
         self.ckpt, self.batch = ckpt, batch
         kept = None if primitive else ckpt.kept
-        self.high = (HighLevel(p, kept, batch, greedy, skills) if p is not None
-                     else ckpt.high_level(batch, greedy, skills))
+        self.high = (HighLevel(p, kept, batch, greedy, skills, min_steps) if p is not None
+                     else ckpt.high_level(batch, greedy, skills, min_steps))
         self.low = Primitive(batch) if primitive else ckpt.low_level(batch, greedy)
         self.last_action = torch.full((batch,), -1, dtype=torch.long, device=ckpt.device)
 

@@ -81,6 +81,10 @@ def main(argv=None) -> int:
         unknown = [x for x in probes if x not in SKILL_PROBES]
         if unknown:
             raise ValueError(f"--skills {','.join(map(repr, unknown))}: choose from {', '.join(SKILL_PROBES)}")
+        if args.min_skill_steps < 0:
+            raise ValueError(f"--min-skill-steps {args.min_skill_steps}: a number of steps >= 0")
+        if args.min_skill_steps and not args.in_process:
+            raise ValueError("--min-skill-steps: in-process only (add --in-process); skill_node terminates as p does")
         if probes != ["p"] and not args.in_process:
             raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
     except (UnknownLevelError, ValueError) as exc:
@@ -167,7 +171,8 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
                     bar.set_postfix(level=lv.removeprefix("BabyAI-"), skills=skills)
                     results += run_in_process(ckpt, lv, seeds[lv], row, max_steps=args.max_steps or None,
                                               batch=args.batch, greedy=not args.sample,
-                                              on_episode=lambda r: bar.update(1), skills=skills)
+                                              on_episode=lambda r: bar.update(1), skills=skills,
+                                              min_steps=args.min_skill_steps)
         else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle
             graph.append((ckpt.path, label, ckpt.method.skills, args.out / "bags" / file_name(label)))
     if graph:

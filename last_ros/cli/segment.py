@@ -6,6 +6,7 @@ description each, and stores them beside each bag under a name
 the same settings stopped, and refuses to add to one made with other settings.
 
     last-segment data/demos                                   # offline rules
+    last-segment data/demos --rules subtasks                  # whole subtasks, no 5-action cap (a study)
     OPENAI_API_KEY=... last-segment data/demos --backend llm --base-url https://api.openai.com/v1 --model gpt-4o
     last-segment data/demos --backend llm --base-url http://localhost:11434/v1 --model llama3   # Ollama
 """
@@ -29,6 +30,9 @@ def parse_args(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
     ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
     ap.add_argument("--backend", default="rules", choices=("rules", "llm", "expert"))
+    ap.add_argument("--rules", default="pieces", choices=("pieces", "subtasks"),
+                    help="rules backend: pieces of 1-5 actions as the paper's prompt asks (the default), or whole "
+                         "subtasks, one per mission clause and interaction (stored as 'subtasks' unless --name)")
     ap.add_argument("--name", help="name of the stored segmentation (default: the backend's name)")
     llm = ap.add_argument_group("llm backend (any OpenAI-compatible chat-completions endpoint)")
     add_dataclass_options(llm, LLMConfig)
@@ -47,6 +51,7 @@ def main(argv=None) -> int:
     from ..data import BagError, find_bags, load_trajectories
     from ..options import dataclass_from_args
     from ..segment.llm import LLMConfig
+    from ..segment.pieces import MAX_PIECE
     from ..segment.segmenter import Segmenter, Summary
     from ..segment.store import SegmentationMismatch, Writer
 
@@ -57,8 +62,10 @@ def main(argv=None) -> int:
             config.check()  # before any bag is read or any request sent
         except ValueError as exc:
             ap.error(str(exc))
-    segmenter = Segmenter(args.backend, config)
-    name = args.name or args.backend
+    if args.rules != "pieces" and args.backend != "rules":
+        ap.error(f"--rules {args.rules}: with --backend rules only")
+    segmenter = Segmenter(args.backend, config, args.rules)
+    name = args.name or ("subtasks" if args.rules == "subtasks" else args.backend)
     try:
         files = find_bags(args.bags)
         # Every bag is read before anything is written: a foreign or unreadable one stops the run with
@@ -80,7 +87,8 @@ def main(argv=None) -> int:
         print(f"last-segment: {exc}", file=sys.stderr)
         return 2
 
-    summary = Summary()  # of the whole stored segmentation: earlier runs' episodes too
+    # of the whole stored segmentation: earlier runs' episodes too
+    summary = Summary(cap=None if args.backend == "expert" or args.rules == "subtasks" else MAX_PIECE)
     for path, w in writers.items():
         for episode_id, record in w.done.items():
             if (path, episode_id) not in retried:

@@ -29,6 +29,8 @@ class EvalConfig:
                                       "fixed (each kept skill in turn, held for the whole episode), random (a "
                                       "uniformly random kept skill at p's boundaries), shuffled (p's choice "
                                       "through a permutation of the kept skills drawn per episode)")
+    min_skill_steps: int = option(0, "in-process: skills that last, p's terminations ignored until the skill in "
+                                     "force has run this many steps (0: p decides every step)")
     labels: list[str] = option([], "names of the checkpoints in the tables (none: their methods)")
     namespace: str = option("", "graph mode: the teams' namespace, <namespace>/w<i>, for a viewer or a Foxglove "
                                 "layout (empty: a new /e<id> per run; run ids keep runs apart either way)")

@@ -52,13 +52,13 @@ class EpisodeResult:
 
 
 def run_in_process(ckpt, level: str, seeds, label: str = "", *, max_steps: int | None = None, batch: int = 32,
-                   greedy: bool = True, on_episode=None, skills: str = "p") -> list[EpisodeResult]:
+                   greedy: bool = True, on_episode=None, skills: str = "p", min_steps: int = 0) -> list[EpisodeResult]:
     """Episodes of `ckpt` (an agent.Checkpoint) on `level`, one per seed, in the order of `seeds`.
 
-    `skills` is p's own choice ("p") or a skill probe (agent.hierarchy). `on_episode(result)` is called
-    as each one ends (progress)."""
+    `skills` is p's own choice ("p") or a skill probe (agent.hierarchy); `min_steps` makes p's skills last
+    (agent.hierarchy.HighLevel). `on_episode(result)` is called as each one ends (progress)."""
     seeds = list(seeds)
-    agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy, skills=skills)
+    agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy, skills=skills, min_steps=min_steps)
     return run_episodes(agent, level, seeds, label or ckpt.name, max_steps=max_steps, on_episode=on_episode)
 
 

@@ -57,6 +57,10 @@ class ModelConfig:
     # since the skill in force began (beta = 1), as the option policies of CompILE and LOVE: then the skill
     # is the only carrier of intent across its boundary. BC has no skills: always "episode".
     pi_history: str = "episode"
+    # Whether pi reads the goal G. False: G in p only (pi(a_t | o_:t, k_t)), so what pi needs of the mission
+    # must come through the skill p chose, and a held skill cannot be pulled toward the mission by G. BC has
+    # no skills: it always reads G.
+    pi_goal: bool = True
 
     @classmethod
     def paper(cls, **overrides) -> "ModelConfig":
@@ -363,19 +367,24 @@ class CausalEncoder(_Net):
 
 
 class Policy(_Net):
-    """pi: the low-level policy pi(a_t | o_:t, k_t, G); with `use_skills=False` it is plain BC."""
+    """pi: the low-level policy pi(a_t | o_:t, k_t, G); with `use_skills=False` it is plain BC, with
+    cfg.pi_goal False it is pi(a_t | o_:t, k_t) (its goal layer then unused)."""
 
     def __init__(self, cfg: ModelConfig, use_skills: bool = True):
         super().__init__(cfg)
         if cfg.pi_history not in ("episode", "skill"):
             raise ValueError(f"pi_history {cfg.pi_history!r}: expected 'episode' or 'skill'")
-        self.use_skills = use_skills
+        if not (use_skills or cfg.pi_goal):
+            raise ValueError("pi_goal False: a policy without skills (BC) must read the goal")
+        self.use_skills, self.use_goal = use_skills, cfg.pi_goal
         self.skill = nn.Linear(cfg.K, cfg.d_modality) if use_skills else None
-        self.trunk = Trunk(cfg, 2 + use_skills, causal=True)
+        self.trunk = Trunk(cfg, 1 + self.use_goal + use_skills, causal=True)
         self.action_head = head(cfg.d_model, cfg.n_actions)
 
-    def embed(self, images, directions, G, k=None):  # (B, T, ...) -> (B, T, (2 + use_skills) * d_modality)
-        parts = [self.grid(images, directions), self.encode_goal(G, images.shape[1])]
+    def embed(self, images, directions, G, k=None):  # (B, T, ...) -> (B, T, n_inputs * d_modality)
+        parts = [self.grid(images, directions)]
+        if self.use_goal:
+            parts.append(self.encode_goal(G, images.shape[1]))
         if self.use_skills:
             parts.append(torch.tanh(self.skill(k)))
         return torch.cat(parts, -1)

@@ -14,6 +14,12 @@ actions are cut the way the prompt asks an LLM to:
   where it is heading ("go to the red ball, step 2").
 
 Deterministic: the same goal and actions always give the same pieces.
+
+With `subtasks=True` the pieces are whole subtasks instead (no 5-action cap):
+one per mission clause and interaction, the navigation toward each goto
+target or interaction one piece, joined with the interaction it leads to. Not
+what the paper's prompt asks of an LLM: a separate option, to ask whether
+pieces that are subtasks make skills that are.
 """
 
 from __future__ import annotations
@@ -122,7 +128,14 @@ def _assign(actions: list[int], events: list) -> dict[int, int]:
     return assign
 
 
-def segment(goal: str, actions) -> list[Piece]:
+def _shares(nav: list[int], n: int) -> list[list[int]]:
+    """`nav` in min(n, len(nav)) contiguous parts of nearly equal length (subtasks: one per target)."""
+    n = max(1, min(n, len(nav)))
+    cuts = [round(i * len(nav) / n) for i in range(n + 1)]
+    return [nav[a:b] for a, b in zip(cuts, cuts[1:])] if nav else []
+
+
+def segment(goal: str, actions, subtasks: bool = False) -> list[Piece]:
     actions = [int(a) for a in actions]
     events = goal_events(goal)
     assign = _assign(actions, events)
@@ -144,17 +157,18 @@ def segment(goal: str, actions) -> list[Piece]:
         targets = [e for e in events[done + 1:upto] if e[0] == "goto"]
         if k is not None:
             targets.append(events[k])
-        pieces = _navigation_pieces(actions[t:end])
+        nav = actions[t:end]
+        pieces = _shares(nav, len(targets)) if subtasks else _navigation_pieces(nav)
         share = -(-len(pieces) // max(1, len(targets)))
         for i, p in enumerate(pieces):
             head = _heading(targets[min(i // share, len(targets) - 1)] if targets else None)
             steps[head] = steps.get(head, 0) + 1
-            out.append((f"{head}, step {steps[head]}", p))
+            out.append((head if subtasks else f"{head}, step {steps[head]}", p))
         if end == len(actions):
             break
         action, event = actions[end], events[assign[end]] if end in assign else None
         words = _interaction_words(action, event)
-        if pieces and len(out[-1][1]) < MAX_PIECE:  # the approach and the interaction, one piece
+        if pieces and (subtasks or len(out[-1][1]) < MAX_PIECE):  # the approach and the interaction, one piece
             head = out[-1][0].rsplit(", step ", 1)[0]
             steps[head] -= 1
             out[-1] = (words, out[-1][1] + [action])

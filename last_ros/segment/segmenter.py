@@ -24,6 +24,7 @@ from .parse import parse_reply
 from .pieces import MAX_PIECE, InvalidSegmentation, Piece, check
 
 BACKENDS = ("rules", "llm", "expert")
+RULES_MODES = ("pieces", "subtasks")  # rules: the prompt's 1-5 action pieces, or whole subtasks
 
 
 @dataclass
@@ -34,10 +35,13 @@ class Result:
 
 
 class Segmenter:
-    def __init__(self, backend: str = "rules", llm: LLMConfig | None = None):
+    def __init__(self, backend: str = "rules", llm: LLMConfig | None = None, rules_mode: str = "pieces"):
         if backend not in BACKENDS:
             raise ValueError(f"unknown segmentation backend {backend!r}; choose from {', '.join(BACKENDS)}")
-        self.backend = backend
+        if rules_mode not in RULES_MODES or (rules_mode != "pieces" and backend != "rules"):
+            raise ValueError(f"rules mode {rules_mode!r}: one of {', '.join(RULES_MODES)}, and not 'pieces' only "
+                             "with the rules backend")
+        self.backend, self.subtasks = backend, rules_mode == "subtasks"
         self.llm = (llm or LLMConfig()) if backend == "llm" else None
         self.client = ChatClient(self.llm) if self.llm else None
 
@@ -50,7 +54,7 @@ class Segmenter:
     def settings(self) -> dict:
         """What made the output; outputs with different settings are never mixed."""
         if self.backend == "rules":
-            return {"backend": "rules", "rules_version": rules.VERSION}
+            return {"backend": "rules", "rules_version": rules.VERSION, **({"rules": "subtasks"} if self.subtasks else {})}
         if self.backend == "expert":
             return {"backend": "expert"}
         return {"backend": "llm", "endpoint": self.llm.endpoint, "model": self.llm.model,
@@ -58,6 +62,10 @@ class Segmenter:
                 "fallback": f"rules v{rules.VERSION}"}
 
     def segment(self, traj) -> Result:
+        if self.backend == "rules" and self.subtasks:
+            pieces = rules.segment(traj.goal, traj.actions, subtasks=True)
+            check(pieces, traj.actions, max_len=None)
+            return Result(pieces)
         if self.backend == "rules":
             return Result(rules.segment(traj.goal, traj.actions))
         if self.backend == "expert":
@@ -140,6 +148,7 @@ class Summary:
     fallbacks: int = 0
     failures: Counter = field(default_factory=Counter)
     per_level: dict = field(default_factory=dict)  # level -> [episodes, segments, actions]
+    cap: int | None = MAX_PIECE  # the longest a segment may be (None: no cap, the expert's and subtasks)
 
     def add(self, traj, result: Result) -> None:
         self.count(traj.provenance.level, len(result.pieces), len(traj.actions), result.fallback, result.failures)
@@ -169,7 +178,8 @@ class Summary:
                 lines.append(f"{lv:<34} {e:>8} {s / e:>11.1f} {a / max(s, 1):>11.2f}")
             lines.append("")
         lines.append(f"episodes   {self.episodes}, {self.segments / max(self.episodes, 1):.1f} segments per episode, "
-                     f"mean segment length {self.actions / max(self.segments, 1):.2f} actions (max {MAX_PIECE})")
+                     f"mean segment length {self.actions / max(self.segments, 1):.2f} actions"
+                     + (f" (max {self.cap})" if self.cap else " (no cap)"))
         kinds = ", ".join(f"{k} {n}" for k, n in self.failures.most_common()) or "none"
         lines.append(f"failures   {kinds}; fallbacks to rules: {self.fallbacks}")
         return "\n".join(lines)

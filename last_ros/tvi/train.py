@@ -74,7 +74,9 @@ class TrainConfig:
     model: dict = option({}, "ModelConfig overrides on top of the size preset", keys=ModelConfig, names={
         "beta_logit_scale": ("multiply q's beta logits (the authors' code: 0.01; keeps q(beta) soft)", None),
         "pi_history": ("what pi attends to: episode (o_:t, the paper) or skill (the steps since its skill began, "
-                       "so the skill alone carries intent across a boundary)", ("episode", "skill"))})
+                       "so the skill alone carries intent across a boundary)", ("episode", "skill")),
+        "pi_goal": ("whether pi reads the goal G; false: G in p only, so the skill must carry what pi needs of the "
+                    "mission (methods with skills)", None)})
     epochs: int = option(20, "passes over the training episodes (paper: 80 or 140); past a finished run, it "
                              "trains on with its warm-up and Gumbel schedules at their final values")
     batch_size: int = option(16, "episodes per batch (paper: 16)")
