@@ -135,6 +135,8 @@ def test_skill_probes_are_rows_of_the_table_in_process_only(checkpoints, tmp_pat
     assert r.returncode == 2 and "--in-process" in r.stderr and not (tmp_path / "g").exists()
     r = cli(*base[:-3], "--skills", "p,often", "--in-process", "--out", tmp_path / "h")
     assert r.returncode == 2 and "'often'" in r.stderr and not (tmp_path / "h").exists()
+    r = cli(*base[:-3], "--min-skill-steps", "3", "--out", tmp_path / "i")  # skill_node decides as p does
+    assert r.returncode == 2 and "--min-skill-steps: in-process only" in r.stderr and not (tmp_path / "i").exists()
 
 
 @pytest.mark.slow

@@ -193,8 +193,9 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     missing = total - len(results)
     cap = f"episodes capped at {args.max_steps} steps" if args.max_steps else "each level's own step limit"
     first = f", from its episode {args.first_episode}" if args.first_episode else ""
-    note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}; seeds: each level's own evaluation block"
-            f"{first} (envs/levels.py eval_seeds).")
+    lasting = f", each skill held at least {args.min_skill_steps} steps" if args.min_skill_steps > 1 else ""
+    note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}{lasting}; seeds: each level's own evaluation "
+            f"block{first} (envs/levels.py eval_seeds).")
     report = write_report(results, levels, args.out, note, args.max_steps or None)
     if args.videos:
         from ..evaluate.video import ReplayMismatch
