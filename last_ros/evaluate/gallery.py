@@ -93,8 +93,9 @@ def write_gallery(out: Path, name: str, summary: dict, segments: dict, rollouts:
         steps = "-" if row["steps_median"] is None else f"{row['steps_median']:g}"
         rows.append(f"""<tr><th>skill {k}</th><td class="fig">dominant: <b>{html.escape(row['dominant'])}</b>
  ({row['dominant_share']:.0%})<br>no event within H: {row['none_share']:.0%}<br>median steps to the event: {steps}
- <br>events: {events}</td><td><div class="strip">{''.join(cells) or 'no segment'}</div></td>
-<td><div class="strip">{''.join(forced) or 'none filmed'}</div></td></tr>""")
+ <br>events: {events}</td><td><h3>demonstration segments q assigns to it</h3>
+<div class="strip">{''.join(cells) or 'no segment'}</div><h3>forced from the same four start states</h3>
+<div class="strip">{''.join(forced) or 'none filmed'}</div></td></tr>""")
     s = summary
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>Skill gallery: {html.escape(name)}</title>
@@ -103,14 +104,13 @@ body {{ font-family: sans-serif; margin: 1.5em; background: #fafafa; color: #222
 table {{ border-collapse: collapse; }} th, td {{ border: 1px solid #ccc; padding: 6px; vertical-align: top; }}
 td.fig {{ width: 16em; font-size: 0.9em; }} .strip {{ display: flex; gap: 6px; }}
 figure {{ margin: 0; width: 210px; }} img {{ width: 210px; image-rendering: pixelated; }}
-figcaption {{ font-size: 0.72em; }}
+figcaption {{ font-size: 0.72em; }} h3 {{ font-size: 0.85em; margin: 0.2em 0; }}
 </style></head><body>
 <h1>Skill gallery: {html.escape(name)}</h1>
 <p>{len(s['skills'])} kept skills, each forced for up to H = {s['horizon']} steps from {s['starts']} start states
 (q's segment starts in held-out demonstrations). NMI(skill; event kind) {s['nmi_kind']:.3f}; the choice of skill
 changes the event kind at {s['differs_kind']:.0%} of start states. <b>{html.escape(s['verdict'])}</b>.</p>
-<table><tr><th></th><th>steerability</th><th>demonstration segments q assigns to it</th>
-<th>forced from the same start states</th></tr>
+<table><tr><th></th><th>steerability</th><th>what it does</th></tr>
 {''.join(rows)}
 </table></body></html>
 """
