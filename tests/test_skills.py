@@ -70,7 +70,11 @@ def test_the_verdict_says_whether_the_choice_of_skill_commits_the_agent():
     apart = [Rollout(i, k, "pick up blue key" if k == 1 else "open red door", 2) for i in range(20) for k in (1, 2)]
     s = summarise(apart, starts, [1, 2], 8)
     assert s["steerable"] and s["nmi_kind"] == pytest.approx(1.0) and s["differs_kind"] == 1.0
-    assert [r["dominant"] for r in s["skills"]] == ["pick up key", "open door"]
+    assert [r["dominant"] for r in s["skills"]] == ["pick up key", "open door"] == [r["commonest_event"] for r in s["skills"]]
+    # a skill that mostly does nothing is told apart by nothing: the verdict looks at the events it does lead to
+    idle = [Rollout(i, k, "face red door" if (k == 1 or i % 3 == 0) else "", 3) for i in range(20) for k in (1, 2)]
+    s = summarise(idle, starts, [1, 2], 8)
+    assert [r["dominant"] for r in s["skills"]] == ["face door", "none"] and s["verdict"].startswith("not steerable: every")
     assert horizon_for(2.5) == 8 and horizon_for(6) == 12 and horizon_for(6, 5) == 5
 
 

@@ -41,6 +41,15 @@ REMAINING_MAX = 256  # bot steps a remaining path is followed for before it coun
 BOT_BUDGET = 200_000  # grid cells one decision's bot (and each copy of it) may expand
 
 
+def _bot_errors() -> tuple:
+    """What minigrid's bot raises on a state it cannot plan from (its assertions, a box the agent opened,
+    lookups that fail), and our bound on its work: such a bot is no guide there, and nothing more."""
+    from minigrid.utils.baby_ai_bot import DisappearedBoxError
+
+    return (AssertionError, DisappearedBoxError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError,
+            AttributeError)
+
+
 @dataclass
 class OracleEpisode:
     level: str
@@ -123,7 +132,7 @@ def remaining_path(episode: Episode, bot, limit: int = REMAINING_MAX) -> int | N
                 return n + 1 if step.reward > 0 else None
             if step.truncated:
                 return None
-    except (AssertionError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError, AttributeError):
+    except _bot_errors():
         return None
     return None
 
@@ -142,7 +151,7 @@ class Oracle:
         try:
             bot = planning_bot(episode.env, seen)
             target = current_subgoal(bot)
-        except (AssertionError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError, AttributeError):
+        except _bot_errors():
             ep.blind += 1
             return k_now
         n = len(self.kept)
@@ -169,8 +178,7 @@ class Oracle:
                 if bots_ok[j]:
                     try:
                         twin.replan(a)
-                    except (AssertionError, ExpertOverBudget, ValueError, IndexError, KeyError, TypeError,
-                            AttributeError):
+                    except _bot_errors():
                         bots_ok[j] = False
                 gone = mine is not None and bots_ok[j] and not any(s is mine for s in twin.stack)
                 if (step.terminated and step.reward > 0) or gone:
@@ -183,8 +191,13 @@ class Oracle:
         if finished:
             ep.completed += 1
             return self.kept[min(finished, key=lambda j: (done_at[j], j))]
-        paths = [remaining_path(c, twin) if bots_ok[j] and not c.last.done else None
-                 for j, (c, twin, _) in enumerate(copies)]
+        # Each copy's bot need only beat the shortest path so far (a tie goes to the earlier skill): at most
+        # n times the shortest instead of the sum of them all.
+        paths, best = [None] * n, REMAINING_MAX + 1
+        for j, (c, twin, _) in enumerate(copies):
+            if bots_ok[j] and not c.last.done:
+                paths[j] = remaining_path(c, twin, best - 1)
+                best = min(best, paths[j] or best)
         ranked = [j for j in range(n) if paths[j] is not None]
         if not ranked:
             ep.blind += 1

@@ -20,8 +20,10 @@ the agent then does. This measures that directly:
    colour included).
 
 A library is called steerable when at least two kept skills have different
-dominant event kinds and the NMI is at least STEERABLE_NMI: below that, which
-skill is chosen tells little about what happens next.
+commonest event kinds (no event aside: it is no subtask) and the NMI is at
+least STEERABLE_NMI: below that, which skill is chosen tells little about what
+happens next. The share of start states where the choice changes the event
+grows with the number of kept skills (more to differ); the NMI does not.
 """
 
 from __future__ import annotations
@@ -196,8 +198,11 @@ def summarise(rollouts: list[Rollout], starts: list[Start], skills: list[int], h
         mine = [r for r in rollouts if r.skill == k]
         kinds = Counter(event_kind(r.event) or "none" for r in mine)
         dominant, count = max(kinds.items(), key=lambda kv: (kv[1], kv[0] != "none")) if kinds else ("none", 0)
+        events = [kv for kv in kinds.items() if kv[0] != "none"]  # what it leads to when it leads anywhere
+        commonest = max(events, key=lambda kv: (kv[1], kv[0]))[0] if events else "none"
         to_event = [r.steps for r in mine if r.event]
         rows.append({"skill": k, "rollouts": len(mine), "dominant": dominant, "dominant_share": count / max(len(mine), 1),
+                     "commonest_event": commonest,
                      "kinds": dict(kinds.most_common()), "events": dict(Counter(r.event or "none" for r in mine)
                                                                         .most_common(5)),
                      "none_share": kinds.get("none", 0) / max(len(mine), 1),
@@ -213,7 +218,7 @@ def summarise(rollouts: list[Rollout], starts: list[Start], skills: list[int], h
         levels[starts[i].level].append(len({event_kind(r.event) for r in rs}) > 1)
     nmi_kind = nmi((r.skill, event_kind(r.event)) for r in rollouts)
     nmi_event = nmi((r.skill, r.event) for r in rollouts)
-    dominants = {row["dominant"] for row in rows}
+    dominants = {row["commonest_event"] for row in rows}  # "none" is no subtask: it tells no skill apart
     steerable = len(skills) > 1 and len(dominants) > 1 and nmi_kind >= STEERABLE_NMI
     if len(skills) < 2:
         verdict = f"not steerable: {len(skills)} kept skill, nothing to choose between"
@@ -221,10 +226,10 @@ def summarise(rollouts: list[Rollout], starts: list[Start], skills: list[int], h
         verdict = (f"not steerable: every kept skill leads mostly to the same events ({dominants.pop()}); "
                    f"NMI {nmi_kind:.3f}")
     elif not steerable:
-        verdict = (f"not steerable: the skills' dominant events differ, but the skill tells little about the "
+        verdict = (f"not steerable: the skills' commonest events differ, but the skill tells little about the "
                    f"event (NMI {nmi_kind:.3f} < {STEERABLE_NMI})")
     else:
-        verdict = f"steerable: NMI {nmi_kind:.3f}, {len(dominants)} different dominant event kinds"
+        verdict = f"steerable: NMI {nmi_kind:.3f}, {len(dominants)} different commonest event kinds"
     return {"skills": rows, "horizon": horizon, "starts": len(per_start), "rollouts": len(rollouts),
             "levels": {lv: {"starts": len(v), "differs_kind": float(np.mean(v))} for lv, v in sorted(levels.items())},
             "nmi_kind": nmi_kind, "nmi_event": nmi_event,

@@ -36,7 +36,7 @@ measure() {  # name [min-skill-steps]
       --max-steps 384 --min-skill-steps "$m" --out "$R/v37/$tag.val" --no-progress > "$R/v37/$tag.val.log" 2>&1
   [[ -n "$2" || -f "$R/v37/$name.skills/steer.json" ]] || $L last-skills "$R/v37/$name" \
       --demos "$R/skills/val_demos,$R/skills/val_demos2" --oracle --levels "$VAL" --episodes 15 --max-steps 384 --workers 1 \
-      --out "$R/v37/$name.skills" --no-progress > "$R/v37/$name.skills.log" 2>&1
+      --out "$R/v37/$name.skills" > "$R/v37/$name.skills.log" 2>&1
 }
 mkdir -p "$R/v37"
 # two trainings at a time, one thread each; each variant measured as soon as it is trained
