@@ -198,6 +198,20 @@ def test_last_skills_writes_the_measures_the_oracle_table_and_a_gallery_whose_im
     rows = (out / "oracle" / "table.md").read_text()
     assert "last oracle" in rows and "last p" in rows and "bc" in rows
     assert "paired" in (out / "oracle" / "paired.md").read_text()
+    # a stopped run: its last episode's line cut off; --resume plays that one again and gives the same figures
+    partial = out / "oracle" / "partial.jsonl"
+    lines = partial.read_text().splitlines()
+    assert len(lines) == 1 + 2
+    partial.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:20])
+    again = [*run.args[1:], "--resume"]
+    assert cli("last-skills", *again, check=True).stdout.split("written")[0] == run.stdout.split("written")[0]
+    assert (out / "oracle" / "episodes.jsonl").read_text().count("oracle") == 2
+    refused = cli("last-skills", *run.args[1:])
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+    before = {f: f.stat().st_mtime_ns for f in out.rglob("*") if f.is_file()}
+    other = cli("last-skills", *again, "--horizon", "5")
+    assert other.returncode == 2 and "horizon" in other.stderr and "another --out" in other.stderr
+    assert {f: f.stat().st_mtime_ns for f in out.rglob("*") if f.is_file()} == before  # refused before writing
 
 
 def test_last_skills_refuses_what_it_cannot_measure(checkpoints, segmented, tmp_path):

@@ -61,6 +61,8 @@ class SkillsConfig:
     workers: int = option(2, "oracle: processes side by side")
     batch: int = option(64, "forced rollouts stepped at once")
     out: Path = option(Path("runs/skills"), "folder for the results (new or empty)")
+    resume: bool = option(False, "go on with a stopped run in --out: the oracle's finished episodes are kept, the "
+                                 "rest is measured again (steerability is deterministic)")
 
     def check(self) -> None:
         """ValueError naming the first setting that cannot run; touches nothing."""
@@ -84,5 +86,6 @@ class SkillsConfig:
                 eval_seeds(lv, self.episodes, self.first_episode)
             if self.baseline and not Path(self.baseline).exists():
                 raise ValueError(f"--baseline {self.baseline}: no such file")
-        if self.out.exists() and any(self.out.iterdir()):
-            raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten")
+        if self.out.exists() and any(self.out.iterdir()) and not self.resume:
+            raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten (--resume "
+                             "goes on with a stopped run there)")

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..options import differences
 from ..progress import Progress
 from .config import SkillsConfig
 from .rollout import EpisodeResult
@@ -57,6 +58,8 @@ def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> Skil
         f"from {len(trajs)} demonstrations ({segmentation}); q's median segment {median:g} steps, H = {H}"
         + (f"; fewer than {cfg.starts} start states on {', '.join(short)} (record more demonstrations)" if short
            else ""))
+    if cfg.oracle:  # a stopped run's oracle episodes fit these settings, or nothing is written at all
+        _partial(cfg.out / "oracle" / PARTIAL, _oracle_settings(ckpt, H, cfg), create=False)
     film = set(np.linspace(0, len(starts) - 1, min(PER_ROW, len(starts))).round().astype(int).tolist())
     bar = Progress(len(starts) * len(ckpt.kept), "forcing skills", "rollout", progress)
     t0 = time.perf_counter()
@@ -103,18 +106,27 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
                                       on_episode=lambda r: bar.update())
     stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0} for lv in cfg.levels}
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init,
-                             initargs=(str(ckpt.path), H, cfg.max_steps or None)) as pool:
-        for ep in pool.map(_worker_episode, jobs):
+    out = cfg.out / "oracle"
+    done = _partial(out / PARTIAL, _oracle_settings(ckpt, H, cfg))
+    bar.update(len(done))
+    with (out / PARTIAL).open("a") as log, \
+            ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                                initargs=(str(ckpt.path), H, cfg.max_steps or None)) as pool:
+        todo = [job for job in jobs if job not in done]
+        for ep in pool.map(_worker_episode, todo):  # each episode kept as it ends: a stopped run resumes
+            log.write(json.dumps(asdict(ep)) + "\n")
+            log.flush()
+            done[(ep.level, ep.seed)] = ep
             bar.update()
-            for key in ("decisions", "completed", "ranked", "blind"):
-                stats[ep.level][key] += getattr(ep, key)
-            results.append(EpisodeResult(labels[0], ep.level, ep.seed, ep.success, ep.steps, float(ep.success),
-                                         ep.truncated, ep.mission, [], ep.skills, []))
     bar.close()
+    for job in jobs:
+        ep = done[job]
+        for key in ("decisions", "completed", "ranked", "blind"):
+            stats[ep.level][key] += getattr(ep, key)
+        results.append(EpisodeResult(labels[0], ep.level, ep.seed, ep.success, ep.steps, float(ep.success),
+                                     ep.truncated, ep.mission, [], ep.skills, []))
     for lv in cfg.levels:
         stats[lv]["success"] = float(np.mean([r.success for r in results if r.method == labels[0] and r.level == lv]))
-    out = cfg.out / "oracle"
     note = (f"The look-ahead oracle over {ckpt.name}'s {len(ckpt.kept)} kept skills (H = {H}) beside p's own choices"
             f"{' and ' + labels[2] if baseline else ''}, greedy, on last-eval's seeds"
             f"{f' from episode {cfg.first_episode}' if cfg.first_episode else ''}; the oracle took "
@@ -128,6 +140,40 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
     (out / "oracle.json").write_text(json.dumps({"horizon": H, "labels": labels, "levels": stats,
                                                  "config": {k: str(v) for k, v in asdict(cfg).items()}}, indent=1) + "\n")
     result.paths += report["paths"] + [out / "paired.md", out / "oracle.json"]
+
+
+PARTIAL = "partial.jsonl"  # the oracle's finished episodes, one a line after a line of the settings they need
+
+
+def _oracle_settings(ckpt, H: int, cfg: SkillsConfig) -> dict:
+    """What an oracle episode depends on besides its level and seed."""
+    return {"checkpoint": str(ckpt.path), "horizon": H, "max_steps": cfg.max_steps}
+
+
+def _partial(path: Path, settings: dict, create: bool = True) -> dict:
+    """{(level, seed): OracleEpisode} of an earlier, stopped run with the same settings (with `create`, a new
+    file with its settings line where there is none); ValueError naming what differs, so episodes of two
+    settings never mix."""
+    from .oracle import OracleEpisode
+
+    if not path.exists():
+        if create:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(settings) + "\n")
+        return {}
+    lines = path.read_text().splitlines()
+    there = json.loads(lines[0])
+    if there != settings:
+        raise ValueError(f"{path}: made with other settings ({', '.join(differences(there, settings))}); "
+                         "give another --out")
+    done = {}
+    for line in lines[1:]:
+        try:
+            ep = OracleEpisode(**json.loads(line))
+        except (ValueError, TypeError):
+            continue  # a line cut by the stop: that episode is played again
+        done[(ep.level, ep.seed)] = ep
+    return done
 
 
 _WORKER: dict = {}
