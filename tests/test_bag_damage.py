@@ -32,16 +32,23 @@ def _same(a, b):
 def test_truncated_bag_yields_its_complete_episodes_and_warns(recorded, bag_copy, cut_in_chunk):
     full = load_trajectories(recorded[0])
     path = _mcap(bag_copy)
-    chunk = _chunks(path)[cut_in_chunk]
-    path.write_bytes(path.read_bytes()[: chunk.chunk_start_offset + chunk.chunk_length // 2])
+    chunks = _chunks(path)
+    k = range(len(chunks))[cut_in_chunk]
+    # How the recorder's messages fall into chunks depends on timing (a chunk per episode on a quiet machine,
+    # seen otherwise under load): cut where an observation is lost, the last such chunk at or before this one.
+    while k > 0 and not set().union(*(_observed_in(path, c) for c in chunks[k:])):
+        k -= 1
+    lost = set().union(*(_observed_in(path, c) for c in chunks[k:]))
+    path.write_bytes(path.read_bytes()[: chunks[k].chunk_start_offset + chunks[k].chunk_length // 2])
     stats = ReadStats()
     with pytest.warns(DamagedBagWarning, match=re.escape(str(path))):
         got = load_trajectories(bag_copy, stats)
     assert all(_same(g, f) for g, f in zip(got, full))  # a prefix, each episode intact
-    if cut_in_chunk == 0:
+    if k == 0:
         assert got == []  # the schemas themselves were in the lost chunk
-    else:
-        assert 0 < len(got) < len(full)
+    else:  # every episode with an observation before the cut and none after it, and only those
+        assert lost and [t.provenance.episode_id for t in got] == [
+            t.provenance.episode_id for t in full if t.provenance.episode_id not in lost]
     assert stats.damaged == [str(path)]
 
 
@@ -75,8 +82,10 @@ def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
     path = _mcap(bag_copy)
     chunks = _chunks(path)
     assert len(chunks) >= len(full)  # a chunk per completed episode
-    # past the first chunks (the schemas' and the first episode's), one that holds some episodes' observations
-    victim, touched = next((c, ids) for c in chunks[2:] if 0 < len(ids := _observed_in(path, c)) < len(full))
+    # past the schemas' chunk, one that holds some episodes' observations (preferably not all of them: how
+    # messages fall into chunks depends on timing)
+    held = [(c, ids) for c in chunks[1:] if (ids := _observed_in(path, c))]
+    victim, touched = next(((c, ids) for c, ids in held if len(ids) < len(full)), held[0])
     data = bytearray(path.read_bytes())
     middle = victim.chunk_start_offset + victim.chunk_length // 2
     data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])
