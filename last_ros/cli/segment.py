@@ -51,7 +51,6 @@ def main(argv=None) -> int:
     from ..data import BagError, find_bags, load_trajectories
     from ..options import dataclass_from_args
     from ..segment.llm import LLMConfig
-    from ..segment.pieces import MAX_PIECE
     from ..segment.segmenter import Segmenter, Summary
     from ..segment.store import SegmentationMismatch, Writer
 
@@ -88,7 +87,7 @@ def main(argv=None) -> int:
         return 2
 
     # of the whole stored segmentation: earlier runs' episodes too
-    summary = Summary(cap=None if args.backend == "expert" or args.rules == "subtasks" else MAX_PIECE)
+    summary = Summary(cap=segmenter.max_len)
     for path, w in writers.items():
         for episode_id, record in w.done.items():
             if (path, episode_id) not in retried:

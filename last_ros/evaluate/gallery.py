@@ -15,6 +15,7 @@ import html
 from pathlib import Path
 
 from ..envs import ACTION_NAMES
+from .library import q_segments
 from .video import annotate, replay_frames, write_video
 
 PER_ROW = 4
@@ -29,14 +30,9 @@ def demo_segments(trajs, decoded, skill: int, n: int = PER_ROW) -> list[tuple]:
     one of each level in turn (levels in name order), then the second of each, and so on."""
     per_level: dict[str, list] = {}
     for traj, ks in zip(trajs, decoded):
-        t = 0
-        while t < len(ks):
-            end = t
-            while end < len(ks) and ks[end] == ks[t]:
-                end += 1
-            if ks[t] == skill and end - t >= 2:
+        for t, end, k in q_segments(ks):
+            if k == skill and end - t >= 2:
                 per_level.setdefault(traj.provenance.level, []).append((traj, t, end))
-            t = end
     queues = [per_level[lv] for lv in sorted(per_level)]
     out = []
     for i in range(max(map(len, queues), default=0)):

@@ -23,6 +23,7 @@ from ..agent import Checkpoint
 from ..data import load_trajectories
 from ..envs import ACTION_NAMES
 from ..plots import kind, plot_skill_actions
+from .report import segments
 from ..tvi.data import Vocabulary, collate, episodes
 from ..tvi.metrics import q_skills
 
@@ -53,6 +54,11 @@ def q_decoded(ckpt: Checkpoint, bags, segmentation: str | None = None, max_episo
     return trajs, skills, segmentation
 
 
+def q_segments(ks: list[int]) -> list[tuple[int, int, int]]:
+    """(start, end, skill) of each stretch of q's decoding under one skill (report.segments, cut where k changes)."""
+    return segments(ks, [t == 0 or k != ks[t - 1] for t, k in enumerate(ks)])
+
+
 def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None, max_episodes: int = 0) -> dict:
     """{"method", "segmentation", "skills": [{skill, segments, share, steps, length_median, length_mean,
     actions (Counter), annotations [(text, share)]}], "episodes", "segments_per_episode"} over the
@@ -62,18 +68,13 @@ def skill_library(checkpoint: str | Path, bags, segmentation: str | None = None,
     starts, steps, lengths, actions, notes = Counter(), Counter(), defaultdict(list), defaultdict(Counter), \
         defaultdict(Counter)
     for traj, ks in zip(trajs, decoded):
-        run = 0
         for t, skill in enumerate(ks):
             steps[skill] += 1
             actions[skill][int(traj.actions[t])] += 1
             notes[skill][kind(traj.g[t])] += 1
-            if t == 0 or skill != ks[t - 1]:
-                starts[skill] += 1
-                if t:
-                    lengths[ks[t - 1]].append(run)
-                run = 0
-            run += 1
-        lengths[ks[-1]].append(run)
+        for a, b, skill in q_segments(ks):
+            starts[skill] += 1
+            lengths[skill].append(b - a)
     total = sum(starts.values()) or 1
     overall = sum(notes.values(), Counter())
     N = sum(overall.values()) or 1

@@ -105,7 +105,7 @@ def current_subgoal(bot):
     """The topmost non-exploratory subgoal after one replan, or None (nothing left: the bot would say done)."""
     bot.replan()
     for subgoal in reversed(bot.stack):
-        if not subgoal.is_exploratory() and type(subgoal).__name__ != "ExploreSubgoal":
+        if not subgoal.is_exploratory():  # ExploreSubgoal and GoNextTo(reason="Explore") both are
             return subgoal
     return None
 
@@ -213,15 +213,16 @@ class Oracle:
             self.low.reset(0, self.ckpt.goals(first.mission), seed)
             for j in range(len(self.kept)):
                 self.look.reset(j, self.ckpt.goals(first.mission), seed)
-            u = episode.env.unwrapped
-            seen = np.zeros((u.width, u.height), bool)
+            from minigrid.utils.baby_ai_bot import BabyAIBot
+
+            seer = BabyAIBot(episode.env)  # only its map of what the agent has seen (vis_mask) is used
             ep = OracleEpisode(level, seed, False, 0, first.mission)
             watch, k, ran, step = EventWatch(episode.env), self.kept[0], 0, first
             due = True
             while not step.done:
-                _mark_seen(u, seen)
+                seer._process_obs()  # the bot's own update of what is seen from here
                 if due:
-                    k, ran, due = self._decide(episode, seen, k, ep), 0, False
+                    k, ran, due = self._decide(episode, seer.vis_mask, k, ep), 0, False
                     begins = True
                 else:
                     begins = False
@@ -236,15 +237,3 @@ class Oracle:
         finally:
             episode.close()
 
-
-def _mark_seen(u, seen: np.ndarray) -> None:
-    """What the agent sees now, added to `seen` (the bot's own bookkeeping, BabyAIBot._process_obs)."""
-    _, vis = u.gen_obs_grid()
-    size = u.agent_view_size
-    top = u.agent_pos + u.dir_vec * (size - 1) - u.right_vec * (size // 2)
-    for j in range(size):
-        for i in range(size):
-            if vis[i, j]:
-                x, y = top - u.dir_vec * j + u.right_vec * i
-                if 0 <= x < seen.shape[0] and 0 <= y < seen.shape[1]:
-                    seen[x, y] = True

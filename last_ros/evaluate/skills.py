@@ -21,10 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
+import torch
+
+from ..agent import Checkpoint
+from ..envs.levels import eval_seeds
 from ..options import differences
+from ..plots import plot_skill_events
 from ..progress import Progress
 from .config import SkillsConfig
-from .rollout import EpisodeResult
+from .gallery import PER_ROW, demo_segments, write_gallery
+from .library import q_decoded
+from .oracle import Oracle, OracleEpisode
+from .report import plain_table, write_report
+from .results import paired_table
+from .rollout import EpisodeResult, run_in_process
+from .steer import forced_rollouts, horizon_for, start_states, steer_markdown, summarise
 
 
 @dataclass
@@ -37,12 +48,6 @@ class SkillsResult:
 
 
 def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> SkillsResult:
-    from ..agent import Checkpoint
-    from ..plots import plot_skill_events
-    from .gallery import PER_ROW, demo_segments, write_gallery
-    from .library import q_decoded
-    from .steer import forced_rollouts, horizon_for, start_states, steer_markdown, summarise
-
     cfg.check()
     ckpt = Checkpoint(checkpoint)
     if not ckpt.method.skills or not ckpt.kept:
@@ -84,12 +89,6 @@ def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> Skil
 
 
 def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: bool, say) -> None:
-    from ..agent import Checkpoint
-    from ..envs.levels import eval_seeds
-    from .report import plain_table, write_report
-    from .results import paired_table
-    from .rollout import run_in_process
-
     seeds = {lv: list(eval_seeds(lv, cfg.episodes, cfg.first_episode)) for lv in cfg.levels}
     jobs = [(lv, s) for lv in cfg.levels for s in seeds[lv]]
     labels = [f"{ckpt.name} oracle", f"{ckpt.name} p"]
@@ -154,8 +153,6 @@ def _partial(path: Path, settings: dict, create: bool = True) -> dict:
     """{(level, seed): OracleEpisode} of an earlier, stopped run with the same settings (with `create`, a new
     file with its settings line where there is none); ValueError naming what differs, so episodes of two
     settings never mix."""
-    from .oracle import OracleEpisode
-
     if not path.exists():
         if create:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -180,11 +177,6 @@ _WORKER: dict = {}
 
 
 def _worker_init(path: str, horizon: int, max_steps: int | None) -> None:
-    import torch
-
-    from ..agent import Checkpoint
-    from .oracle import Oracle
-
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _WORKER["oracle"] = Oracle(Checkpoint(path), horizon, max_steps)

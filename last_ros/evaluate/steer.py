@@ -37,6 +37,7 @@ import torch
 
 from ..envs import Episode
 from ..envs.events import EventWatch, event_kind
+from .library import q_segments
 
 STEERABLE_NMI = 0.1  # below this, a skill's identity says little about the event it leads to
 MIN_HORIZON = 8
@@ -78,9 +79,9 @@ def start_states(trajs, decoded, per_level: int, seed: int = 0):
     otherwise), sorted by level, seed and step."""
     by_level, lengths = defaultdict(list), []
     for traj, ks in zip(trajs, decoded):
-        cuts = [t for t in range(len(ks)) if t == 0 or ks[t] != ks[t - 1]]
-        lengths += [b - a for a, b in zip(cuts, cuts[1:] + [len(ks)])]
-        for t in cuts:
+        cuts = q_segments(ks)
+        lengths += [b - a for a, b, _ in cuts]
+        for t, _, _ in cuts:
             by_level[traj.provenance.level].append(Start(
                 traj.provenance.level, traj.provenance.seed, traj.goal, t, traj.actions[:t].tolist(), ks[:t],
                 traj.images[:t + 1], f"{traj.provenance.bag} episode {traj.provenance.episode_id}"))

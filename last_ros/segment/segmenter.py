@@ -45,6 +45,11 @@ class Segmenter:
         self.llm = (llm or LLMConfig()) if backend == "llm" else None
         self.client = ChatClient(self.llm) if self.llm else None
 
+    @property
+    def max_len(self) -> int | None:
+        """The longest a piece may be: MAX_PIECE, or None for the expert's subgoals and whole subtasks."""
+        return None if self.backend == "expert" or self.subtasks else MAX_PIECE
+
     def cancel(self) -> None:
         """Stop every request in flight (Ctrl-C); nothing more is sent."""
         if self.client is not None:
@@ -64,13 +69,13 @@ class Segmenter:
     def segment(self, traj) -> Result:
         if self.backend == "rules" and self.subtasks:
             pieces = rules.segment(traj.goal, traj.actions, subtasks=True)
-            check(pieces, traj.actions, max_len=None)
+            check(pieces, traj.actions, max_len=self.max_len)
             return Result(pieces)
         if self.backend == "rules":
             return Result(rules.segment(traj.goal, traj.actions))
         if self.backend == "expert":
             pieces = subgoals.segment(traj.actions, traj.subgoals, traj.source, traj.goal)
-            check(pieces, traj.actions, max_len=None)
+            check(pieces, traj.actions, max_len=self.max_len)
             return Result(pieces)
         return self._ask(traj)
 
