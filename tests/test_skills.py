@@ -17,8 +17,8 @@ from last_ros.envs.events import EventWatch, event_kind
 from last_ros.envs.expert import Expert
 from last_ros.evaluate.library import q_decoded
 from last_ros.evaluate.oracle import Oracle, planning_bot
-from last_ros.evaluate.steer import (ReplayMismatch, Rollout, Start, forced_rollouts, horizon_for, nmi, start_states,
-                                     summarise)
+from last_ros.evaluate.steer import (ReplayMismatch, Rollout, Start, demo_macros, forced_rollouts, horizon_for, nmi,
+                                     start_states, summarise)
 
 
 def _bot_episode(level, seed):
@@ -66,7 +66,10 @@ def test_the_verdict_says_whether_the_choice_of_skill_commits_the_agent():
     same = [Rollout(i, k, "face red door" if i % 2 else "", 3) for i in range(20) for k in (1, 2)]
     s = summarise(same, starts, [1, 2], 8)
     assert s["verdict"].startswith("not steerable: every kept skill") and s["nmi_kind"] == 0.0
-    assert s["differs_kind"] == 0.0
+    assert s["differs_kind"] == 0.0 and s["differs_actions"] == 0.0 and s["differs_pose"] == 0.0
+    turns = [Rollout(i, k, "", 2, [k - 1, 2], (3, 3 + k, k, "")) for i in range(20) for k in (1, 2)]
+    s = summarise(turns, starts, [1, 2], 8)
+    assert s["differs_kind"] == 0.0 and s["differs_actions"] == 1.0 and s["differs_pose"] == 1.0
     apart = [Rollout(i, k, "pick up blue key" if k == 1 else "open red door", 2) for i in range(20) for k in (1, 2)]
     s = summarise(apart, starts, [1, 2], 8)
     assert s["steerable"] and s["nmi_kind"] == pytest.approx(1.0) and s["differs_kind"] == 1.0
@@ -110,6 +113,9 @@ def test_forced_skills_continue_the_replayed_demonstration_as_the_batch_pass_wou
         views = [env.reset(s.seed)]
         for a in s.actions + r.actions[:-1]:
             views.append(env.step(a))
+        env.step(r.actions[-1])
+        u = env.env.unwrapped
+        assert r.end == (*map(int, u.agent_pos), u.agent_dir, f"{u.carrying.color} {u.carrying.type}" if u.carrying else "")
         env.close()
         ks = torch.tensor(s.skills + [r.skill] * r.steps)
         batch = {"images": torch.from_numpy(np.stack([v.image for v in views])).long()[None],
@@ -163,6 +169,33 @@ def test_an_oracle_episode_plays_kept_skills_and_counts_its_decisions(checkpoint
     assert ep.success != ep.truncated
     again = Oracle(ckpt, horizon=6, max_steps=40).episode("BabyAI-GoToLocal-v0", 7)
     assert again == ep  # deterministic
+
+
+def test_the_oracle_over_fixed_macros_plays_each_one_blind_from_its_decision(library):
+    ckpt, trajs, decoded = library
+    H = 6
+    macros = demo_macros(trajs, decoded, 3, H)
+    windows = [tuple(tr.actions[t:t + H].tolist()) for tr, ks in zip(trajs, decoded)
+               for t in [0] + [i for i in range(1, len(ks)) if ks[i] != ks[i - 1]] if t + H <= len(tr)]
+    assert len(macros) == 3 and all(len(m) == H for m in macros)
+    assert [windows.count(m) for m in macros] == sorted((windows.count(w) for w in set(windows)), reverse=True)[:3]
+    oracle = Oracle(ckpt, H, 40, macros)
+    ep = next(e for e in map(lambda seed: oracle.episode("BabyAI-GoToLocal-v0", seed), range(20)) if e.decisions >= 3)
+    assert set(ep.skills) <= {0, 1, 2} and len(ep.actions) == ep.steps
+    assert Oracle(ckpt, H, 40, macros).episode("BabyAI-GoToLocal-v0", ep.seed) == ep
+    # Independently: replay its actions; a decision falls at the start, after H steps or an event, and from
+    # each one the macro chosen is played as it stands
+    env = Episode("BabyAI-GoToLocal-v0")
+    env.reset(ep.seed)
+    watch, due, decided = EventWatch(env.env), True, 0
+    for t, (a, k) in enumerate(zip(ep.actions, ep.skills)):
+        if due:
+            begun, decided = t, decided + 1
+        assert a == macros[k][t - begun]
+        env.step(a)
+        due = bool(watch.step(a)) or t + 1 - begun >= H
+    env.close()
+    assert decided == ep.decisions
 
 
 class _Images(html.parser.HTMLParser):
@@ -222,6 +255,8 @@ def test_last_skills_refuses_what_it_cannot_measure(checkpoints, segmented, tmp_
     run = cli("last-skills", checkpoints["last"], "--demos", segmented, "--oracle", "--levels", "BabyAI-GoToLocl-v0",
               "--out", tmp_path / "a")
     assert run.returncode == 2 and "GoToLocl" in run.stderr
+    run = cli("last-skills", checkpoints["last"], "--demos", segmented, "--macros", "--out", tmp_path / "a")
+    assert run.returncode == 2 and "give --oracle too" in run.stderr
     run = cli("last-skills", checkpoints["bc"], "--demos", segmented, "--out", tmp_path / "b", "--no-progress")
     assert run.returncode == 2 and "no kept skills" in run.stderr
     (tmp_path / "c").mkdir()

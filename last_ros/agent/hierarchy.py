@@ -167,6 +167,12 @@ class LowLevel:
         self.goal[i] = goal.to(self.device)
         self.sampler.reset(i, seed)
 
+    def branch(self, source: "LowLevel", n: int) -> None:
+        """Episodes 0..n-1 go on from `source`'s episode 0 (its context and goal): copies of one state."""
+        self.cache.k[:, :n], self.cache.v[:, :n] = source.cache.k[:, :1], source.cache.v[:, :1]
+        self.cache.length[:n] = source.cache.length[0]
+        self.goal[:n] = source.goal[0]
+
     @torch.no_grad()
     def step(self, image, direction, k=None, beta=None) -> tuple[torch.Tensor, torch.Tensor]:
         """-> actions (B,) long, pi(a_t | .) (B, n_actions). `k` (B,): the skill in force; `beta` (B,): it
@@ -190,6 +196,30 @@ class Primitive:
     def step(self, image, direction, k=None, beta=None) -> tuple[torch.Tensor, torch.Tensor]:
         k = torch.as_tensor(k)
         return k, F.one_hot(k, NUM_ACTIONS).float()
+
+
+class Macros:
+    """A low level whose skill k is a fixed action sequence, played blind from its first step (beta = 1)
+    and over again if it is held longer: the look-ahead oracle's reference library (evaluate/oracle.py)."""
+
+    def __init__(self, macros, batch: int = 1):
+        self.macros, self.skills = [tuple(int(a) for a in m) for m in macros], True
+        self.at = [0] * batch  # steps into the macro in force, per episode
+
+    def reset(self, i: int, goal: torch.Tensor, seed: int = 0) -> None:
+        self.at[i] = 0
+
+    def branch(self, source: "Macros", n: int) -> None:
+        self.at[:n] = [source.at[0]] * n
+
+    def step(self, image, direction, k=None, beta=None) -> tuple[torch.Tensor, torch.Tensor]:
+        actions = []
+        for i, (ki, begins) in enumerate(zip(torch.as_tensor(k).tolist(), torch.as_tensor(beta).tolist())):
+            self.at[i] = 0 if begins else self.at[i] + 1
+            macro = self.macros[ki]
+            actions.append(macro[self.at[i] % len(macro)])
+        a = torch.tensor(actions)
+        return a, F.one_hot(a, NUM_ACTIONS).float()
 
 
 class Goals:

@@ -56,6 +56,7 @@ def main(argv=None) -> int:
     print(f"\nsteerability  {s['verdict']}")
     print(f"              NMI(skill; event kind) {s['nmi_kind']:.3f}; the choice changes the event kind at "
           f"{s['differs_kind']:.0%} of {s['starts']} start states (H = {s['horizon']}, {s['seconds']:.0f} s)")
+    print(f"              the pose it leaves the agent in (place, heading, what it holds) at {s['differs_pose']:.0%}")
     for r in s["skills"]:
         print(f"  skill {r['skill']:>3}: {r['dominant']} {r['dominant_share']:.0%}, no event {r['none_share']:.0%}")
     if result.oracle_table:

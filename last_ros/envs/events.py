@@ -49,6 +49,11 @@ class EventWatch:
         self.front = front if front is not None and front.type in OBJECTS else None
         self.door_open = front.is_open if self.front is not None and front.type == "door" else None
 
+    def pose(self) -> tuple:
+        """Where the agent is, which way it faces and what it holds: (x, y, direction, "colour type" or "")."""
+        u = self.env
+        return (int(u.agent_pos[0]), int(u.agent_pos[1]), int(u.agent_dir), _name(u.carrying) if u.carrying else "")
+
     def step(self, action: int) -> str:
         carrying, front, door_open = self.carrying, self.front, self.door_open
         self._look()

@@ -57,6 +57,9 @@ class SkillsConfig:
     first_episode: int = option(0, "oracle: the first episode of each level's seed block")
     max_steps: int = option(0, "oracle: step limit per episode (0: each level's own)")
     baseline: str = option("", "oracle: a checkpoint (BC) played on the same episodes for comparison")
+    macros: bool = option(False, "oracle: over fixed action macros in place of the kept skills (as many, the "
+                                 "commonest H-step action sequences of --demos from q's segment starts, played "
+                                 "blind): how much of the ceiling is the look-ahead's own")
     gallery: bool = option(True, "an HTML page of the kept skills (gallery/index.html) with GIFs")
     workers: int = option(2, "oracle: processes side by side")
     batch: int = option(64, "forced rollouts stepped at once")
@@ -78,6 +81,8 @@ class SkillsConfig:
             raise ValueError("--starts, --episodes, --workers and --batch must be >= 1")
         if self.horizon < 0 or self.max_steps < 0 or self.first_episode < 0:
             raise ValueError("--horizon, --max-steps and --first-episode must be >= 0")
+        if self.macros and not self.oracle:
+            raise ValueError("--macros: the macros replace the skills in the oracle; give --oracle too")
         if self.oracle:
             if len(set(self.levels)) != len(self.levels) or not self.levels:
                 raise ValueError(f"--levels {','.join(self.levels)}: give each level once")

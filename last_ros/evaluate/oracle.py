@@ -23,6 +23,9 @@ plan on the true state at all, the skill in force is kept (counted).
 
 A strong reference for what p or RL could reach with this library, not a
 proof: if the oracle cannot beat BC, choosing skills better cannot help.
+Over fixed action macros in place of the skills (`macros`: what the
+demonstrations most often did in H steps, played blind), the same look-ahead
+says how much of the ceiling is the look-ahead's and not the library's.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..agent.hierarchy import Macros
 from ..envs import Episode
 from ..envs.events import EventWatch
 from ..envs.expert import ExpertOverBudget, bound_bot, unbound_bot
@@ -58,6 +62,7 @@ class OracleEpisode:
     steps: int
     mission: str = ""
     skills: list[int] = field(default_factory=list)  # k_t per step
+    actions: list[int] = field(default_factory=list)  # a_t per step
     decisions: int = 0
     completed: int = 0  # decisions where some skill completed the bot's subgoal
     ranked: int = 0  # decisions settled by the remaining path
@@ -140,11 +145,15 @@ def remaining_path(episode: Episode, bot, limit: int = REMAINING_MAX) -> int | N
 class Oracle:
     """Episodes of a checkpoint's pi under the look-ahead oracle, one at a time."""
 
-    def __init__(self, ckpt, horizon: int, max_steps: int | None = None):
+    def __init__(self, ckpt, horizon: int, max_steps: int | None = None, macros=None):
+        """`macros` (action sequences) replace the kept skills and pi with fixed macros (agent.Macros)."""
         self.ckpt, self.H, self.max_steps = ckpt, int(horizon), max_steps
-        self.kept = list(ckpt.kept)
-        self.low = ckpt.low_level(1, greedy=True)
-        self.look = ckpt.low_level(len(self.kept), greedy=True)
+        if macros:
+            self.kept = list(range(len(macros)))
+            self.low, self.look = Macros(macros, 1), Macros(macros, len(macros))
+        else:
+            self.kept = list(ckpt.kept)
+            self.low, self.look = ckpt.low_level(1, greedy=True), ckpt.low_level(len(self.kept), greedy=True)
 
     def _decide(self, episode: Episode, seen: np.ndarray, k_now: int, ep: OracleEpisode) -> int:
         ep.decisions += 1
@@ -156,10 +165,7 @@ class Oracle:
             return k_now
         n = len(self.kept)
         copies = [_copy(episode, bot, target) for _ in range(n)]
-        cache, main = self.look.cache, self.low.cache
-        cache.k[:, :n], cache.v[:, :n] = main.k[:, :1], main.v[:, :1]
-        cache.length[:n] = main.length[0]
-        self.look.goal[:n] = self.low.goal[0]
+        self.look.branch(self.low, n)
         watches = [EventWatch(c.env) for c, _, _ in copies]
         done_at: list[int | None] = [None] * n  # step at which copy j completed the subgoal
         alive = [True] * n  # still running (no event, not past H, episode not over)
@@ -230,6 +236,7 @@ class Oracle:
                 a = int(a[0])
                 step = episode.step(a)
                 ep.skills.append(k)
+                ep.actions.append(a)
                 ran += 1
                 due = bool(watch.step(a)) or ran >= self.H
             ep.success, ep.steps, ep.truncated = bool(step.terminated and step.reward > 0), step.step, step.truncated

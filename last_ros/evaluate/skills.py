@@ -6,7 +6,8 @@
 2. Steerability (steer.py): every kept skill forced from every start state.
 3. The gallery (gallery.py): demonstration segments and forced rollouts per skill.
 4. With cfg.oracle, the look-ahead oracle (oracle.py) on cfg.levels, beside p's own choices and a
-   baseline's (BC), on the same episodes: what choosing skills well could reach.
+   baseline's (BC), on the same episodes: what choosing skills well could reach. With cfg.macros, over
+   fixed action macros instead (steer.demo_macros): what the look-ahead reaches without the library.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from .oracle import Oracle, OracleEpisode
 from .report import plain_table, write_report
 from .results import paired_table
 from .rollout import EpisodeResult, run_in_process
-from .steer import forced_rollouts, horizon_for, start_states, steer_markdown, summarise
+from .steer import demo_macros, forced_rollouts, horizon_for, start_states, steer_markdown, summarise
 
 
 @dataclass
@@ -63,8 +64,12 @@ def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> Skil
         f"from {len(trajs)} demonstrations ({segmentation}); q's median segment {median:g} steps, H = {H}"
         + (f"; fewer than {cfg.starts} start states on {', '.join(short)} (record more demonstrations)" if short
            else ""))
+    macros = demo_macros(trajs, decoded, len(ckpt.kept), H) if cfg.macros else None
+    if macros is not None and len(macros) < len(ckpt.kept):
+        raise ValueError(f"--demos: {len(macros)} different {H}-step action sequences from q's segment starts, "
+                         f"fewer than the {len(ckpt.kept)} kept skills")
     if cfg.oracle:  # a stopped run's oracle episodes fit these settings, or nothing is written at all
-        _partial(cfg.out / "oracle" / PARTIAL, _oracle_settings(ckpt, H, cfg), create=False)
+        _partial(cfg.out / "oracle" / PARTIAL, _oracle_settings(ckpt, H, cfg, macros), create=False)
     film = set(np.linspace(0, len(starts) - 1, min(PER_ROW, len(starts))).round().astype(int).tolist())
     bar = Progress(len(starts) * len(ckpt.kept), "forcing skills", "rollout", progress)
     t0 = time.perf_counter()
@@ -84,14 +89,14 @@ def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> Skil
         filmed = {k: [r for r in rollouts if r.skill == k and r.frames is not None] for k in ckpt.kept}
         result.paths.append(write_gallery(cfg.out / "gallery", name, summary, segments, filmed, starts))
     if cfg.oracle:
-        _oracle(cfg, ckpt, H, result, progress, say)
+        _oracle(cfg, ckpt, H, result, progress, say, macros)
     return result
 
 
-def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: bool, say) -> None:
+def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: bool, say, macros=None) -> None:
     seeds = {lv: list(eval_seeds(lv, cfg.episodes, cfg.first_episode)) for lv in cfg.levels}
     jobs = [(lv, s) for lv in cfg.levels for s in seeds[lv]]
-    labels = [f"{ckpt.name} oracle", f"{ckpt.name} p"]
+    labels = [f"{ckpt.name} {'macro ' if macros else ''}oracle", f"{ckpt.name} p"]
     results: list[EpisodeResult] = []
     baseline = Checkpoint(cfg.baseline) if cfg.baseline else None
     if baseline is not None:
@@ -106,11 +111,11 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
     stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0} for lv in cfg.levels}
     t0 = time.perf_counter()
     out = cfg.out / "oracle"
-    done = _partial(out / PARTIAL, _oracle_settings(ckpt, H, cfg))
+    done = _partial(out / PARTIAL, _oracle_settings(ckpt, H, cfg, macros))
     bar.update(len(done))
     with (out / PARTIAL).open("a") as log, \
             ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init,
-                                initargs=(str(ckpt.path), H, cfg.max_steps or None)) as pool:
+                                initargs=(str(ckpt.path), H, cfg.max_steps or None, macros)) as pool:
         todo = [job for job in jobs if job not in done]
         for ep in pool.map(_worker_episode, todo):  # each episode kept as it ends: a stopped run resumes
             log.write(json.dumps(asdict(ep)) + "\n")
@@ -126,7 +131,10 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
                                      ep.truncated, ep.mission, [], ep.skills, []))
     for lv in cfg.levels:
         stats[lv]["success"] = float(np.mean([r.success for r in results if r.method == labels[0] and r.level == lv]))
-    note = (f"The look-ahead oracle over {ckpt.name}'s {len(ckpt.kept)} kept skills (H = {H}) beside p's own choices"
+    over = (f"{len(macros)} fixed action macros (the commonest {H}-step action sequences of the demonstrations "
+            f"from q's segment starts, played blind) in place of {ckpt.name}'s kept skills" if macros else
+            f"{ckpt.name}'s {len(ckpt.kept)} kept skills (H = {H})")
+    note = (f"The look-ahead oracle over {over} beside p's own choices"
             f"{' and ' + labels[2] if baseline else ''}, greedy, on last-eval's seeds"
             f"{f' from episode {cfg.first_episode}' if cfg.first_episode else ''}; the oracle took "
             f"{time.perf_counter() - t0:.0f} s.")
@@ -136,7 +144,7 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
     result.paired = paired_table(rows, labels, cfg.levels)
     (out / "paired.md").write_text(result.paired + "\n")
     result.oracle_stats = stats
-    (out / "oracle.json").write_text(json.dumps({"horizon": H, "labels": labels, "levels": stats,
+    (out / "oracle.json").write_text(json.dumps({"horizon": H, "labels": labels, "levels": stats, "macros": macros,
                                                  "config": {k: str(v) for k, v in asdict(cfg).items()}}, indent=1) + "\n")
     result.paths += report["paths"] + [out / "paired.md", out / "oracle.json"]
 
@@ -144,9 +152,10 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
 PARTIAL = "partial.jsonl"  # the oracle's finished episodes, one a line after a line of the settings they need
 
 
-def _oracle_settings(ckpt, H: int, cfg: SkillsConfig) -> dict:
+def _oracle_settings(ckpt, H: int, cfg: SkillsConfig, macros=None) -> dict:
     """What an oracle episode depends on besides its level and seed."""
-    return {"checkpoint": str(ckpt.path), "horizon": H, "max_steps": cfg.max_steps}
+    return {"checkpoint": str(ckpt.path), "horizon": H, "max_steps": cfg.max_steps,
+            **({"macros": [list(m) for m in macros]} if macros else {})}
 
 
 def _partial(path: Path, settings: dict, create: bool = True) -> dict:
@@ -176,10 +185,10 @@ def _partial(path: Path, settings: dict, create: bool = True) -> dict:
 _WORKER: dict = {}
 
 
-def _worker_init(path: str, horizon: int, max_steps: int | None) -> None:
+def _worker_init(path: str, horizon: int, max_steps: int | None, macros=None) -> None:
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER["oracle"] = Oracle(Checkpoint(path), horizon, max_steps)
+    _WORKER["oracle"] = Oracle(Checkpoint(path), horizon, max_steps, macros)
 
 
 def _worker_episode(job):

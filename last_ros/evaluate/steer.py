@@ -17,7 +17,8 @@ the agent then does. This measures that directly:
    over every (start, skill) pair, each start tried with every skill), and how
    much the outcome depends on the choice: the share of start states where
    two kept skills lead to different event kinds (or different events,
-   colour included).
+   colour included), take different actions, or leave the agent in a
+   different pose (place, heading, what it holds) at their event or after H.
 
 A library is called steerable when at least two kept skills have different
 commonest event kinds (no event aside: it is no subtask) and the NMI is at
@@ -70,6 +71,7 @@ class Rollout:
     event: str = ""  # the first event, "" if none within the horizon
     steps: int = 0  # steps taken (to the event, inclusive, or until the horizon or the episode's end)
     actions: list[int] = field(default_factory=list)
+    end: tuple = ()  # the agent's pose where it ended (EventWatch.pose): at its event or after H steps
     frames: list | None = field(default=None, repr=False)  # filmed rollouts: the start frame, then one per step
 
 
@@ -93,6 +95,17 @@ def start_states(trajs, decoded, per_level: int, seed: int = 0):
             pool = [pool[i] for i in sorted(rng.choice(len(pool), per_level, replace=False))]
         starts += pool
     return starts, float(np.median(lengths)) if lengths else 0.0
+
+
+def demo_macros(trajs, decoded, n: int, horizon: int) -> list[tuple[int, ...]]:
+    """The `n` commonest `horizon`-step action sequences the demonstrations took from q's segment starts
+    (ties: the smaller sequence): fixed macros, the oracle's reference library (oracle.py)."""
+    counts = Counter()
+    for traj, ks in zip(trajs, decoded):
+        for t, _, _ in q_segments(ks):
+            if t + horizon <= len(traj.actions):
+                counts[tuple(int(a) for a in traj.actions[t:t + horizon])] += 1
+    return [m for m, _ in sorted(counts.items(), key=lambda mc: (-mc[1], mc[0]))[:n]]
 
 
 def horizon_for(median_length: float, horizon: int = 0) -> int:
@@ -169,6 +182,7 @@ def forced_rollouts(ckpt, starts: list[Start], skills: list[int], horizon: int, 
                 job.frames.append(env.frame())
             run["t"] += 1
             if job.event or step.done or job.steps >= horizon:
+                job.end = run["watch"].pose()
                 slot[i] = None
                 if on_done is not None:
                     on_done(job)
@@ -214,6 +228,8 @@ def summarise(rollouts: list[Rollout], starts: list[Start], skills: list[int], h
         per_start[r.start].append(r)
     differs_kind = [len({event_kind(r.event) for r in rs}) > 1 for rs in per_start.values()]
     differs_event = [len({r.event for r in rs}) > 1 for rs in per_start.values()]
+    differs_actions = [len({tuple(r.actions) for r in rs}) > 1 for rs in per_start.values()]
+    differs_pose = [len({tuple(r.end) for r in rs}) > 1 for rs in per_start.values()]
     levels = defaultdict(list)
     for i, rs in per_start.items():
         levels[starts[i].level].append(len({event_kind(r.event) for r in rs}) > 1)
@@ -236,6 +252,8 @@ def summarise(rollouts: list[Rollout], starts: list[Start], skills: list[int], h
             "nmi_kind": nmi_kind, "nmi_event": nmi_event,
             "differs_kind": float(np.mean(differs_kind)) if differs_kind else 0.0,
             "differs_event": float(np.mean(differs_event)) if differs_event else 0.0,
+            "differs_actions": float(np.mean(differs_actions)) if differs_actions else 0.0,
+            "differs_pose": float(np.mean(differs_pose)) if differs_pose else 0.0,
             "steerable": steerable, "verdict": verdict}
 
 
@@ -244,7 +262,9 @@ def steer_markdown(summary: dict, name: str) -> str:
     lines = [f"**{name}**: {len(s['skills'])} kept skills forced for up to H = {s['horizon']} steps from {s['starts']} "
              f"start states ({s['rollouts']} rollouts). NMI(skill; event kind) {s['nmi_kind']:.3f}, NMI(skill; event) "
              f"{s['nmi_event']:.3f}; the choice changes the event kind at {s['differs_kind']:.0%} of start states "
-             f"(the event, colour included, at {s['differs_event']:.0%}).", "", f"Verdict: {s['verdict']}.", "",
+             f"(the event, colour included, at {s['differs_event']:.0%}); the skills' actions differ at "
+             f"{s.get('differs_actions', 0):.0%} and where they leave the agent (place, heading, what it holds) at "
+             f"{s.get('differs_pose', 0):.0%}.", "", f"Verdict: {s['verdict']}.", "",
              "| skill | dominant event kind | its share | no event within H | median steps to the event | "
              "commonest events |", "|---|---|---|---|---|---|"]
     for r in s["skills"]:
