@@ -204,6 +204,15 @@ def plot_transitions(counts, skills: list[int], path: str | Path, title: str = "
     return _save(fig, path)
 
 
+def _yerr(cells):
+    """matplotlib's (2, n) error bars in points from (rate, low, high) cells: never negative, which
+    matplotlib refuses (an interval's rounding can leave a bound a hair past its rate)."""
+    import numpy as np
+
+    c = np.array([cell[:3] for cell in cells], dtype=float)
+    return np.clip(100 * np.stack([c[:, 0] - c[:, 1], c[:, 2] - c[:, 0]]), 0, None)
+
+
 def plot_success(rows: list[dict], levels: list[str], path: str | Path, title: str = "") -> Path:
     """Success per level (and the average) per method, with 95% intervals: rows of
     {"method", level: (rate, low, high), ..., "avg": (rate, low, high)}."""
@@ -216,7 +225,7 @@ def plot_success(rows: list[dict], levels: list[str], path: str | Path, title: s
     for r, row in enumerate(rows):
         x = np.arange(len(cols)) + (r - (len(rows) - 1) / 2) * w
         rate = np.array([100 * row[c][0] for c in cols])
-        err = np.array([[100 * (row[c][0] - row[c][1]) for c in cols], [100 * (row[c][2] - row[c][0]) for c in cols]])
+        err = _yerr([row[c] for c in cols])
         ax.bar(x, rate, w, yerr=err, capsize=2, label=row["method"])
     ax.set_xticks(range(len(cols)), [c.removeprefix("BabyAI-").removesuffix("-v0") for c in cols], fontsize=8)
     ax.set_ylabel("success (%)")
@@ -249,8 +258,7 @@ def plot_lambda(rows: list[dict], skills_path: str | Path, success_path: str | P
     for i, (c, rs) in enumerate(series.items()):
         x, ls, ev = [r["lambda"] for r in rs], "-" if i == 0 else "--", [r["eval"] for r in rs]
         ax.plot(x, [100 * r["val"] for r in rs], marker="o", ls=ls, color="C0", label=f"validation ({c})")
-        ax.errorbar(x, [100 * e[0] for e in ev], yerr=[[100 * (e[0] - e[1]) for e in ev],
-                                                        [100 * (e[2] - e[0]) for e in ev]],
+        ax.errorbar(x, [100 * e[0] for e in ev], yerr=_yerr(ev),
                     marker="s", ls=ls, color="C1", capsize=3, label=f"zero-shot average, 95% ({c})")
     ax.set_xscale("log")
     ax.set_xlabel("lambda")

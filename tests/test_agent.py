@@ -153,3 +153,25 @@ def test_skills_that_last_are_held_at_least_their_minimum(checkpoints):
         starts = [t for t, b in enumerate(r.betas) if b]
         assert starts[0] == 0 and all(b - a >= 4 for a, b in zip(starts, starts[1:])), (r.seed, starts)
     assert sum(r.switches for r in lasting) <= sum(r.switches for r in own)
+
+
+class _Runs:
+    def __reduce__(self):  # unpickling it would run a shell command
+        import os
+
+        return (os.system, ("touch pwned",))
+
+
+@pytest.mark.parametrize("payload", ["a blocked module's function", "a function"])
+def test_a_file_that_would_run_code_is_refused_in_our_words_whatever_torch_says(tmp_path, payload, monkeypatch):
+    """torch words its refusals differently ("Unsupported global" for a function it does not allow, "unsupported
+    GLOBAL ... whose module posix is blocked" for os.system); each is the same refusal, and torch's advice to
+    load it anyway is never passed on."""
+    monkeypatch.chdir(tmp_path)
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "x", "a": _Runs() if payload.startswith("a blocked") else print}, evil)
+    with pytest.raises(CheckpointError) as err:
+        Checkpoint(evil)
+    assert str(err.value) == f"{evil}: not a last_ros checkpoint: it holds Python objects besides tensors and plain " \
+        "data, and will not be loaded (that could run code)"
+    assert not (tmp_path / "pwned").exists()

@@ -264,7 +264,7 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     cutshort.mkdir()
     (cutshort / "rl_state.pt").write_bytes((cut / "rl_state.pt").read_bytes()[:1000])  # a disk that filled up
     r = cli(*base, "--out", cutshort)
-    assert r.returncode == 2 and f"{cutshort / 'rl_state.pt'}: not a readable RL state" in r.stderr, r.stderr
+    assert r.returncode == 2 and f"{cutshort / 'rl_state.pt'}: not a loadable RL state (damaged, or not a torch file" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
     assert [c["steps"] for c in a["curve"]] == [0, 120, 240, 360]  # evaluated on the grid asked for
     assert all(0 <= c["success_sampled"] <= 1 and len(c["won_sampled"]) == 4 for c in a["curve"])  # and sampled
@@ -381,3 +381,30 @@ def test_impossible_rl_settings_are_refused_before_anything_runs(flags, says, tm
             *flags)
     assert r.returncode == 2 and says in r.stderr, r.stderr[-500:]
     assert not (tmp_path / "o").exists()
+
+
+def test_a_learner_that_diverges_stops_with_the_cause_and_keeps_the_last_finite_policy(bandit_checkpoint, tmp_path):
+    from last_ros.models.checkpoint import load_checkpoint
+
+    with pytest.raises(ValueError, match=r"not finite after update .* RL stopped, the policy saved at steps 0 kept"):
+        _train(bandit_checkpoint, tmp_path, pay=1.0, lr=1e30, critic_lr=1e30)
+    policy = load_checkpoint(tmp_path / "rl" / "checkpoint.pt")
+    assert policy["rl"]["steps"] == 0
+    assert all(bool(torch.isfinite(v).all()) for v in policy["models"].values() if torch.is_tensor(v))
+
+
+@pytest.mark.parametrize("what", ["foreign", "unsafe"])
+def test_an_rl_state_that_is_not_ours_is_refused_naming_it(bandit_checkpoint, tmp_path, what):
+    import pickle
+
+    state = tmp_path / "rl" / "rl_state.pt"
+    state.parent.mkdir()
+    if what == "foreign":  # a last-train checkpoint put where last-rl keeps its state
+        torch.save(torch.load(bandit_checkpoint, weights_only=True), state)
+        says = f"{state}: not a last-rl state (no learner, replay, steps, episodes, curve, rng)"
+    else:
+        state.write_bytes(pickle.dumps({"a": print}, protocol=2))
+        says = f"{state}: not a last_ros RL state: it holds Python objects besides tensors"
+    with pytest.raises(ValueError) as err:
+        _train(bandit_checkpoint, tmp_path, pay=1.0)
+    assert str(err.value).startswith(says) and "weights_only" not in str(err.value), str(err.value)

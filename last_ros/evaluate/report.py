@@ -38,7 +38,8 @@ def wilson(successes: int, n: int) -> tuple[float, float, float]:
     p = successes / n
     centre = (p + Z * Z / (2 * n)) / (1 + Z * Z / n)
     half = Z * math.sqrt(p * (1 - p) / n + Z * Z / (4 * n * n)) / (1 + Z * Z / n)
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    # the bounds hold the rate itself: at 0 or n of n, rounding put them a hair on its wrong side
+    return p, min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 def summarise(results: list[EpisodeResult], levels: list[str]) -> list[dict]:

@@ -79,23 +79,31 @@ def device_problem(device: str) -> str:
     return "CUDA is not available on this machine" if kind == "cuda" and not torch.cuda.is_available() else ""
 
 
+UNSAFE = "holds Python objects besides tensors and plain data, and will not be loaded (that could run code)"
+
+
+def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
+    """torch.load(path, weights_only=True), or CheckpointError naming the file: one that the safe unpickler
+    refuses (a class, a function, an instruction it does not run: torch words each its own way) is unsafe,
+    and torch's advice to load it anyway is not ours to give; anything else is damaged or not a torch file."""
+    try:
+        return torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:
+        text = str(exc)
+        if "weights only load failed" in text.lower():
+            raise CheckpointError(f"{path}: not a last_ros {what}: it {UNSAFE}") from None
+        why = text.splitlines()[0] if text else type(exc).__name__
+        why = why.split(". ")[0].rstrip(".")  # its first sentence, whole
+        raise CheckpointError(f"{path}: not a loadable {what} (damaged, or not a torch file: {why})") from None
+
+
 def load_checkpoint(path: str | Path, device="cpu") -> dict:
     """A checkpoint (a file, or a folder's checkpoint.pt), loaded with weights_only=True; CheckpointError
     names the file and the problem."""
     path = checkpoint_file(path)
     if problem := checkpoint_problem(path):
         raise CheckpointError(problem)
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except Exception as exc:
-        text = str(exc)
-        if "Unsupported global" in text:  # torch's advice to load it anyway is not ours to give
-            raise CheckpointError(f"{path}: not a last_ros checkpoint: it holds Python objects besides tensors and "
-                                  "plain data, and will not be loaded (that could run code)") from None
-        why = text.rsplit("WeightsUnpickler error:", 1)[-1].strip().splitlines()[0] if "WeightsUnpickler" in text \
-            else text.splitlines()[0] if text else type(exc).__name__
-        why = why.split(". ")[0].rstrip(".")  # its first sentence, whole: torch goes on with advice
-        raise CheckpointError(f"{path}: not a loadable checkpoint (damaged, or not a torch file: {why})") from None
+    state = read_torch(path, device, "checkpoint")
     found = state.get("format") if isinstance(state, dict) else type(state).__name__
     if isinstance(found, str) and found.startswith("last_ros.tvi/") and found != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: made by another version of last_ros (format {found!r}, this one reads "

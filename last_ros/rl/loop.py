@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import math
 import time
 import uuid
 from dataclasses import asdict, dataclass
@@ -38,7 +39,7 @@ from ..data import BagTail
 from ..envs.levels import eval_seeds, rl_seeds
 from ..evaluate.graph import failed_member, start_team
 from ..evaluate.rollout import run_episodes
-from ..models.checkpoint import load_checkpoint, save_checkpoint
+from ..models.checkpoint import CheckpointError, load_checkpoint, read_torch, save_checkpoint
 from ..options import differences, option
 from ..outputs import hold
 from ..plots import plot_rl_curves
@@ -129,12 +130,14 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     if state_path.exists():
         # on the CPU: the RNG states must be CPU tensors, the replay stays on the CPU as new episodes do,
         # and load_state_dict puts the weights on the learner's device
-        try:
-            state = torch.load(state_path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # cut short by a full disk, or not ours: never a traceback
-            why = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
-            raise ValueError(f"{state_path}: not a readable RL state ({why}); move it away to start over, or use "
-                             "another --out") from None
+        try:  # cut short by a full disk, or not ours: never a traceback
+            state = read_torch(state_path, "cpu", "RL state")
+        except CheckpointError as exc:
+            raise ValueError(f"{exc}; move it away to start over, or use another --out") from None
+        missing = [k for k in STATE_FIELDS if not isinstance(state, dict) or k not in state]
+        if missing:  # another program's file, or a last-train checkpoint put there
+            raise ValueError(f"{state_path}: not a last-rl state (no {', '.join(missing)}); move it away to start "
+                             "over, or use another --out")
         # a setting the state predates was at its default there
         there, now = {**asdict(RLConfig()), **state["config"]}, asdict(cfg)
         there["save_every"] = now["save_every"]  # when it saves is not what it learns
@@ -163,6 +166,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
         f"{batch_size} {'transitions' if tune == 'heads' else 'episodes'}")
     next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every if curve else 0
     t0, collector, timeline = time.perf_counter(), None, []
+    saved_at = done_steps if curve else None  # the steps of the policy on disk
     # a resumed sitting logs past its state's step: what a killed one logged there is dropped
     writer = tensorboard(out, purge_step=done_steps + 1 if curve else None)
     try:
@@ -195,6 +199,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 next_eval = (done_steps // cfg.eval_every + 1) * cfg.eval_every
                 _save(out, cfg, sac, replay, steps=done_steps, episodes=episodes, curve=curve, rounds=rounds,
                       owed=owed, source=source, ckpt=ckpt)
+                saved_at = done_steps
                 _write_curve(out, curve, cfg.level)
             if final:
                 break
@@ -226,6 +231,11 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                     sums[k] = sums.get(k, 0.0) + v
                 n, owed = n + 1, owed - 1
             terms = {k: v / n for k, v in sums.items()}
+            bad = [f"{k} = {v}" for k, v in terms.items() if not math.isfinite(v)] + sac.nonfinite() if n else []
+            if bad:  # never saved: the policy and the state on disk are the last finite ones
+                raise ValueError(f"steps {done_steps}: {', '.join(bad)} not finite after update {sac.updates} "
+                                 f"(lower --lr or --critic-lr); RL stopped, the policy saved at steps "
+                                 f"{saved_at} kept in {out / 'checkpoint.pt'}")
             # what the sampled policy did on this round's training episodes. A round that the budget or the
             # evaluation grid cut short leaves them blank: the episodes that ended there are the short, won
             # ones, and counting the cut ones as failures would mislead the other way
@@ -245,6 +255,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
             if due:  # the policy too, which --graph's skill nodes follow
                 _save(out, cfg, sac, replay, steps=done_steps, episodes=episodes, curve=curve, rounds=rounds,
                       owed=owed, source=source, ckpt=ckpt)
+                saved_at = done_steps
             if terms:
                 timeline.append((time.perf_counter(), "update", done_steps))
                 said = f"train success {row['success']:.0%} over {len(records)}" if whole else "a round cut short"
@@ -252,6 +263,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                     + "  ".join(f"{k} {v:.4f}" for k, v in terms.items()))
                 if cfg.graph and not due:  # the skill nodes take it up at their next episode
                     _save_policy(out, cfg, sac, done_steps, curve, ckpt)
+                    saved_at = done_steps
     finally:
         if writer is not None:
             writer.close()
@@ -346,6 +358,9 @@ def _record(traj, goal: torch.Tensor) -> dict:
             "directions": torch.as_tensor(np.append(traj.directions, traj.final_direction).astype(np.int64)),
             "actions": torch.as_tensor(traj.actions), "skills": torch.as_tensor(traj.skills),
             "rewards": torch.as_tensor(traj.rewards), "terminated": bool(traj.terminated), "goal": goal.cpu()}
+
+
+STATE_FIELDS = ("config", "learner", "replay", "steps", "episodes", "curve", "rng")  # what a resume reads
 
 
 def _save(out, cfg, sac, replay, *, steps, episodes, curve, rounds, owed, source, ckpt) -> None:

@@ -351,6 +351,12 @@ class HighLevelSAC:
                 "temperature": self.temperature.item(), "q_mean": y.mean().item()}
 
     # -- checkpoints --------------------------------------------------------------------------------------
+    def nonfinite(self) -> list[str]:
+        """The learned networks (and the temperature) holding a weight that is nan or infinite."""
+        nets = {"the actor pi_psi": self.actor, **{f"critic {i + 1}": q for i, q in enumerate(self.critics)}}
+        bad = [name for name, net in nets.items() if not all(bool(torch.isfinite(w).all()) for w in net.parameters())]
+        return bad + ([] if bool(torch.isfinite(self.log_temperature)) else ["the temperature"])
+
     def state(self) -> dict:
         return {"actor": self.actor.state_dict(), "critics": [q.state_dict() for q in self.critics],
                 "targets": [t.state_dict() for t in self.targets], "opt_actor": self.opt_actor.state_dict(),
