@@ -175,16 +175,18 @@ def test_the_oracle_over_fixed_macros_plays_each_one_blind_from_its_decision(lib
     ckpt, trajs, decoded = library
     H = 6
     macros = demo_macros(trajs, decoded, 3, H)
-    windows = [tuple(tr.actions[t:t + H].tolist()) for tr, ks in zip(trajs, decoded)
-               for t in [0] + [i for i in range(1, len(ks)) if ks[i] != ks[i - 1]] if t + H <= len(tr)]
-    assert len(macros) == 3 and all(len(m) == H for m in macros)
-    assert [windows.count(m) for m in macros] == sorted((windows.count(w) for w in set(windows)), reverse=True)[:3]
+    pieces = []  # q's segments, independently: where its skill changes
+    for tr, ks in zip(trajs, decoded):
+        cuts = [0] + [i for i in range(1, len(ks)) if ks[i] != ks[i - 1]] + [len(ks)]
+        pieces += [tuple(tr.actions[a:min(b, a + H)].tolist()) for a, b in zip(cuts, cuts[1:])]
+    assert len(macros) == 3 and all(1 <= len(m) <= H for m in macros)
+    assert [pieces.count(m) for m in macros] == sorted((pieces.count(w) for w in set(pieces)), reverse=True)[:3]
     oracle = Oracle(ckpt, H, 40, macros)
     ep = next(e for e in map(lambda seed: oracle.episode("BabyAI-GoToLocal-v0", seed), range(20)) if e.decisions >= 3)
     assert set(ep.skills) <= {0, 1, 2} and len(ep.actions) == ep.steps
     assert Oracle(ckpt, H, 40, macros).episode("BabyAI-GoToLocal-v0", ep.seed) == ep
-    # Independently: replay its actions; a decision falls at the start, after H steps or an event, and from
-    # each one the macro chosen is played as it stands
+    # Independently: replay its actions; a decision falls at the start, at the end of the macro in force or
+    # after an event, and from each one the macro chosen is played as it stands
     env = Episode("BabyAI-GoToLocal-v0")
     env.reset(ep.seed)
     watch, due, decided = EventWatch(env.env), True, 0
@@ -193,7 +195,7 @@ def test_the_oracle_over_fixed_macros_plays_each_one_blind_from_its_decision(lib
             begun, decided = t, decided + 1
         assert a == macros[k][t - begun]
         env.step(a)
-        due = bool(watch.step(a)) or t + 1 - begun >= H
+        due = bool(watch.step(a)) or t + 1 - begun >= len(macros[k])
     env.close()
     assert decided == ep.decisions
 

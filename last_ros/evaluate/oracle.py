@@ -23,9 +23,10 @@ plan on the true state at all, the skill in force is kept (counted).
 
 A strong reference for what p or RL could reach with this library, not a
 proof: if the oracle cannot beat BC, choosing skills better cannot help.
-Over fixed action macros in place of the skills (`macros`: what the
-demonstrations most often did in H steps, played blind), the same look-ahead
-says how much of the ceiling is the look-ahead's and not the library's.
+Over fixed action macros in place of the skills (`macros`: the commonest
+action sequences of q's segments in the demonstrations, each played blind for
+its own length), the same look-ahead says how much of the ceiling is the
+look-ahead's and not the library's.
 """
 
 from __future__ import annotations
@@ -154,6 +155,8 @@ class Oracle:
         else:
             self.kept = list(ckpt.kept)
             self.low, self.look = ckpt.low_level(1, greedy=True), ckpt.low_level(len(self.kept), greedy=True)
+        # the steps a choice runs for before the next decision (an event ends it sooner): H, or a macro's length
+        self.span = [min(self.H, len(m)) for m in macros] if macros else [self.H] * len(self.kept)
 
     def _decide(self, episode: Episode, seen: np.ndarray, k_now: int, ep: OracleEpisode) -> int:
         ep.decisions += 1
@@ -189,7 +192,7 @@ class Oracle:
                 gone = mine is not None and bots_ok[j] and not any(s is mine for s in twin.stack)
                 if (step.terminated and step.reward > 0) or gone:
                     done_at[j] = h + 1
-                if done_at[j] is not None or event or step.done:
+                if done_at[j] is not None or event or step.done or h + 1 >= self.span[j]:
                     alive[j] = False
             if any(d is not None for d in done_at) or not any(alive):
                 break
@@ -238,7 +241,7 @@ class Oracle:
                 ep.skills.append(k)
                 ep.actions.append(a)
                 ran += 1
-                due = bool(watch.step(a)) or ran >= self.H
+                due = bool(watch.step(a)) or ran >= self.span[self.kept.index(k)]
             ep.success, ep.steps, ep.truncated = bool(step.terminated and step.reward > 0), step.step, step.truncated
             return ep
         finally:

@@ -98,14 +98,14 @@ def start_states(trajs, decoded, per_level: int, seed: int = 0):
 
 
 def demo_macros(trajs, decoded, n: int, horizon: int) -> list[tuple[int, ...]]:
-    """The `n` commonest `horizon`-step action sequences the demonstrations took from q's segment starts
-    (ties: the smaller sequence): fixed macros, the oracle's reference library (oracle.py)."""
+    """The `n` commonest action sequences of q's segments in the demonstrations (the first `horizon` actions
+    of a longer one; ties: the shorter, then the smaller sequence): fixed macros, the oracle's reference
+    library (oracle.py)."""
     counts = Counter()
     for traj, ks in zip(trajs, decoded):
-        for t, _, _ in q_segments(ks):
-            if t + horizon <= len(traj.actions):
-                counts[tuple(int(a) for a in traj.actions[t:t + horizon])] += 1
-    return [m for m, _ in sorted(counts.items(), key=lambda mc: (-mc[1], mc[0]))[:n]]
+        for t, end, _ in q_segments(ks):
+            counts[tuple(int(a) for a in traj.actions[t:min(end, t + horizon)])] += 1
+    return [m for m, _ in sorted(counts.items(), key=lambda mc: (-mc[1], len(mc[0]), mc[0]))[:n]]
 
 
 def horizon_for(median_length: float, horizon: int = 0) -> int:
