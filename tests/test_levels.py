@@ -83,3 +83,14 @@ def test_agent_view_equals_minigrids_observation_at_every_step():
                     break
         env.close()
     assert steps > 3000 and carrying > 100 and doors_open > 100, (steps, carrying, doors_open)
+
+
+@pytest.mark.parametrize("levels, says", [
+    ("BabyAI-GoToLocal-v0,BabyAI-GoToLocal-v0", "--levels: BabyAI-GoToLocal-v0 given more than once"),
+    ("BabyAI-GoToLocl-v0", "unknown BabyAI level 'BabyAI-GoToLocl-v0'; did you mean BabyAI-GoToLocal-v0"),
+])
+def test_last_demo_refuses_its_levels_before_it_starts_or_writes_anything(tmp_path, levels, says):
+    out = tmp_path / "demo"
+    r = cli("last-demo", "--levels", levels, "--out", out)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not out.exists()

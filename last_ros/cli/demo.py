@@ -56,7 +56,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="last-demo", description=__doc__.split("\n\n")[0])
     add_dataclass_options(ap, DemoConfig)
     args = dataclass_from_args(DemoConfig, ap.parse_args(argv))
-    levels = [lv for lv in args.levels if lv]
+    from ..envs.babyai import check_levels
+
+    try:  # before anything is started or written: a mistyped level leaves nothing behind
+        levels = check_levels(args.levels)
+    except ValueError as exc:
+        print(f"last-demo: {exc}", file=sys.stderr)
+        return 2
     bags = args.out / "bags"
     refused = settings_problem(args, levels)
     if refused:

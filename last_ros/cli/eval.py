@@ -48,17 +48,12 @@ def main(argv=None) -> int:
     args = dataclass_from_args(EvalConfig, parsed)
     from ..agent import Checkpoint
     from ..agent.hierarchy import SKILL_PROBES
-    from ..envs.babyai import UnknownLevelError, check_level
+    from ..envs.babyai import UnknownLevelError, check_levels
     from ..envs.levels import eval_seeds
     from ..models.checkpoint import CheckpointError, checkpoint_file, device_problem
 
-    levels = [lv.strip() for lv in args.levels if lv.strip()]
     try:
-        for lv in levels:
-            check_level(lv)
-        twice = sorted({lv for lv in levels if levels.count(lv) > 1})
-        if twice:  # its episodes would count twice in the table
-            raise ValueError(f"--levels: {', '.join(twice)} given more than once; give each level once")
+        levels = check_levels(args.levels)
         if args.window < 0:
             raise ValueError(f"--window {args.window}: a number of steps >= 1, or 0 for the checkpoint's own")
         if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0 or args.first_episode < 0:

@@ -71,16 +71,12 @@ def main(argv=None) -> int:
     if args.list_levels:
         list_levels()
         return 0
-    from ..envs.babyai import UnknownLevelError, check_level
+    from ..envs.babyai import UnknownLevelError, check_levels
 
     cfg = dataclass_from_args(RecordConfig, args)
-    levels, out = [lv.strip() for lv in cfg.levels if lv.strip()] or list(TRAIN_LEVELS), Path(cfg.out)
+    out = Path(cfg.out)
     try:
-        for lv in levels:
-            check_level(lv)
-        twice = sorted({lv for lv in levels if levels.count(lv) > 1})
-        if twice:  # its episodes would be recorded twice, and could land in training and validation both
-            raise ValueError(f"--levels: {', '.join(twice)} given more than once; give each level once")
+        levels = check_levels(cfg.levels) or list(TRAIN_LEVELS)
         check_train_seed(cfg.seed_start)
         if cfg.episodes < 1 or cfg.workers < 1:
             raise ValueError("--episodes and --workers must be >= 1")

@@ -43,6 +43,18 @@ def check_level(level: str) -> str:
     return level
 
 
+def check_levels(levels, flag: str = "--levels") -> list[str]:
+    """The levels of a list (blanks dropped), each a registered BabyAI id and each once: UnknownLevelError or
+    ValueError naming the flag. A level given twice would have its episodes recorded or counted twice."""
+    levels = [lv.strip() for lv in levels if lv.strip()]
+    for lv in levels:
+        check_level(lv)
+    twice = sorted({lv for lv in levels if levels.count(lv) > 1})
+    if twice:
+        raise ValueError(f"{flag}: {', '.join(twice)} given more than once; give each level once")
+    return levels
+
+
 @contextlib.contextmanager
 def quiet():
     """Swallow minigrid's stdout prints ("Sampling rejected", mission-generation timeouts)."""

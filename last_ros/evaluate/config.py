@@ -69,7 +69,7 @@ class SkillsConfig:
 
     def check(self) -> None:
         """ValueError naming the first setting that cannot run; touches nothing."""
-        from ..envs.babyai import check_level
+        from ..envs.babyai import check_levels
         from ..envs.levels import eval_seeds
 
         if not self.demos:
@@ -84,10 +84,9 @@ class SkillsConfig:
         if self.macros and not self.oracle:
             raise ValueError("--macros: the macros replace the skills in the oracle; give --oracle too")
         if self.oracle:
-            if len(set(self.levels)) != len(self.levels) or not self.levels:
-                raise ValueError(f"--levels {','.join(self.levels)}: give each level once")
+            if not check_levels(self.levels):
+                raise ValueError("--levels: give at least one level")
             for lv in self.levels:
-                check_level(lv)
                 eval_seeds(lv, self.episodes, self.first_episode)
             if self.baseline and not Path(self.baseline).exists():
                 raise ValueError(f"--baseline {self.baseline}: no such file")
