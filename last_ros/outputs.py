@@ -64,8 +64,13 @@ def write_whole(path: Path, data: bytes | memoryview) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        free = shutil.disk_usage(path.parent).free / 2**20
-        raise OSError(f"{path}: not written ({exc.strerror or exc}); {free:.0f} MiB free on its disk") from None
+        raise not_written(path, exc) from None
+
+
+def not_written(path: Path, exc: OSError) -> OSError:
+    """The one line for a write that failed: the file, the reason and the free space of its disk."""
+    free = shutil.disk_usage(Path(path).parent).free / 2**20
+    return OSError(f"{path}: not written ({exc.strerror or exc}); {free:.0f} MiB free on its disk")
 
 
 def checkpoint_file(path: str | Path) -> Path:
@@ -87,4 +92,4 @@ def checkpoint_problem(path: str | Path) -> str:
     return ""
 
 
-__all__ = ["FolderInUse", "checkpoint_file", "checkpoint_problem", "hold", "try_lock", "write_whole"]
+__all__ = ["FolderInUse", "checkpoint_file", "checkpoint_problem", "hold", "not_written", "try_lock", "write_whole"]

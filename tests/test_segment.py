@@ -35,6 +35,8 @@ def test_parse_python_dict_json_and_fenced_replies():
     ("{'a': ['turn left'], 'a': ['move forward']}", "duplicate description"),
     ('{"a": ["turn left"], "a": ["move forward"]}', "duplicate description"),
     ("{'a': ['jump']}", "unknown action"),
+    ('{"go to the \\ud83d ball": ["move forward"]}', "not a dict"),  # a lone surrogate: no text, and no encoder takes it
+    ('{"go to the\\u0007 ball": ["move forward"]}', "not a dict"),
 ])
 def test_parse_refuses_what_is_not_the_requested_format(reply, kind):
     with pytest.raises(InvalidSegmentation) as err:
@@ -189,6 +191,39 @@ def test_an_interrupted_output_resumes(demo_bag, tmp_path):
     assert len(load_trajectories(bag, segmentation="rules")) == 6
 
 
+@pytest.mark.parametrize("room", ["for the header and three episodes", "not even for the header"])
+def test_a_full_disk_stops_in_one_line_keeping_every_episode_stored_whole(demo_bag, tmp_path, room):
+    """A file-size limit, as a full disk makes it: one line naming the file, the lines stored before it whole
+    (none cut mid-line), and the same command with room to spare completes what the full run stores."""
+    import re
+    import resource
+    import subprocess
+
+    whole, bag = tmp_path / "whole", tmp_path / "bag"
+    shutil.copytree(demo_bag, whole)
+    shutil.copytree(demo_bag, bag)
+    cli("last-segment", str(whole), "--no-progress", check=True)
+    full = next(whole.rglob("rules.jsonl")).read_bytes()
+    lines = full.splitlines(keepends=True)
+    limit = len(b"".join(lines[:4])) + 10 if room.startswith("for") else 10
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    r = subprocess.run(["last-segment", str(bag), "--no-progress"], capture_output=True, text=True, timeout=120,
+                       preexec_fn=small_files)
+    stored = bag / "segmentation" / "rules.jsonl"
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert re.search(rf"last-segment: {stored}: not written \(File too large\); \d+ MiB free on its disk", r.stderr)
+    if room.startswith("for"):
+        assert stored.read_bytes() == b"".join(lines[:4])  # the header and three episodes, each line whole
+        assert "the 3 episode(s) stored before it are kept; run again to go on" in r.stderr
+    else:
+        assert not stored.exists()  # no empty file left to mistake for a segmentation
+    again = cli("last-segment", str(bag), "--no-progress", check=True)
+    assert stored.read_bytes() == full, again.stdout
+
+
 # -- language ----------------------------------------------------------------------
 
 def test_a_real_sentence_embedding(tmp_path):
@@ -258,20 +293,35 @@ def test_a_foreign_bag_beside_a_good_one_stops_the_run_with_nothing_written(demo
     assert not list(tmp_path.rglob("segmentation"))  # no header-only files that a rerun would trip over
 
 
-def test_a_hand_edited_segmentation_must_cover_the_episode(segmented, tmp_path):
+def _edited(segmented, tmp_path, line: int, edit):
+    """A copy of `segmented` whose stored rules segmentation has `edit(record)` applied to line `line` (1: the
+    header): (bag, the file, the edited record)."""
     import json
-    import shutil
-
-    from last_ros.data import load_trajectories
-    from last_ros.segment.store import SegmentationMismatch
 
     bag = tmp_path / "bag"
     shutil.copytree(segmented, bag)
     (path,) = bag.rglob("segmentation/rules.jsonl")
     lines = path.read_text().splitlines()
-    record = json.loads(lines[1])
-    record["pieces"][0][1] += 1  # one action more than the episode has
-    lines[1] = json.dumps(record)
+    record = json.loads(lines[line - 1])
+    edit(record)
+    lines[line - 1] = json.dumps(record)
     path.write_text("\n".join(lines) + "\n")
+    return bag, path, record
+
+
+def test_a_hand_edited_segmentation_must_cover_the_episode(segmented, tmp_path):
+    def one_more(record):  # one action more than the episode has
+        record["pieces"][0][1] += 1
+
+    bag, _, record = _edited(segmented, tmp_path, 2, one_more)
     with pytest.raises(SegmentationMismatch, match=rf"episode {record['episode_id']} .*do not cover its"):
+        load_trajectories(bag, segmentation="rules")
+
+
+def test_a_stored_description_that_is_not_text_is_named_by_file_and_line(segmented, tmp_path):
+    def surrogate(record):  # what an unchecked LLM reply stored
+        record["pieces"][0][0] = "go to the \ud83d ball"
+
+    bag, path, _ = _edited(segmented, tmp_path, 3, surrogate)
+    with pytest.raises(SegmentationMismatch, match=rf"{path}:3: description 'go to the \\ud83d ball' is not printable"):
         load_trajectories(bag, segmentation="rules")

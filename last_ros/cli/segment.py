@@ -82,7 +82,7 @@ def main(argv=None) -> int:
                     already += 1
                 else:
                     todo.append(traj)
-    except (BagError, SegmentationMismatch) as exc:
+    except (BagError, SegmentationMismatch, OSError) as exc:  # OSError: a header that could not be written
         print(f"last-segment: {exc}", file=sys.stderr)
         return 2
 
@@ -105,6 +105,11 @@ def main(argv=None) -> int:
         segmenter.cancel()
         print("\ninterrupted: the episodes done so far are kept; run again to resume", file=sys.stderr)
         return 130
+    except OSError as exc:  # a full disk: the episodes stored before it stay, whole
+        segmenter.cancel()
+        print(f"\nlast-segment: {exc}; the {summary.episodes} episode(s) stored before it are kept; run again "
+              "to go on", file=sys.stderr)
+        return 2
     finally:
         bar.close()
         for w in writers.values():

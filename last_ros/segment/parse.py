@@ -147,6 +147,12 @@ def _depth(text: str) -> int:
     return deepest
 
 
+def printable(text: str) -> bool:
+    """Text an annotation can be: no lone surrogate (JSON's "\\ud800", which no encoder takes) and no
+    control character."""
+    return all(c.isprintable() or c == " " for c in text)
+
+
 def parse_reply(text: str) -> list[Piece]:
     """Pieces from a reply; InvalidSegmentation (with `.kind`) if the format is not the requested one."""
     if not isinstance(text, str):
@@ -164,6 +170,8 @@ def parse_reply(text: str) -> list[Piece]:
     for desc, actions in pairs:
         if not isinstance(desc, str):
             raise InvalidSegmentation("not a dict", f"description {desc!r} is not a string")
+        if not printable(desc):
+            raise InvalidSegmentation("not a dict", f"description {desc!r} is not printable text")
         if isinstance(actions, str):
             actions = [a.strip() for a in actions.split(",") if a.strip()]  # not re.split: it backtracks on blanks
         if not isinstance(actions, list):

@@ -10,9 +10,13 @@ settings under the same name is refused, never mixed in.
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 from pathlib import Path
 
+from ..outputs import not_written, write_whole
+from .parse import printable
 from .pieces import Piece, beta_bar_and_g
 
 
@@ -60,6 +64,10 @@ def load(mcap: str | Path, name: str) -> tuple[dict | None, dict[int, dict]]:
                 if settings is None:
                     raise SegmentationMismatch(f"{path}: no settings header; not a last_ros segmentation")
             else:
+                bad = [d for d, _ in record.get("pieces", []) if not isinstance(d, str) or not printable(d)]
+                if bad:  # stored before replies were checked, or edited by hand
+                    raise SegmentationMismatch(f"{path}:{n}: description {bad[0]!r} is not printable text; delete "
+                                               "the line (last-segment does that episode again)")
                 entries[record["episode_id"]] = record
     return settings, entries
 
@@ -75,18 +83,29 @@ class Writer:
                 f"{self.path} was made with other settings ({_diff(existing, settings)}); "
                 f"use another --name, or delete it to redo it")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.is_file():  # drop a last line cut short by a crash before appending
-            data = self.path.read_bytes()
-            if data and not data.endswith(b"\n"):
-                with open(self.path, "r+b") as f:
-                    f.truncate(data.rfind(b"\n") + 1)
-        self._f = open(self.path, "a")
-        if existing is None:
-            self._write({"settings": settings})
+        if existing is None:  # the header whole, or no file at all
+            write_whole(self.path, (json.dumps({"settings": settings}) + "\n").encode())
+        data = self.path.read_bytes()
+        if not data.endswith(b"\n"):  # drop a last line cut short by a crash before appending
+            with open(self.path, "r+b") as f:
+                f.truncate(data.rfind(b"\n") + 1)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
 
     def _write(self, record: dict) -> None:
-        self._f.write(json.dumps(record) + "\n")
-        self._f.flush()
+        """One line, whole or not at all: on a failure (a full disk) what was written of it is cut off again
+        and an OSError names the file; the lines before it stay."""
+        line = (json.dumps(record) + "\n").encode()
+        size = os.fstat(self._fd).st_size
+        try:
+            rest = memoryview(line)
+            while rest:  # a short write is followed by one that says why (a full disk, a size limit)
+                n = os.write(self._fd, rest)
+                if n == 0:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                rest = rest[n:]
+        except OSError as exc:
+            os.ftruncate(self._fd, size)
+            raise not_written(self.path, exc) from None
 
     def add(self, traj, result) -> None:
         record = {"episode_id": traj.provenance.episode_id, "level": traj.provenance.level,
@@ -98,7 +117,7 @@ class Writer:
         self.done[record["episode_id"]] = record
 
     def close(self) -> None:
-        self._f.close()
+        os.close(self._fd)
 
 
 def _diff(a: dict, b: dict) -> str:
