@@ -174,16 +174,18 @@ def test_an_oracle_episode_plays_kept_skills_and_counts_its_decisions(checkpoint
 def test_the_oracle_over_fixed_macros_plays_each_one_blind_from_its_decision(library):
     ckpt, trajs, decoded = library
     H = 6
-    macros = demo_macros(trajs, decoded, 3, H)
+    macros = demo_macros(trajs, decoded, 6, H)
     pieces = []  # q's segments, independently: where its skill changes
     for tr, ks in zip(trajs, decoded):
         cuts = [0] + [i for i in range(1, len(ks)) if ks[i] != ks[i - 1]] + [len(ks)]
         pieces += [tuple(tr.actions[a:min(b, a + H)].tolist()) for a, b in zip(cuts, cuts[1:])]
-    assert len(macros) == 3 and all(1 <= len(m) <= H for m in macros)
-    assert [pieces.count(m) for m in macros] == sorted((pieces.count(w) for w in set(pieces)), reverse=True)[:3]
+    moves = [w for w in set(pieces) if w not in {(3,), (4,), (5,)}]
+    assert macros[:3] == [(3,), (4,), (5,)] and len(macros) == 6 and all(1 <= len(m) <= H for m in macros)
+    assert [pieces.count(m) for m in macros[3:]] == sorted((pieces.count(w) for w in moves), reverse=True)[:3]
+    assert len(demo_macros(trajs, decoded, 2, H)) == 4  # a pick-up, a drop, a toggle and one move at least
     oracle = Oracle(ckpt, H, 40, macros)
     ep = next(e for e in map(lambda seed: oracle.episode("BabyAI-GoToLocal-v0", seed), range(20)) if e.decisions >= 3)
-    assert set(ep.skills) <= {0, 1, 2} and len(ep.actions) == ep.steps
+    assert set(ep.skills) <= set(range(6)) and len(ep.actions) == ep.steps
     assert Oracle(ckpt, H, 40, macros).episode("BabyAI-GoToLocal-v0", ep.seed) == ep
     # Independently: replay its actions; a decision falls at the start, at the end of the macro in force or
     # after an event, and from each one the macro chosen is played as it stands

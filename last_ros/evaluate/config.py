@@ -57,9 +57,10 @@ class SkillsConfig:
     first_episode: int = option(0, "oracle: the first episode of each level's seed block")
     max_steps: int = option(0, "oracle: step limit per episode (0: each level's own)")
     baseline: str = option("", "oracle: a checkpoint (BC) played on the same episodes for comparison")
-    macros: bool = option(False, "oracle: over fixed action macros in place of the kept skills (as many: the "
-                                 "commonest action sequences of q's segments in --demos, at most H long, each "
-                                 "played blind): how much of the ceiling is the look-ahead's own")
+    macros: bool = option(False, "oracle: over fixed action macros in place of the kept skills (as many, at "
+                                 "least 4: pick up, drop, toggle and the commonest action sequences of q's "
+                                 "segments in --demos, at most H long; each played blind): how much of the ceiling "
+                                 "is the look-ahead's own")
     gallery: bool = option(True, "an HTML page of the kept skills (gallery/index.html) with GIFs")
     workers: int = option(2, "oracle: processes side by side")
     batch: int = option(64, "forced rollouts stepped at once")

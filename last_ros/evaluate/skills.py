@@ -65,9 +65,9 @@ def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> Skil
         + (f"; fewer than {cfg.starts} start states on {', '.join(short)} (record more demonstrations)" if short
            else ""))
     macros = demo_macros(trajs, decoded, len(ckpt.kept), H) if cfg.macros else None
-    if macros is not None and len(macros) < len(ckpt.kept):
-        raise ValueError(f"--demos: q's segments there hold {len(macros)} different action sequences, fewer than "
-                         f"the {len(ckpt.kept)} kept skills")
+    if macros is not None and len(macros) < max(len(ckpt.kept), 4):
+        raise ValueError(f"--demos: q's segments there hold too few different action sequences for {len(ckpt.kept)} "
+                         f"macros")
     if cfg.oracle:  # a stopped run's oracle episodes fit these settings, or nothing is written at all
         _partial(cfg.out / "oracle" / PARTIAL, _oracle_settings(ckpt, H, cfg, macros), create=False)
     film = set(np.linspace(0, len(starts) - 1, min(PER_ROW, len(starts))).round().astype(int).tolist())
@@ -131,8 +131,9 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
                                      ep.truncated, ep.mission, [], ep.skills, []))
     for lv in cfg.levels:
         stats[lv]["success"] = float(np.mean([r.success for r in results if r.method == labels[0] and r.level == lv]))
-    over = (f"{len(macros)} fixed action macros (the commonest action sequences of q's segments in the "
-            f"demonstrations, at most {H} long, each played blind) in place of {ckpt.name}'s kept skills" if macros else
+    over = (f"{len(macros)} fixed action macros (pick up, drop, toggle, and the commonest action sequences of q's "
+            f"segments in the demonstrations, at most {H} long; each played blind) in place of {ckpt.name}'s kept "
+            f"skills" if macros else
             f"{ckpt.name}'s {len(ckpt.kept)} kept skills (H = {H})")
     note = (f"The look-ahead oracle over {over} beside p's own choices"
             f"{' and ' + labels[2] if baseline else ''}, greedy, on last-eval's seeds"

@@ -97,15 +97,21 @@ def start_states(trajs, decoded, per_level: int, seed: int = 0):
     return starts, float(np.median(lengths)) if lengths else 0.0
 
 
+INTERACTIONS = ((3,), (4,), (5,))  # pick up, drop, toggle: a macro each, or the subgoals that need them are out of reach
+
+
 def demo_macros(trajs, decoded, n: int, horizon: int) -> list[tuple[int, ...]]:
-    """The `n` commonest action sequences of q's segments in the demonstrations (the first `horizon` actions
-    of a longer one; ties: the shorter, then the smaller sequence): fixed macros, the oracle's reference
-    library (oracle.py)."""
+    """`n` fixed macros (at least len(INTERACTIONS) + 1), the oracle's reference library (oracle.py): each
+    interaction as a step of its own, then the commonest action sequences of q's segments in the
+    demonstrations (the first `horizon` actions of a longer one; ties: the shorter, then the smaller). The
+    commonest segments are all turns and steps forward, so without the interactions the macros could not pick
+    up, drop or open anything, and would fail such levels by construction."""
     counts = Counter()
     for traj, ks in zip(trajs, decoded):
         for t, end, _ in q_segments(ks):
             counts[tuple(int(a) for a in traj.actions[t:min(end, t + horizon)])] += 1
-    return [m for m, _ in sorted(counts.items(), key=lambda mc: (-mc[1], len(mc[0]), mc[0]))[:n]]
+    moves = [m for m, _ in sorted(counts.items(), key=lambda mc: (-mc[1], len(mc[0]), mc[0])) if m not in INTERACTIONS]
+    return [*INTERACTIONS, *moves[:max(n, len(INTERACTIONS) + 1) - len(INTERACTIONS)]]
 
 
 def horizon_for(median_length: float, horizon: int = 0) -> int:
