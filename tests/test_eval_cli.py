@@ -8,6 +8,8 @@ import os
 import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -158,22 +160,28 @@ def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_pa
     assert r.returncode == 2 and "never overwritten" in r.stderr and (out / "keep").read_text() == "x"
 
 
-@pytest.mark.ros
-def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path):
-    """`kill <last-eval>` left its recorder, skill_node, policy_node and env_bridge running with ppid 1."""
-    import signal
-
-    from conftest import wait_for
-
-    out = tmp_path / "eval"
-    proc = subprocess.Popen(["last-eval", str(checkpoints["last"]), "--levels", "BabyAI-MiniBossLevel-v0",
+def _eval_under_way(checkpoint, out):
+    """A last-eval of many short MiniBoss episodes through the nodes, once its first episode is recorded:
+    (the process, the pids of the nodes it started)."""
+    proc = subprocess.Popen(["last-eval", str(checkpoint), "--levels", "BabyAI-MiniBossLevel-v0",
                              "--episodes", "200", "--max-steps", "60", "--no-progress", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = out / "bags" / "last" / "logs"
         wait_for(lambda: any("recorded 1/" in p.read_text() for p in logs.glob("recorder_*.log")), 120,
                  "the first recorded episode")
-        nodes = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+    except BaseException:
+        proc.kill()
+        proc.wait(30)
+        raise
+    return proc, subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+
+
+@pytest.mark.ros
+def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path):
+    """`kill <last-eval>` left its recorder, skill_node, policy_node and env_bridge running with ppid 1."""
+    proc, nodes = _eval_under_way(checkpoints["last"], tmp_path / "eval")
+    try:
         assert len(nodes) >= 4, nodes  # recorder, skill_node, policy_node, env_bridge (the manager may be done)
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=60)
@@ -187,6 +195,27 @@ def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path
     assert proc.returncode != 0 and "interrupted: closing the bags" in stderr, stderr[-2000:]
     left = [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
     assert left == [], left  # every node it started is gone, none left to ppid 1
+
+
+@pytest.mark.ros
+def test_a_hung_bridge_ends_the_evaluation_in_bounded_time_naming_it(checkpoints, tmp_path):
+    """A SIGSTOPped env_bridge hung last-eval without bound (still running 150 s later, silent)."""
+    proc, children = _eval_under_way(checkpoints["last"], tmp_path / "eval")
+    try:
+        (bridge,) = [pid for pid in children if "env_bridge" in Path(f"/proc/{pid}/cmdline").read_text()]
+        os.kill(int(bridge), signal.SIGSTOP)
+        stopped = time.monotonic()
+        _, stderr = proc.communicate(timeout=90)
+        took = time.monotonic() - stopped
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert proc.returncode not in (0, None) and "env_bridge stopped by a signal for 10 s (SIGSTOP?)" in stderr, \
+        stderr[-2000:]
+    assert took < 60, took  # 10 s to be sure it is stopped, 10 s of grace before the kill, the rest shutting down
+    left = [pid for pid in children if os.path.exists(f"/proc/{pid}")]
+    assert left == [], left
 
 
 @pytest.mark.ros

@@ -21,7 +21,7 @@ from collections import Counter
 from pathlib import Path
 
 from ..data import load_trajectories
-from ..nodes.processes import RECORDED, STARVED, NodeProcess, finish_pair, stop_after_interrupt
+from ..nodes.processes import BRIDGE_STALL_S, RECORDED, STARVED, NodeProcess, finish_pair, stop_after_interrupt
 from .rollout import EpisodeResult
 
 
@@ -88,14 +88,17 @@ def finish_team(team: dict, recorded=None, say=None, keep: bool = False) -> int:
     GraphRunError), let the recorder take them all (`recorded()`: its count so far), stop the model
     nodes (unless `keep`: they go on to another run). 0 if every node succeeded. A bridge still running
     `BRIDGE_AFTER_BAG_S` after its recorder closed a bag of every episode is stopped (its interrupt line says
-    what it was doing) and the run fails."""
+    what it was doing) and the run fails, as does a bridge that looks hung (NodeProcess.stalled)."""
     bridge, rec = team["env_bridge"], team.get("recorder")
     while bridge.poll() is None:
         proc = failed_member(team)
         late = rec is not None and rec.poll() is not None and time.monotonic() - rec.exited > BRIDGE_AFTER_BAG_S
-        if proc is not None or late:
+        hung = bridge.stalled(BRIDGE_STALL_S)
+        if proc is not None or late or hung:
             for p in team.values():
                 p.stop()  # first: their closing lines say where each stood
+            if hung:
+                raise GraphRunError(f"{bridge.name} {hung}; the team was stopped:\n" + "\n".join(bridge.lines[-4:]))
             if late:
                 raise GraphRunError(f"{bridge.name} did not end within {BRIDGE_AFTER_BAG_S} s of its recorder "
                                     "closing the bag:\n" + "\n".join(bridge.lines[-4:]))

@@ -24,6 +24,9 @@ DECLARED = re.compile(r"\]: exiting with status (-?\d+)$")  # every node's last 
 STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
 
+STOPPED_S = 10  # a node stopped by a signal this long is reported, not waited on
+BRIDGE_STALL_S = 90  # a bridge silent and idle this long is hung (its own action timeout logs within 30 s)
+
 # Set by the test suite (tests/conftest.py) to the test that runs, for a test outside its `ros` tier: no node may
 # start there, nor in any process the test starts, so the fast tier never waits on DDS or the bot unnoticed.
 OUTSIDE_ROS_TIER = "LAST_ROS_TEST_OUTSIDE_ROS_TIER"
@@ -76,6 +79,7 @@ class NodeProcess:
         self._on_line = on_line
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      bufsize=1, env={**os.environ, **(env or {})})
+        self._sign, self._alive_at, self._stopped_at = None, time.monotonic(), None  # for stalled()
         self._reader = threading.Thread(target=self._pump, daemon=True)
         self._reader.start()
 
@@ -104,6 +108,25 @@ class NodeProcess:
             self._log.close()
             self._log = None
         return code
+
+    def stalled(self, limit_s: float) -> str:
+        """Why it looks hung, or "": stopped by a signal (SIGSTOP, a debugger) for STOPPED_S, or neither a line
+        of output nor any CPU time for `limit_s` (a running node spins its executor: it always uses some).
+        Call it while waiting on the node; it reads /proc, and says "" where there is none."""
+        try:
+            stat = Path(f"/proc/{self.proc.pid}/stat").read_text()
+        except OSError:
+            return ""
+        fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+        now, state, cpu = time.monotonic(), fields[0], int(fields[11]) + int(fields[12])  # utime + stime
+        if (len(self.lines), cpu) != self._sign:
+            self._sign, self._alive_at = (len(self.lines), cpu), now
+        self._stopped_at = (self._stopped_at or now) if state in "Tt" else None
+        if self._stopped_at is not None and now - self._stopped_at > STOPPED_S:
+            return f"stopped by a signal for {STOPPED_S} s (SIGSTOP?)"
+        if now - self._alive_at > limit_s:
+            return f"no output and no CPU time for {limit_s:.0f} s: hung"
+        return ""
 
     def interrupt(self):
         if self.proc.poll() is None:
@@ -149,15 +172,24 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
     """
     say = say or (lambda text: print(text, file=sys.stderr))
     stopped = False  # the bridge stopped here because its recorder ended: the recorder's failure, not its own
+    hung = ""
     while bridge.poll() is None:
         if rec.poll() is not None:
             bridge.stop()
             stopped = True
             break
+        hung = bridge.stalled(BRIDGE_STALL_S)
+        if hung:
+            bridge.stop()
+            break
         time.sleep(0.05)
     status = 0
     bridge.wait()
-    if bridge.status != 0 and not stopped:
+    if hung:
+        status = 1
+        say(f"{bridge.name} {hung}; stopped it")
+        rec.stop()  # nothing more will come; it keeps what it has
+    elif bridge.status != 0 and not stopped:
         status = 1
         say(f"{bridge.name} exited with status {bridge.status}")
         rec.stop()  # nothing more will come; it keeps what it has
