@@ -3,6 +3,7 @@ environments, minigrid's own bot and a small trained checkpoint."""
 
 import html.parser
 import json
+import os
 import re
 
 import numpy as np
@@ -267,3 +268,31 @@ def test_last_skills_refuses_what_it_cannot_measure(checkpoints, segmented, tmp_
     (tmp_path / "c" / "x").write_text("")
     run = cli("last-skills", checkpoints["last"], "--demos", segmented, "--out", tmp_path / "c")
     assert run.returncode == 2 and "not empty" in run.stderr
+
+
+@pytest.mark.slow
+def test_the_oracle_workers_go_when_last_skills_is_killed(checkpoints, segmented, tmp_path):
+    """A killed last-skills left its worker processes playing oracle episodes on, with ppid 1."""
+    import signal
+    import subprocess
+
+    from conftest import wait_for
+
+    proc = subprocess.Popen(["last-skills", str(checkpoints["last"]), "--demos", str(segmented), "--starts", "2",
+                             "--oracle", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "100", "--workers", "2",
+                             "--no-gallery", "--no-progress", "--out", str(tmp_path / "skills")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def workers():
+        found = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        return [pid for pid in found if "spawn_main" in open(f"/proc/{pid}/cmdline").read()]
+
+    try:
+        wait_for(lambda: len(workers()) == 2, 120, "the oracle's two workers")
+        running = workers()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+        wait_for(lambda: not any(os.path.exists(f"/proc/{pid}") for pid in running), 15, "the workers to go")
+    finally:
+        if proc.poll() is None:
+            proc.kill()

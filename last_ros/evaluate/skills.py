@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -115,7 +116,7 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
     bar.update(len(done))
     with (out / PARTIAL).open("a") as log, \
             ProcessPoolExecutor(cfg.workers, mp_context=get_context("spawn"), initializer=_worker_init,
-                                initargs=(str(ckpt.path), H, cfg.max_steps or None, macros)) as pool:
+                                initargs=(os.getpid(), str(ckpt.path), H, cfg.max_steps or None, macros)) as pool:
         todo = [job for job in jobs if job not in done]
         for ep in pool.map(_worker_episode, todo):  # each episode kept as it ends: a stopped run resumes
             log.write(json.dumps(asdict(ep)) + "\n")
@@ -186,9 +187,18 @@ def _partial(path: Path, settings: dict, create: bool = True) -> dict:
 _WORKER: dict = {}
 
 
-def _worker_init(path: str, horizon: int, max_steps: int | None, macros=None) -> None:
+def _worker_init(parent: int, path: str, horizon: int, max_steps: int | None, macros=None) -> None:
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # A killed last-skills left its workers playing on: each goes when its parent does (`parent` is the pid it
+    # had when it started them: one killed before this runs has already left it to another parent).
+
+    def orphaned():
+        while os.getppid() == parent:
+            time.sleep(1)
+        os._exit(1)
+
+    threading.Thread(target=orphaned, daemon=True).start()
     _WORKER["oracle"] = Oracle(Checkpoint(path), horizon, max_steps, macros)
 
 
