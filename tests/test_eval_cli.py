@@ -87,6 +87,21 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
         assert str(out / "videos" / m / names[0]) in graph.stdout  # the summary names them
 
 
+@pytest.mark.ros
+def test_window_reaches_the_nodes_as_it_does_the_in_process_agent(checkpoints, tmp_path):
+    """--window through the nodes was ignored without a word: the graph played the checkpoint's own span."""
+    base = ["last-eval", str(checkpoints["last"]), "--levels", "BabyAI-MiniBossLevel-v0", "--episodes", "2",
+            "--max-steps", "40", "--no-progress"]
+    graph = subprocess.run(base + ["--window", "1", "--out", str(tmp_path / "graph")], capture_output=True, text=True,
+                           timeout=300)
+    assert graph.returncode == 0, graph.stderr[-3000:]
+    cli(*base, "--window", "1", "--in-process", "--out", tmp_path / "local", check=True)
+    cli(*base, "--in-process", "--out", tmp_path / "own", check=True)
+    g, i, own = (_rows(tmp_path / d) for d in ("graph", "local", "own"))
+    assert [r["actions"] for r in g.values()] == [r["actions"] for r in i.values()]
+    assert [r["actions"] for r in i.values()] != [r["actions"] for r in own.values()]  # the span matters here
+
+
 @pytest.mark.slow
 def test_paper_rows_stand_beside_ours_on_the_evaluation_levels(checkpoints, tmp_path):
     r = cli("last-eval", checkpoints["bc"], "--episodes", "1", "--max-steps", "5", "--in-process", "--out",

@@ -176,7 +176,7 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
                                        workers=args.workers, max_steps=args.max_steps, greedy=not args.sample,
                                        device=args.device, action_timeout_s=args.action_timeout, say=bar.write,
                                        on_episode=lambda w: bar.update(1), namespace=args.namespace,
-                                       render=args.render):
+                                       render=args.render, window=args.window):
                 results += played
         except GraphRunError as exc:
             bar.close()

@@ -37,7 +37,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
                episodes: int, bag: Path | None = None, *, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
                env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0,
-               render: bool = False, running: dict | None = None) -> dict:
+               render: bool = False, running: dict | None = None, window: int = 0) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
     and env_bridge (driver:=policy), each its own process. The model nodes configure and activate
     themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
@@ -46,11 +46,12 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     nodes subscribed to the team's topics (a viewer, a monitor) that the bridge and the model nodes wait
     for, so they see every episode whole;
     `render`: the bridge publishes each step's frame on `image` (and the recorder keeps it). `running`: model
-    nodes already up in `namespace` with this checkpoint and run id (run_on_graph's), taken instead of new ones."""
+    nodes already up in `namespace` with this checkpoint and run id (run_on_graph's), taken instead of new ones.
+    `window`: the model nodes' causal attention span (0: each checkpoint's own), as last-eval --window."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
     # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
-             "wait_for_subscribers": 1 + (bag is not None) + watchers}
+             "wait_for_subscribers": 1 + (bag is not None) + watchers, "window": int(window)}
     log = (lambda name: logs / f"{name}_{namespace.strip('/').split('/')[-1]}.log") if logs else (lambda name: None)  # noqa: E731
     line = (lambda name: (lambda text: on_line(name, text))) if on_line else (lambda name: None)  # noqa: E731
     team = {}
@@ -121,7 +122,7 @@ def finish_team(team: dict, recorded=None, say=None, keep: bool = False) -> int:
 def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str, int], episodes: int, *,
                  workers: int = 1, max_steps: int = 0, greedy: bool = True, device: str = "cpu",
                  action_timeout_s: float = 30.0, say=None, on_episode=None, namespace: str = "",
-                 render: bool = False) -> list[list[EpisodeResult]]:
+                 render: bool = False, window: int = 0) -> list[list[EpisodeResult]]:
     """Run `episodes` per level (first seeds `level_seeds`) of each run (checkpoint, label, whether its
     method has skills, its folder) in turn, through `workers` teams of nodes; each run's bags go to
     <folder>/w<i>, and its episodes, read back from them, are its list of the result.
@@ -189,7 +190,7 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                                   episodes // workers + (w < episodes % workers), out / f"w{w}", seed_stride=workers,
                                   max_steps=max_steps, greedy=greedy, device=device, action_timeout_s=action_timeout_s,
                                   logs=logs, on_line=on_line(w), env=env, run_id=run_id, render=render,
-                                  running=models[w])
+                                  running=models[w], window=window)
                 fresh = {n: team[n] for n in need if n not in models[w]}
                 models[w].update(fresh)
                 everyone += [p for n, p in team.items() if n not in MODEL_NODES] + list(fresh.values())
