@@ -19,7 +19,7 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     # progress off a terminal: whole lines, never a carriage-return bar
     assert "\r" not in r.stderr and "recording: 6/6 ep (100%)" in r.stderr, r.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["logs", "record.json", "w0", "w1"]
+    assert sorted(p.name for p in out.iterdir()) == [".lock", "logs", "record.json", "w0", "w1"]
     trajs = load_trajectories(out)
     by_bag = {}
     for t in trajs:
@@ -40,6 +40,37 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     again = subprocess.run(["last-record", "--levels", levels[0], "--episodes", "1", "--out", str(out)],
                            capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "never overwritten" in again.stderr, again.stderr
+
+
+def test_a_killed_recording_leaves_no_node_playing_and_resumes_to_exactly_what_was_asked(tmp_path):
+    """kill -9 of last-record left its nodes recording on, and a resume right after recorded 77 episodes for
+    60 asked (17 level and seed pairs twice); two sittings at once recorded 216 for 120."""
+    import os
+
+    from conftest import wait_for
+
+    out = tmp_path / "demos"
+    args = ["last-record", "--levels", "BabyAI-MiniBossLevel-v0", "--episodes", "200", "--workers", "1",
+            "--out", str(out), "--no-progress"]
+    first = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: any("recorded 3/" in p.read_text() for p in (out / "logs").glob("recorder_*.log")), 120,
+                 "three recorded episodes")
+        nodes = subprocess.run(["pgrep", "-P", str(first.pid)], capture_output=True, text=True).stdout.split()
+        assert len(nodes) == 2, nodes  # its recorder and bridge
+        second = subprocess.run(args, capture_output=True, text=True, timeout=60)
+        assert second.returncode == 2 and f"{out}: in use by last-record (pid {first.pid})" in second.stderr, \
+            second.stderr
+        first.kill()
+        first.wait(30)
+        wait_for(lambda: not any(os.path.exists(f"/proc/{pid}") for pid in nodes), 30, "its nodes to stop")
+    finally:
+        if first.poll() is None:
+            first.kill()
+    again = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    pairs = [(t.provenance.level, t.provenance.seed) for t in load_trajectories(out)]
+    assert len(pairs) == 200 and len(set(pairs)) == 200
 
 
 def test_bad_flags_leave_nothing_and_a_run_that_recorded_nothing_does_not_block_the_next(tmp_path):

@@ -287,3 +287,17 @@ def test_a_skill_library_reads_the_segmentation_its_run_trained_with(segmented, 
     lib = skill_library(out / "checkpoint.pt", segmented)
     assert lib["segmentation"] == "expert" and lib == skill_library(out / "checkpoint.pt", segmented, "expert")
     assert "annotations of the `expert` segmentation" in library_markdown(lib)
+
+
+def test_a_level_and_seed_recorded_twice_is_refused_naming_them(segmented, tmp_path):
+    """Two sittings of one recording at once (or a folder copied into another) gave episodes twice, and
+    last-train took them: each weighed double, and could land in training and validation both."""
+    import shutil
+
+    both = tmp_path / "both"
+    for name in ("a", "b"):
+        shutil.copytree(segmented, both / name)
+    r = cli("last-train", both, "--out", tmp_path / "o", *FAST)
+    assert r.returncode == 2 and "6 level and seed pair(s) recorded more than once: " in r.stderr, r.stderr[-1000:]
+    assert f"{both / 'a'}/" in r.stderr and f"{both / 'b'}/" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o" / "checkpoint.pt").exists()

@@ -24,6 +24,7 @@ from pathlib import Path
 from ..envs.expert import PLANNING_BUDGET
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
 from ..options import add_dataclass_options, dataclass_from_args, differences, option
+from ..outputs import hold
 from ..progress import Progress
 
 DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
@@ -86,7 +87,7 @@ def main(argv=None) -> int:
         ap.error(str(exc))
     # Only the logs of a run that recorded nothing may be there already (they are appended to), or an
     # earlier sitting of this same command (its record.json), which this one resumes.
-    if out.exists() and (not out.is_dir() or any(p.name not in ("logs", SETTINGS) for p in out.iterdir())) \
+    if out.exists() and (not out.is_dir() or any(p.name not in ("logs", SETTINGS, ".lock") for p in out.iterdir())) \
             and not (out / SETTINGS).is_file():
         ap.error(f"--out {out} exists and is not empty, and holds no {SETTINGS} to resume from; recorded data is "
                  "never overwritten")
@@ -158,6 +159,9 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     stop_on_signals()  # before the first node starts: a signal from here on stops every one of them
     workers = min(workers, episodes)
     try:
+        # One sitting at a time, its nodes included: they inherit the lock, so a sitting started while a
+        # killed one's nodes still close their bags is refused until they have (they stop once it is gone).
+        held = hold(out, "last-record")
         plan, before = resume_plan(out, levels, episodes, workers, seed_start, expert_budget)
     except ValueError as exc:
         print(f"last-record: {exc}", file=sys.stderr)
@@ -199,11 +203,11 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
             ns, run_id = f"/r{run}/w{w}", f"{run}-w{w}"
             started.append(NodeProcess("recorder", ns, {"bag": str(out / todo["bag"]), "episodes": sum(todo["episodes"]),
                                                         "run_id": run_id}, logs / f"recorder_w{w}.log",
-                                       recorder_line(w), env))
+                                       recorder_line(w), env, pass_fds=(held.fileno(),)))
             started.append(NodeProcess("env_bridge", ns, {
                 "driver": "expert", "levels": todo["levels"], "episodes": todo["episodes"], "seed": todo["seeds"],
                 "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
-            }, logs / f"env_bridge_w{w}.log", bridge_line, env))
+            }, logs / f"env_bridge_w{w}.log", bridge_line, env, pass_fds=(held.fileno(),)))
             pairs.append((w, started[-1], started[-2]))
         for w, bridge, rec in pairs:
             say = lambda text: bar.write(f"{text}; logs in {logs}")  # noqa: E731

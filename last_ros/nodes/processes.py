@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+PARENT_PID = "LAST_ROS_PARENT_PID"  # a node started by our tools stops when that process is gone (nodes/_common.run)
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
 DECLARED = re.compile(r"\]: exiting with status (-?\d+)$")  # every node's last word before its teardown
@@ -64,7 +65,9 @@ class NodeProcess:
     """One node in its own process; its output goes to a log file and, line by line, to `on_line`."""
 
     def __init__(self, node: str, namespace: str = "", params: dict | None = None, log: Path | None = None,
-                 on_line: Callable[[str], None] | None = None, env: dict | None = None):
+                 on_line: Callable[[str], None] | None = None, env: dict | None = None, pass_fds=()):
+        """`pass_fds`: open files the node inherits (a folder's lock, held until the last of them is gone).
+        The node stops by itself if this process dies (nodes._common.run watches for it)."""
         args = [str(executable(node)), "--ros-args"]
         namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""  # __ns:= wants it absolute
         if namespace:
@@ -78,7 +81,8 @@ class NodeProcess:
         self._log = open(log, "a") if log else None
         self._on_line = on_line
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     bufsize=1, env={**os.environ, **(env or {})})
+                                     bufsize=1, env={**os.environ, **(env or {}), PARENT_PID: str(os.getpid())},
+                                     pass_fds=tuple(pass_fds))
         self._sign, self._alive_at, self._stopped_at = None, time.monotonic(), None  # for stalled()
         self._reader = threading.Thread(target=self._pump, daemon=True)
         self._reader.start()

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,6 +124,20 @@ class TrainConfig:
 MAX_K = 10_000  # skills in the library: more would only allocate (paper: K = 100 at most)
 
 
+def check_unique(trajs) -> None:
+    """ValueError naming the level and seed pairs recorded more than once (two sittings of one recording at
+    once, or one folder copied into another): each would weigh twice, and could land in training and
+    validation both."""
+    where = defaultdict(list)
+    for t in trajs:
+        where[t.provenance.level, t.provenance.seed].append(f"{t.provenance.bag} episode {t.provenance.episode_id}")
+    twice = {pair: places for pair, places in where.items() if len(places) > 1}
+    if twice:
+        shown = "; ".join(f"{lv} seed {seed} ({', '.join(places)})" for (lv, seed), places in sorted(twice.items())[:3])
+        raise ValueError(f"{len(twice)} level and seed pair(s) recorded more than once: {shown}"
+                         + (f"; and {len(twice) - 3} more" if len(twice) > 3 else "") + "; keep one recording of each")
+
+
 def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = True) -> dict | None:
     """Train; returns the result on rank 0 (None on the other ranks of a DDP run)."""
     cfg.check()
@@ -148,6 +162,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
         trajs = trajs[:cfg.max_episodes]
     if not trajs:
         raise ValueError(f"no complete episodes in {', '.join(map(str, cfg.bags))}")
+    check_unique(trajs)
     texts = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}  # every G and g to embed
     state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
     train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
