@@ -51,14 +51,47 @@ def main(root: Path) -> None:
         print(f"| {r['variant']} | {fmt(r['val'])} | {r['kept'] or ''} | {fmt(r['nmi'], 3)} | "
               f"{'' if r['differs'] is None else format(r['differs'], '.0%')} "
               f"| {r['steerable']} | {fmt(r['p'])} | {fmt(r['oracle'])} |")
-    scored = [r for r in rows if r["val"] is not None and r["oracle"] is not None]
-    if scored:
-        best = max(r["val"] for r in scored)
-        near = [r for r in scored if r["val"] >= best - 3]
-        chosen = max(near, key=lambda r: (r["oracle"], r["nmi"] or 0))
-        print(f"\nbest validation success {best:.1f}; within 3 points: {', '.join(r['variant'] for r in near)}; "
-              f"chosen by the oracle ceiling: {chosen['variant']}")
+    valued = [r for r in rows if r["val"] is not None]
+    if valued:
+        best = max(r["val"] for r in valued)
+        near = [r for r in valued if r["val"] >= best - 3]
+        names = ", ".join(r["variant"] for r in near)
+        if len(near) == 1:
+            print(f"\nbest validation success {best:.1f}; within 3 points: {names} only: chosen")
+        elif any(r["oracle"] is None for r in near):
+            print(f"\nbest validation success {best:.1f}; within 3 points: {names}; an oracle ceiling is missing")
+        else:
+            chosen = max(near, key=lambda r: (r["oracle"], r["nmi"] or 0))
+            print(f"\nbest validation success {best:.1f}; within 3 points: {names}; chosen by the oracle ceiling: "
+                  f"{chosen['variant']}")
+
+
+def macro_rows(root: Path) -> None:
+    """The reference: the same oracle over fixed action macros (last-skills --macros) beside the oracle over
+    the library's own skills, paired on the same validation episodes."""
+    from last_ros.evaluate.results import cell, from_rows, paired_difference
+    from last_ros.experiment.plan import VAL_LEVELS
+
+    def run(path: Path, suffix: str):
+        rows = [json.loads(line) for line in path.open()] if path.exists() else []
+        return [r for r in rows if r["method"].endswith(suffix)]
+
+    lines = []
+    for folder in sorted(root.glob("*.macros")):
+        base = folder.name.removesuffix(".macros")
+        macros, skills = run(folder / "oracle" / "episodes.jsonl", "macro oracle"), \
+            run(root / f"{base}.skills" / "oracle" / "episodes.jsonl", " oracle")
+        if macros and skills:
+            a, b = from_rows("macros", [macros], VAL_LEVELS), from_rows("skills", [skills], VAL_LEVELS)
+            mean = lambda m: 100 * sum(m.successes[0][lv].mean() for lv in VAL_LEVELS) / len(VAL_LEVELS)  # noqa: E731
+            lines.append(f"| {base} | {mean(a):.1f} | {mean(b):.1f} | "
+                         f"{cell(paired_difference(a, b, VAL_LEVELS)['avg'], sign=True, digits=1)} |")
+    if lines:
+        print("\n| library | oracle over fixed macros | oracle over its skills | macros - skills, paired |")
+        print("|---|---|---|---|")
+        print("\n".join(lines))
 
 
 if __name__ == "__main__":
     main(Path(sys.argv[1] if len(sys.argv) > 1 else "runs/v37"))
+    macro_rows(Path(sys.argv[1] if len(sys.argv) > 1 else "runs/v37"))
