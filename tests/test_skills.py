@@ -203,6 +203,16 @@ def test_the_oracle_over_fixed_macros_plays_each_one_blind_from_its_decision(lib
     assert decided == ep.decisions
 
 
+def test_a_choice_that_changes_nothing_is_not_taken_while_another_can_be(checkpoints):
+    """Over macros with a drop among them, the oracle chose the empty-handed drop (which changes nothing) as
+    soon as every move left the bot a longer path, and then again at every step: 36-38 of 40 steps on two
+    of these eight GoToLocal episodes, both lost. pi plays no part here: the macros are the whole agent."""
+    oracle = Oracle(Checkpoint(checkpoints["last"]), 6, 40, [(4,), (2, 2), (0, 2), (1, 2)])
+    episodes = [oracle.episode("BabyAI-GoToLocal-v0", seed) for seed in range(8)]
+    assert [ep.actions.count(4) for ep in episodes] == [0] * 8  # nothing is ever carried on GoToLocal
+    assert all(ep.success for ep in episodes) and sum(ep.still for ep in episodes) == 0
+
+
 class _Images(html.parser.HTMLParser):
     def __init__(self):
         super().__init__()

@@ -16,7 +16,9 @@ subgoal is the topmost non-exploratory subgoal on its stack after one replan
 when, with a copy of the bot told each action the copy took (replan with
 action_taken, the bot's advising mode), that subgoal has left the stack, or
 the mission is accomplished. The remaining path is the copied bot's own
-steps from there to success, at most REMAINING_MAX; a bot that raises
+steps from there to success, at most REMAINING_MAX (a choice that changed
+nothing is taken only where no other could be ranked: it would come up again
+at once, and be chosen for ever); a bot that raises
 ("nothing left to explore", an assertion on a state it did not expect) or
 overruns its planning budget leaves that copy unranked. Where the bot cannot
 plan on the true state at all, the skill in force is kept (counted).
@@ -68,6 +70,7 @@ class OracleEpisode:
     completed: int = 0  # decisions where some skill completed the bot's subgoal
     ranked: int = 0  # decisions settled by the remaining path
     blind: int = 0  # decisions where the bot could not plan on the true state: the skill in force kept
+    still: int = 0  # ranked decisions where only a choice that changed nothing could be ranked
     truncated: bool = False  # the level's step limit ended it
 
 
@@ -128,6 +131,13 @@ def _copy(episode: Episode, bot, target):
     return clone, twin, twin_target
 
 
+def _state(env) -> bytes:
+    """What a choice can change: the grid (doors, objects), where the agent is and faces, what it holds."""
+    u = env.unwrapped
+    held = u.carrying.encode() if u.carrying is not None else (0, 0, 0)
+    return u.grid.encode().tobytes() + bytes([*map(int, u.agent_pos), int(u.agent_dir), *held])
+
+
 def remaining_path(episode: Episode, bot, limit: int = REMAINING_MAX) -> int | None:
     """The bot's own steps from `episode`'s state to success (it drives the env), or None past `limit` or
     where it cannot plan."""
@@ -167,6 +177,7 @@ class Oracle:
             ep.blind += 1
             return k_now
         n = len(self.kept)
+        before = _state(episode.env)
         copies = [_copy(episode, bot, target) for _ in range(n)]
         self.look.branch(self.low, n)
         watches = [EventWatch(c.env) for c, _, _ in copies]
@@ -196,23 +207,30 @@ class Oracle:
                     alive[j] = False
             if any(d is not None for d in done_at) or not any(alive):
                 break
+        unchanged = [_state(c.env) == before for c, _, _ in copies]
         finished = [j for j in range(n) if done_at[j] is not None]
         if finished:
             ep.completed += 1
             return self.kept[min(finished, key=lambda j: (done_at[j], j))]
         # Each copy's bot need only beat the shortest path so far (a tie goes to the earlier skill): at most
-        # n times the shortest instead of the sum of them all.
-        paths, best = [None] * n, REMAINING_MAX + 1
-        for j, (c, twin, _) in enumerate(copies):
-            if bots_ok[j] and not c.last.done:
-                paths[j] = remaining_path(c, twin, best - 1)
-                best = min(best, paths[j] or best)
-        ranked = [j for j in range(n) if paths[j] is not None]
-        if not ranked:
-            ep.blind += 1
-            return k_now
-        ep.ranked += 1
-        return self.kept[min(ranked, key=lambda j: (paths[j], j))]
+        # n times the shortest instead of the sum of them all. A choice that changed nothing (a drop with empty
+        # hands, a turn there and back) would leave the same decision to take again, and be chosen for ever:
+        # those are ranked only if no other choice is.
+        paths = [None] * n
+        for group in ([j for j in range(n) if not unchanged[j]], [j for j in range(n) if unchanged[j]]):
+            best = REMAINING_MAX + 1
+            for j in group:
+                c, twin, _ = copies[j]
+                if bots_ok[j] and not c.last.done:
+                    paths[j] = remaining_path(c, twin, best - 1)
+                    best = min(best, paths[j] or best)
+            ranked = [j for j in group if paths[j] is not None]
+            if ranked:
+                ep.ranked += 1
+                ep.still += unchanged[ranked[0]]  # only a choice that changed nothing could be ranked
+                return self.kept[min(ranked, key=lambda j: (paths[j], j))]
+        ep.blind += 1
+        return k_now
 
     @torch.no_grad()
     def episode(self, level: str, seed: int) -> OracleEpisode:

@@ -109,7 +109,7 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
         if baseline is not None:
             results += run_in_process(baseline, lv, seeds[lv], labels[2], max_steps=cfg.max_steps or None,
                                       on_episode=lambda r: bar.update())
-    stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0} for lv in cfg.levels}
+    stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0, "still": 0} for lv in cfg.levels}
     t0 = time.perf_counter()
     out = cfg.out / "oracle"
     done = _partial(out / PARTIAL, _oracle_settings(ckpt, H, cfg, macros))
@@ -126,7 +126,7 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
     bar.close()
     for job in jobs:
         ep = done[job]
-        for key in ("decisions", "completed", "ranked", "blind"):
+        for key in ("decisions", "completed", "ranked", "blind", "still"):
             stats[ep.level][key] += getattr(ep, key)
         results.append(EpisodeResult(labels[0], ep.level, ep.seed, ep.success, ep.steps, float(ep.success),
                                      ep.truncated, ep.mission, [], ep.skills, []))
@@ -156,7 +156,7 @@ PARTIAL = "partial.jsonl"  # the oracle's finished episodes, one a line after a 
 
 def _oracle_settings(ckpt, H: int, cfg: SkillsConfig, macros=None) -> dict:
     """What an oracle episode depends on besides its level and seed."""
-    return {"checkpoint": str(ckpt.path), "horizon": H, "max_steps": cfg.max_steps,
+    return {"checkpoint": str(ckpt.path), "horizon": H, "max_steps": cfg.max_steps, "unchanged": "last",
             **({"macros": [list(m) for m in macros]} if macros else {})}
 
 
