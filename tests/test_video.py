@@ -52,6 +52,22 @@ def test_an_episode_that_does_not_replay_names_the_episode_and_the_step(demo_bag
         replay_frames(dataclasses.replace(traj, provenance=dataclasses.replace(traj.provenance, seed=traj.provenance.seed + 1)))
 
 
+@pytest.mark.parametrize("edit, says", [
+    (lambda t: {"rewards": np.where(np.arange(len(t)) == len(t) - 1, 0.0, t.rewards).astype(np.float32)},
+     "the replayed reward is"),  # a success made a failure
+    (lambda t: {"terminated": False, "truncated": True}, "the recording says the episode truncated"),
+    (lambda t: {"actions": t.actions[:-1], "rewards": t.rewards[:-1], "images": t.images[:-1],
+                "directions": t.directions[:-1], "final_image": None, "final_direction": None},
+     "the recording says the episode terminated at step"),  # its winning step cut off, the end kept
+])
+def test_an_edited_outcome_does_not_replay(demo_bag, edit, says):
+    """last-video filmed a bag whose done flag or final reward was edited as "every step replayed as
+    recorded"."""
+    traj = next(t for t in load_trajectories(demo_bag) if len(t) > 4 and t.success)
+    with pytest.raises(ReplayMismatch, match=rf"episode {traj.provenance.episode_id} .*: {says}"):
+        replay_frames(dataclasses.replace(traj, **edit(traj)))
+
+
 def test_a_skill_driven_episode_shows_each_skill_and_marks_where_one_begins(demo_bag):
     traj = load_trajectories(demo_bag)[0]
     T = len(traj)

@@ -39,6 +39,7 @@ import torch
 from ..envs import Episode
 from ..envs.events import EventWatch, event_kind
 from .library import q_segments
+from .video import ReplayMismatch
 
 STEERABLE_NMI = 0.1  # below this, a skill's identity says little about the event it leads to
 MIN_HORIZON = 8
@@ -117,10 +118,6 @@ def demo_macros(trajs, decoded, n: int, horizon: int) -> list[tuple[int, ...]]:
 def horizon_for(median_length: float, horizon: int = 0) -> int:
     """H: `horizon` if given, else at least twice q's median segment length and at least MIN_HORIZON."""
     return int(horizon) if horizon else max(MIN_HORIZON, math.ceil(2 * median_length))
-
-
-class ReplayMismatch(RuntimeError):
-    """A demonstration's level, seed and actions did not reproduce its recorded observations."""
 
 
 @torch.no_grad()

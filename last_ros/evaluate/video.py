@@ -23,12 +23,14 @@ NEW_SKILL = (255, 200, 40)  # the colour of a skill that begins at this step (be
 
 
 class ReplayMismatch(ValueError):
-    """The simulator, replaying a recorded episode, reached an observation other than the recorded one."""
+    """The simulator, replaying a recorded episode, reached an observation, a reward or an end other than the
+    recorded ones."""
 
 
 def replay_frames(traj: Trajectory, tile_size: int = 16) -> list[np.ndarray]:
     """The T + 1 rendered frames of a recorded episode (before each action, and after the last), its
-    replayed symbolic observation checked against the recorded one at every step."""
+    replayed symbolic observation and reward checked against the recorded ones at every step, and how it
+    ended against how the recording says it did."""
     where = f"{traj.provenance.bag}: episode {traj.provenance.episode_id} ({traj.provenance.level} seed " \
             f"{traj.provenance.seed})"
     env = Episode(traj.provenance.level)  # never stepped past the recorded actions: its own limit is enough
@@ -46,7 +48,19 @@ def replay_frames(traj: Trajectory, tile_size: int = 16) -> list[np.ndarray]:
                                      f"recorded one {int(direction)}")
             frames.append(env.frame(tile_size))
             if t < len(traj):
+                if view.terminated:
+                    raise ReplayMismatch(f"{where}: the replayed episode ended at step {t}, the recorded one goes on "
+                                         f"to step {len(traj)}")
                 view = env.step(int(traj.actions[t]))
+                if not np.isclose(view.reward, float(traj.rewards[t]), atol=1e-6):
+                    raise ReplayMismatch(f"{where}: step {t + 1}: the replayed reward is {view.reward:g}, the "
+                                         f"recorded one {float(traj.rewards[t]):g}")
+        # how it ended: a recorded success or failure is the simulator's own; a step limit (the level's, or
+        # the evaluation's cap, which the replay does not know) cuts an episode the simulator has not ended
+        if view.terminated != traj.terminated or (traj.truncated and view.terminated):
+            said = "terminated" if traj.terminated else "truncated" if traj.truncated else "not ended"
+            raise ReplayMismatch(f"{where}: the recording says the episode {said} at step {len(traj)}, the "
+                                 f"replay {'terminated' if view.terminated else 'did not end'} there")
         return frames
     finally:
         env.close()
