@@ -89,6 +89,7 @@ def test_missing_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path, ch
     with pytest.raises(CheckpointError, match=f"{bad}: not a loadable checkpoint"):
         Checkpoint(bad)
     state = torch.load(checkpoints["last"], weights_only=True)
+    del state["digest"]  # the files below stand for other versions' and tools', which write none
     old = tmp_path / "old.pt"
     torch.save({**state, "format": "last_ros.tvi/1"}, old)
     with pytest.raises(CheckpointError, match=f"{old}: made by another version of last_ros"):
@@ -175,3 +176,23 @@ def test_a_file_that_would_run_code_is_refused_in_our_words_whatever_torch_says(
     assert str(err.value) == f"{evil}: not a last_ros checkpoint: it holds Python objects besides tensors and plain " \
         "data, and will not be loaded (that could run code)"
     assert not (tmp_path / "pwned").exists()
+
+
+def test_bytes_flipped_inside_a_checkpoint_are_found_at_load(checkpoints, tmp_path):
+    """64 bytes flipped mid-file loaded as other weights (a vocabulary value of 3.9e37), and the nodes ran
+    with them: torch checks no checksum, the digest saved with the state does."""
+    import zipfile
+
+    good = checkpoints["last"]
+    data = bytearray(good.read_bytes())
+    with zipfile.ZipFile(good) as z:  # the middle of the largest tensor's bytes, wherever the archive put it
+        info = max((i for i in z.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+        start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    at = start + info.file_size // 2
+    data[at:at + 64] = bytes(b ^ 0xFF for b in data[at:at + 64])
+    bad = tmp_path / "flipped.pt"
+    bad.write_bytes(bytes(data))
+    assert torch.load(bad, weights_only=True)["format"]  # torch itself loads it
+    with pytest.raises(CheckpointError, match=f"{bad}: damaged: its contents differ from the digest"):
+        Checkpoint(bad)
+    assert Checkpoint(good).kept is not None  # the file it came from loads

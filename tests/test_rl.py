@@ -197,8 +197,10 @@ def test_a_run_resumes_only_from_the_checkpoint_it_began_with(bandit_checkpoint,
     ckpt = Path(shutil.copy(bandit_checkpoint, tmp_path / "checkpoint.pt"))
     _train(ckpt, tmp_path, pay=1.0, steps=40)
     state = torch.load(ckpt, weights_only=True)
-    state["models"]["p.k_head.2.bias"] += 1.0  # another p, under the same path
-    torch.save(state, ckpt)
+    state["models"]["p.k_head.2.bias"] += 1.0  # another p, under the same path (saved as a training would)
+    from last_ros.models.checkpoint import save_checkpoint
+
+    save_checkpoint(ckpt, {k: v for k, v in state.items() if k != "digest"})
     with pytest.raises(ValueError, match=r"rl_state.pt: made from another .*checkpoint.pt \(its content changed"):
         _train(ckpt, tmp_path, pay=1.0, steps=40)
 

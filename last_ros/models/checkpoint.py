@@ -7,6 +7,7 @@ foreign, from an incompatible version) is a CheckpointError naming the file.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from pathlib import Path
 
@@ -46,12 +47,45 @@ def checkpoint(method, mcfg: ModelConfig, models: nn.Module, strings: list[str],
             "kept_skills": {int(k): int(v) for k, v in (kept or {}).items()}, **more}
 
 
+DIGEST = "digest"  # the key of a saved state's content digest
+
+
+def content_digest(obj) -> str:
+    """sha256 of a state's contents: every tensor's dtype, shape and bytes, every other value's repr, in the
+    order of sorted keys. torch.load checks no checksum: 64 bytes flipped inside a file load as other
+    weights (a vocabulary value of 3.9e37), and only this tells."""
+    h = hashlib.sha256()
+
+    def walk(x):
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)};".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(x, dict):
+            h.update(b"{")
+            for k in sorted(x, key=repr):
+                walk(k)
+                walk(x[k])
+            h.update(b"}")
+        elif isinstance(x, (list, tuple)):
+            h.update(b"[")
+            for v in x:
+                walk(v)
+            h.update(b"]")
+        else:
+            h.update(repr(x).encode() + b";")
+
+    walk(obj)
+    return h.hexdigest()
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
     """Atomic: a kill, a full disk or a second writer never leaves half a checkpoint (outputs.write_whole).
     Serialised in memory first, so that a failed write is an OSError with its reason, not torch's C++
-    stream error."""
+    stream error. The state carries its content digest, checked by every load (read_torch)."""
     buf = io.BytesIO()
-    torch.save(state, buf)
+    torch.save({**{k: v for k, v in state.items() if k != DIGEST}, DIGEST: content_digest(
+        {k: v for k, v in state.items() if k != DIGEST})}, buf)
     write_whole(path, buf.getbuffer())
 
 
@@ -87,7 +121,7 @@ def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
     refuses (a class, a function, an instruction it does not run: torch words each its own way) is unsafe,
     and torch's advice to load it anyway is not ours to give; anything else is damaged or not a torch file."""
     try:
-        return torch.load(path, map_location=device, weights_only=True)
+        state = torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:
         text = str(exc)
         if "weights only load failed" in text.lower():
@@ -95,6 +129,11 @@ def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
         why = text.splitlines()[0] if text else type(exc).__name__
         why = why.split(". ")[0].rstrip(".")  # its first sentence, whole
         raise CheckpointError(f"{path}: not a loadable {what} (damaged, or not a torch file: {why})") from None
+    if isinstance(state, dict) and DIGEST in state:  # files saved before digests were written have none
+        if content_digest({k: v for k, v in state.items() if k != DIGEST}) != state.pop(DIGEST):
+            raise CheckpointError(f"{path}: damaged: its contents differ from the digest saved with them (a "
+                                  f"disk or copy error, or an edit); train or export it again")
+    return state
 
 
 def load_checkpoint(path: str | Path, device="cpu") -> dict:
