@@ -208,6 +208,7 @@ def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path
             except subprocess.TimeoutExpired:
                 proc.kill()
     assert proc.returncode != 0 and "interrupted: closing the bags" in stderr, stderr[-2000:]
+    assert "Traceback" not in stderr and proc.returncode > 0, (proc.returncode, stderr[-2000:])  # a status, said
     left = [pid for pid in nodes if os.path.exists(f"/proc/{pid}")]
     assert left == [], left  # every node it started is gone, none left to ppid 1
 

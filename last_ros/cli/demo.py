@@ -50,6 +50,16 @@ PRETRAINED = Path(__file__).resolve().parents[2] / "pretrained"
 
 
 def main(argv=None) -> int:
+    try:
+        return _run(argv)
+    except KeyboardInterrupt:  # every stage has stopped its nodes and kept its work by then
+        from ..nodes.processes import interrupted_status
+
+        print("last-demo: interrupted; the same command goes on from what is kept", file=sys.stderr)
+        return interrupted_status()
+
+
+def _run(argv=None) -> int:
     from ..nodes.processes import stop_on_signals
 
     stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
@@ -70,14 +80,12 @@ def main(argv=None) -> int:
         return 2
 
     print(f"== 1. demonstrations ({len(levels)} levels x {args.episodes}) ==")
-    if bags.exists() and any(bags.rglob("*.mcap")):
-        from .record import summary
+    from .record import SETTINGS, record, summary
 
+    if any(bags.rglob("*.mcap")) and not (bags / SETTINGS).is_file():  # a demo from before record.json
         print(f"reusing the recording in {bags} (delete it to record anew)")
         print(summary(bags, 0.0, [])[0].split("\nspeed")[0])
-    else:
-        from .record import record
-
+    else:  # a new recording, or the rest of one a stop cut short (nothing more if it is whole)
         status = record(levels, args.episodes, args.workers, bags, TRAIN_SEED_START)
         if status:
             return status

@@ -100,7 +100,14 @@ def main(argv=None) -> int:
     labels = [x.strip() for x in args.labels] if args.labels else _labels(ckpts)
     if len(labels) != len(ckpts) or len(set(labels)) != len(labels):
         ap.error(f"--labels: {len(ckpts)} distinct names needed, one per checkpoint")
-    return evaluate(ckpts, labels, levels, seeds, args, probes, progress=not parsed.no_progress)
+    try:
+        return evaluate(ckpts, labels, levels, seeds, args, probes, progress=not parsed.no_progress)
+    except KeyboardInterrupt:  # the nodes are stopped and the bags closed by then (evaluate.graph)
+        from ..nodes.processes import interrupted_status
+
+        print(f"last-eval: interrupted; no table was written (the bags of the episodes played are in "
+              f"{args.out / 'bags'})", file=sys.stderr)
+        return interrupted_status()
 
 
 def _videos(results, labels, args: EvalConfig) -> list[Path]:

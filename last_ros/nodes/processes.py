@@ -250,6 +250,11 @@ def stop_on_signals():
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def interrupted_status() -> int:
+    """The exit status of a run a signal ended, as the shell reports one: 128 + the signal (130: Ctrl-C)."""
+    return 128 + int(_signalled[-1] if _signalled else signal.SIGINT)
+
+
 def stop_after_interrupt(nodes) -> None:
     """After Ctrl-C. Typed in a terminal, it already reached the nodes (one process group), and a
     second SIGINT would cut a recorder's bag close short: give them 5 s, then stop what is left. A
