@@ -170,7 +170,9 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     logs.mkdir(parents=True, exist_ok=True)
     env = {"ROS_LOG_DIR": str((logs / "ros").resolve())} if "ROS_LOG_DIR" not in os.environ else {}
     total = episodes * len(levels)
-    if before:
+    if before >= total:  # nothing to record: no node is started
+        print(f"reusing the recording in {out}: its {total} episodes are all there")
+    elif before:
         print(f"resuming {out}: {before} of the {total} episodes recorded by earlier sittings, "
               f"{total - before} to go", file=sys.stderr)
     bar = Progress(total - before, "recording", "ep", progress)
