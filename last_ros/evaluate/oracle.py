@@ -166,7 +166,7 @@ class Oracle:
             self.kept = list(ckpt.kept)
             self.low, self.look = ckpt.low_level(1, greedy=True), ckpt.low_level(len(self.kept), greedy=True)
         # the steps a choice runs for before the next decision (an event ends it sooner): H, or a macro's length
-        self.span = [min(self.H, len(m)) for m in macros] if macros else [self.H] * len(self.kept)
+        self.span = {k: min(self.H, len(macros[k])) if macros else self.H for k in self.kept}
 
     def _decide(self, episode: Episode, seen: np.ndarray, k_now: int, ep: OracleEpisode) -> int:
         ep.decisions += 1
@@ -203,7 +203,7 @@ class Oracle:
                 gone = mine is not None and bots_ok[j] and not any(s is mine for s in twin.stack)
                 if (step.terminated and step.reward > 0) or gone:
                     done_at[j] = h + 1
-                if done_at[j] is not None or event or step.done or h + 1 >= self.span[j]:
+                if done_at[j] is not None or event or step.done or h + 1 >= self.span[self.kept[j]]:
                     alive[j] = False
             if any(d is not None for d in done_at) or not any(alive):
                 break
@@ -259,7 +259,7 @@ class Oracle:
                 ep.skills.append(k)
                 ep.actions.append(a)
                 ran += 1
-                due = bool(watch.step(a)) or ran >= self.span[self.kept.index(k)]
+                due = bool(watch.step(a)) or ran >= self.span[k]
             ep.success, ep.steps, ep.truncated = bool(step.terminated and step.reward > 0), step.step, step.truncated
             return ep
         finally:

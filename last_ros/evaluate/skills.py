@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -27,6 +26,7 @@ import torch
 
 from ..agent import Checkpoint
 from ..envs.levels import eval_seeds
+from ..nodes.processes import on_parent_gone
 from ..options import differences
 from ..plots import plot_skill_events
 from ..progress import Progress
@@ -190,15 +190,7 @@ _WORKER: dict = {}
 def _worker_init(parent: int, path: str, horizon: int, max_steps: int | None, macros=None) -> None:
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # A killed last-skills left its workers playing on: each goes when its parent does (`parent` is the pid it
-    # had when it started them: one killed before this runs has already left it to another parent).
-
-    def orphaned():
-        while os.getppid() == parent:
-            time.sleep(1)
-        os._exit(1)
-
-    threading.Thread(target=orphaned, daemon=True).start()
+    on_parent_gone(parent, lambda: os._exit(1))  # a killed last-skills left its workers playing on
     _WORKER["oracle"] = Oracle(Checkpoint(path), horizon, max_steps, macros)
 
 

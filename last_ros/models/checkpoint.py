@@ -83,9 +83,9 @@ def save_checkpoint(path: Path, state: dict) -> None:
     """Atomic: a kill, a full disk or a second writer never leaves half a checkpoint (outputs.write_whole).
     Serialised in memory first, so that a failed write is an OSError with its reason, not torch's C++
     stream error. The state carries its content digest, checked by every load (read_torch)."""
+    body = {k: v for k, v in state.items() if k != DIGEST}
     buf = io.BytesIO()
-    torch.save({**{k: v for k, v in state.items() if k != DIGEST}, DIGEST: content_digest(
-        {k: v for k, v in state.items() if k != DIGEST})}, buf)
+    torch.save({**body, DIGEST: content_digest(body)}, buf)
     write_whole(path, buf.getbuffer())
 
 
@@ -113,9 +113,6 @@ def device_problem(device: str) -> str:
     return "CUDA is not available on this machine" if kind == "cuda" and not torch.cuda.is_available() else ""
 
 
-UNSAFE = "holds Python objects besides tensors and plain data, and will not be loaded (that could run code)"
-
-
 def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
     """torch.load(path, weights_only=True), or CheckpointError naming the file: one that the safe unpickler
     refuses (a class, a function, an instruction it does not run: torch words each its own way) is unsafe,
@@ -125,7 +122,8 @@ def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
     except Exception as exc:
         text = str(exc)
         if "weights only load failed" in text.lower():
-            raise CheckpointError(f"{path}: not a last_ros {what}: it {UNSAFE}") from None
+            raise CheckpointError(f"{path}: not a last_ros {what}: it holds Python objects besides tensors and plain "
+                                  "data, and will not be loaded (that could run code)") from None
         why = text.splitlines()[0] if text else type(exc).__name__
         why = why.split(". ")[0].rstrip(".")  # its first sentence, whole
         raise CheckpointError(f"{path}: not a loadable {what} (damaged, or not a torch file: {why})") from None

@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from .. import contract
 from ..outputs import checkpoint_problem
-from .processes import PARENT_PID, exit_line
+from .processes import PARENT_PID, exit_line, on_parent_gone
 
 
 def qos_profile(topic: str) -> QoSProfile:
@@ -389,12 +389,12 @@ def run(node_class, args=None) -> int:
     executor.add_node(node)
     ended = False  # the spin ended, not a crash in a callback
     parent = int(os.environ.get(PARENT_PID, "0") or 0)  # set by whoever started it (nodes.processes)
+    if parent:  # killed, it left us playing to no one: stop as on SIGTERM
+        on_parent_gone(parent, lambda: (node.get_logger().warning(
+            f"the process that started it (pid {parent}) is gone; stopping"), stop.append(signal.SIGTERM)))
     try:
         while not stop and not node.done:
             executor.spin_once(timeout_sec=0.1)
-            if parent and os.getppid() != parent:  # killed, it left us playing to no one: stop as on SIGTERM
-                node.get_logger().warning(f"the process that started it (pid {parent}) is gone; stopping")
-                stop.append(signal.SIGTERM)
         ended = True
     finally:
         node.finish()  # may set the status: an interrupted run says so

@@ -189,13 +189,9 @@ def finish_pair(bridge: NodeProcess, rec: NodeProcess, recorded: Callable[[], in
         time.sleep(0.05)
     status = 0
     bridge.wait()
-    if hung:
+    if hung or (bridge.status != 0 and not stopped):
         status = 1
-        say(f"{bridge.name} {hung}; stopped it")
-        rec.stop()  # nothing more will come; it keeps what it has
-    elif bridge.status != 0 and not stopped:
-        status = 1
-        say(f"{bridge.name} exited with status {bridge.status}")
+        say(f"{bridge.name} {hung}; stopped it" if hung else f"{bridge.name} exited with status {bridge.status}")
         rec.stop()  # nothing more will come; it keeps what it has
     m = last_match(FINISHED, bridge.lines)
     deadline = time.monotonic() + 30
@@ -248,6 +244,18 @@ def stop_on_signals():
         signal.signal(sig, handler)
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def on_parent_gone(parent: int, then: Callable[[], None]) -> None:
+    """Call `then` (from a thread of its own) once the process `parent` is no longer this one's parent: it
+    died, and whatever it started is playing to no one. `parent` is the pid it had when it started us, so one
+    killed before this runs is not missed."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        then()
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
 def interrupted_status() -> int:

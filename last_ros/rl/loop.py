@@ -231,7 +231,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                     sums[k] = sums.get(k, 0.0) + v
                 n, owed = n + 1, owed - 1
             terms = {k: v / n for k, v in sums.items()}
-            bad = [f"{k} = {v}" for k, v in terms.items() if not math.isfinite(v)] + sac.nonfinite() if n else []
+            bad = ([f"{k} = {v}" for k, v in terms.items() if not math.isfinite(v)] + sac.nonfinite()) if n else []
             if bad:  # never saved: the policy and the state on disk are the last finite ones
                 raise ValueError(f"steps {done_steps}: {', '.join(bad)} not finite after update {sac.updates} "
                                  f"(lower --lr or --critic-lr); RL stopped, the policy saved at steps "
