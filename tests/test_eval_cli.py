@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import EVAL_LEVEL, ROOT, cli, wait_for
+from conftest import EVAL_LEVEL, ROOT, cli, spinning, wait_for
 from last_ros.agent import Checkpoint
 from last_ros.data import load_trajectories
 from last_ros.envs.levels import eval_seeds
@@ -232,6 +232,40 @@ def test_a_hung_bridge_ends_the_evaluation_in_bounded_time_naming_it(checkpoints
     assert took < 60, took  # 10 s to be sure it is stopped, 10 s of grace before the kill, the rest shutting down
     left = [pid for pid in children if os.path.exists(f"/proc/{pid}")]
     assert left == [], left
+
+
+@pytest.mark.ros
+def test_a_forged_observation_fails_the_evaluation_instead_of_passing_as_a_success(checkpoints, tmp_path):
+    """Another node publishes, during a real team's episode, an end-of-episode Observation with the run's own
+    id: before, it turned a long failure into a 1-step success at rc 0 (issue 38, point 1). The recording
+    now disagrees with the bridge's own account, and last-eval says so, with the count, and reports nothing."""
+    from last_ros.nodes._common import qos_profile
+    from last_ros_msgs.msg import Observation
+
+    seeds = eval_seeds(EVAL_LEVEL, 2)
+    want = cli("last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "2", "--in-process",
+               "--no-progress", "--out", str(tmp_path / "local"))
+    assert want.returncode == 0 and all(r["steps"] > 1 for r in _rows(tmp_path / "local").values())
+    out, forged = tmp_path / "eval", []
+    with spinning("/forge/w0", "forger") as node:
+        pub = node.create_publisher(Observation, "observation", qos_profile("observation"))
+
+        def forge(msg):  # at the first step of the first episode: its end, a success, under the run's own id
+            if msg.step == 0 and not forged:
+                forged.append(Observation(episode_id=msg.episode_id, step=1, run_id=msg.run_id, level=msg.level,
+                                          seed=msg.seed, image=msg.image, direction=msg.direction, last_action=2,
+                                          mission=msg.mission, reward=1.0, terminated=True))
+                pub.publish(forged[-1])
+        node.create_subscription(Observation, "observation", forge, qos_profile("observation"))
+        proc = subprocess.run(["last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "2",
+                               "--namespace", "/forge", "--action-timeout", "3", "--no-progress", "--out", str(out)],
+                              capture_output=True, text=True, timeout=300)
+    assert forged, proc.stderr[-2000:]
+    assert proc.returncode == 1, proc.stdout + proc.stderr[-2000:]
+    assert "recorded episode(s) disagree with their bridge's own account" in proc.stderr, proc.stderr[-2000:]
+    assert f"episode 0 ({EVAL_LEVEL} seed {seeds.start})" in proc.stderr, proc.stderr[-2000:]
+    assert not (out / "table.md").exists()  # no figure from a forged recording
+    assert list((out / "bags" / "last").glob("w0/*.mcap"))  # and what was recorded is kept, to look at
 
 
 @pytest.mark.ros

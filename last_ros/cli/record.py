@@ -154,6 +154,8 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
 
 def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int = PLANNING_BUDGET,
            progress=True) -> int:
+    from ..data import load_trajectories
+    from ..data.account import audit
     from ..nodes.processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
     stop_on_signals()  # before the first node starts: a signal from here on stops every one of them
@@ -209,11 +211,17 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
             started.append(NodeProcess("env_bridge", ns, {
                 "driver": "expert", "levels": todo["levels"], "episodes": todo["episodes"], "seed": todo["seeds"],
                 "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
+                "account": str(logs / f"{todo['bag']}.account.jsonl"),
             }, logs / f"env_bridge_w{w}.log", bridge_line, env, pass_fds=(held.fileno(),)))
-            pairs.append((w, started[-1], started[-2]))
-        for w, bridge, rec in pairs:
+            pairs.append((w, started[-1], started[-2], todo["bag"]))
+        for w, bridge, rec, _ in pairs:
             say = lambda text: bar.write(f"{text}; logs in {logs}")  # noqa: E731
             status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
+        # what was recorded against what the bridges played: a forged or lost message fails the sitting
+        if problems := audit([(bag, load_trajectories(out / bag), logs / f"{bag}.account.jsonl")
+                              for *_, bag in pairs if (out / bag).exists()]):
+            bar.write(f"last-record: {problems}")
+            status = max(status, 1)
     except KeyboardInterrupt:
         status = 130
         bar.write("interrupted: closing the bags (recorded episodes are kept)")

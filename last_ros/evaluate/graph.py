@@ -21,6 +21,7 @@ from collections import Counter
 from pathlib import Path
 
 from ..data import load_trajectories
+from ..data.account import audit
 from ..nodes.processes import BRIDGE_STALL_S, RECORDED, STARVED, NodeProcess, finish_pair, stop_after_interrupt
 from .rollout import EpisodeResult
 
@@ -37,7 +38,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
                episodes: int, bag: Path | None = None, *, seed_stride: int = 1, max_steps: int = 0, greedy: bool = True,
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
                env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0,
-               render: bool = False, running: dict | None = None, window: int = 0) -> dict:
+               render: bool = False, running: dict | None = None, window: int = 0,
+               account: Path | None = None) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
     and env_bridge (driver:=policy), each its own process. The model nodes configure and activate
     themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
@@ -47,7 +49,9 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     for, so they see every episode whole;
     `render`: the bridge publishes each step's frame on `image` (and the recorder keeps it). `running`: model
     nodes already up in `namespace` with this checkpoint and run id (run_on_graph's), taken instead of new ones.
-    `window`: the model nodes' causal attention span (0: each checkpoint's own), as last-eval --window."""
+    `window`: the model nodes' causal attention span (0: each checkpoint's own), as last-eval --window.
+    `account`: the file of the bridge's own account of its episodes (data/account.py), for its recording
+    to be checked against."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
     # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
@@ -69,7 +73,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     team["env_bridge"] = NodeProcess("env_bridge", namespace, {
         "driver": "policy", "levels": list(levels), "episodes": episodes, "seed": list(first_seeds),
         "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
-        "wait_for_subscribers": subscribers, "run_id": run_id, "render": render}, log("env_bridge"),
+        "wait_for_subscribers": subscribers, "run_id": run_id, "render": render,
+        "account": str(account or "")}, log("env_bridge"),
         line("env_bridge"), env)
     return team
 
@@ -190,7 +195,7 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                                   episodes // workers + (w < episodes % workers), out / f"w{w}", seed_stride=workers,
                                   max_steps=max_steps, greedy=greedy, device=device, action_timeout_s=action_timeout_s,
                                   logs=logs, on_line=on_line(w), env=env, run_id=run_id, render=render,
-                                  running=models[w], window=window)
+                                  running=models[w], window=window, account=out / f"w{w}.account.jsonl")
                 fresh = {n: team[n] for n in need if n not in models[w]}
                 models[w].update(fresh)
                 everyone += [p for n, p in team.items() if n not in MODEL_NODES] + list(fresh.values())
@@ -207,8 +212,11 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
                         raise GraphRunError(f"worker {w} failed; logs in {logs}")
             except GraphRunError as exc:
                 raise GraphRunError(f"{exc}\n(logs in {logs})") from None
-            mine = [result_of(t, label) for t in sorted(load_trajectories(out), key=lambda t: (t.provenance.level,
-                                                                                                  t.provenance.seed))]
+            trajs = [load_trajectories(out / f"w{w}") for w in range(workers)]
+            if problems := audit([(f"w{w}", trajs[w], out / f"w{w}.account.jsonl") for w in range(workers)]):
+                raise GraphRunError(f"{label}: {problems}\nNo result is reported from them (bags in {out}).")
+            mine = [result_of(t, label) for t in sorted((t for ts in trajs for t in ts),
+                                                        key=lambda t: (t.provenance.level, t.provenance.seed))]
             for r in mine:
                 r.starved = (r.level, r.seed) in starved
             results.append(mine)

@@ -22,6 +22,7 @@ from rclpy.duration import Duration
 from last_ros_msgs.msg import Action, Mission, Observation
 
 from .. import contract
+from ..data.account import Account
 from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
 from ._common import ANY, ONE_OR_LIST, POSITIVE, LastNode, one_or_list, ParameterError, qos_profile, main as node_main
 
@@ -49,6 +50,9 @@ class EnvBridge(LastNode):
         "max_skips": (20, "consecutive skipped seeds before a level is abandoned", POSITIVE),
         "run_id": ("", "this run's id, stamped on every observation (empty: a new random one); only "
                        "actions that carry it are taken"),
+        "account": ("", "a file for the bridge's own account of every episode it ends (one JSON line each: "
+                        "actions, outcome, a digest of its observations), against which a recording is checked "
+                        "(data/account.py); empty: none"),
         "render": (False, "publish each step's frame on image (sensor_msgs/Image rgb8: the whole grid, the agent's "
                           "view highlighted, as minigrid renders it), stamped as its observation"),
     }
@@ -68,6 +72,11 @@ class EnvBridge(LastNode):
         self.max_skips = get("max_skips")
         self.run_id = get("run_id") or uuid.uuid4().hex[:12]
         self.render = bool(get("render"))
+        try:
+            self.account = Account(get("account")) if get("account") else None
+        except OSError as exc:
+            raise ParameterError(f"parameter account={get('account')!r}: cannot write it "
+                                 f"({exc.strerror or exc})") from None
         if self.driver not in ("expert", "policy", "external"):
             raise ParameterError(f"parameter driver={self.driver!r}: expected 'expert', 'policy' or 'external'")
         self.first_seeds = self._per_level("seed", "first seed")
@@ -183,6 +192,9 @@ class EnvBridge(LastNode):
         self.episode_id += 1
         self.last_action = -1
         first = self.env.reset(seed)
+        if self.account is not None:
+            self.account.begin(self.episode_id, self.env.level, seed)
+            self.account.step(first.image, first.direction)
         if self.expert is not None:
             try:
                 self.expert.start()
@@ -228,6 +240,8 @@ class EnvBridge(LastNode):
     def apply(self, action: int):
         step = self.env.step(action)
         self.last_action = int(action)
+        if self.account is not None:
+            self.account.step(step.image, step.direction, action)
         if action == DONE and self.done_ends and not step.done:
             step.terminated = True  # the agent declared the task done: it ends, unrewarded
         self.stats["steps"] += 1
@@ -288,6 +302,8 @@ class EnvBridge(LastNode):
         self.skips = 0
         self.stats["episodes"] += 1
         self.stats["successes"] += int(step.terminated and step.reward > 0)
+        if self.account is not None:
+            self.account.end(step.reward, step.terminated, step.truncated)
 
     def skip(self, exc, step: int):
         self.active = False
@@ -348,6 +364,8 @@ class EnvBridge(LastNode):
                 self.status = 1
         if self.env is not None:
             self.env.close()
+        if self.account is not None:
+            self.account.close()
 
 
 def main(args=None):
