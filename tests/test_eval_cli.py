@@ -269,6 +269,56 @@ def test_a_forged_observation_fails_the_evaluation_instead_of_passing_as_a_succe
 
 
 @pytest.mark.ros
+def test_a_checkpoint_swapped_in_mid_run_is_named_and_fails_the_evaluation(checkpoints, tmp_path):
+    """Someone else swaps policy_node's checkpoint through its lifecycle while last-eval plays (issue 38,
+    point 4): before, the later episodes were reported under the first checkpoint's label at rc 0. Every
+    Action and Skill now names the file digest of the checkpoint that chose it, and last-eval refuses a row
+    whose episodes another model played, naming them."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    from last_ros.nodes._common import qos_profile
+    from last_ros_msgs.msg import Observation
+
+    ended, out = [], tmp_path / "eval"
+    with spinning("/swap/w0", "swapper") as node:
+        node.create_subscription(Observation, "observation",
+                                 lambda m: ended.append(m.episode_id) if m.terminated or m.truncated else None,
+                                 qos_profile("observation"))
+        change = node.create_client(ChangeState, "/swap/w0/policy_node/change_state")
+        setter = node.create_client(SetParameters, "/swap/w0/policy_node/set_parameters")
+
+        def call(client, request):
+            wait_for(lambda: client.wait_for_service(timeout_sec=0.1), 60, client.srv_name)
+            future = client.call_async(request)
+            wait_for(future.done, 30, f"the answer of {client.srv_name}")
+            return future.result()
+
+        proc = subprocess.Popen(["last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "4",
+                                 "--namespace", "/swap", "--action-timeout", "5", "--no-progress", "--out", str(out)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for(lambda: ended, 180, "the first episode's end")  # then BC's pi, under LAST's label
+            for label in ("deactivate", "cleanup"):
+                assert call(change, ChangeState.Request(transition=Transition(label=label))).success, label
+            param = Parameter("checkpoint", value=str(checkpoints["bc"])).to_parameter_msg()
+            assert call(setter, SetParameters.Request(parameters=[param])).results[0].successful
+            for label in ("configure", "activate"):
+                assert call(change, ChangeState.Request(transition=Transition(label=label))).success, label
+            stdout, stderr = proc.communicate(timeout=300)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert proc.returncode == 1, stdout + stderr[-2000:]
+    assert "were played by another model than" in stderr and str(checkpoints["last"].resolve()) in stderr, \
+        stderr[-2000:]
+    assert not (out / "table.md").exists()
+
+
+@pytest.mark.ros
 def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkpoints, tmp_path):
     """Both teams in /e0 on one domain, as two launches with the default namespace would be: each answers,
     plays and records only its own run (before, the recorders took the first run id they saw and the teams

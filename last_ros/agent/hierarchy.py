@@ -255,7 +255,8 @@ class Checkpoint:
 
     def __init__(self, path: str | Path, device: str = "cpu", window: int | None = None):
         self.path = checkpoint_file(path)  # a folder means its checkpoint.pt; skill_node watches this file
-        state = load_checkpoint(self.path)  # on the CPU: only the nets go to `device`, not the optimiser state
+        # on the CPU: only the nets go to `device`, not the optimiser state; `digest` names the file it played
+        state, self.digest = load_checkpoint(self.path, digest=True)
         overrides = {"window": int(window)} if window else {}
         self.models, self.method, self.config = models_from_checkpoint(state, device, self.path, **overrides)
         self.models.eval()
@@ -309,15 +310,16 @@ class Agent:
         return actions, choice
 
 
-def load_high_level(path, net) -> None:
-    """p's weights from the checkpoint at `path` into `net` (a running HighLevel's p); CheckpointError
-    if the file is not a checkpoint, or its p does not fit."""
-    state = load_checkpoint(path, next(net.parameters()).device)
+def load_high_level(path, net) -> str:
+    """p's weights from the checkpoint at `path` into `net` (a running HighLevel's p), and the file's digest
+    (models.checkpoint.file_digest); CheckpointError if the file is not a checkpoint, or its p does not fit."""
+    state, digest = load_checkpoint(path, next(net.parameters()).device, digest=True)
     weights = {k[2:]: v for k, v in state["models"].items() if k.startswith("p.")}
     try:
         net.load_state_dict(weights)
     except RuntimeError as exc:
         raise CheckpointError(f"{path}: its p does not fit ({str(exc)[:200]})") from None
+    return digest
 
 
 @torch.no_grad()

@@ -182,6 +182,7 @@ class _BagFile:
             final_image=image(final),
             final_direction=int(final.direction),
             source=acts[0].source if acts else "",
+            models=self.models(ep),
             **(self.skills(ep) if ep.skill else {}),
         )
 
@@ -197,6 +198,13 @@ class _BagFile:
                 match = SimpleNamespace(action=applied, source=source, subgoal="")
             return match
         return answers[0]
+
+    @staticmethod
+    def models(ep: _Episode) -> tuple[str, ...]:
+        """The checkpoints (Action.model, Skill.model) that answered the episode's steps; none in older bags."""
+        answers = [m for s, ms in ep.act.items() if s < ep.last for m in ms]
+        answers += [m for s, m in ep.skill.items() if s < ep.last]
+        return tuple(sorted({getattr(m, "model", "") for m in answers} - {""}))
 
     @staticmethod
     def skills(ep: _Episode) -> dict:

@@ -47,6 +47,7 @@ class Trajectory:
     segmentation: str = ""  # the backend that made beta_bar and g ("rules (fallback)" where the LLM failed)
     skills: np.ndarray | None = None  # (T,) k_t from skill_node, where one drove the episode (-1: not received)
     betas: np.ndarray | None = None  # (T,) bool beta_t from skill_node
+    models: tuple[str, ...] = ()  # the checkpoints (file digests) whose answers the episode holds: one, for a run
 
     def __len__(self) -> int:
         return len(self.actions)

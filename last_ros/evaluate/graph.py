@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ..data import load_trajectories
 from ..data.account import audit
+from ..models.checkpoint import file_digest
 from ..nodes.processes import BRIDGE_STALL_S, RECORDED, STARVED, NodeProcess, finish_pair, stop_after_interrupt
 from .rollout import EpisodeResult
 
@@ -215,6 +216,8 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
             trajs = [load_trajectories(out / f"w{w}") for w in range(workers)]
             if problems := audit([(f"w{w}", trajs[w], out / f"w{w}.account.jsonl") for w in range(workers)]):
                 raise GraphRunError(f"{label}: {problems}\nNo result is reported from them (bags in {out}).")
+            if others := played_by_others([t for ts in trajs for t in ts], checkpoint):
+                raise GraphRunError(f"{label}: {others}\nNo result is reported under its label (bags in {out}).")
             mine = [result_of(t, label) for t in sorted((t for ts in trajs for t in ts),
                                                         key=lambda t: (t.provenance.level, t.provenance.seed))]
             for r in mine:
@@ -234,6 +237,20 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
         if client is not None:
             client.close()
     return results
+
+
+def played_by_others(trajs, checkpoint: Path) -> str:
+    """"" if every episode was answered by `checkpoint` alone (its file digest on each Action and Skill),
+    else the count and the first few episodes named with the models that played them (a checkpoint swapped
+    in mid-run by someone else, the nodes of another run answering)."""
+    want = file_digest(Path(checkpoint).read_bytes())
+    wrong = [t for t in trajs if len(t) and t.models != (want,)]  # an episode of no step had no one answer it
+    if not wrong:
+        return ""
+    named = [f"episode {t.provenance.episode_id} ({t.provenance.level} seed {t.provenance.seed}): "
+             f"{', '.join(t.models) or 'no model named'}" for t in wrong[:5]]
+    return (f"{len(wrong)} of {len(trajs)} episodes were played by another model than {checkpoint} ({want}):\n  "
+            + "\n  ".join(named) + ("\n  ..." if len(wrong) > 5 else ""))
 
 
 def result_of(traj, label: str) -> EpisodeResult:

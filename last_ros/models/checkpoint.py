@@ -113,12 +113,13 @@ def device_problem(device: str) -> str:
     return "CUDA is not available on this machine" if kind == "cuda" and not torch.cuda.is_available() else ""
 
 
-def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
+def read_torch(path: Path, device="cpu", what: str = "checkpoint", data: bytes | None = None):
     """torch.load(path, weights_only=True), or CheckpointError naming the file: one that the safe unpickler
     refuses (a class, a function, an instruction it does not run: torch words each its own way) is unsafe,
-    and torch's advice to load it anyway is not ours to give; anything else is damaged or not a torch file."""
+    and torch's advice to load it anyway is not ours to give; anything else is damaged or not a torch file.
+    `data`: the file's bytes, read already (what is loaded is then what was digested)."""
     try:
-        state = torch.load(path, map_location=device, weights_only=True)
+        state = torch.load(path if data is None else io.BytesIO(data), map_location=device, weights_only=True)
     except Exception as exc:
         text = str(exc)
         if "weights only load failed" in text.lower():
@@ -134,20 +135,30 @@ def read_torch(path: Path, device="cpu", what: str = "checkpoint"):
     return state
 
 
-def load_checkpoint(path: str | Path, device="cpu") -> dict:
+def file_digest(data: bytes) -> str:
+    """What names a checkpoint file wherever it is played (Action.model, Skill.model): the first 16 hex
+    digits of the sha256 of its bytes."""
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def load_checkpoint(path: str | Path, device="cpu", digest: bool = False):
     """A checkpoint (a file, or a folder's checkpoint.pt), loaded with weights_only=True; CheckpointError
-    names the file and the problem."""
+    names the file and the problem. With `digest`: (the state, file_digest of the very bytes loaded)."""
     path = checkpoint_file(path)
     if problem := checkpoint_problem(path):
         raise CheckpointError(problem)
-    state = read_torch(path, device, "checkpoint")
+    try:
+        data = path.read_bytes() if digest else None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    state = read_torch(path, device, "checkpoint", data)
     found = state.get("format") if isinstance(state, dict) else type(state).__name__
     if isinstance(found, str) and found.startswith("last_ros.tvi/") and found != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: made by another version of last_ros (format {found!r}, this one reads "
                               f"{CHECKPOINT_FORMAT!r}); train it again with last-train")
     if found != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a last_ros TVI checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
-    return state
+    return (state, file_digest(data)) if digest else state
 
 
 def models_from_checkpoint(state: dict, device="cpu", path: str | Path = "checkpoint", **model_overrides):

@@ -38,7 +38,7 @@ class PolicyNode(ManagedNode):
         get = self.param
         ckpt = load_checkpoint_parameter(get("checkpoint"), get("device"), get("window"))
         self.low = ckpt.low_level(1, bool(get("greedy")))
-        self.skills, self.run_id, self.goals = self.low.skills, get("run_id"), ckpt.goals
+        self.skills, self.run_id, self.goals, self.model = self.low.skills, get("run_id"), ckpt.goals, ckpt.digest
         self.get_logger().info(f"pi of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), "
                                f"{'with skills' if self.skills else 'no skills'}, "
                                f"{'greedy' if get('greedy') else 'sampled'}, {get('device')}")
@@ -122,7 +122,8 @@ class PolicyNode(ManagedNode):
         self.order.answered()
 
     def publish(self, obs: Observation, action: int, source: str = "policy"):
-        out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=action, source=source)
+        out = Action(episode_id=obs.episode_id, step=obs.step, run_id=obs.run_id, action=action, source=source,
+                     model=self.model)
         out.stamp = self.get_clock().now().to_msg()
         self.action_pub.publish(out)
 

@@ -47,7 +47,7 @@ class SkillNode(ManagedNode):
             raise ParameterError(f"parameter checkpoint={get('checkpoint')!r}: a {ckpt.name} checkpoint has no "
                                  "skills; run policy_node alone")
         self.high, self.goals = high, ckpt.goals
-        self.reload, self.path, self.run_id = bool(get("reload")), ckpt.path, get("run_id")
+        self.reload, self.path, self.run_id, self.model = bool(get("reload")), ckpt.path, get("run_id"), ckpt.digest
         self.version = self.path.stat().st_mtime_ns
         self.get_logger().info(f"p of {ckpt.path} ({ckpt.name}, epoch {ckpt.epoch}), skills "
                                f"{ckpt.kept or 'all'}, {'greedy' if get('greedy') else 'sampled'}, {get('device')}")
@@ -86,7 +86,8 @@ class SkillNode(ManagedNode):
                 self.term_pub.publish(self.last[1])
             elif where == UNSEEN and self.run_id and self.declined != (msg.run_id, msg.episode_id):
                 self.declined = (msg.run_id, msg.episode_id)  # once: the bridge ends the episode on it
-                out = Skill(episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id, cannot_join=True)
+                out = Skill(episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id, model=self.model,
+                            cannot_join=True)
                 out.stamp = self.get_clock().now().to_msg()
                 self.skill_pub.publish(out)
             return self.order.ignore(where, "observation")
@@ -95,7 +96,7 @@ class SkillNode(ManagedNode):
         beta_prob = float(choice.beta_prob[0])
         stamp = self.get_clock().now().to_msg()
         key = dict(stamp=stamp, episode_id=msg.episode_id, step=msg.step, run_id=msg.run_id)
-        self.last = (Skill(**key, skill=k, beta=beta, skill_probs=choice.k_probs[0].tolist(), beta_prob=beta_prob),
+        self.last = (Skill(**key, model=self.model, skill=k, beta=beta, skill_probs=choice.k_probs[0].tolist(), beta_prob=beta_prob),
                      Termination(**key, beta=beta, beta_prob=beta_prob))
         self.skill_pub.publish(self.last[0])
         self.term_pub.publish(self.last[1])
@@ -110,7 +111,7 @@ class SkillNode(ManagedNode):
         if version == self.version:
             return
         try:
-            load_high_level(self.path, self.high.p)
+            self.model = load_high_level(self.path, self.high.p)
         except ValueError as exc:  # keep acting with what it has
             self.get_logger().warning(f"could not reload {self.path}: {exc}")
             return

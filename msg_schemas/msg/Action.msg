@@ -21,6 +21,9 @@ uint8 action
 
 # Who produced it: "expert", "policy", ...
 string source
+# The model that chose it: the first 16 hex digits of the sha256 of its checkpoint file (policy_node);
+# empty for the expert. A recording names, episode by episode, what played it.
+string model
 # For demonstrations, the expert's current subgoal (top of the BabyAI bot's
 # stack, e.g. "GoNextTo(red ball)"); empty otherwise.
 string subgoal

@@ -8,6 +8,9 @@ uint32 step
 # The run of the observation this answers (Observation.run_id).
 string run_id
 
+# The model that chose it: the first 16 hex digits of the sha256 of its checkpoint file.
+string model
+
 # The skill k_t in force for this step, and beta_t: 1 if a new skill was
 # chosen at this step (the previous one terminated).
 uint16 skill
