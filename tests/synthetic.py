@@ -16,9 +16,11 @@ LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PutNextLocal-v0")
 SEED = 1_000_000
 
 
-def write_bag(folder: Path, levels=LEVELS, episodes: int = 3, seed: int = SEED, namespace: str = "/t") -> Path:
+def write_bag(folder: Path, levels=LEVELS, episodes: int = 3, seed: int = SEED, namespace: str = "/t",
+              edit=None) -> Path:
     """`episodes` bot demonstrations of each level, seeds `seed`, `seed` + 1, ... (the bridge's, one bridge),
-    as one bag in `folder`. Episode ids count across the levels, as one bridge's do."""
+    as one bag in `folder`. Episode ids count across the levels, as one bridge's do. `edit(kind, msg)`: each
+    message's fields as written (a bag changed in place)."""
     from mcap_ros2._dynamic import serialize_dynamic
 
     types = {kind: contract.TYPES[kind] for kind in (contract.OBSERVATION, contract.ACTION, contract.MISSION)}
@@ -30,6 +32,7 @@ def write_bag(folder: Path, levels=LEVELS, episodes: int = 3, seed: int = SEED, 
     def put(kind: str, msg: dict) -> None:
         clock[0] += 1_000  # 1 us apart: the order the nodes publish in
         msg = {"stamp": {"sec": clock[0] // 10**9, "nanosec": clock[0] % 10**9}, **msg}
+        msg = edit(kind, msg) if edit else msg
         writer.write(f"{namespace}/{kind}", encode[kind](msg), clock[0])
 
     episode_id = 0

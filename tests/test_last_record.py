@@ -32,6 +32,20 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     assert "episodes   6 complete" in r.stdout and "bot success 100.0%" in r.stdout
     assert f"{out}/ (2 file(s)" in r.stdout
 
+    # each bag is held to its bridge's own account, also when a later sitting resumes the folder: one that
+    # differs from it (here the account is made to differ, as a bag edited in place would) is not resumed
+    account = out / "logs" / "w1.account.jsonl"
+    told = account.read_text()
+    assert len(told.splitlines()) == 2
+    account.write_text(told.replace('"actions": [', '"actions": [6, ', 1))
+    cmd = ["last-record", "--levels", ",".join(levels), "--episodes", "3", "--workers", "2", "--out", str(out)]
+    changed = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert changed.returncode == 2 and "1 recorded episode(s) disagree with their bridge's own account" in \
+        changed.stderr and "w1: episode 0" in changed.stderr and "changed after it was recorded" in changed.stderr, \
+        changed.stderr
+    account.write_text(told)
+    assert subprocess.run(cmd, capture_output=True, text=True, timeout=60).returncode == 0
+
     again = subprocess.run(["last-record", "--levels", levels[0], "--episodes", "1", "--out", str(out)],
                            capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "holds a recording made with other settings" in again.stderr, again.stderr

@@ -250,6 +250,17 @@ def test_a_checkpoint_resumes_only_under_its_own_settings_and_data(segmented, tm
     assert r.returncode == 2 and "data: the same bag layout and episode ids, but other episodes in them (train and " \
         "val: level, seed, actions or segmentation differ)" in r.stderr, r.stderr[-800:]
     assert "Traceback" not in r.stderr
+    # the same recording with one cell of one grid changed in place (the actions, and so the segmentation,
+    # the same): before, it resumed at rc 0
+
+    def one_cell(kind, msg):
+        if kind == "observation" and (msg["episode_id"], msg["step"]) == (1, 2):
+            msg["image"] = [(msg["image"][0] + 1) % 11, *msg["image"][1:]]
+        return msg
+    edited = segment(write_bag(tmp_path / "edited" / "bag", edit=one_cell), ("rules", "expert"))
+    r = cli("last-train", edited, "--out", out, *FAST)
+    assert r.returncode == 2 and "data: the same episodes, but what they saw differs (" in r.stderr, \
+        r.stderr[-800:]
     # a checkpoint from before a setting existed ran at its default: it resumes, and only at that default
     from last_ros.models.checkpoint import save_checkpoint
     state = load_checkpoint(out / "checkpoint.pt")

@@ -111,6 +111,7 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
     are those of one uninterrupted run. Every recorded episode is checked against that plan first:
     ValueError names one that does not belong, or settings other than the first sitting's."""
     from ..data import load_trajectories
+    from ..data.account import audit
 
     asked = {"levels": list(levels), "episodes": episodes, "workers": workers, "seed_start": seed_start,
              "expert_budget": expert_budget}
@@ -122,8 +123,16 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
         if differ:
             raise ValueError(f"{out} holds a recording made with other settings ({'; '.join(differ)}); give its "
                              "own settings to resume it, or another --out")
-        seen = set()
-        for t in (load_trajectories(out) if any(out.rglob("*.mcap")) else []):
+        seen, trajs = set(), load_trajectories(out) if any(out.rglob("*.mcap")) else []
+        # each earlier sitting's bag against its bridge's account: a bag changed since is not resumed
+        bags = defaultdict(list)
+        for t in trajs:
+            bags[Path(t.provenance.bag).parent.name].append(t)
+        if problems := audit([(bag, ts, out / "logs" / f"{bag}.account.jsonl") for bag, ts in sorted(bags.items())
+                              if (out / "logs" / f"{bag}.account.jsonl").is_file()], whole=False):
+            raise ValueError(f"{out}: {problems}\nIt was changed after it was recorded; record it again "
+                             "(another --out)")
+        for t in trajs:
             lv, seed, where = t.provenance.level, t.provenance.seed, f"{t.provenance.bag} episode {t.provenance.episode_id}"
             w = (seed - seed_start) % workers
             if lv not in levels or seed < seed_start or (lv, seed) in seen:

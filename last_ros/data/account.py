@@ -79,9 +79,10 @@ def read_account(path: str | Path) -> dict[int, dict]:
     return out
 
 
-def disagreements(trajs, account: dict[int, dict]) -> list[str]:
+def disagreements(trajs, account: dict[int, dict], whole: bool = True) -> list[str]:
     """Every way the recorded episodes `trajs` (one bridge's) differ from that bridge's `account`: one line
-    each, naming the episode. Empty: the recording is the bridge's."""
+    each, naming the episode. Empty: the recording is the bridge's. Not `whole`: episodes the bridge played
+    that the recording lacks are none of them (a sitting cut short, resumed)."""
     problems, seen = [], set()
     for t in trajs:
         p = t.provenance
@@ -99,7 +100,7 @@ def disagreements(trajs, account: dict[int, dict]) -> list[str]:
         if wrong:
             told = ", ".join(f"{k} {_short(got[k])} where the bridge says {_short(ep.get(k))}" for k in wrong)
             problems.append(f"{where}: {told}")
-    for episode_id in sorted(set(account) - seen):
+    for episode_id in sorted(set(account) - seen if whole else ()):
         ep = account[episode_id]
         problems.append(f"episode {episode_id} ({ep['level']} seed {ep['seed']}): the bridge played it "
                         f"({len(ep['actions'])} steps), the recording lacks it")
@@ -113,10 +114,11 @@ def _short(value) -> str:
 
 
 
-def audit(recordings) -> str:
+def audit(recordings, whole: bool = True) -> str:
     """Recordings, each (its name, its trajectories, its bridge's account file), against their accounts: ""
     where every one agrees, else a message with the count and the first few disagreements named."""
-    problems = [f"{name}: {p}" for name, trajs, path in recordings for p in disagreements(trajs, read_account(path))]
+    problems = [f"{name}: {p}" for name, trajs, path in recordings
+                for p in disagreements(trajs, read_account(path), whole)]
     if not problems:
         return ""
     return (f"{len(problems)} recorded episode(s) disagree with their bridge's own account (messages not from the "

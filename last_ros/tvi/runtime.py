@@ -64,10 +64,12 @@ RESUME_FREE = ("bags", "out", "device", "eval_episodes", "snapshots", "epochs")
 
 
 def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
-    """What the training and validation episodes hold, one digest each: every episode's level, seed,
-    actions and stored segmentation (the observations follow from level, seed and actions), in no order.
-    Paths and episode ids name episodes; these say what is in them, so another recording laid out the same
-    way does not pass for this one."""
+    """What the training and validation episodes hold, two digests each: `train`/`val` over every episode's
+    level, seed, actions and stored segmentation; `train_obs`/`val_obs` over what it saw as well: every
+    observation, the mission, the rewards and how it ended (a bag edited in place, a grid changed, resumes
+    no more). In no order. Paths and episode ids name episodes; these say what is in them, so another
+    recording laid out the same way does not pass for this one. (Checkpoints saved before `*_obs` existed
+    are compared on the first two.)"""
     def one(t) -> bytes:
         h = hashlib.sha256(f"{t.provenance.level}\0{t.provenance.seed}\0".encode())
         h.update(np.asarray(t.actions, np.int64).tobytes())
@@ -75,9 +77,19 @@ def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
             h.update(np.asarray(t.beta_bar, bool).tobytes() + "\0".join(t.g or []).encode())
         return h.digest()
 
-    per = {t.key: one(t) for t in trajs}
-    return {name: hashlib.sha256(b"".join(sorted(per[k] for k in keys))).hexdigest()
-            for name, keys in (("train", train_keys), ("val", val_keys))}
+    def seen(t) -> bytes:
+        h = hashlib.sha256(one(t) + f"{t.goal}\0{int(t.terminated)}{int(t.truncated)}".encode())
+        for part in (t.images, t.directions, t.final_image, [t.final_direction or 0]):
+            h.update(np.asarray(part, np.uint8).tobytes())
+        h.update(np.asarray(t.rewards, np.float32).tobytes())
+        return h.digest()
+
+    out = {}
+    for suffix, digest in (("", one), ("_obs", seen)):
+        per = {t.key: digest(t) for t in trajs}
+        out.update({name + suffix: hashlib.sha256(b"".join(sorted(per[k] for k in keys))).hexdigest()
+                    for name, keys in (("train", train_keys), ("val", val_keys))})
+    return out
 
 
 def schedule_span(state: dict | None, cfg) -> int:
@@ -128,10 +140,17 @@ def resume_mismatch(state: dict, cfg, train_keys, val_keys, digests: dict | None
         differs.append(f"data: {len(prov['train_episodes'])} training and {len(prov['val_episodes'])} validation "
                        f"episodes there, {len(train_keys)} and {len(val_keys)} now"
                        + (", not the same ones" if len(prov["train_episodes"]) == len(train_keys) else ""))
-    elif digests and prov.get("digests") and prov["digests"] != digests:
-        which = " and ".join(n for n in ("train", "val") if prov["digests"][n] != digests[n])
-        differs.append(f"data: the same bag layout and episode ids, but other episodes in them ({which}: level, "
-                       "seed, actions or segmentation differ)")
+    elif digests and prov.get("digests"):
+        there = prov["digests"]
+        which = [n for n in ("train", "val") if there[n] != digests[n]]
+        seen = [n for n in ("train", "val") if n not in which and there.get(f"{n}_obs", digests[f"{n}_obs"])
+                != digests[f"{n}_obs"]]
+        if which:
+            differs.append(f"data: the same bag layout and episode ids, but other episodes in them "
+                           f"({' and '.join(which)}: level, seed, actions or segmentation differ)")
+        elif seen:
+            differs.append(f"data: the same episodes, but what they saw differs ({' and '.join(seen)}: an "
+                           "observation, the mission, a reward or how an episode ended); was a bag changed?")
     return differs
 
 
