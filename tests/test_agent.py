@@ -8,7 +8,7 @@ from conftest import EVAL_LEVEL
 from last_ros.agent import Checkpoint, HighLevel
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate import run_in_process
-from last_ros.nodes.lockstep import AHEAD, CURRENT, NEW, STALE, UNSEEN, Lockstep
+from last_ros.nodes.lockstep import AHEAD, CURRENT, NEW, SKIPPED, STALE, UNSEEN, Lockstep
 from last_ros.models.checkpoint import CheckpointError
 
 
@@ -23,6 +23,12 @@ def test_lockstep_names_every_kind_of_message():
     # step 0 of an older episode of the same run is late or forged, not a new episode: it must not reset
     # the nodes in the middle of episode 4
     assert order.where(0, 0) == STALE and order.where(3, 0) == STALE
+    # nor is step 0 of one past the next: a forged episode 999 must not make the run's real episodes stale
+    assert order.where(999, 0) == SKIPPED and order.where(6, 0) == SKIPPED and order.where(5, 0) == NEW
+    order.forget()  # deactivated, the node may have missed episodes: the next one it sees begins
+    assert order.where(9, 0) == NEW
+    order.begin(4)
+    order.answered()
     # another run's episodes begin afresh at their step 0, whatever their numbers
     assert order.where(0, 0, "other") == NEW and order.where(4, 1, "other") == UNSEEN
     order.begin(0, "other")

@@ -12,6 +12,9 @@ import subprocess
 import sys
 import threading
 import time
+from types import SimpleNamespace
+
+import numpy as np
 
 import pytest
 
@@ -98,6 +101,41 @@ def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tm
     # each new node played from the episode after the one it could not join
     assert any(re.search(r"answered \d+ steps of 2 episodes", x) for x in restarted["skill_node"].lines)
     assert any(f"answered {len(trajs[2])} steps of 1 episodes" in x for x in restarted["policy_node"].lines)
+
+
+def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path):
+    """Step 0 of episode 999 under the run's own id, published by another node during episode 0 (before, by
+    `ros2 topic pub`, it made every real episode older than the one in force: 5 of 8 truncated for want of an
+    action, every node rc 0). The model nodes now take it for what it is, out of sequence, and count it; the
+    team plays the in-process episodes, none truncated, and the recording agrees with the bridge's account."""
+    from last_ros.data.account import audit
+
+    ckpt = Checkpoint(checkpoints["last"])
+    want = run_in_process(ckpt, EVAL_LEVEL, SEEDS)
+    got, on_line = recorded_counter()
+    watch = _Driver("/far", observe=True)
+    seen = []
+    watch.node.create_subscription(watch.Observation, "observation", seen.append, 10)
+    team = start_team("/far", checkpoints["last"], True, [EVAL_LEVEL], [SEEDS.start], len(SEEDS), tmp_path / "bag",
+                      on_line=on_line, watchers=1, run_id="f1", account=tmp_path / "account.jsonl")
+    try:
+        wait_for(lambda: any(m.episode_id == 0 and m.step >= 1 for m in seen), 180, "step 1 of episode 0", team=team)
+        first = next(m for m in seen if m.episode_id == 0)
+        forged = watch.obs(999, 0, SimpleNamespace(image=np.asarray(first.image), direction=first.direction,
+                                                   mission=first.mission), run="f1")
+        watch.obs_pub.publish(forged)
+        assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
+    finally:
+        for p in team.values():
+            p.stop()
+        watch.close()
+    trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.episode_id)
+    assert [t.actions.tolist() for t in trajs] == [r.actions for r in want]
+    assert audit([("bag", trajs, tmp_path / "account.jsonl")]) == ""
+    assert "0 truncated for want of an action" in next(x for x in team["env_bridge"].lines if "finished:" in x)
+    for name in ("skill_node", "policy_node"):
+        assert any("ignored:" in x and "1 out-of-sequence observation" in x for x in team[name].lines), \
+            team[name].lines[-3:]
 
 
 class _Driver:
