@@ -80,9 +80,7 @@ def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tm
             assert time.monotonic() - killed_at < timeout / 2  # the restart, not the action timeout
         assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
-        for p in team.values():
-            p.stop()
-        watch.close()
+        _stop(team, watch)
     trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.episode_id)
     assert [t.provenance.seed for t in trajs] == [0, 1, 2]
     for cut, whole in zip(trajs[:2], want):
@@ -126,9 +124,7 @@ def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path
         watch.obs_pub.publish(forged)
         assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
-        for p in team.values():
-            p.stop()
-        watch.close()
+        _stop(team, watch)
     trajs = sorted(load_trajectories(tmp_path / "bag"), key=lambda t: t.provenance.episode_id)
     assert [t.actions.tolist() for t in trajs] == [r.actions for r in want]
     assert audit([("bag", trajs, tmp_path / "account.jsonl")]) == ""
@@ -136,6 +132,13 @@ def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path
     for name in ("skill_node", "policy_node"):
         assert any("ignored:" in x and "1 out-of-sequence observation" in x for x in team[name].lines), \
             team[name].lines[-3:]
+
+
+def _stop(team, watch):
+    """Every node of the team stopped and the watcher closed, whatever happened."""
+    for p in team.values():
+        p.stop()
+    watch.close()
 
 
 class _Driver:
