@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from last_ros.nodes.processes import RECORDED, stop_after_interrupt
+from last_ros.nodes.processes import RECORDED, interrupted_status, stop_after_interrupt, stop_on_signals
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate.graph import GraphRunError, finish_team, start_team
 from last_ros.models.checkpoint import CheckpointError, load_checkpoint
@@ -39,6 +39,7 @@ def main() -> int:
     ap.add_argument("--no-render", dest="render", action="store_false",
                     help="no frames on <namespace>/image (faster, smaller bags)")
     args = ap.parse_args()
+    stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does: the nodes stopped, the bag closed
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     try:
         skills = load_checkpoint(args.checkpoint)["method"]["skills"]
@@ -64,7 +65,7 @@ def main() -> int:
         return 1
     except KeyboardInterrupt:
         stop_after_interrupt(team.values())
-        return 130
+        return interrupted_status()
 
 
 if __name__ == "__main__":

@@ -214,6 +214,32 @@ def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_to_eval_plain_stops_its_nodes_and_keeps_the_bag(checkpoints, tmp_path, sig):
+    """eval_plain.py on SIGTERM or SIGHUP left its 4 nodes with ppid 1, playing on (issue 38, point 6)."""
+    log, bag = tmp_path / "out.log", tmp_path / "bag"
+    with log.open("w") as out:
+        proc = subprocess.Popen([sys.executable, str(ROOT / "launch_scripts" / "eval_plain.py"), "--checkpoint",
+                                 str(checkpoints["last"]), "--levels", "BabyAI-MiniBossLevel-v0", "--episodes", "200",
+                                 "--max-steps", "60", "--no-render", "--bag", str(bag), "--namespace", f"plain{sig}"],
+                                stdout=out, stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: "recorded 1/" in log.read_text(), 120, "the first recorded episode")
+        nodes = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert len(nodes) == 4, nodes
+        proc.send_signal(sig)
+        proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert proc.returncode == 128 + sig, (proc.returncode, log.read_text()[-2000:])
+    assert "Traceback" not in log.read_text()
+    wait_for(lambda: not [pid for pid in nodes if os.path.exists(f"/proc/{pid}")], 30, "its nodes to be gone")
+    assert 1 <= len(load_trajectories(bag)) < 200  # the bag closed, with what was played
+
+
+@pytest.mark.ros
 def test_a_hung_bridge_ends_the_evaluation_in_bounded_time_naming_it(checkpoints, tmp_path):
     """A SIGSTOPped env_bridge hung last-eval without bound (still running 150 s later, silent)."""
     proc, children = _eval_under_way(checkpoints["last"], tmp_path / "eval")
