@@ -175,11 +175,11 @@ def test_bad_checkpoints_levels_and_folders_are_clear_errors(checkpoints, tmp_pa
     assert r.returncode == 2 and "never overwritten" in r.stderr and (out / "keep").read_text() == "x"
 
 
-def _eval_under_way(checkpoint, out):
-    """A last-eval of many short MiniBoss episodes through the nodes, once its first episode is recorded:
-    (the process, the pids of the nodes it started)."""
+def _eval_under_way(checkpoint, out, *more):
+    """A last-eval of many short MiniBoss episodes through the nodes (`more`: its other arguments), once its
+    first episode is recorded: (the process, the pids of the nodes it started)."""
     proc = subprocess.Popen(["last-eval", str(checkpoint), "--levels", "BabyAI-MiniBossLevel-v0",
-                             "--episodes", "200", "--max-steps", "60", "--no-progress", "--out", str(out)],
+                             "--episodes", "200", "--max-steps", "60", "--no-progress", "--out", str(out), *more],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = out / "bags" / "last" / "logs"
@@ -342,6 +342,23 @@ def test_a_checkpoint_swapped_in_mid_run_is_named_and_fails_the_evaluation(check
     assert "were played by another model than" in stderr and str(checkpoints["last"].resolve()) in stderr, \
         stderr[-2000:]
     assert not (out / "table.md").exists()
+
+
+@pytest.mark.ros
+def test_a_namespace_another_evaluation_holds_is_refused_naming_its_nodes(checkpoints, tmp_path):
+    """Two last-eval runs given one --namespace sent their checkpoint swaps to each other's same-named nodes
+    (7 of 12 episodes lost in one, blamed on a node that stopped answering; issue 38, point 4)."""
+    proc, _ = _eval_under_way(checkpoints["last"], tmp_path / "first", "--namespace", "/shared")
+    try:
+        second = cli("last-eval", checkpoints["bc"], "--levels", EVAL_LEVEL, "--episodes", "2", "--namespace",
+                     "shared", "--no-progress", "--out", tmp_path / "second")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    assert second.returncode == 1, second.stdout + second.stderr[-2000:]
+    assert "namespace /shared is in use: /shared/w0/" in second.stderr and "give another --namespace" in \
+        second.stderr, second.stderr[-2000:]
+    assert not list((tmp_path / "second").rglob("*.mcap"))  # it started nothing
 
 
 @pytest.mark.ros

@@ -29,6 +29,7 @@ from .rollout import EpisodeResult
 
 BRIDGE_AFTER_BAG_S = 30  # the bridge's last delivery takes at most 10 s
 MODEL_NODES = ("skill_node", "policy_node")
+TEAM_NODES = ("env_bridge", "recorder", *MODEL_NODES)
 
 
 class GraphRunError(RuntimeError):
@@ -147,6 +148,15 @@ def run_on_graph(runs: list[tuple[Path, str, bool, Path]], level_seeds: dict[str
     started, previous = set(), []  # the model nodes every worker has, and those the last run configured
     client, everyone, results = None, [], []
     try:
+        if namespace.strip("/"):  # a namespace of the caller's choosing: another run's nodes may hold it
+            from ..nodes.lifecycle_manager import LifecycleClient
+
+            client = LifecycleClient(root)
+            ours = {f"{root}/w{w}/{n}" for w in range(workers) for n in TEAM_NODES}
+            if there := client.nodes_in(root, ours):
+                raise GraphRunError(f"namespace {root} is in use: {', '.join(there[:4])}{', ...' if len(there) > 4 else ''}"
+                                    " already run there; two runs whose nodes share names answer each other's "
+                                    "lifecycle calls and lose episodes: give another --namespace, or none (a new one)")
         for checkpoint, label, skills, out in runs:
             logs = out / "logs"
             logs.mkdir(parents=True, exist_ok=True)

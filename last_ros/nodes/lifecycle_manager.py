@@ -141,6 +141,18 @@ class LifecycleClient:
             if refused:
                 raise RuntimeError(f"{name} refused its parameters: {refused[0]}")
 
+    def nodes_in(self, namespace: str, among=None, wait_s: float = 3.0) -> list[str]:
+        """The nodes on the graph in `namespace` or below it (full names; only those `among`, if given), as
+        discovery finds them within `wait_s` (it stops once it has found one)."""
+        root = "/" + namespace.strip("/")
+        deadline, found = time.monotonic() + wait_s, []
+        while not found and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+            names = [f"{ns.rstrip('/')}/{name}" for name, ns in self.node.get_node_names_and_namespaces()
+                     if ns == root or ns.startswith(root + "/")]
+            found = sorted(n for n in names if among is None or n in among)
+        return found
+
     def _call(self, names, srv_type, service: str, request) -> list:
         deadline = time.monotonic() + self.timeout_s
         clients = []
