@@ -21,6 +21,9 @@ VIEW = 7
 IMAGE_SHAPE = (VIEW, VIEW, 3)
 ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
 NUM_ACTIONS = len(ACTION_NAMES)
+# No episode is longer (env_bridge refuses a max_steps past it; the longest BabyAI limit is a few
+# thousand): a message of a later step is damaged or forged, and refused before anything counts to it.
+MAX_STEP = 2**20
 # Action.source of a policy node's answer "I cannot play this episode": it keeps to the observation's run
 # but did not see the episode begin (restarted in its middle), and pi needs the episode from step 0.
 # The bridge ends the episode there, truncated, instead of waiting out its action timeout.

@@ -104,8 +104,9 @@ def test_a_model_node_killed_mid_episode_costs_that_episode_only(checkpoints, tm
 def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path):
     """Step 0 of episode 999 under the run's own id, published by another node during episode 0 (before, by
     `ros2 topic pub`, it made every real episode older than the one in force: 5 of 8 truncated for want of an
-    action, every node rc 0). The model nodes now take it for what it is, out of sequence, and count it; the
-    team plays the in-process episodes, none truncated, and the recording agrees with the bridge's account."""
+    action, every node rc 0), then the end of episode 0 at step 2**32 - 1. The model nodes take the first for
+    what it is, out of sequence, and the recorder refuses the second; each is counted, the team plays the
+    in-process episodes, none truncated, and the recording agrees with the bridge's account."""
     from last_ros.data.account import audit
 
     ckpt = Checkpoint(checkpoints["last"])
@@ -122,6 +123,8 @@ def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path
         forged = watch.obs(999, 0, SimpleNamespace(image=np.asarray(first.image), direction=first.direction,
                                                    mission=first.mission), run="f1")
         watch.obs_pub.publish(forged)
+        forged.episode_id, forged.step, forged.terminated, forged.reward = 0, 2**32 - 1, True, 1.0
+        watch.obs_pub.publish(forged)  # and a step past any episode's (its gap checks once ran to 2**32)
         assert finish_team(team, lambda: got[0]) == 0, team_tail(team, 12)
     finally:
         _stop(team, watch)
@@ -129,6 +132,7 @@ def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path
     assert [t.actions.tolist() for t in trajs] == [r.actions for r in want]
     assert audit([("bag", trajs, tmp_path / "account.jsonl")]) == ""
     assert "0 truncated for want of an action" in next(x for x in team["env_bridge"].lines if "finished:" in x)
+    assert any("1 of impossible steps' messages refused" in x for x in team["recorder"].lines), team_tail(team)
     for name in ("skill_node", "policy_node"):
         assert any("ignored:" in x and "1 out-of-sequence observation" in x for x in team[name].lines), \
             team[name].lines[-3:]

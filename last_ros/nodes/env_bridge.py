@@ -44,7 +44,7 @@ class EnvBridge(LastNode):
                                    "truncated", (0.001, float("inf"))),
         "policy_wait_s": (120.0, "driver:=policy: how long to wait for a policy to answer again before the next "
                                  "episode; then the run ends, failed", (0.001, float("inf"))),
-        "max_steps": (0, "step limit per episode; 0: the level's own", ANY),
+        "max_steps": (0, "step limit per episode; 0: the level's own", (0, contract.MAX_STEP)),
         "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset", ANY),
         "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
         "max_skips": (20, "consecutive skipped seeds before a level is abandoned", POSITIVE),

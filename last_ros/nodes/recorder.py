@@ -175,7 +175,8 @@ class Recorder(LastNode):
             self.run_id = msg.run_id
             self.get_logger().info(f"recording run {msg.run_id or '(unnamed)'}")
         why = ("another run's" if msg.run_id != self.run_id else
-               "a recorded episode's" if topic == contract.OBSERVATION and msg.episode_id in self.done_ids else "")
+               "a recorded episode's" if topic == contract.OBSERVATION and msg.episode_id in self.done_ids else
+               "impossible steps'" if getattr(msg, "step", 0) > contract.MAX_STEP else "")
         if why:
             if not self.refused:
                 self.get_logger().warning(f"refusing {why} messages on {topic} (run {msg.run_id!r}, episode "
