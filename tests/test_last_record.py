@@ -41,7 +41,7 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     cmd = ["last-record", "--levels", ",".join(levels), "--episodes", "3", "--workers", "2", "--out", str(out)]
     changed = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert changed.returncode == 2 and "1 recorded episode(s) disagree with their bridge's own account" in \
-        changed.stderr and "w1: episode 0" in changed.stderr and "changed after it was recorded" in changed.stderr, \
+        changed.stderr and "w1: episode 0" in changed.stderr and "It is not resumed" in changed.stderr, \
         changed.stderr
     account.write_text(told)
     assert subprocess.run(cmd, capture_output=True, text=True, timeout=60).returncode == 0

@@ -130,8 +130,7 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
             bags[Path(t.provenance.bag).parent.name].append(t)
         if problems := audit([(bag, ts, out / "logs" / f"{bag}.account.jsonl") for bag, ts in sorted(bags.items())
                               if (out / "logs" / f"{bag}.account.jsonl").is_file()], whole=False):
-            raise ValueError(f"{out}: {problems}\nIt was changed after it was recorded; record it again "
-                             "(another --out)")
+            raise ValueError(f"{out}: {problems}\nIt is not resumed: record it again (another --out)")
         for t in trajs:
             lv, seed, where = t.provenance.level, t.provenance.seed, f"{t.provenance.bag} episode {t.provenance.episode_id}"
             w = (seed - seed_start) % workers

@@ -121,6 +121,6 @@ def audit(recordings, whole: bool = True) -> str:
                 for p in disagreements(trajs, read_account(path), whole)]
     if not problems:
         return ""
-    return (f"{len(problems)} recorded episode(s) disagree with their bridge's own account (messages not from the "
-            "bridge on the graph, or lost ones):\n  " + "\n  ".join(problems[:5])
+    return (f"{len(problems)} recorded episode(s) disagree with their bridge's own account (a message on the "
+            "graph that was not the bridge's, a lost one, or a bag changed since):\n  " + "\n  ".join(problems[:5])
             + ("\n  ..." if len(problems) > 5 else ""))
