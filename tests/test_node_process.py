@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import EVAL_LEVEL, LEVELS, SEED, record_pair, run_node, wait_for
+from conftest import EVAL_LEVEL, SEED, run_node, wait_for
 from last_ros.data import load_trajectories
 from last_ros.nodes.processes import RECORDED, NodeProcess
 
@@ -108,9 +108,13 @@ def test_start_up_errors_are_ros_log_lines_with_the_full_node_name(tmp_path):
         in r.stderr, r.stderr
 
 
-def test_use_sim_time_does_not_stop_a_team(tmp_path):
-    """Nothing in a team publishes /clock: on the ROS clock the bridge's timers would never fire and the
-    recorder would end with nothing recorded. They run on the steady clock."""
-    bridge, rec = record_pair(tmp_path / "bag", levels=LEVELS[:1], episodes=2, namespace="/sim", timeout=60,
-                              use_sim_time=True)
-    assert len(load_trajectories(tmp_path / "bag")) == 2
+@pytest.mark.parametrize("node", ["env_bridge", "recorder", "skill_node", "policy_node"])
+def test_use_sim_time_is_refused_in_one_line(node, tmp_path):
+    """Nothing in a team publishes /clock: with use_sim_time:=true every stamp in the bag was (0, 0) and the
+    recorder, which pairs frames with observations by stamp, lost a frame (issue 39, point 3). Every node
+    refuses it at start-up, saying why, and starts nothing."""
+    r = run_node(node, "-r", "__ns:=/sim", "-p", "use_sim_time:=true", "-p", f"bag:={tmp_path / 'bag'}")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert re.search(LOG_LINE.format(level="FATAL", name=rf"sim\.{node}") + r"parameter use_sim_time:=true: "
+                     r"refused\. Nothing in a team publishes /clock", r.stderr), r.stderr[-2000:]
+    assert not (tmp_path / "bag").exists()

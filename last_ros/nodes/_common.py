@@ -112,6 +112,11 @@ class LastNode(Node):
         self.done, self.status = False, 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         try:
+            if self.get_parameter("use_sim_time").value:
+                raise ParameterError("parameter use_sim_time:=true: refused. Nothing in a team publishes /clock "
+                                     "(the bridge steps as fast as it is answered, not on a simulated clock), so "
+                                     "every stamp would be 0 and a recorder could not pair frames with their "
+                                     "observations; leave it false")
             self.param = declare(self, self.PARAMETERS, self.CONFIGURED)
             self.warn_unknown_parameters()
             self.setup()
@@ -133,8 +138,8 @@ class LastNode(Node):
                                       f"{', '.join(self.PARAMETERS)}")
 
     def create_timer(self, timer_period_sec, callback, callback_group=None, clock=None, autostart=True):
-        """Every timer of ours runs on the steady clock: they pace waits and timeouts in real seconds, and on
-        the ROS clock `use_sim_time:=true` would stop them dead (nothing in a team publishes /clock)."""
+        """Every timer of ours runs on the steady clock: they pace waits and timeouts in real seconds, whatever
+        the ROS clock does."""
         return super().create_timer(timer_period_sec, callback, callback_group, clock or self._steady, autostart)
 
     def finish(self) -> None:
@@ -163,7 +168,8 @@ class ManagedNode(LastNode, LifecycleNode):
       transition, logged, and the node stays unconfigured);
     - activate: make the publishers and subscriptions and start answering (`activate()`);
     - deactivate: take them down again (`deactivate()`), so a bridge pauses before its next episode;
-    - cleanup: free the model (`cleanup()`).
+    - cleanup: free the model (`cleanup()`);
+    - shutdown, from any state: all of that, and the process exits (a finalized node does nothing more).
 
     The CONFIGURED parameters (the checkpoint, its device, ...) can be set while the node is unconfigured
     and take effect at the next configure: a checkpoint is swapped by deactivate, cleanup, set, configure,
@@ -237,16 +243,31 @@ class ManagedNode(LastNode, LifecycleNode):
         return super().on_activate(state)
 
     def on_deactivate(self, state):
-        for entity in reversed(self.held):
-            (self.destroy_timer if isinstance(entity, Timer) else self.destroy_publisher
-             if isinstance(entity, Publisher) else self.destroy_subscription)(entity)
-        self.held = []
+        self._release()
         self.deactivate()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state):
         self.cleanup()
         return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        """From any state (`state`: the one it leaves): every publisher, subscription and timer taken down,
+        the model freed, and the process ends, as a finalized node does nothing more."""
+        self._release()
+        if state.label == "active":
+            self.deactivate()
+        if state.label in ("active", "inactive"):
+            self.cleanup()
+        self.get_logger().info(f"shut down from {state.label}: finalized, exiting")
+        self.done = True
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        for entity in reversed(self.held):
+            (self.destroy_timer if isinstance(entity, Timer) else self.destroy_publisher
+             if isinstance(entity, Publisher) else self.destroy_subscription)(entity)
+        self.held = []
 
     def configure(self) -> None:
         pass
