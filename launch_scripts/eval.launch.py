@@ -2,8 +2,8 @@
 
 skill_node and policy_node are managed (lifecycle) nodes that configure (load
 the checkpoint) and activate themselves; the bridge starts once they answer.
-No lifecycle_manager: it cannot tell apart the same-named nodes of two launches
-in one namespace, which this launch supports (each keeps to its run_id).
+Each launch runs in a namespace of its own unless `namespace` is given (two
+launches given one keep to their own run ids, but share node names).
 
     ros2 launch last_ros eval.launch.py checkpoint:=runs/demo/last/checkpoint.pt \
         levels:="['BabyAI-BossLevel-v0']" episodes:=10 bag:=runs/eval_bags/w0
@@ -19,14 +19,15 @@ nothing is recorded then. Without ros2cli, launch_scripts/eval_plain.py does the
 import uuid
 
 import yaml
-from launch.actions import RegisterEventHandler, Shutdown
+from launch.actions import LogInfo, RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
 from launch_ros.actions import Node
 
 from last_ros.nodes.launching import description, fail_on_error
 
 ARGUMENTS = {
-    "namespace": ("e0", "namespace of the nodes"),
+    "namespace": ("", "namespace of the nodes (default: e<the run id's first 8 characters>, one of its own, so that "
+                      "two launches never share node names; namespace:=e0 for viewers/foxglove_eval_layout.json)"),
     "checkpoint": ("", "a last-train checkpoint.pt"),
     "levels": ("['BabyAI-BossLevel-v0']", "BabyAI level ids, a YAML list"),
     "episodes": ("10", "episodes per level"),
@@ -49,9 +50,10 @@ def nodes(arg):
 
     levels = yaml.safe_load(arg("levels"))
     levels = [levels] if isinstance(levels, str) else list(levels)
-    episodes, seed, namespace, bag = int(arg("episodes")), int(arg("seed")), arg("namespace"), arg("bag")
+    episodes, seed, bag = int(arg("episodes")), int(arg("seed")), arg("bag")
     skills = load_checkpoint(arg("checkpoint"))["method"]["skills"]  # a bad checkpoint fails here, clearly
     run_id = arg("run_id")
+    namespace = arg("namespace") or f"e{run_id[:8]}"
     model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true",
              "run_id": run_id, "wait_for_subscribers": 2 if bag else 1}  # the next node, and the recorder
     team = []
@@ -70,7 +72,8 @@ def nodes(arg):
         "wait_for_subscribers": len(team), "run_id": run_id, "render": arg("render").lower() == "true"}])
     # The run is over when the recorder has every episode, or (without one) when the bridge is done.
     last = team[0] if bag else bridge
-    return [*team, bridge, *(fail_on_error(n) for n in [*team, bridge]),
+    return [LogInfo(msg=f"run {run_id} in namespace /{namespace.strip('/')}"), *team, bridge,
+            *(fail_on_error(n) for n in [*team, bridge]),
             RegisterEventHandler(OnProcessExit(target_action=last, on_exit=lambda event, _: (
                 [Shutdown(reason="episodes done")] if not event.returncode else None)))]
 

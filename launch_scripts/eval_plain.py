@@ -15,6 +15,7 @@ results table: last-eval.
 
 import argparse
 import sys
+import uuid
 from pathlib import Path
 
 from last_ros.nodes.processes import RECORDED, interrupted_status, stop_after_interrupt, stop_on_signals
@@ -25,7 +26,8 @@ from last_ros.models.checkpoint import CheckpointError, load_checkpoint
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--namespace", default="e0")
+    ap.add_argument("--namespace", default="", help="default: e<the run id's first 8 characters>, one of its own, so "
+                    "that two teams never share node names (e0 for viewers/foxglove_eval_layout.json)")
     ap.add_argument("--checkpoint", type=Path, required=True)
     ap.add_argument("--levels", default="BabyAI-BossLevel-v0", help="comma-separated BabyAI ids")
     ap.add_argument("--episodes", type=int, default=10, help="episodes per level")
@@ -55,9 +57,12 @@ def main() -> int:
             recorded[0] = int(m.group(1))
 
     firsts = [args.seed if args.seed >= 0 else eval_seeds(lv, args.episodes).start for lv in levels]
-    team = start_team(args.namespace, args.checkpoint, skills, levels, firsts, args.episodes, args.bag,
+    run_id = args.run_id or uuid.uuid4().hex[:12]
+    namespace = args.namespace or f"e{run_id[:8]}"
+    print(f"run {run_id} in namespace /{namespace.strip('/')}", flush=True)
+    team = start_team(namespace, args.checkpoint, skills, levels, firsts, args.episodes, args.bag,
                       max_steps=args.max_steps, greedy=not args.sample, device=args.device,
-                      action_timeout_s=args.action_timeout, on_line=show, run_id=args.run_id, render=args.render)
+                      action_timeout_s=args.action_timeout, on_line=show, run_id=run_id, render=args.render)
     try:
         return finish_team(team, lambda: recorded[0])
     except GraphRunError as exc:

@@ -20,18 +20,20 @@ from last_ros.nodes.processes import RECORDED, NodeProcess, finish_pair, stop_af
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--namespace", default="w0")
+    ap.add_argument("--namespace", default="", help="default: r<the run id's first 8 characters>, one of its own")
     ap.add_argument("--levels", default="BabyAI-GoToLocal-v0", help="comma-separated BabyAI ids")
     ap.add_argument("--episodes", type=int, default=10, help="episodes per level")
     ap.add_argument("--seed", type=int, default=1000000, help="first seed")
-    ap.add_argument("--bag", default="demos/w0", help="output folder (must not exist or be empty)")
+    ap.add_argument("--bag", default="", help="output folder (must not exist or be empty; default: demos/<namespace>)")
     ap.add_argument("--expert-budget", type=int, default=PLANNING_BUDGET,
                     help="grid cells the bot's searches may expand per episode (its own work, not seconds)")
     ap.add_argument("--run-id", default="", help="the run's id, used by both nodes (default: a new one)")
     args = ap.parse_args()
     run_id = args.run_id or uuid.uuid4().hex[:12]
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
-    namespace = args.namespace  # NodeProcess makes it absolute, as launch_ros does
+    namespace = args.namespace or f"r{run_id[:8]}"  # NodeProcess makes it absolute, as launch_ros does
+    args.bag = args.bag or f"demos/{namespace.strip('/')}"
+    print(f"run {run_id} in namespace /{namespace.strip('/')}, recording to {args.bag}", flush=True)
 
     recorded = [0]
 

@@ -363,14 +363,15 @@ def test_a_namespace_another_evaluation_holds_is_refused_naming_its_nodes(checkp
 
 @pytest.mark.ros
 def test_two_evaluations_in_one_namespace_each_keep_to_their_own_episodes(checkpoints, tmp_path):
-    """Both teams in /e0 on one domain, as two launches with the default namespace would be: each answers,
+    """Both teams in /e0 on one domain, as two launches given one namespace are: each answers,
     plays and records only its own run (before, the recorders took the first run id they saw and the teams
     answered each other: stale actions, episodes truncated at step 0)."""
     runs = {"a": (EVAL_LEVEL, 4), "b": ("BabyAI-MiniBossLevel-v0", 3)}
     logs = {k: tmp_path / f"{k}.log" for k in runs}  # files, not pipes: one team's output never waits on the other's
     procs = {k: subprocess.Popen([sys.executable, str(ROOT / "launch_scripts" / "eval_plain.py"), "--checkpoint",
                                   str(checkpoints["last"]), "--levels", level, "--episodes", str(n), "--max-steps",
-                                  "40", "--bag", str(tmp_path / k)], stdout=logs[k].open("w"), stderr=subprocess.STDOUT)
+                                  "40", "--bag", str(tmp_path / k), "--namespace", "e0"], stdout=logs[k].open("w"),
+                                 stderr=subprocess.STDOUT)
              for k, (level, n) in runs.items()}
     try:
         wait_for(lambda: all(p.poll() is not None for p in procs.values()), 300, "both teams to end")

@@ -60,7 +60,7 @@ def test_the_pinned_versions_satisfy_the_declared_ranges():
 
 
 def test_the_foxglove_layout_names_topics_and_fields_the_eval_team_publishes():
-    """viewers/foxglove_eval_layout.json is for eval.launch.py's and eval_plain.py's default namespace /e0: every
+    """viewers/foxglove_eval_layout.json is for a team in /e0 (eval.launch.py namespace:=e0, eval_plain.py --namespace e0): every
     topic a panel names is a contract topic there and every field it plots is in that topic's message (a renamed
     field fails here, not in a viewer). viewers/check_bag.mjs checks the same against a real bag with Foxglove's
     own decoder (npm, not run here)."""

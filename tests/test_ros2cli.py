@@ -48,3 +48,38 @@ def test_ros2_run_refuses_use_sim_time_in_one_line():
     r = ros2("run", "last_ros", "env_bridge", "--ros-args", "-r", "__ns:=/sim2", "-p", "use_sim_time:=true")
     assert r.returncode == 2 and "parameter use_sim_time:=true: refused" in r.stderr, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
+
+
+def test_two_record_launches_at_once_each_take_a_namespace_and_a_bag_of_their_own(tmp_path):
+    """Two launches with the defaults shared node names in one namespace (`ros2 node list` warned, and `ros2
+    param get` of one team answered for the other), and the README's record step failed because the step
+    before had written demos/w0 (issue 39, points 4 and 5). Each launch now takes namespace r<run id> and
+    bag demos/<namespace> unless given others."""
+    import re
+
+    from last_ros.data import load_trajectories
+
+    cmd = ["ros2", "launch", "last_ros", "record.launch.py", "levels:=['BabyAI-GoToLocal-v0']", "episodes:=3"]
+    procs = [subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=240)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    spaces = [re.search(r"in namespace /(r[0-9a-f]{8}), recording to demos/\1", o).group(1) for o in outs]
+    assert spaces[0] != spaces[1]
+    for ns in spaces:
+        trajs = load_trajectories(tmp_path / "demos" / ns)
+        assert len(trajs) == 3 and all(t.source == "expert" for t in trajs)
+    assert sorted(p.name for p in (tmp_path / "demos").iterdir()) == sorted(spaces)
+
+
+def test_eval_launch_plays_its_episodes_into_its_bag(checkpoints, tmp_path):
+    from last_ros.data import load_trajectories
+
+    bag = tmp_path / "bag"
+    r = subprocess.run(["ros2", "launch", "last_ros", "eval.launch.py", f"checkpoint:={checkpoints['last']}",
+                        "levels:=['BabyAI-GoToLocal-v0']", "episodes:=2", f"bag:={bag}", "render:=false"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    assert "in namespace /e" in r.stdout + r.stderr
+    trajs = load_trajectories(bag)
+    assert len(trajs) == 2 and all(t.skills is not None for t in trajs)
