@@ -1,7 +1,8 @@
 """Run a trained checkpoint on the live graph: env_bridge (driver:=policy), skill_node, policy_node (+ recorder).
 
 skill_node and policy_node are managed (lifecycle) nodes that configure (load
-the checkpoint) and activate themselves; the bridge starts once they answer.
+the checkpoint) and activate themselves, or with autostart:=false wait for you
+(or a lifecycle_manager) to drive them; the bridge starts once they answer.
 Each launch runs in a namespace of its own unless `namespace` is given (two
 launches given one keep to their own run ids, but share node names).
 
@@ -37,6 +38,9 @@ ARGUMENTS = {
     "greedy": ("true", "most likely skills and actions; false samples them"),
     "max_steps": ("0", "step limit per episode (0: each level's own)"),
     "action_timeout_s": ("30.0", "an episode whose action does not come in this time ends truncated"),
+    "autostart": ("true", "true: skill_node and policy_node configure (load the checkpoint) and activate "
+                          "themselves; false: they wait unconfigured and their transitions are yours to drive "
+                          "(ros2 lifecycle set <namespace>/<node> configure, then activate; or a lifecycle_manager)"),
     "render": ("true", "the bridge publishes each step's frame on <namespace>/image (sensor_msgs/Image) for a "
                        "viewer, and a recorder keeps it; false: faster, smaller bags"),
     # A new one per launch: two launches in one namespace each answer and record only their own episodes.
@@ -55,7 +59,8 @@ def nodes(arg):
     run_id = arg("run_id")
     namespace = arg("namespace") or f"e{run_id[:8]}"
     model = {"checkpoint": arg("checkpoint"), "device": arg("device"), "greedy": arg("greedy").lower() == "true",
-             "run_id": run_id, "wait_for_subscribers": 2 if bag else 1}  # the next node, and the recorder
+             "run_id": run_id, "wait_for_subscribers": 2 if bag else 1,  # the next node, and the recorder
+             "autostart": arg("autostart").lower() == "true"}
     team = []
     if bag:
         team.append(Node(package="last_ros", executable="recorder", namespace=namespace, output="screen",

@@ -83,3 +83,90 @@ def test_eval_launch_plays_its_episodes_into_its_bag(checkpoints, tmp_path):
     assert "in namespace /e" in r.stdout + r.stderr
     trajs = load_trajectories(bag)
     assert len(trajs) == 2 and all(t.skills is not None for t in trajs)
+
+
+def test_a_configure_that_fails_after_start_up_is_an_error_and_the_node_lives_on(checkpoints):
+    """`ros2 param set` of the checkpoint is refused while active, with the reason; swapped in the right
+    order to a BC checkpoint, which has no skills, the configure fails: logged ERROR, not FATAL (before: FATAL,
+    though the node lives on), and the node stays, unconfigured, ready for another (issue 39, point 6)."""
+    node = "/cf/skill_node"
+    proc = NodeProcess("skill_node", "/cf", {"checkpoint": str(checkpoints["last"])})
+
+    def lifecycle(transition):
+        return ros2("lifecycle", "set", "--no-daemon", "--spin-time", "5", node, transition)
+
+    def param_set(path):
+        return ros2("param", "set", "--no-daemon", "--spin-time", "5", node, "checkpoint", str(path))
+    try:
+        wait_for(lambda: state(node) == "active", 120, "skill_node active")
+        refused = param_set(checkpoints["bc"])
+        assert "Setting parameter failed: checkpoint: read at configure: deactivate " \
+            "and clean up first (the node is active)" in refused.stderr, refused.stdout + refused.stderr
+        assert lifecycle("deactivate").returncode == 0 and lifecycle("cleanup").returncode == 0
+        assert "Set parameter successful" in param_set(checkpoints["bc"]).stdout
+        failed = lifecycle("configure")  # ros2cli exits 0 either way: its words tell
+        assert "Transitioning failed" in failed.stderr, failed.stdout + failed.stderr
+        wait_for(lambda: any("has no skills" in x for x in proc.lines), 30, "the configure's error")
+        assert state(node) == "unconfigured" and proc.poll() is None
+    finally:
+        proc.stop()
+    line = next(x for x in proc.lines if "has no skills" in x)
+    assert "[ERROR]" in line and "[FATAL]" not in line, line
+
+
+def test_the_image_names_its_frame(tmp_path):
+    """`ros2 topic echo --once` of a bridge's image: its frame_id was empty; it is babyai_grid (the level's
+    grid from above, env_bridge.FRAME)."""
+    from conftest import spinning
+    from last_ros.nodes._common import qos_profile
+    from last_ros_msgs.msg import Action, Observation
+
+    seen = []
+    with spinning("/img", "driver") as node:
+        node.create_subscription(Observation, "observation", seen.append, qos_profile("observation"))
+        act = node.create_publisher(Action, "action", qos_profile("action"))
+        bridge = NodeProcess("env_bridge", "/img", {"driver": "external", "render": True, "run_id": "i1",
+                                                    "episodes": 1, "max_steps": 8})
+        echo = subprocess.Popen(["ros2", "topic", "echo", "--once", "--no-daemon", "/img/image",
+                                 "sensor_msgs/msg/Image", "--field", "header.frame_id"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for(lambda: seen and node.count_subscribers("/img/image") >= 1, 60, "the echo and a first step")
+            step = 0
+            while echo.poll() is None and step < 8:  # each action makes a frame, until the echo has one
+                act.publish(Action(episode_id=0, step=step, run_id="i1", action=0))
+                step += 1
+                wait_for(lambda: any(m.step == step for m in seen) or echo.poll() is not None, 30, f"step {step}")
+            out, err = echo.communicate(timeout=30)
+        finally:
+            if echo.poll() is None:
+                echo.kill()
+            bridge.stop()
+    assert out.strip().splitlines()[0] == "babyai_grid", out + err
+
+
+def test_eval_launch_with_autostart_false_waits_for_its_transitions(checkpoints, tmp_path):
+    """autostart:=false hands the model nodes' transitions to the user: they wait unconfigured, the bridge
+    waits for them, and once `ros2 lifecycle set` configures and activates both the launch plays to rc 0."""
+    from last_ros.data import load_trajectories
+
+    bag = tmp_path / "bag"
+    launch = subprocess.Popen(["ros2", "launch", "last_ros", "eval.launch.py", f"checkpoint:={checkpoints['last']}",
+                               "levels:=['BabyAI-GoToLocal-v0']", "episodes:=1", f"bag:={bag}", "render:=false",
+                               "namespace:=manual", "autostart:=false"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        nodes = ["/manual/skill_node", "/manual/policy_node"]
+        wait_for(lambda: all(state(n) == "unconfigured" for n in nodes), 120, "both model nodes, unconfigured")
+        assert launch.poll() is None and not bag.exists()  # nothing plays before they are up
+        for transition in ("configure", "activate"):
+            for n in nodes:
+                r = ros2("lifecycle", "set", "--no-daemon", "--spin-time", "5", n, transition)
+                assert "Transitioning successful" in r.stdout, (n, transition, r.stdout + r.stderr)
+        out, _ = launch.communicate(timeout=240)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+            launch.communicate()
+    assert launch.returncode == 0, out[-3000:]
+    assert len(load_trajectories(bag)) == 1

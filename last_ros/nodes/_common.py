@@ -180,6 +180,7 @@ class ManagedNode(LastNode, LifecycleNode):
 
     def setup(self):
         self.held: list = []  # what activate() made, taken down by deactivate()
+        self.starting = False  # in autostart's configure at start-up, whose failure ends the node
         self.add_on_set_parameters_callback(self._on_set)
 
     def _on_set(self, params):
@@ -232,8 +233,8 @@ class ManagedNode(LastNode, LifecycleNode):
         try:
             self.configure()
         except (ParameterError, ValueError) as exc:
-            log = self.get_logger().fatal if self.param("autostart") else self.get_logger().error
-            log(str(exc))
+            # FATAL where it ends the node (autostart's own configure at start-up), ERROR where it lives on
+            (self.get_logger().fatal if self.starting else self.get_logger().error)(str(exc))
             return TransitionCallbackReturn.FAILURE
         return TransitionCallbackReturn.SUCCESS
 
@@ -401,7 +402,10 @@ def run(node_class, args=None) -> int:
         rclpy.shutdown()
         return 2
     if isinstance(node, ManagedNode) and node.param("autostart"):
-        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        node.starting = True
+        configured = node.trigger_configure()
+        node.starting = False
+        if configured != TransitionCallbackReturn.SUCCESS:
             node.destroy_node()
             rclpy.shutdown()
             return 2

@@ -57,6 +57,9 @@ class EnvBridge(LastNode):
                           "view highlighted, as minigrid renders it), stamped as its observation"),
     }
     TILE = 16  # pixels per grid cell of the rendered frame
+    # The frame of the rendered image: the level's whole grid seen from above, cell (0, 0) (minigrid's x
+    # right, y down) at the image's top-left corner, TILE pixels per cell; no transform links it to others.
+    FRAME = "babyai_grid"
 
     def setup(self):
         get = self.param
@@ -245,6 +248,8 @@ class EnvBridge(LastNode):
         if action == DONE and self.done_ends and not step.done:
             step.terminated = True  # the agent declared the task done: it ends, unrewarded
         self.stats["steps"] += 1
+        self.get_logger().debug(f"episode {self.episode_id} step {step.step - 1}: applied action {action}"
+                                + (f", ended (reward {step.reward:.3f})" if step.done else ""))
         if step.done:
             self.end_episode(step)
         self.publish(step)
@@ -294,6 +299,7 @@ class EnvBridge(LastNode):
         image = self.Image(height=frame.shape[0], width=frame.shape[1], encoding="rgb8", step=frame.shape[1] * 3,
                            data=frame.tobytes())
         image.header.stamp = stamp  # viewers line it up with the observation, skill and action of its step
+        image.header.frame_id = self.FRAME
         self.image_pub.publish(image)
 
     def end_episode(self, step):

@@ -126,6 +126,7 @@ class PolicyNode(ManagedNode):
                      model=self.model)
         out.stamp = self.get_clock().now().to_msg()
         self.action_pub.publish(out)
+        self.get_logger().debug(f"episode {obs.episode_id} step {obs.step}: action {action} ({source})")
 
     def finish(self):
         self.get_logger().info(self.order.summary())

@@ -134,6 +134,7 @@ class Recorder(LastNode):
         if self.done or not self._ours(topic, msg):
             return
         self._write(name, data, t_ns)
+        self.get_logger().debug(f"stored {topic} of episode {msg.episode_id}, step {getattr(msg, 'step', '-')}")
         if kind is Mission:
             self.missions.add(msg.episode_id)
             self._close_if_whole()

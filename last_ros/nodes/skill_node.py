@@ -100,6 +100,8 @@ class SkillNode(ManagedNode):
                      Termination(**key, beta=beta, beta_prob=beta_prob))
         self.skill_pub.publish(self.last[0])
         self.term_pub.publish(self.last[1])
+        self.get_logger().debug(f"episode {msg.episode_id} step {msg.step}: skill {k}, beta {int(beta)} "
+                                f"(p(beta=1) {beta_prob:.3f})")
         self.order.answered()
         self.answered_at = time.monotonic()
 
