@@ -44,6 +44,14 @@ def test_shutdown_from_any_state_ends_the_node(checkpoints, start):
     assert f"{ns}/{name}" not in listed, listed
 
 
+@pytest.mark.parametrize("node", ["env_bridge", "recorder", "skill_node", "policy_node", "lifecycle_manager"])
+def test_ros2_run_finds_every_node(node, tmp_path):
+    r = subprocess.run(["ros2", "run", "last_ros", node, "--help"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0 and f"usage: ros2 run last_ros {node}" in r.stdout, r.stdout + r.stderr
+    assert not list(tmp_path.iterdir())
+
+
 def test_ros2_run_refuses_use_sim_time_in_one_line():
     r = ros2("run", "last_ros", "env_bridge", "--ros-args", "-r", "__ns:=/sim2", "-p", "use_sim_time:=true")
     assert r.returncode == 2 and "parameter use_sim_time:=true: refused" in r.stderr, r.stderr[-2000:]
