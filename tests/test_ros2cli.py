@@ -178,3 +178,24 @@ def test_eval_launch_with_autostart_false_waits_for_its_transitions(checkpoints,
             launch.communicate()
     assert launch.returncode == 0, out[-3000:]
     assert len(load_trajectories(bag)) == 1
+
+
+def test_the_readme_workspace_section_runs_in_order(tmp_path):
+    """The README's "With a ROS 2 Jazzy workspace" steps failed as written: the record.launch.py step exited 1
+    on the folder the step before had written (issue 39, point 5). They are docs/ros2_workspace.sh's lines,
+    run here in a fresh workspace, cloned from this repository, step by step."""
+    import os
+
+    from conftest import ROOT
+    from last_ros.data import load_trajectories
+
+    script = ROOT / "docs" / "ros2_workspace.sh"
+    steps = script.read_text().split("# --- the README's lines from here ---\n", 1)[1]
+    assert f"```bash\n{steps}```" in (ROOT / "README.md").read_text()  # the README shows exactly these
+    ws = tmp_path / "ws"
+    r = subprocess.run(["bash", str(script)], env={**os.environ, "WS": str(ws), "REPO": str(ROOT)},
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert len(load_trajectories(ws / "demos" / "w0")) == 10
+    (launched,) = [p for p in (ws / "demos").iterdir() if p.name != "w0"]
+    assert launched.name.startswith("r") and len(load_trajectories(launched)) == 5
