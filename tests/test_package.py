@@ -45,6 +45,22 @@ def test_install_requires_names_every_third_party_import():
     assert declared - {"setuptools"} <= wanted, f"declared but never imported: {sorted(declared - wanted - {'setuptools'})}"
 
 
+def test_package_xml_declares_every_ros_package_imported():
+    """The ROS 2 packages the code and the launch files import are package.xml's exec_depends (it imported
+    `launch` without declaring it)."""
+    import re
+
+    found = set()
+    for path in [*(ROOT / "last_ros").rglob("*.py"), *(ROOT / "launch_scripts").glob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                found.add(node.module.split(".")[0])
+    declared = set(re.findall(r"<exec_depend>([\w-]+)</exec_depend>", (ROOT / "package.xml").read_text()))
+    assert found & ROS <= declared, f"imported but not in package.xml: {sorted((found & ROS) - declared)}"
+
+
 def test_the_pinned_versions_satisfy_the_declared_ranges():
     pins = {}
     for line in (ROOT / "requirements" / "base.txt").read_text().splitlines():

@@ -199,3 +199,17 @@ def test_the_readme_workspace_section_runs_in_order(tmp_path):
     assert len(load_trajectories(ws / "demos" / "w0")) == 10
     (launched,) = [p for p in (ws / "demos").iterdir() if p.name != "w0"]
     assert launched.name.startswith("r") and len(load_trajectories(launched)) == 5
+
+
+def test_the_nodes_log_each_step_at_debug_level(tmp_path):
+    """`--log-level <node's logger>:=debug` showed nothing of the nodes' own (issue 39, point 6): the bridge
+    logs each action it applies, the recorder each message it stores."""
+    rec = subprocess.Popen(["ros2", "run", "last_ros", "recorder", "--ros-args", "-r", "__ns:=/dbg", "-p",
+                            f"bag:={tmp_path / 'bag'}", "-p", "episodes:=1", "--log-level", "dbg.recorder:=debug"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    bridge = ros2("run", "last_ros", "env_bridge", "--ros-args", "-r", "__ns:=/dbg", "-p", "driver:=expert", "-p",
+                  "episodes:=1", "--log-level", "dbg.env_bridge:=debug", timeout=120)
+    out, _ = rec.communicate(timeout=60)
+    assert bridge.returncode == 0 and rec.returncode == 0, bridge.stderr[-2000:] + out[-2000:]
+    assert "[DEBUG]" in bridge.stderr and "[dbg.env_bridge]: episode 0 step 0: applied action" in bridge.stderr
+    assert "[DEBUG]" in out and "[dbg.recorder]: stored observation of episode 0, step 0" in out
