@@ -265,3 +265,39 @@ def test_flags_are_checked_before_any_request_and_the_cache_is_bounded(demo_bag,
         run(server, demos, tmp_path, cache_max_mb=0.2)  # six replies of about 60 kB
     total = sum(f.stat().st_size for f in (tmp_path / "cache").rglob("*.json"))
     assert 0 < total <= 200_000
+
+
+def test_a_dead_endpoint_stops_the_run_at_once_and_stores_nothing(demo_bag, tmp_path):
+    """A refused connection took 125 s to fail (240 requests of retries, progress only `fallbacks=N`) and still
+    stored an `llm` segmentation of the rules' pieces beside the bags (issue 40, point 2)."""
+    import shutil
+    import socket
+    import time
+
+    from last_ros.data import find_bags
+    from last_ros.segment.store import path_for
+
+    bag = tmp_path / "bag"
+    shutil.copytree(demo_bag, bag)
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    r = cli("last-segment", str(bag), "--backend", "llm", "--base-url", f"http://127.0.0.1:{port}/v1", "--model",
+            "stand-in", "--cache", str(tmp_path / "cache"), "--no-progress")
+    took = time.monotonic() - t0
+    assert r.returncode == 1 and took < 20, (r.returncode, took, r.stderr[-2000:])
+    assert f"http://127.0.0.1:{port}/v1" in r.stderr and "cannot connect" in r.stderr, r.stderr[-2000:]
+    assert "nothing the LLM did not produce is stored under 'llm'" in r.stderr
+    (mcap,) = find_bags(bag)
+    assert not path_for(mcap, "llm").exists()
+
+
+def test_an_endpoint_that_never_answers_stops_the_run_after_episodes_in_a_row(demos, tmp_path):
+    from last_ros.segment.llm import LLMUnreachable
+    from last_ros.segment.segmenter import NO_REPLY_IN_A_ROW
+
+    with ChatServer(lambda req, n: (503, "overloaded", None)) as server:
+        with pytest.raises(LLMUnreachable, match=rf"no reply to {NO_REPLY_IN_A_ROW} episodes in a row"):
+            run(server, demos * 3, tmp_path, max_retries=0, concurrency=1)
+    assert len(server.requests) == NO_REPLY_IN_A_ROW  # one episode after another, then no more

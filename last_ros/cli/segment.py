@@ -50,7 +50,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     from ..data import BagError, find_bags, load_trajectories
     from ..options import dataclass_from_args
-    from ..segment.llm import LLMConfig
+    from ..segment.llm import LLMConfig, LLMUnreachable
     from ..segment.segmenter import Segmenter, Summary
     from ..segment.store import SegmentationMismatch, Writer
 
@@ -94,13 +94,30 @@ def main(argv=None) -> int:
                 summary.add_stored(record)
     t0 = time.perf_counter()
     bar = Progress(len(todo), f"segmenting ({args.backend})", "ep", not args.no_progress)
-    try:
-        for traj, result in segmenter.segment_all(todo):
+    # An LLM's fallbacks are stored once the endpoint has answered since: a run that stops because it is
+    # gone (LLMUnreachable) stores none of the rules' pieces it fell back to on the way.
+    held = []
+
+    def store(pairs):
+        for traj, result in pairs:
             writers[Path(traj.provenance.bag)].add(traj, result)
             summary.add(traj, result)
+    try:
+        for traj, result in segmenter.segment_all(todo):
+            if result.fallback and args.backend == "llm":
+                held.append((traj, result))
+                bar.set_postfix(fallbacks=summary.fallbacks + len(held))
+            else:
+                store(held + [(traj, result)])
+                held = []
             bar.update(1)
-            if result.fallback:
-                bar.set_postfix(fallbacks=summary.fallbacks)
+        store(held)  # the run ended: they stay marked, and a later run asks them again
+    except LLMUnreachable as exc:
+        segmenter.cancel()
+        print(f"\nlast-segment: {exc}\nstopped: nothing the LLM did not produce is stored under '{name}' "
+              f"({len(held)} episode(s) fallen back to rules on the way left out; the {summary.episodes} stored "
+              "kept); the same command goes on once it answers", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         segmenter.cancel()
         print("\ninterrupted: the episodes done so far are kept; run again to resume", file=sys.stderr)

@@ -46,6 +46,11 @@ class LLMError(RuntimeError):
         self.kind = kind
 
 
+class LLMUnreachable(LLMError):
+    """No endpoint to ask (a refused connection, no such host), or one that has given no reply to many episodes
+    in a row: the run stops at once, naming it, instead of falling back episode by episode."""
+
+
 class _Retry(Exception):
     """A failure worth another attempt (429, 5xx, a timeout, a dropped connection)."""
 
@@ -266,6 +271,9 @@ class ChatClient:
                 raise LLMError("cancelled", f"{cfg.endpoint}: cancelled") from None
             if expired.is_set():
                 raise _Retry(f"no whole reply within {cfg.timeout_s:g} s") from None
+            if isinstance(exc, httpx.ConnectError):  # nothing listens there (or no such host): no retry helps
+                raise LLMUnreachable("unreachable", f"{cfg.endpoint}: cannot connect ({exc}); is the server up, "
+                                                    "and is this its URL (--endpoint)?") from None
             raise _Retry(f"{type(exc).__name__}: {exc}") from None
         finally:
             watchdog.cancel()

@@ -19,11 +19,12 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 from . import prompt, rules, subgoals
-from .llm import ChatClient, LLMConfig, LLMError
+from .llm import ChatClient, LLMConfig, LLMError, LLMUnreachable
 from .parse import parse_reply
 from .pieces import MAX_PIECE, InvalidSegmentation, Piece, check
 
 BACKENDS = ("rules", "llm", "expert")
+NO_REPLY_IN_A_ROW = 8  # episodes in a row the endpoint gave no reply to (it is down, or overloaded): the run stops
 RULES_MODES = ("pieces", "subtasks")  # rules: the prompt's 1-5 action pieces, or whole subtasks
 
 
@@ -44,6 +45,7 @@ class Segmenter:
         self.backend, self.subtasks = backend, rules_mode == "subtasks"
         self.llm = (llm or LLMConfig()) if backend == "llm" else None
         self.client = ChatClient(self.llm) if self.llm else None
+        self.no_reply = 0  # episodes in a row the LLM gave no reply to (NO_REPLY_IN_A_ROW)
 
     @property
     def max_len(self) -> int | None:
@@ -85,8 +87,16 @@ class Segmenter:
         for attempt in range(2):
             try:
                 reply = self.client.complete(messages)
+                self.no_reply = 0
+            except LLMUnreachable:
+                raise
             except LLMError as exc:
                 failures.append(exc.kind)
+                if not attempt and exc.kind != "cancelled":
+                    self.no_reply += 1  # one count per episode; concurrent workers may race it by one
+                    if self.no_reply >= NO_REPLY_IN_A_ROW:
+                        raise LLMUnreachable(exc.kind, f"{self.llm.endpoint}: no reply to {self.no_reply} episodes "
+                                             f"in a row (the last: {exc}); stopping") from None
                 break
             try:
                 pieces = parse_reply(reply)

@@ -83,6 +83,7 @@ class Writer:
                 f"{self.path} was made with other settings ({_diff(existing, settings)}); "
                 f"use another --name, or delete it to redo it")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.new = existing is None  # made by this run: closed with no episode, it goes again (close)
         if existing is None:  # the header whole, or no file at all
             write_whole(self.path, (json.dumps({"settings": settings}) + "\n").encode())
         data = self.path.read_bytes()
@@ -117,7 +118,11 @@ class Writer:
         self.done[record["episode_id"]] = record
 
     def close(self) -> None:
+        """Done writing; a file this run made and stored no episode in is removed (a run that stopped at
+        its first request leaves no segmentation of that name behind)."""
         os.close(self._fd)
+        if self.new and not self.done:
+            self.path.unlink(missing_ok=True)
 
 
 def _diff(a: dict, b: dict) -> str:
