@@ -115,7 +115,8 @@ def test_a_configure_that_fails_after_start_up_is_an_error_and_the_node_lives_on
         failed = lifecycle("configure")  # ros2cli exits 0 either way: its words tell
         assert "Transitioning failed" in failed.stderr, failed.stdout + failed.stderr
         wait_for(lambda: any("has no skills" in x for x in proc.lines), 30, "the configure's error")
-        assert state(node) == "unconfigured" and proc.poll() is None
+        wait_for(lambda: state(node) == "unconfigured", 60, "skill_node unconfigured")  # discovery may lag
+        assert proc.poll() is None
     finally:
         proc.stop()
     line = next(x for x in proc.lines if "has no skills" in x)

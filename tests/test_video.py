@@ -90,3 +90,29 @@ def test_no_such_episode_is_a_clear_error(demo_bag, tmp_path, capsys):
     assert video([str(demo_bag), "--out", str(tmp_path), "--episodes", "99", "--no-progress"]) == 2
     assert "no complete episode 99" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_long_episode_fits_a_minute_faster_then_with_a_marked_cut():
+    """A 2,880-step BossLevel failure made a 12-minute film at 4 fps (issue 40, point 1)."""
+    from last_ros.evaluate.video import MAX_FPS, fit
+
+    frames = [np.full((32, 32, 3), i % 250, np.uint8) for i in range(2881)]
+    same, fps, said = fit(frames[:200], 4.0, 60)
+    assert len(same) == 200 and fps == 4.0 and said == ""  # 50 s at 4 fps: as it was
+    faster, fps, said = fit(frames[:1200], 4.0, 60)
+    assert len(faster) == 1200 and fps == 20.0 and "played at 20 steps/s" in said
+    cut, fps, said = fit(frames, 4.0, 60)
+    assert fps == MAX_FPS and len(cut) / fps <= 61 and cut[0] is frames[0] and cut[-1] is frames[-1]
+    assert "steps 900-1980 cut" in said
+
+
+def test_first_of_films_the_first_success_and_says_there_is_no_failure(demo_bag, tmp_path, capsys):
+    trajs = load_trajectories(demo_bag)
+    assert all(t.success for t in trajs)  # the bot's demonstrations
+    assert video([str(demo_bag), "--out", str(tmp_path), "--first-of", "success,failure", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    (film,) = tmp_path.glob("*.mp4")
+    assert f"video      {film} (the first success)" in out and film.stem.endswith(f"_ep{trajs[0].provenance.episode_id}_success")
+    assert f"no failure among the {len(trajs)} episode(s)" in out
+    with pytest.raises(SystemExit):  # argparse's error, status 2
+        video([str(demo_bag), "--first-of", "wins", "--no-progress"])

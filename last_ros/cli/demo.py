@@ -6,7 +6,7 @@
 4. evaluate both zero-shot on the five evaluation levels through the live
    nodes, env_bridge + skill_node + policy_node + recorder (last-eval),
    beside the pretrained LAST and BC of pretrained/ (trained on the default
-   set), film one pretrained LAST episode (last-video), and print the table
+   set), film the pretrained LAST's first success and first failure (last-video), and print the table
    beside the paper's
 
 Each stage reuses what an earlier run left in --out, so a second run is quick;
@@ -42,7 +42,8 @@ class DemoConfig:
                               "into one skill; 1e-4 keeps 2-3 (seeds 0-2)", flag="--lambda")
     eval_episodes: int = option(5, "evaluation episodes per level")
     eval_max_steps: int = option(128, "step limit of an evaluation episode (0: each level's own, up to 2,880)")
-    pretrained: bool = option(True, "evaluate pretrained/'s LAST and BC beside the demo's own, and film one episode")
+    pretrained: bool = option(True, "evaluate pretrained/'s LAST and BC beside the demo's own, and film the LAST's "
+                                    "first success and first failure")
 
 
 # The checkout's pretrained/ (the package's files are symlinks into it under colcon's --symlink-install).
@@ -134,8 +135,9 @@ def _run(argv=None) -> int:
 
         folder = args.out / "videos"  # removed with the evaluation it films
         if not any(folder.glob("*.mp4")):
-            status = video.main([str(args.out / "eval" / "bags" / "pretrained-last"), "--limit", "1", "--out",
-                                 str(folder), "--no-progress"])
+            # its first success and its first failure, each said as such (never one chosen by outcome silently)
+            status = video.main([str(args.out / "eval" / "bags" / "pretrained-last"), "--first-of",
+                                 "success,failure", "--out", str(folder), "--no-progress"])
             if status:
                 return status
         films = sorted(folder.glob("*.mp4"))
@@ -148,7 +150,8 @@ def _run(argv=None) -> int:
         print(f"{name.upper():<24} {out / 'checkpoint.pt'}, pictures {out}/*.png")
     print(f"{'evaluation':<24} {args.out / 'eval'}/ (table.md, episodes.jsonl, bags/, pictures)")
     for film in films:
-        print(f"{'video':<24} {film}")
+        outcome = "success" if film.stem.endswith("_success") else "failure"
+        print(f"{'video (first ' + outcome + ')':<24} {film}")
     print("\n" + table)
     print(f"\nlast, bc: trained here on {len(trajs)} demonstrations for {args.epochs} epochs, a check that the "
           "pipeline runs, not a result." + (" pretrained-last, pretrained-bc: pretrained/ (82 training levels x 50 "

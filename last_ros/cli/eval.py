@@ -116,7 +116,7 @@ def _videos(results, labels, args: EvalConfig) -> list[Path]:
     against the recorded observations; in-process, from its actions."""
     from ..data import load_trajectories
     from ..evaluate.report import file_name
-    from ..evaluate.video import episode_frames, result_episode, video_name, write_video
+    from ..evaluate.video import episode_frames, fit, result_episode, video_name, write_video
 
     bags = {} if args.in_process else {
         (label, t.provenance.level, t.provenance.seed): t for label in labels
@@ -131,8 +131,9 @@ def _videos(results, labels, args: EvalConfig) -> list[Path]:
         for r in rs:
             key = (method, r.level, r.seed)
             traj = bags[key] if key in bags else result_episode(r)
-            written.append(write_video(episode_frames(traj), args.out / "videos" / file_name(method) /
-                                       video_name(traj, episode_id=False)))
+            frames, fps, _ = fit(episode_frames(traj), 4.0, 60.0)  # a long episode: at most about a minute
+            written.append(write_video(frames, args.out / "videos" / file_name(method) /
+                                       video_name(traj, episode_id=False), fps))
     return written
 
 

@@ -29,6 +29,13 @@ def parse_args(argv=None):
     ap.add_argument("--episodes", default="", metavar="ID,...",
                     help="only these episode ids (as the recorder numbered them; default: every episode)")
     ap.add_argument("--limit", type=int, default=0, help="at most this many videos (0: no limit)")
+    ap.add_argument("--first-of", default="", metavar="OUTCOME,...",
+                    help="film the first episode (in recording order) of each outcome named, success and/or "
+                         "failure, each said as such; the films are chosen by outcome only when asked")
+    ap.add_argument("--max-seconds", type=float, default=60.0,
+                    help="a film lasts at most about this long: a long episode plays faster (up to 30 steps/s), "
+                         "then loses its middle to a marked cut, said in the output (0: no bound; default: "
+                         "%(default)s)")
     ap.add_argument("--gif", action="store_true", help="animated GIFs instead of MP4s (for READMEs and issues)")
     ap.add_argument("--fps", type=float, default=4.0, help="steps per second (default: %(default)s)")
     ap.add_argument("--tile-size", type=int, default=16, help="pixels per grid cell (default: %(default)s)")
@@ -42,7 +49,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     from ..data import BagError, find_bags, load_trajectories
     from ..evaluate.library import skill_labels, skill_library
-    from ..evaluate.video import ReplayMismatch, episode_frames, video_name, write_video
+    from ..evaluate.video import ReplayMismatch, episode_frames, fit, video_name, write_video
     from ..models.checkpoint import CheckpointError
 
     ap, args = parse_args(argv)
@@ -50,8 +57,11 @@ def main(argv=None) -> int:
         wanted = {int(x) for x in args.episodes.split(",") if x.strip()}
     except ValueError:
         ap.error(f"--episodes {args.episodes!r}: expected episode ids, e.g. 0,3,7")
-    if args.fps <= 0 or args.tile_size < 4 or args.limit < 0:
-        ap.error("--fps must be positive, --tile-size at least 4 and --limit not negative")
+    if args.fps <= 0 or args.tile_size < 4 or args.limit < 0 or args.max_seconds < 0:
+        ap.error("--fps must be positive, --tile-size at least 4 and --limit and --max-seconds not negative")
+    outcomes = [o.strip() for o in args.first_of.split(",") if o.strip()]
+    if any(o not in ("success", "failure") for o in outcomes) or len(set(outcomes)) < len(outcomes):
+        ap.error(f"--first-of {args.first_of!r}: success, failure or both")
     if args.demos and not args.checkpoint:
         ap.error("--demos labels a checkpoint's skills: give --checkpoint too")
     try:
@@ -68,18 +78,28 @@ def main(argv=None) -> int:
         print(f"last-video: no complete episode {', '.join(map(str, sorted(missing)))} in "
               f"{', '.join(map(str, args.bags))}", file=sys.stderr)
         return 2
+    firsts = {o: next((t for t in chosen if t.success == (o == "success")), None) for o in outcomes}
+    for o, t in firsts.items():
+        if t is None:  # said, not silently left out
+            print(f"no {o} among the {len(chosen)} episode(s) of {', '.join(map(str, args.bags))}: none filmed")
+    if outcomes:
+        chosen = [t for t in firsts.values() if t is not None]
+        if not chosen:
+            return 0
     chosen = chosen[:args.limit or None]
     if not chosen:
         print(f"last-video: no complete episode in {', '.join(map(str, args.bags))}", file=sys.stderr)
         return 2
     suffix = ".gif" if args.gif else ".mp4"
     bar = Progress(len(chosen), "videos", "ep", not args.no_progress)
-    written, frames, t0 = [], 0, time.perf_counter()
+    written, notes, frames, t0 = [], [], 0, time.perf_counter()
     try:
         for traj in chosen:
             pictures = episode_frames(traj, labels, args.tile_size)
             bag = Path(traj.provenance.bag).parent.name if len(args.bags) > 1 else ""
-            written.append(write_video(pictures, args.out / bag / video_name(traj, suffix), args.fps))
+            pictures, fps, fitted = fit(pictures, args.fps, args.max_seconds)
+            written.append(write_video(pictures, args.out / bag / video_name(traj, suffix), fps))
+            notes.append(fitted)
             frames += len(pictures)
             bar.update(1)
     except ReplayMismatch as exc:
@@ -94,8 +114,10 @@ def main(argv=None) -> int:
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    for path in written:
-        print(f"video      {path}")
+    first = {id(t): o for o, t in firsts.items() if t is not None}
+    for traj, path, note in zip(chosen, written, notes):
+        said = ([f"the first {first[id(traj)]}"] if id(traj) in first else []) + ([note] if note else [])
+        print(f"video      {path}" + (f" ({'; '.join(said)})" if said else ""))
     print(f"videos     {len(written)} episode(s), {frames} frames in {wall:.1f} s ({frames / max(wall, 1e-9):.0f} "
           f"frames/s), every step replayed as recorded" + (f"; skills labelled from {args.checkpoint}" if labels
                                                            else ""))

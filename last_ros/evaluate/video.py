@@ -161,6 +161,31 @@ def write_video(frames: list[np.ndarray], path: Path, fps: float = 4.0) -> Path:
     return path
 
 
+MAX_FPS = 30.0  # the fastest a film plays; past it a long episode loses its middle instead
+
+
+def fit(frames: list[np.ndarray], fps: float, seconds: float) -> tuple[list[np.ndarray], float, str]:
+    """A film of at most about `seconds`: the frames at `fps`, or faster (up to MAX_FPS) where they would run
+    longer, or, past that, the first and last steps with a marked cut between them. (frames, fps, what was
+    done, "" if nothing)."""
+    if not seconds or len(frames) <= fps * seconds:
+        return frames, fps, ""
+    faster = min(MAX_FPS, len(frames) / seconds)
+    if len(frames) <= faster * seconds:
+        return frames, faster, f"played at {faster:.0f} steps/s to last about {seconds:g} s"
+    keep = int(faster * seconds) // 2
+    card = frames[keep].copy()
+    card[:] = (card.astype(np.float32) * 0.25).astype(np.uint8)  # the step after the cut, dimmed, and the note
+    from PIL import Image, ImageDraw
+
+    canvas = Image.fromarray(card)
+    ImageDraw.Draw(canvas).text((8, card.shape[0] // 2), f"... steps {keep}-{len(frames) - keep - 1} cut ...",
+                                fill=(255, 230, 90), font=_font())
+    out = frames[:keep] + [np.asarray(canvas)] * max(1, round(faster)) + frames[-keep:]
+    return out, faster, (f"its first and last {keep} steps at {faster:.0f} steps/s, steps {keep}-"
+                         f"{len(frames) - keep - 1} cut (a marked card), to last about {seconds:g} s")
+
+
 def result_episode(result, episode_id: int = 0) -> Trajectory:
     """An in-process evaluation episode (rollout.EpisodeResult) as a Trajectory to film: its actions,
     skills and outcome, and no recorded observations to check (the simulator made them here)."""
