@@ -5,6 +5,7 @@ one graph keep to their own runs."""
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -55,6 +56,23 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
     for name in ("success", "episode_last", "transitions_last", "episode_bc"):
         assert (out / f"{name}.png").read_bytes()[:8] == PNG
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["bc", "last"]
+    # every bag opens in the Foxglove layout written beside it: each topic a panel names is one of the bag's,
+    # with messages (the frames too, under --render); before, the layout named /e0/* whatever the bag held
+    from mcap.reader import make_reader
+
+    for layout in (out / "bags").glob("*/w*/foxglove_layout.json"):
+        (mcap,) = layout.parent.glob("*.mcap")
+        with open(mcap, "rb") as f:
+            summary = make_reader(f).get_summary()
+        counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
+        text = layout.read_text()
+        named = {v for v in re.findall(r'"(/[^"]+?)(?:\.[a-z_]+)?"', text) if v.rsplit("/", 1)[-1] in
+                 ("image", "skill", "termination", "action", "mission", "observation")}
+        skills = layout.parent.parent.name != "bc"  # BC has no skill node: its skill panels stay empty
+        assert named and all(t in counts and (counts[t] > 0 or not skills and t.rsplit("/", 1)[-1] in (
+            "skill", "termination")) for t in named), (layout, named, counts)
+        assert "/e0/" not in text
+    assert len(list((out / "bags").glob("*/w*/foxglove_layout.json"))) == 4  # two checkpoints, two workers
     # one policy_node per worker played both checkpoints, BC's swapped in through its lifecycle; the skill
     # node, which BC has no use for, was left unconfigured
     assert not list((out / "bags" / "bc" / "logs").glob("*_node_*.log"))

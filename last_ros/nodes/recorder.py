@@ -23,6 +23,21 @@ from ..data.writer import BagWriter
 from ._common import ANY, LastNode, ParameterError, qos_profile, main as node_main
 
 
+LAYOUT = "foxglove_layout.json"  # written beside each bag: the eval layout with this bag's topic names
+
+
+def foxglove_layout() -> str | None:
+    """The text of the package's Foxglove layout: from its installed share folder, else the source tree."""
+    candidates = [Path(__file__).resolve().parents[2] / "viewers" / "foxglove_eval_layout.json"]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.insert(0, Path(get_package_share_directory("last_ros")) / "viewers" / "foxglove_eval_layout.json")
+    except (ImportError, LookupError, ValueError):
+        pass
+    return next((c.read_text() for c in candidates if c.is_file()), None)
+
+
 class Recorder(LastNode):
     NAME = "recorder"
     PARAMETERS = {
@@ -258,6 +273,17 @@ class Recorder(LastNode):
         except OSError as exc:
             self._cannot_write(exc)
 
+    def _write_layout(self) -> None:
+        """viewers/foxglove_eval_layout.json beside the bag, its topics renamed to this recording's namespace
+        (the file names /e0/...), so the bag opens in Foxglove with every panel filled."""
+        namespace = self.resolve_topic_name(contract.OBSERVATION).rsplit("/", 1)[0]
+        text = foxglove_layout()
+        if text is None:
+            self.get_logger().warning("no viewers/foxglove_eval_layout.json found (package share or source tree): "
+                                      "no layout written beside the bag")
+            return
+        (self.folder / LAYOUT).write_text(text.replace('"/e0/', f'"{namespace}/').replace("(/e0/", f"({namespace}/"))
+
     def _finish(self):
         if self.early:  # no observation ever named the run: kept as they came, none is anyone's episode
             for topic, name, kind, data, msg, t_ns in self.early:
@@ -270,6 +296,7 @@ class Recorder(LastNode):
             self.get_logger().info(f"nothing recorded: no bag written to {self.folder}")
             return
         info = self.bag.close()
+        self._write_layout()
         for episode_id, (last, actions, skills, _) in sorted(self.pending.items()):
             gaps = [] if last is None else [s for s in range(last) if s not in actions]
             missing = ("its end" if last is None else f"actions at steps {gaps}" if gaps else
