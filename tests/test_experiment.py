@@ -207,12 +207,13 @@ def test_a_signal_stops_the_experiments_jobs_and_a_rerun_resumes(tmp_path):
     proc = sp.Popen(cmd, stdout=sp.PIPE, stderr=sp.STDOUT, text=True)
     lines = []
     try:
-        for line in proc.stdout:  # read until its first training job has started
+        for line in proc.stdout:  # read until its first training job has started: the line names its pid
             lines.append(line)
             if "start train" in line:
                 break
+        job = int(line.rsplit("(pid ", 1)[1].rstrip(")\n"))
         jobs = sp.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
-        assert jobs, "".join(lines)
+        assert str(job) in jobs, "".join(lines)  # the child itself, not a line printed before it
         proc.send_signal(signal.SIGTERM)
         out = proc.communicate(timeout=90)[0]
     finally:

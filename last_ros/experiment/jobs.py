@@ -60,12 +60,12 @@ class Jobs:
         if prepare is not None:
             prepare()
         env = {**os.environ, "OMP_NUM_THREADS": self.threads, "MKL_NUM_THREADS": self.threads}
-        say(f"start {name}")
         out = open(log, "a")  # appended: what an earlier sitting's run of the job printed is kept
         out.write(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} last-experiment: {name}\n")
         out.flush()
         proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env, pass_fds=(lock.fileno(),))
         out.close()  # the child has its own
+        say(f"start {name} (pid {proc.pid})")  # once it exists: a reader may take the line for the process
         self.running.append((name, proc, time.perf_counter(), log, done, lock))
 
     def _reap(self, block: bool = True) -> None:
