@@ -377,6 +377,7 @@ def test_collection_over_the_graph_feeds_the_learner_and_the_skill_nodes_follow_
     (["--device", "tpu"], "--device tpu: not a torch device"),
     (["--window", "-1"], "--window -1: must be >= 0"),
     (["--update-span", "32"], "--update-span 32: spans of episodes are for --tune all"),
+    ([], "none.pt: no such checkpoint"),  # it left --out holding only .lock (issue 40, point 7)
 ])
 def test_impossible_rl_settings_are_refused_before_anything_runs(flags, says, tmp_path):
     r = cli("last-rl", "--checkpoint", tmp_path / "none.pt", "--level", "BabyAI-GoToLocal-v0", "--out", tmp_path / "o",

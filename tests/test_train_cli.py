@@ -154,8 +154,16 @@ def test_every_method_trains_under_ddp_and_a_resumed_ddp_run_matches_an_uninterr
 
 
 def test_unsegmented_bags_and_bad_devices_are_clear_errors(demo_bag, tmp_path):
-    r = cli("last-train", demo_bag, "--out", tmp_path / "x", "--no-progress")
-    assert r.returncode == 2 and "segmentation/rules.jsonl: missing; run `last-segment" in r.stderr
+    import shutil
+
+    rec = tmp_path / "rec4"  # two bags: the advice names the folder given, not the first bag's (issue 40, 7)
+    for w in ("w0", "w1"):
+        shutil.copytree(demo_bag, rec / w)
+    r = cli("last-train", rec, "--out", tmp_path / "x", "--no-progress")
+    assert r.returncode == 2 and "segmentation/rules.jsonl: missing; run `last-segment " f"{rec}`, then this again" \
+        in r.stderr, r.stderr
+    r = cli("last-train", rec, "--segmentation", "llm", "--out", tmp_path / "y", "--no-progress")
+    assert r.returncode == 2 and f"run `last-segment {rec} --backend llm`" in r.stderr, r.stderr
     if not torch.cuda.is_available():
         r = cli("last-train", demo_bag, "--device", "cuda")
         assert r.returncode == 2 and "CUDA is not available" in r.stderr

@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     if not args.bags:
         ap.error("give at least one bag folder")
     from ..data import BagError
-    from ..segment.store import SegmentationMismatch
+    from ..segment.store import SegmentationMismatch, segment_command
     from ..models.checkpoint import CheckpointError, device_problem, load_checkpoint
     from ..tvi.train import TrainConfig, train
     from ..options import dataclass_from_args
@@ -60,7 +60,10 @@ def main(argv=None) -> int:
     try:
         result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)
     except (BagError, SegmentationMismatch, CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
-        print(f"last-train: {exc}", file=sys.stderr)
+        missing = getattr(exc, "missing", None)  # a segmentation not stored: segment every bag given, not one
+        text = (f"{str(exc).split('; run ')[0]}; run `{segment_command(args.bags, missing)}`, then this again"
+                if missing else str(exc))
+        print(f"last-train: {text}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # a checkpoint is written whole or not at all: what is there is whole
         ckpt = Path(cfg.out) / "checkpoint.pt"

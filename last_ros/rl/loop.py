@@ -115,9 +115,9 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     times}."""
     tune = resolved_tune(cfg)  # before --out is made: contradictory settings leave nothing behind
     out = Path(cfg.out)
+    ckpt = Checkpoint(cfg.checkpoint, cfg.device, window=cfg.window or None)  # a bad one: --out is not made
     held = hold(out, "last-rl")  # noqa: F841 (held while this runs: a second last-rl on it is refused)
     torch.manual_seed(cfg.seed)
-    ckpt = Checkpoint(cfg.checkpoint, cfg.device, window=cfg.window or None)
     if cfg.graph and cfg.method != "hierarchical":
         raise ValueError("--graph runs skill nodes: it needs --method hierarchical")
     start, kept, prior = _policy_and_prior(cfg, ckpt)

@@ -130,12 +130,20 @@ def _diff(a: dict, b: dict) -> str:
     return "; ".join(f"{k}: {a.get(k)!r} there, {b.get(k)!r} now" for k in keys if a.get(k) != b.get(k))
 
 
+def segment_command(paths, name: str) -> str:
+    """The last-segment command that stores the segmentation `name` beside the bags at `paths`."""
+    how = {"rules": "", "llm": " --backend llm", "expert": " --backend expert", "subtasks": " --rules subtasks"}
+    return f"last-segment {' '.join(map(str, paths))}" + how.get(name, f" --name {name}")
+
+
 def attach(trajs: list, mcap: str | Path, name: str, settings_seen: dict) -> None:
     """Set beta_bar and g on `trajs` (all from `mcap`) from the stored segmentation `name`."""
     settings, entries = load(mcap, name)
     path = path_for(mcap, name)
     if settings is None:
-        raise SegmentationMismatch(f"{path}: missing; run `last-segment {Path(mcap).parent} --name {name}`")
+        exc = SegmentationMismatch(f"{path}: missing; run `{segment_command([Path(mcap).parent], name)}`")
+        exc.missing = name  # the caller may name every bag it was given instead (cli/train)
+        raise exc
     first = settings_seen.setdefault("settings", (settings, path))
     if first[0] != settings:
         raise SegmentationMismatch(f"segmentations '{name}' were made with different settings: {first[1]} and "
