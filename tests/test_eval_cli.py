@@ -44,6 +44,11 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
         for field in ("actions", "skills", "betas", "success", "steps", "mission"):
             assert g[key][field] == i[key][field], (key, field)
     assert {m for m, _, _ in g} == {"last", "bc"}
+    # each graph row names its bag and the recorder's episode id there, for last-video --episodes (issue 40, 6)
+    for r in g.values():
+        traj = next(t for t in load_trajectories(r["bag"]) if t.provenance.episode_id == r["episode_id"])
+        assert (traj.provenance.level, traj.provenance.seed) == (r["level"], r["seed"])
+    assert all(r["episode_id"] == -1 and r["bag"] == "" for r in i.values())
     last = [r for k, r in g.items() if k[0] == "last"]
     assert all(r["skills_used"] and r["switches"] == sum(r["betas"][1:]) for r in last)
     seeds = {lv: sorted(s for m, level, s in g if level == lv and m == "bc") for lv in (EVAL_LEVEL,)}

@@ -269,4 +269,5 @@ def result_of(traj, label: str) -> EpisodeResult:
     betas = traj.betas.astype(int).tolist() if traj.betas is not None else []
     return EpisodeResult(label, traj.provenance.level, int(traj.provenance.seed), traj.success, len(traj),
                          float(traj.rewards[-1]) if len(traj.rewards) else 0.0, bool(traj.truncated), traj.goal,
-                         traj.actions.tolist(), skills, betas)
+                         traj.actions.tolist(), skills, betas, bag=traj.provenance.bag,
+                         episode_id=int(traj.provenance.episode_id))

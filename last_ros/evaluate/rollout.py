@@ -34,6 +34,8 @@ class EpisodeResult:
     betas: list[int] = field(default_factory=list)  # beta_t per step
     trace: dict | None = field(default=None, repr=False, compare=False)  # run_episodes(trace=True): for replay
     starved: bool = False  # on the graph: truncated because no action came in time (the nodes, not the model)
+    bag: str = ""  # on the graph: the bag file that holds it, and the recorder's episode id there, for
+    episode_id: int = -1  # `last-video <bag> --episodes <id>`
 
     @property
     def skills_used(self) -> list[int]:
