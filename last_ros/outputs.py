@@ -12,6 +12,7 @@ import fcntl
 import os
 import shutil
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 
@@ -32,6 +33,17 @@ def try_lock(path: Path):
     return f
 
 
+CLOSING_S = 30  # how long hold() waits for the children of a holder that has ended
+
+
+def _alive(holder: str) -> bool:
+    """Whether the process a lock file names ("tool (pid N)") is running (True where none is named)."""
+    import re
+
+    m = re.search(r"\(pid (\d+)\)", holder)
+    return m is None or os.path.exists(f"/proc/{m.group(1)}")
+
+
 def hold(out: Path, tool: str):
     """Hold the folder `out` (made if missing) for this process, until it ends: FolderInUse naming the
     holder if another process holds it. Keep the returned file open while writing there. Temporary files
@@ -39,9 +51,16 @@ def hold(out: Path, tool: str):
     out.mkdir(parents=True, exist_ok=True)
     path = out / ".lock"
     f = try_lock(path)
+    deadline = time.monotonic() + CLOSING_S
+    while f is None and not _alive(path.read_text()) and time.monotonic() < deadline:
+        # the holder has ended and only its children hold the lock (nodes of a stopped sitting, closing their
+        # bags; they stop once their parent is gone): a rerun right after Ctrl-C waits for them, not refused
+        time.sleep(0.2)
+        f = try_lock(path)
     if f is None:
         holder = path.read_text().strip() or "another process"
-        raise FolderInUse(f"{out}: in use by {holder}; wait for it to end, or use another --out")
+        gone = "" if _alive(holder) else f" (ended; its children still hold it after {CLOSING_S} s)"
+        raise FolderInUse(f"{out}: in use by {holder}{gone}; wait for it to end, or use another --out")
     f.truncate(0)
     f.write(f"{tool} (pid {os.getpid()})\n")
     f.flush()
