@@ -1,7 +1,7 @@
 """The nodes driven as a ROS 2 engineer drives them: the real Jazzy `ros2` command line (a system ROS 2, or the
 wheels of ../shared/ros2cli that `./last` installs), on real processes. Skipped, saying why, where no `ros2`
-is found. Every call passes --no-daemon (a ros2 daemon would outlive the test run) and a --spin-time long enough for its
-own node to discover the others on a loaded machine."""
+is found. Every call passes --no-daemon (a ros2 daemon would outlive the test run) and a short --spin-time, again until its
+own node has discovered the one it names (`found`)."""
 
 import shutil
 import subprocess
@@ -21,8 +21,20 @@ def ros2(*args, timeout: float = 60) -> subprocess.CompletedProcess:
 
 
 def state(node: str) -> str:
-    r = ros2("lifecycle", "get", "--no-daemon", "--spin-time", "2", node)
+    r = ros2("lifecycle", "get", "--no-daemon", "--spin-time", "1", node)
     return r.stdout.split(" [")[0].strip() if r.returncode == 0 else ""
+
+
+def found(*args) -> subprocess.CompletedProcess:
+    """`ros2 <args>` (a verb that takes --no-daemon and --spin-time) with a one-second discovery, again until its
+    node found the one it names: a longer fixed spin costs every call its full length."""
+    last = []
+
+    def answered():
+        last[:] = [ros2(*args[:2], "--no-daemon", "--spin-time", "1", *args[2:])]
+        return "Node not found" not in last[0].stdout + last[0].stderr
+    wait_for(answered, 60, " ".join(args))
+    return last[0]
 
 
 @pytest.mark.parametrize("start", ["active", "unconfigured"])
@@ -34,7 +46,7 @@ def test_shutdown_from_any_state_ends_the_node(checkpoints, start):
     proc = NodeProcess(name, ns, {"checkpoint": str(checkpoints["last"]), "autostart": start == "active"})
     try:
         wait_for(lambda: state(f"{ns}/{name}") == start, 120, f"{name} {start}")
-        r = ros2("lifecycle", "set", "--no-daemon", "--spin-time", "5", f"{ns}/{name}", "shutdown")
+        r = found("lifecycle", "set", f"{ns}/{name}", "shutdown")
         assert r.returncode == 0 and "Transitioning successful" in r.stdout, r.stdout + r.stderr
         assert proc.wait(30) == 0, proc.lines[-5:]
     finally:
@@ -101,10 +113,10 @@ def test_a_configure_that_fails_after_start_up_is_an_error_and_the_node_lives_on
     proc = NodeProcess("skill_node", "/cf", {"checkpoint": str(checkpoints["last"])})
 
     def lifecycle(transition):
-        return ros2("lifecycle", "set", "--no-daemon", "--spin-time", "5", node, transition)
+        return found("lifecycle", "set", node, transition)
 
     def param_set(path):
-        return ros2("param", "set", "--no-daemon", "--spin-time", "5", node, "checkpoint", str(path))
+        return found("param", "set", node, "checkpoint", str(path))
     try:
         wait_for(lambda: state(node) == "active", 120, "skill_node active")
         refused = param_set(checkpoints["bc"])
@@ -170,7 +182,7 @@ def test_eval_launch_with_autostart_false_waits_for_its_transitions(checkpoints,
         assert launch.poll() is None and not bag.exists()  # nothing plays before they are up
         for transition in ("configure", "activate"):
             for n in nodes:
-                r = ros2("lifecycle", "set", "--no-daemon", "--spin-time", "5", n, transition)
+                r = found("lifecycle", "set", n, transition)
                 assert "Transitioning successful" in r.stdout, (n, transition, r.stdout + r.stderr)
         out, _ = launch.communicate(timeout=240)
     finally:
