@@ -291,28 +291,27 @@ def test_a_forged_observation_fails_the_evaluation_instead_of_passing_as_a_succe
     from last_ros.nodes._common import qos_profile
     from last_ros_msgs.msg import Observation
 
-    seeds = eval_seeds(EVAL_LEVEL, 2)
-    want = cli("last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "2", "--in-process",
+    want = cli("last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "4", "--in-process",
                "--no-progress", "--out", str(tmp_path / "local"))
     assert want.returncode == 0 and all(r["steps"] > 1 for r in _rows(tmp_path / "local").values())
     out, forged = tmp_path / "eval", []
     with spinning("/forge/w0", "forger") as node:
         pub = node.create_publisher(Observation, "observation", qos_profile("observation"))
 
-        def forge(msg):  # at the first step of the first episode: its end, a success, under the run's own id
-            if msg.step == 0 and not forged:
+        def forge(msg):  # at the first step of an episode: its end, a success, under the run's own id (the
+            if msg.step == 0 and not forged:  # first this node sees: the bridge does not wait for it)
                 forged.append(Observation(episode_id=msg.episode_id, step=1, run_id=msg.run_id, level=msg.level,
                                           seed=msg.seed, image=msg.image, direction=msg.direction, last_action=2,
                                           mission=msg.mission, reward=1.0, terminated=True))
                 pub.publish(forged[-1])
         node.create_subscription(Observation, "observation", forge, qos_profile("observation"))
-        proc = subprocess.run(["last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "2",
+        proc = subprocess.run(["last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "4",
                                "--namespace", "/forge", "--action-timeout", "3", "--no-progress", "--out", str(out)],
                               capture_output=True, text=True, timeout=300)
     assert forged, proc.stderr[-2000:]
     assert proc.returncode == 1, proc.stdout + proc.stderr[-2000:]
     assert "recorded episode(s) disagree with their bridge's own account" in proc.stderr, proc.stderr[-2000:]
-    assert f"episode 0 ({EVAL_LEVEL} seed {seeds.start})" in proc.stderr, proc.stderr[-2000:]
+    assert f"episode {forged[0].episode_id} ({EVAL_LEVEL} seed {forged[0].seed})" in proc.stderr, proc.stderr[-2000:]
     assert not (out / "table.md").exists()  # no figure from a forged recording
     assert list((out / "bags" / "last").glob("w0/*.mcap"))  # and what was recorded is kept, to look at
 

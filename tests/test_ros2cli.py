@@ -37,13 +37,12 @@ def found(*args) -> subprocess.CompletedProcess:
     return last[0]
 
 
-@pytest.mark.parametrize("start", ["active", "unconfigured"])
-def test_shutdown_from_any_state_ends_the_node(checkpoints, start):
+def test_shutdown_from_active_ends_the_node(checkpoints):
     """`ros2 lifecycle set <node> shutdown` gave `finalized [4]`, yet the node kept its topics and answered
-    observations (issue 39, point 1). Now it takes down what it made, frees its model and exits 0."""
-    ns = f"/lc_{start}"
-    name = "skill_node" if start == "active" else "policy_node"
-    proc = NodeProcess(name, ns, {"checkpoint": str(checkpoints["last"]), "autostart": start == "active"})
+    observations (issue 39, point 1). Now it takes down what it made, frees its model and exits 0 (from
+    unconfigured too: the next test)."""
+    ns, name, start = "/lc_active", "skill_node", "active"
+    proc = NodeProcess(name, ns, {"checkpoint": str(checkpoints["last"])})
     try:
         wait_for(lambda: state(f"{ns}/{name}") == start, 120, f"{name} {start}")
         r = found("lifecycle", "set", f"{ns}/{name}", "shutdown")
@@ -108,7 +107,8 @@ def test_eval_launch_plays_its_episodes_into_its_bag(checkpoints, tmp_path):
 def test_a_configure_that_fails_after_start_up_is_an_error_and_the_node_lives_on(checkpoints):
     """`ros2 param set` of the checkpoint is refused while active, with the reason; swapped in the right
     order to a BC checkpoint, which has no skills, the configure fails: logged ERROR, not FATAL (before: FATAL,
-    though the node lives on), and the node stays, unconfigured, ready for another (issue 39, point 6)."""
+    though the node lives on), and the node stays, unconfigured, ready for another (issue 39, point 6), until
+    it is shut down from there."""
     node = "/cf/skill_node"
     proc = NodeProcess("skill_node", "/cf", {"checkpoint": str(checkpoints["last"])})
 
@@ -129,10 +129,13 @@ def test_a_configure_that_fails_after_start_up_is_an_error_and_the_node_lives_on
         wait_for(lambda: any("has no skills" in x for x in proc.lines), 30, "the configure's error")
         wait_for(lambda: state(node) == "unconfigured", 60, "skill_node unconfigured")  # discovery may lag
         assert proc.poll() is None
+        # and shut down from unconfigured, it exits too
+        assert "Transitioning successful" in lifecycle("shutdown").stdout and proc.wait(30) == 0
     finally:
         proc.stop()
     line = next(x for x in proc.lines if "has no skills" in x)
     assert "[ERROR]" in line and "[FATAL]" not in line, line
+    assert any("shut down from unconfigured: finalized, exiting" in x for x in proc.lines), proc.lines[-5:]
 
 
 def test_the_image_names_its_frame(tmp_path):
