@@ -102,6 +102,11 @@ def main(argv=None) -> int:
 SETTINGS = "record.json"  # what a recording was asked for: a later sitting of the same command resumes it
 
 
+def account_path(out: Path, bag: str) -> Path:
+    """Where the bridge that played the bag folder `out`/`bag` keeps its account (data/account.py)."""
+    return out / "logs" / f"{bag}.account.jsonl"
+
+
 def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget) -> tuple[list[dict], int]:
     """What each worker still has to record, and how many episodes earlier sittings recorded.
 
@@ -128,8 +133,8 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
         bags = defaultdict(list)
         for t in trajs:
             bags[Path(t.provenance.bag).parent.name].append(t)
-        if problems := audit([(bag, ts, out / "logs" / f"{bag}.account.jsonl") for bag, ts in sorted(bags.items())
-                              if (out / "logs" / f"{bag}.account.jsonl").is_file()], whole=False):
+        if problems := audit([(bag, ts, account_path(out, bag)) for bag, ts in sorted(bags.items())
+                              if account_path(out, bag).is_file()], whole=False):
             raise ValueError(f"{out}: {problems}\nIt is not resumed: record it again (another --out)")
         for t in trajs:
             lv, seed, where = t.provenance.level, t.provenance.seed, f"{t.provenance.bag} episode {t.provenance.episode_id}"
@@ -219,14 +224,14 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
             started.append(NodeProcess("env_bridge", ns, {
                 "driver": "expert", "levels": todo["levels"], "episodes": todo["episodes"], "seed": todo["seeds"],
                 "seed_stride": workers, "expert_budget": expert_budget, "wait_for_subscribers": 1, "run_id": run_id,
-                "account": str(logs / f"{todo['bag']}.account.jsonl"),
+                "account": str(account_path(out, todo["bag"])),
             }, logs / f"env_bridge_w{w}.log", bridge_line, env, pass_fds=(held.fileno(),)))
             pairs.append((w, started[-1], started[-2], todo["bag"]))
         for w, bridge, rec, _ in pairs:
             say = lambda text: bar.write(f"{text}; logs in {logs}")  # noqa: E731
             status = max(status, finish_pair(bridge, rec, lambda: done[w], say))
         # what was recorded against what the bridges played: a forged or lost message fails the sitting
-        if problems := audit([(bag, load_trajectories(out / bag), logs / f"{bag}.account.jsonl")
+        if problems := audit([(bag, load_trajectories(out / bag), account_path(out, bag))
                               for *_, bag in pairs if (out / bag).exists()]):
             bar.write(f"last-record: {problems}")
             status = max(status, 1)

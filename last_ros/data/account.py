@@ -19,12 +19,17 @@ from pathlib import Path
 import numpy as np
 
 
+def _feed(h, image, direction: int) -> None:
+    """One observation into an episode's digest: its 7x7x3 grid, then its direction."""
+    h.update(np.ascontiguousarray(image, np.uint8).tobytes())
+    h.update(bytes([int(direction)]))
+
+
 def observation_digest(images, directions) -> str:
-    """sha256 over an episode's observations in order: each step's 7x7x3 grid and its direction."""
+    """sha256 over an episode's observations in order (the bridge's Account takes it step by step)."""
     h = hashlib.sha256()
     for image, direction in zip(images, directions):
-        h.update(np.ascontiguousarray(image, np.uint8).tobytes())
-        h.update(bytes([int(direction)]))
+        _feed(h, image, direction)
     return h.hexdigest()[:32]
 
 
@@ -40,19 +45,18 @@ class Account:
 
     def begin(self, episode_id: int, level: str, seed: int) -> None:
         self.episode = {"episode_id": int(episode_id), "level": level, "seed": int(seed), "actions": []}
-        self.images, self.directions = [], []
+        self.seen = hashlib.sha256()  # observation_digest's, fed as the steps come
 
     def step(self, image, direction: int, action: int | None = None) -> None:
         """An observation the environment gave; `action`: the one applied to reach it (None at reset)."""
         if action is not None:
             self.episode["actions"].append(int(action))
-        self.images.append(np.asarray(image, np.uint8).copy())
-        self.directions.append(int(direction))
+        _feed(self.seen, image, direction)
 
     def end(self, reward: float, terminated: bool, truncated: bool) -> None:
         ep, self.episode = self.episode, None
         ep.update(reward=float(np.float32(reward)), terminated=bool(terminated), truncated=bool(truncated),
-                  observations=observation_digest(self.images, self.directions))
+                  observations=self.seen.hexdigest()[:32])
         self.file.write(json.dumps(ep) + "\n")
         self.file.flush()
 
@@ -113,6 +117,10 @@ def _short(value) -> str:
     return repr(value)
 
 
+def listed(lines: list[str], most: int = 5) -> str:
+    """The first `most` of `lines`, each on a line of its own, indented, and "..." where there are more."""
+    return "\n  " + "\n  ".join(lines[:most]) + ("\n  ..." if len(lines) > most else "")
+
 
 def audit(recordings, whole: bool = True) -> str:
     """Recordings, each (its name, its trajectories, its bridge's account file), against their accounts: ""
@@ -122,5 +130,4 @@ def audit(recordings, whole: bool = True) -> str:
     if not problems:
         return ""
     return (f"{len(problems)} recorded episode(s) disagree with their bridge's own account (a message on the "
-            "graph that was not the bridge's, a lost one, or a bag changed since):\n  " + "\n  ".join(problems[:5])
-            + ("\n  ..." if len(problems) > 5 else ""))
+            "graph that was not the bridge's, a lost one, or a bag changed since):" + listed(problems))

@@ -21,7 +21,7 @@ from collections import Counter
 from pathlib import Path
 
 from ..data import load_trajectories
-from ..data.account import audit
+from ..data.account import audit, listed
 from ..models.checkpoint import file_digest
 from ..nodes.processes import BRIDGE_STALL_S, RECORDED, STARVED, NodeProcess, finish_pair, stop_after_interrupt
 from .rollout import EpisodeResult
@@ -258,9 +258,8 @@ def played_by_others(trajs, checkpoint: Path) -> str:
     if not wrong:
         return ""
     named = [f"episode {t.provenance.episode_id} ({t.provenance.level} seed {t.provenance.seed}): "
-             f"{', '.join(t.models) or 'no model named'}" for t in wrong[:5]]
-    return (f"{len(wrong)} of {len(trajs)} episodes were played by another model than {checkpoint} ({want}):\n  "
-            + "\n  ".join(named) + ("\n  ..." if len(wrong) > 5 else ""))
+             f"{', '.join(t.models) or 'no model named'}" for t in wrong]
+    return f"{len(wrong)} of {len(trajs)} episodes were played by another model than {checkpoint} ({want}):" + listed(named)
 
 
 def result_of(traj, label: str) -> EpisodeResult:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..data.account import observation_digest
 from ..models.checkpoint import checkpoint
 from ..options import differences
 
@@ -77,16 +78,15 @@ def data_digests(trajs, train_keys, val_keys) -> dict[str, str]:
             h.update(np.asarray(t.beta_bar, bool).tobytes() + "\0".join(t.g or []).encode())
         return h.digest()
 
-    def seen(t) -> bytes:
-        h = hashlib.sha256(one(t) + f"{t.goal}\0{int(t.terminated)}{int(t.truncated)}".encode())
-        for part in (t.images, t.directions, t.final_image, [t.final_direction or 0]):
-            h.update(np.asarray(part, np.uint8).tobytes())
+    def seen(t, first: bytes) -> bytes:  # `first`: one(t)
+        observed = observation_digest([*t.images, t.final_image], [*t.directions, t.final_direction or 0])
+        h = hashlib.sha256(first + f"{t.goal}\0{int(t.terminated)}{int(t.truncated)}\0{observed}".encode())
         h.update(np.asarray(t.rewards, np.float32).tobytes())
         return h.digest()
 
+    firsts = {t.key: one(t) for t in trajs}
     out = {}
-    for suffix, digest in (("", one), ("_obs", seen)):
-        per = {t.key: digest(t) for t in trajs}
+    for suffix, per in (("", firsts), ("_obs", {t.key: seen(t, firsts[t.key]) for t in trajs})):
         out.update({name + suffix: hashlib.sha256(b"".join(sorted(per[k] for k in keys))).hexdigest()
                     for name, keys in (("train", train_keys), ("val", val_keys))})
     return out
