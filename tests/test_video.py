@@ -116,3 +116,19 @@ def test_first_of_films_the_first_success_and_says_there_is_no_failure(demo_bag,
     assert f"no failure among the {len(trajs)} episode(s)" in out
     with pytest.raises(SystemExit):  # argparse's error, status 2
         video([str(demo_bag), "--first-of", "wins", "--no-progress"])
+
+
+def test_a_success_under_a_step_cap_replays_under_that_cap(demo_bag, tmp_path, capsys):
+    """The demo filmed its first success (evaluated at --eval-max-steps 128) and failed: BabyAI pays
+    1 - 0.9 * steps / max_steps, and the replay used the level's own limit. last-video --max-steps (and
+    last-eval --videos, the demo) replay under the cap the episodes were played with."""
+    import numpy as np
+
+    traj = next(t for t in load_trajectories(demo_bag) if len(t) > 4 and t.success)
+    cap = len(traj) + 10
+    rewards = traj.rewards.copy()
+    rewards[-1] = np.float32(1 - 0.9 * len(traj) / cap)  # what the bridge recorded under that cap
+    capped = dataclasses.replace(traj, rewards=rewards)
+    with pytest.raises(ReplayMismatch, match="the replayed reward is"):
+        replay_frames(capped)
+    assert len(replay_frames(capped, max_steps=cap)) == len(traj) + 1

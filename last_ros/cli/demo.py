@@ -137,7 +137,8 @@ def _run(argv=None) -> int:
         if not any(folder.glob("*.mp4")):
             # its first success and its first failure, each said as such (never one chosen by outcome silently)
             status = video.main([str(args.out / "eval" / "bags" / "pretrained-last"), "--first-of",
-                                 "success,failure", "--out", str(folder), "--no-progress"])
+                                 "success,failure", "--max-steps", str(args.eval_max_steps), "--out", str(folder),
+                                 "--no-progress"])
             if status:
                 return status
         films = sorted(folder.glob("*.mp4"))

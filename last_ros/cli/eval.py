@@ -131,7 +131,7 @@ def _videos(results, labels, args: EvalConfig) -> list[Path]:
         for r in rs:
             key = (method, r.level, r.seed)
             traj = bags[key] if key in bags else result_episode(r)
-            frames, fps, _ = fit(episode_frames(traj), 4.0, 60.0)  # a long episode: at most about a minute
+            frames, fps, _ = fit(episode_frames(traj, max_steps=args.max_steps or None), 4.0, 60.0)  # <= ~1 min
             written.append(write_video(frames, args.out / "videos" / file_name(method) /
                                        video_name(traj, episode_id=False), fps))
     return written

@@ -39,6 +39,9 @@ def parse_args(argv=None):
     ap.add_argument("--gif", action="store_true", help="animated GIFs instead of MP4s (for READMEs and issues)")
     ap.add_argument("--fps", type=float, default=4.0, help="steps per second (default: %(default)s)")
     ap.add_argument("--tile-size", type=int, default=16, help="pixels per grid cell (default: %(default)s)")
+    ap.add_argument("--max-steps", type=int, default=0,
+                    help="the step limit the episodes were played under (last-eval --max-steps), which a success's "
+                         "reward depends on; 0: each level's own (default: %(default)s)")
     ap.add_argument("--checkpoint", default="", help="the checkpoint that drove the episodes: labels its skills")
     ap.add_argument("--demos", nargs="*", type=Path, default=[],
                     help="with --checkpoint: the demonstrations its skill library is read from")
@@ -57,8 +60,9 @@ def main(argv=None) -> int:
         wanted = {int(x) for x in args.episodes.split(",") if x.strip()}
     except ValueError:
         ap.error(f"--episodes {args.episodes!r}: expected episode ids, e.g. 0,3,7")
-    if args.fps <= 0 or args.tile_size < 4 or args.limit < 0 or args.max_seconds < 0:
-        ap.error("--fps must be positive, --tile-size at least 4 and --limit and --max-seconds not negative")
+    if args.fps <= 0 or args.tile_size < 4 or args.limit < 0 or args.max_seconds < 0 or args.max_steps < 0:
+        ap.error("--fps must be positive, --tile-size at least 4 and --limit, --max-seconds and --max-steps not "
+                 "negative")
     outcomes = [o.strip() for o in args.first_of.split(",") if o.strip()]
     if any(o not in ("success", "failure") for o in outcomes) or len(set(outcomes)) < len(outcomes):
         ap.error(f"--first-of {args.first_of!r}: success, failure or both")
@@ -95,7 +99,7 @@ def main(argv=None) -> int:
     written, notes, frames, t0 = [], [], 0, time.perf_counter()
     try:
         for traj in chosen:
-            pictures = episode_frames(traj, labels, args.tile_size)
+            pictures = episode_frames(traj, labels, args.tile_size, args.max_steps or None)
             bag = Path(traj.provenance.bag).parent.name if len(args.bags) > 1 else ""
             pictures, fps, fitted = fit(pictures, args.fps, args.max_seconds)
             written.append(write_video(pictures, args.out / bag / video_name(traj, suffix), fps))

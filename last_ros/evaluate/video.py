@@ -27,13 +27,14 @@ class ReplayMismatch(ValueError):
     recorded ones."""
 
 
-def replay_frames(traj: Trajectory, tile_size: int = 16) -> list[np.ndarray]:
+def replay_frames(traj: Trajectory, tile_size: int = 16, max_steps: int | None = None) -> list[np.ndarray]:
     """The T + 1 rendered frames of a recorded episode (before each action, and after the last), its
     replayed symbolic observation and reward checked against the recorded ones at every step, and how it
-    ended against how the recording says it did."""
+    ended against how the recording says it did. `max_steps`: the step limit it was played under, if not the
+    level's own (BabyAI's reward for a success depends on it)."""
     where = f"{traj.provenance.bag}: episode {traj.provenance.episode_id} ({traj.provenance.level} seed " \
             f"{traj.provenance.seed})"
-    env = Episode(traj.provenance.level)  # never stepped past the recorded actions: its own limit is enough
+    env = Episode(traj.provenance.level, max_steps)
     try:
         view = env.reset(traj.provenance.seed)
         frames = []
@@ -134,10 +135,11 @@ def _wrap(text: str, width: int, most: int) -> tuple[str, ...]:
     return tuple(lines) or ("",)
 
 
-def episode_frames(traj: Trajectory, labels: dict[int, str] | None = None, tile_size: int = 16) -> list[np.ndarray]:
+def episode_frames(traj: Trajectory, labels: dict[int, str] | None = None, tile_size: int = 16,
+                   max_steps: int | None = None) -> list[np.ndarray]:
     """The captioned frames of one recorded episode (ReplayMismatch if it does not replay)."""
     return [annotate(f, traj.goal, lines, new)
-            for f, (lines, new) in zip(replay_frames(traj, tile_size), captions(traj, labels))]
+            for f, (lines, new) in zip(replay_frames(traj, tile_size, max_steps), captions(traj, labels))]
 
 
 def write_video(frames: list[np.ndarray], path: Path, fps: float = 4.0) -> Path:
