@@ -46,10 +46,35 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     account.write_text(told)
     assert subprocess.run(cmd, capture_output=True, text=True, timeout=60).returncode == 0
 
+    # a top-up: more episodes per level and one more level, in bags of the sitting's own; what is there is
+    # what one run of the larger command records (each worker's next seeds; the new level from the first)
+    more = levels + ["BabyAI-PutNextLocal-v0"]
+    bigger = ["last-record", "--levels", ",".join(more), "--episodes", "4", "--workers", "2", "--out", str(out),
+              "--no-progress"]
+    up = subprocess.run(bigger, capture_output=True, text=True, timeout=180)
+    assert up.returncode == 0, up.stdout + up.stderr
+    assert f"topping up {out}: 6 of the 12 episodes recorded by earlier sittings, 6 to go" in up.stderr, up.stderr
+    assert "episodes   12 complete" in up.stdout, up.stdout
+    trajs = load_trajectories(out)
+    assert sorted((t.provenance.level, t.provenance.seed) for t in trajs) == sorted(
+        (lv, SEED + i) for lv in more for i in range(4))
+    for t in trajs:
+        w = t.provenance.bag.split("/")[-2]
+        assert w.split("-")[0] == f"w{(t.provenance.seed - SEED) % 2}", (w, t.provenance.seed)
+        assert w in ("w0", "w1") or t.provenance.level == more[2] or t.provenance.seed == SEED + 3, w
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith("w")) == ["w0", "w0-2", "w1", "w1-2"]
+    again = subprocess.run(bigger, capture_output=True, text=True, timeout=60)  # the top-up is what resumes now
+    assert again.returncode == 0 and "its 12 episodes are all there" in again.stdout, again.stdout + again.stderr
+    for fewer, says in ((cmd, "levels BabyAI-PutNextLocal-v0, more than asked now"),
+                        (bigger[:4] + ["3"] + bigger[5:], "4 episodes per level, more than asked now"),
+                        (bigger[:6] + ["1"] + bigger[7:], "workers 2 there, 1 now")):
+        r = subprocess.run(fewer, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and says in r.stderr, (fewer, r.stderr)
+
     again = subprocess.run(["last-record", "--levels", levels[0], "--episodes", "1", "--out", str(out)],
                            capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "holds a recording made with other settings" in again.stderr, again.stderr
-    assert len(load_trajectories(out)) == 6
+    assert len(load_trajectories(out)) == 12
     (out / "record.json").unlink()  # a folder with no record of what it was asked for is never written into
     again = subprocess.run(["last-record", "--levels", levels[0], "--episodes", "1", "--out", str(out)],
                            capture_output=True, text=True, timeout=60)

@@ -6,6 +6,11 @@ ROS graph never mix; the recorder keeps only its bridge's run id); worker i take
 of every level, so workers never share a seed and a skipped seed is replaced
 by the worker's next one. The same mechanism spreads over machines on one ROS
 graph. Ends with a summary read back from the bags themselves.
+
+The same command on the same --out resumes a stopped recording; more --episodes
+or more --levels top it up (each level's next seeds, a new level from
+--seed-start, in a bag folder of the sitting's own): the result is what one
+run of the larger command records.
 """
 
 from __future__ import annotations
@@ -86,7 +91,7 @@ def main(argv=None) -> int:
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     # Only the logs of a run that recorded nothing may be there already (they are appended to), or an
-    # earlier sitting of this same command (its record.json), which this one resumes.
+    # earlier sitting of this same command (its record.json), which this one resumes or tops up.
     if out.exists() and (not out.is_dir() or any(p.name not in ("logs", SETTINGS, ".lock") for p in out.iterdir())) \
             and not (out / SETTINGS).is_file():
         ap.error(f"--out {out} exists and is not empty, and holds no {SETTINGS} to resume from; recorded data is "
@@ -107,8 +112,27 @@ def account_path(out: Path, bag: str) -> Path:
     return out / "logs" / f"{bag}.account.jsonl"
 
 
-def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget) -> tuple[list[dict], int]:
-    """What each worker still has to record, and how many episodes earlier sittings recorded.
+def top_up(out: Path, there: dict, asked: dict) -> bool:
+    """Whether `asked` tops up the recording `there` (record.json) holds: more episodes per level, more
+    levels, or both, under its workers, first seed and bot budget. Worker w's episodes of a level are its
+    seeds in order, so recording the next seeds of every level (and the new levels from the first seed)
+    gives the recording one uninterrupted run of the larger command would have. ValueError for anything
+    else: other settings, fewer episodes or levels (recorded data is never dropped)."""
+    if differ := differences(there, asked, ["workers", "seed_start", "expert_budget"]):
+        raise ValueError(f"{out} holds a recording made with other settings ({'; '.join(differ)}); give its "
+                         "own settings to resume or top it up, or another --out")
+    missing = [lv for lv in there["levels"] if lv not in asked["levels"]]
+    if missing or asked["episodes"] < there["episodes"]:
+        what = f"levels {', '.join(missing)}" if missing else f"{there['episodes']} episodes per level"
+        raise ValueError(f"{out} holds a recording made with other settings ({what}, more than asked now); give at "
+                         f"least its own (--episodes {there['episodes']} --levels {','.join(there['levels'])}) to "
+                         "resume or top it up, or another --out")
+    return asked["episodes"] > there["episodes"] or len(asked["levels"]) > len(there["levels"])
+
+
+def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget) -> tuple[list[dict], int, bool]:
+    """What each worker still has to record, how many episodes earlier sittings recorded, and whether this
+    sitting tops their recording up (top_up).
 
     Worker w plays seeds seed_start + w + workers * i of every level, in order, skipping those the bot
     cannot solve in its budget (deterministically: its budget is its own work). So a level it left
@@ -122,12 +146,10 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
              "expert_budget": expert_budget}
     path = out / SETTINGS
     recorded = defaultdict(list)  # (worker, level) -> seeds
+    grown = False
     if path.is_file():
         there = json.loads(path.read_text())
-        differ = differences(there, asked, list(asked))
-        if differ:
-            raise ValueError(f"{out} holds a recording made with other settings ({'; '.join(differ)}); give its "
-                             "own settings to resume it, or another --out")
+        grown = top_up(out, there, asked)
         seen, trajs = set(), load_trajectories(out) if any(out.rglob("*.mcap")) else []
         # each earlier sitting's bag against its bridge's account: a bag changed since is not resumed
         bags = defaultdict(list)
@@ -145,6 +167,9 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
                 raise ValueError(f"{where} ({lv} seed {seed}): {why}; this is not a recording of this command")
             seen.add((lv, seed))
             recorded[w, lv].append(seed)
+        if asked != {k: there.get(k) for k in asked}:  # a top-up: what a later sitting resumes is the larger recording
+            path.write_text(json.dumps({**asked, "asked_before": there.get("asked_before", []) + [
+                {k: there[k] for k in ("levels", "episodes")}]}, indent=1) + "\n")
     else:
         out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(asked, indent=1) + "\n")
@@ -162,7 +187,7 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
             f"-{i}" if i > 1 else ""))).exists())  # a folder of its own per sitting: nothing overwritten
         plan.append({"levels": [lv for lv, _, _ in left], "episodes": [k for _, k, _ in left],
                      "seeds": [s for _, _, s in left], "bag": bag})
-    return plan, sum(map(len, recorded.values()))
+    return plan, sum(map(len, recorded.values())), grown
 
 
 def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int = PLANNING_BUDGET,
@@ -177,7 +202,7 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
         # One sitting at a time, its nodes included: they inherit the lock, so a sitting started while a
         # killed one's nodes still close their bags is refused until they have (they stop once it is gone).
         held = hold(out, "last-record")
-        plan, before = resume_plan(out, levels, episodes, workers, seed_start, expert_budget)
+        plan, before, grown = resume_plan(out, levels, episodes, workers, seed_start, expert_budget)
     except ValueError as exc:
         print(f"last-record: {exc}", file=sys.stderr)
         return 2
@@ -188,8 +213,9 @@ def record(levels, episodes, workers, out: Path, seed_start, expert_budget: int 
     if before >= total:  # nothing to record: no node is started
         print(f"reusing the recording in {out}: its {total} episodes are all there")
     elif before:
-        print(f"resuming {out}: {before} of the {total} episodes recorded by earlier sittings, "
-              f"{total - before} to go", file=sys.stderr)
+        print(f"{'topping up' if grown else 'resuming'} {out}: {before} of the {total} episodes recorded by earlier "
+              f"sittings, {total - before} to go" + (" (the next seeds of each level; a new level from --seed-start)"
+                                                     if grown else ""), file=sys.stderr)
     bar = Progress(total - before, "recording", "ep", progress)
     done = Counter()
     skipped: list[str] = []
