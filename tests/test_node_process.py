@@ -118,3 +118,19 @@ def test_use_sim_time_is_refused_in_one_line(node, tmp_path):
     assert re.search(LOG_LINE.format(level="FATAL", name=rf"sim\.{node}") + r"parameter use_sim_time:=true: "
                      r"refused\. Nothing in a team publishes /clock", r.stderr), r.stderr[-2000:]
     assert not (tmp_path / "bag").exists()
+
+
+def test_a_teardown_that_hangs_ends_the_process_with_the_nodes_status():
+    """A finished recorder (its bag closed and whole) spun at 100% CPU for minutes inside Fast DDS's
+    participant teardown, and its launch never ended. Once a node has finished, a teardown past its bound ends
+    the process with the node's own status, saying why; here the teardown is a call that never returns."""
+    import time
+
+    code = ("import threading\nfrom last_ros.nodes._common import bounded_teardown\n"
+            "class Node:\n    NAME, status = 'recorder', 3\n"
+            "bounded_teardown(Node(), 0.5)\nthreading.Event().wait()  # a teardown that never returns\n")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 3 and time.monotonic() - t0 < 30, r.stderr
+    assert "[WARN] [recorder]: the DDS teardown did not finish in 0.5 s (a middleware deadlock); exiting without " \
+           "it" in r.stderr, r.stderr

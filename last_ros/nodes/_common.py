@@ -7,6 +7,7 @@ import os
 import re
 import signal
 import sys
+import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -368,7 +369,30 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
-def run(node_class, args=None) -> int:
+TEARDOWN_S = 5.0  # how long a node's DDS teardown may take once everything it owns is closed
+
+
+def bounded_teardown(node, seconds: float = TEARDOWN_S) -> threading.Timer:
+    """A timer that ends the process with the node's status if the teardown after finish() overruns. Fast DDS
+    2.14 can deadlock destroying a participant (destroy_participant busy-waits in set_listener for a
+    discovery callback that waits on a lock of its own): a recorder whose bag was closed and whole spun at
+    100% CPU for minutes, and its launch never ended. By then everything the node owns is closed (finish(),
+    the exit line), so leaving without the teardown loses nothing; the others see the node go at their
+    lease's end instead of at once."""
+    def expire():
+        print(f"[WARN] [{node.NAME}]: the DDS teardown did not finish in {seconds:g} s (a middleware deadlock); "
+              "exiting without it", file=sys.stderr, flush=True)
+        try:
+            sys.stdout.flush()
+        finally:
+            os._exit(node.status)
+    timer = threading.Timer(seconds, expire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+def run(node_class, args=None, teardown_s: float = 0.0) -> int:
     """Init rclpy, build the node, spin until it is finished or interrupted, shut down.
 
     `-h` or `--help` before any --ros-args prints the node's parameters and
@@ -376,7 +400,8 @@ def run(node_class, args=None) -> int:
     construction is one clear line and exit status 2. SIGINT, SIGTERM and SIGHUP
     only set a flag that ends the spin, so no exception lands in the middle of a
     callback (a bag write); then `node.finish()` runs (the recorder closes its
-    bag there).
+    bag there). `teardown_s`: the longest the DDS teardown after it may take
+    (bounded_teardown; 0: unbounded).
     """
     argv = sys.argv[1:] if args is None else list(args)
     own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
@@ -425,10 +450,13 @@ def run(node_class, args=None) -> int:
         node.finish()  # may set the status: an interrupted run says so
         if ended:  # before the teardown, which under load can take longer than a supervisor waits
             node.get_logger().info(exit_line(node.status))
+        watchdog = bounded_teardown(node) if teardown_s else None
         executor.remove_node(node)
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown()
+        if watchdog:
+            watchdog.cancel()
         # Finalization resets Python-function handlers to the default (kill), not SIG_IGN: a late
         # signal while the process exits must not turn a clean exit into a kill.
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
@@ -442,7 +470,7 @@ def main(node_class, args=None):
     graph, no code of ours), and launch escalates a SIGINT to SIGKILL after 5 s: a team that finished every
     episode would exit -9. Everything the node owns is closed by then (its bag in finish(), the ROS logs in
     rclpy.shutdown()), so only the standard streams need flushing."""
-    status = run(node_class, args)
+    status = run(node_class, args, TEARDOWN_S)
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
