@@ -5,7 +5,7 @@ import subprocess
 
 import pytest
 
-from conftest import cli
+from conftest import ROOT, cli
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]  # records and evaluates through the nodes
 
@@ -54,6 +54,9 @@ def test_last_demo_runs_and_reruns_quickly(tmp_path):
     assert films and len(said) == len(films), first.stdout[-3000:]
     for f, line in zip(films, said):
         assert line.startswith(f"video (first {f.stem.rsplit('_', 1)[1]})") and line.endswith(str(f)), line
+    # its skills captioned with the names stored in the file, with no training data (issue 40, point 6)
+    assert any(line.endswith("skills labelled from " + str(ROOT / "pretrained" / "last.pt"))
+               for line in first.stdout.splitlines()), first.stdout[-3000:]
     again = cli(*cmd)  # reuses every stage, so it starts no node: in this process, as are the refusals below
     assert again.returncode == 0 and "reusing the recording" in again.stdout
     assert "this run   0 episode(s) segmented" in again.stdout and "reusing the evaluation" in again.stdout

@@ -38,3 +38,19 @@ def test_export_never_overwrites_and_names_a_bad_checkpoint(checkpoints, tmp_pat
     assert out.read_bytes() == b"keep me" and "never overwritten" in capsys.readouterr().err
     assert export([str(tmp_path / "nope"), str(tmp_path / "x.pt")]) == 2
     assert "no such checkpoint" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
+
+
+def test_export_names_the_skills_of_a_checkpoint_trained_before_names_were_stored(checkpoints, segmented, tmp_path,
+                                                                                    capsys):
+    """The skill library's names live in the checkpoint (last-train stores them, issue 40 point 6); one
+    trained without them is said to be unnamed, and named from --demos, the demonstrations it trained on."""
+    from last_ros.evaluate.library import skill_labels, skill_library
+
+    plain, named = tmp_path / "plain.pt", tmp_path / "named.pt"
+    assert export([str(checkpoints["last"]), str(plain)]) == 0
+    assert "not named (trained before names were stored): give --demos" in capsys.readouterr().out
+    assert Checkpoint(plain).labels == {}
+    assert export([str(checkpoints["last"]), str(named), "--demos", str(segmented)]) == 0
+    want = skill_labels(skill_library(checkpoints["last"], [segmented]))
+    assert Checkpoint(named).labels == want and sorted(want) == Checkpoint(named).kept
+    assert "skills     " + "; ".join(f"{k}: {v}" for k, v in want.items()) in capsys.readouterr().out

@@ -32,6 +32,15 @@ def test_the_pretrained_checkpoints_play_the_episodes_recorded_at_export():
         assert same >= len(got) - 1, f"{name}: {same} of {len(got)} episodes as recorded at export"
 
 
+def test_the_pretrained_library_names_each_kept_skill():
+    """Captions named the skills only with --demos <the default recording>, which a new user does not have
+    (issue 40, point 6): the names are stored in the file."""
+    from last_ros.agent import Checkpoint
+
+    ckpt = Checkpoint(ROOT / "pretrained" / "last.pt")
+    assert sorted(ckpt.labels) == ckpt.kept and all(ckpt.labels.values()), ckpt.labels
+
+
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
     OUTCOMES.write_text(json.dumps({name: play(name) for name in ("last", "bc")}) + "\n")
     print(f"wrote {OUTCOMES}")

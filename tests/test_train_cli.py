@@ -47,6 +47,12 @@ def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
     state = load_checkpoint(out / "checkpoint.pt")
     assert state["epoch"] == 3 and state["kept_skills"] and state["vocab"]["strings"]
     assert state["provenance"]["segmentation"] == "rules" and state["provenance"]["train_episodes"]
+    # each kept skill named in the checkpoint (captions need no training data: issue 40, point 6)
+    from last_ros.evaluate.library import skill_labels, skill_library
+
+    assert state["skill_labels"] == skill_labels(skill_library(out, [segmented])) and \
+        sorted(state["skill_labels"]) == sorted(state["kept_skills"])
+    assert "names      " in r.stdout and "stored in the checkpoint" in r.stdout, r.stdout
 
 
 def test_killed_run_resumes_to_the_uninterrupted_result(segmented, tmp_path):

@@ -138,7 +138,7 @@ def _run(argv=None) -> int:
             # its first success and its first failure, each said as such (never one chosen by outcome silently)
             status = video.main([str(args.out / "eval" / "bags" / "pretrained-last"), "--first-of",
                                  "success,failure", "--max-steps", str(args.eval_max_steps), "--out", str(folder),
-                                 "--no-progress"])
+                                 "--checkpoint", str(evaluated["pretrained-last"]), "--no-progress"])
             if status:
                 return status
         films = sorted(folder.glob("*.mp4"))

@@ -110,10 +110,11 @@ def main(argv=None) -> int:
         return interrupted_status()
 
 
-def _videos(results, labels, args: EvalConfig) -> list[Path]:
+def _videos(results, labels, args: EvalConfig, names=None) -> list[Path]:
     """args.videos episodes per level and row, the lowest seeds (chosen by seed, never by outcome), into
-    --out/videos/<row>/. Through the nodes each is replayed from its bag and checked step by step
-    against the recorded observations; in-process, from its actions."""
+    --out/videos/<row>/, each skill captioned with its name (`names`: row -> the checkpoint's). Through the
+    nodes each is replayed from its bag and checked step by step against the recorded observations;
+    in-process, from its actions."""
     from ..data import load_trajectories
     from ..evaluate.report import file_name
     from ..evaluate.video import episode_frames, fit, result_episode, video_name, write_video
@@ -131,7 +132,8 @@ def _videos(results, labels, args: EvalConfig) -> list[Path]:
         for r in rs:
             key = (method, r.level, r.seed)
             traj = bags[key] if key in bags else result_episode(r)
-            frames, fps, _ = fit(episode_frames(traj, max_steps=args.max_steps or None), 4.0, 60.0)  # <= ~1 min
+            frames, fps, _ = fit(episode_frames(traj, (names or {}).get(method), max_steps=args.max_steps or None),
+                                 4.0, 60.0)  # <= ~1 min
             written.append(write_video(frames, args.out / "videos" / file_name(method) /
                                        video_name(traj, episode_id=False), fps))
     return written
@@ -204,7 +206,8 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
         from ..evaluate.video import ReplayMismatch
 
         try:
-            report["paths"] += _videos(results, labels, args)
+            names = {row: ckpt.labels for ckpt, label in zip(ckpts, labels) for _, row in runs[label]}
+            report["paths"] += _videos(results, labels, args, names)
         except ReplayMismatch as exc:  # a bag that does not hold what the simulator does
             print(f"last-eval: {exc}", file=sys.stderr)
             return 1

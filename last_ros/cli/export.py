@@ -3,9 +3,11 @@
 Drops what only a resumed training reads (the optimiser, the random state) and the lists of training
 episodes: a LAST checkpoint of 24 MB becomes about 10 MB. The result loads wherever a checkpoint is
 taken (last-eval, last-rl --checkpoint, the nodes' checkpoint parameter) and acts exactly as the
-original; last-train refuses to resume from it.
+original; last-train refuses to resume from it. The names of its skills (stored at training) go with
+it; a checkpoint trained before they were is named from --demos, the demonstrations it trained on.
 
     last-export runs/train/last pretrained/last.pt
+    last-export runs/train/last pretrained/last.pt --demos data/demos      # an older checkpoint, named
 """
 
 from __future__ import annotations
@@ -22,12 +24,18 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("checkpoint", type=Path, help="a checkpoint.pt, or a last-train / last-rl output folder")
     ap.add_argument("out", type=Path, help="the weights-only file to write (never overwritten)")
+    ap.add_argument("--demos", nargs="*", type=Path, default=[],
+                    help="the demonstrations it trained on: names its skills where the checkpoint holds none")
     args = ap.parse_args(argv)
     if args.out.exists():
         ap.error(f"{args.out} exists; never overwritten")
+    from ..evaluate.library import LABELS, skill_labels, skill_library
+
     try:
         state = load_checkpoint(args.checkpoint)
-    except CheckpointError as exc:
+        if args.demos and state.get("kept_skills") and LABELS not in state:
+            state[LABELS] = skill_labels(skill_library(args.checkpoint, args.demos))
+    except (CheckpointError, ValueError) as exc:
         print(f"last-export: {exc}", file=sys.stderr)
         return 2
     try:
@@ -39,6 +47,10 @@ def main(argv=None) -> int:
     source = checkpoint_file(args.checkpoint)
     print(f"exported   {source} ({source.stat().st_size / 2**20:.1f} MiB) -> {args.out} "
           f"({args.out.stat().st_size / 2**20:.1f} MiB, weights only), epoch {state.get('epoch')}")
+    if state.get("kept_skills"):
+        names = state.get(LABELS, {})
+        print("skills     " + ("; ".join(f"{k}: {v}" for k, v in names.items()) if names else
+                               "not named (trained before names were stored): give --demos to name them"))
     return 0
 
 

@@ -73,6 +73,10 @@ def main(argv=None) -> int:
         return 130
     if result is None:  # a DDP rank other than 0
         return 0
+    if result["method"].skills:  # named from the demonstrations it trained on, which users of it may not have
+        from ..evaluate.library import label_checkpoint
+
+        result["labels"] = label_checkpoint(result["checkpoint"], cfg.bags, cfg.segmentation or None)
     print(report(result, cfg, time.perf_counter() - t0))
     return 0
 
@@ -100,6 +104,9 @@ def report(result, cfg, wall: float) -> str:
                      f"segmentation ({initial}) (every episode, skills from q)")
         lines.append(f"skills     {len(kept)} kept of {len(result['usage'])} used (K={cfg.K}, threshold "
                      f"{cfg.prune_threshold:.0%}): " + ", ".join(f"{k} ({n / total:.0%})" for k, n in list(kept.items())[:12]))
+        if result.get("labels"):
+            lines.append("names      " + "; ".join(f"{k}: {result['labels'].get(k, '')}" for k in list(kept)[:12])
+                         + " (the annotation each over-represents most; stored in the checkpoint)")
         if len(kept) == 1:  # p has nothing to choose: the hierarchy acts as BC
             lines.append("warning    one skill kept: p has nothing to choose and LAST acts as BC. Likely cause: too "
                          f"few demonstrations for K={cfg.K} (the compression term merges everything into one skill); "

@@ -3,12 +3,13 @@
 No images are stored in a bag: each episode is replayed in minigrid from its level, seed and recorded
 actions, and each replayed observation is checked against the recorded one (a mismatch is an error
 naming the episode and the step). Over the frames: the mission, the step, the action, and for an
-episode a skill node drove, the skill in force and a mark where beta = 1; with --checkpoint and
---demos, each skill's label in the skill library (the annotation it over-represents most).
+episode a skill node drove, the skill in force and a mark where beta = 1; with --checkpoint, each
+skill's name (the annotation it over-represents most in the demonstrations it trained on, stored in
+the checkpoint at training; --demos names an older checkpoint's).
 
-    last-video runs/demo/data                                  # every episode, one MP4 each
-    last-video runs/eval/bags/last --episodes 0,3 --gif         # two episodes as GIFs
-    last-video runs/eval/bags/last --checkpoint runs/train/last --demos data/demos --limit 5
+    last-video runs/demo/bags                                  # every episode, one MP4 each
+    last-video runs/eval/bags/last --episodes 0,3 --gif         # two episodes as GIFs (ids: episodes.jsonl)
+    last-video runs/eval/bags/last --checkpoint runs/train/last --limit 5
 """
 
 from __future__ import annotations
@@ -42,15 +43,18 @@ def parse_args(argv=None):
     ap.add_argument("--max-steps", type=int, default=0,
                     help="the step limit the episodes were played under (last-eval --max-steps), which a success's "
                          "reward depends on; 0: each level's own (default: %(default)s)")
-    ap.add_argument("--checkpoint", default="", help="the checkpoint that drove the episodes: labels its skills")
+    ap.add_argument("--checkpoint", default="", help="the checkpoint that drove the episodes: names its skills "
+                                                     "(the names stored at training)")
     ap.add_argument("--demos", nargs="*", type=Path, default=[],
-                    help="with --checkpoint: the demonstrations its skill library is read from")
+                    help="with --checkpoint: name its skills from these demonstrations instead (a checkpoint "
+                         "trained before names were stored)")
     ap.add_argument("--no-progress", action="store_true")
     return ap, ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
     from ..data import BagError, find_bags, load_trajectories
+    from ..agent import Checkpoint
     from ..evaluate.library import skill_labels, skill_library
     from ..evaluate.video import ReplayMismatch, episode_frames, fit, video_name, write_video
     from ..models.checkpoint import CheckpointError
@@ -73,6 +77,11 @@ def main(argv=None) -> int:
         labels = {}
         if args.checkpoint and args.demos:
             labels = skill_labels(skill_library(args.checkpoint, args.demos))
+        elif args.checkpoint:  # the names stored at training
+            labels = Checkpoint(args.checkpoint).labels
+            if not labels:
+                print(f"{args.checkpoint} holds no names of its skills (trained before they were stored): give "
+                      "--demos, the demonstrations it trained on, to name them")
     except (BagError, CheckpointError, ValueError) as exc:
         print(f"last-video: {exc}", file=sys.stderr)
         return 2

@@ -116,6 +116,24 @@ def skill_labels(lib: dict) -> dict[int, str]:
             for r in lib["skills"]}
 
 
+LABELS = "skill_labels"  # a checkpoint's key: {kept skill: its name}, stored at training and export
+
+
+def label_checkpoint(path: str | Path, bags, segmentation: str | None = None) -> dict[int, str]:
+    """Store in the checkpoint at `path` (a file, or a folder's checkpoint.pt) the name of each kept skill
+    (skill_labels of its library over the demonstrations in `bags`, which it trained on), so that films and
+    tables name the skills without the training data; returns them. A checkpoint that holds names keeps
+    them, and one without skills gets none."""
+    from ..models.checkpoint import checkpoint_file, load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(path)
+    if LABELS in state or not state.get("kept_skills"):
+        return state.get(LABELS, {})
+    labels = skill_labels(skill_library(path, bags, segmentation))
+    save_checkpoint(checkpoint_file(path), {**state, LABELS: labels})
+    return labels
+
+
 def library_picture(lib: dict, path: str | Path) -> Path:
     """plot_skill_actions of the kept skills, each titled with the annotation it covers most."""
     per_skill = {r["skill"]: r["actions"] for r in lib["skills"]}
