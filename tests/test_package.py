@@ -114,3 +114,19 @@ def test_the_foxglove_layout_names_topics_and_fields_the_eval_team_publishes():
         else:
             stack += [node["first"], node["second"]]
     assert placed == set(layout["configById"])
+
+
+def test_every_repository_path_the_docs_cite_exists():
+    """pretrained/README.md cited a folder the repository does not hold (issue 40, point 7), and the README
+    a module that had moved: every `path` in backticks under one of the repository's own folders exists."""
+    import re
+
+    roots = ("docs/", "pretrained/", "launch_scripts/", "tests/", "last_ros/", "viewers/", "bench/", "msg_schemas/")
+    docs = [ROOT / "README.md", ROOT / "pretrained" / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    missing = []
+    for doc in docs:
+        for m in re.finditer(r"`([^`\s]+)`", doc.read_text()):
+            path = m.group(1).split(":")[0].rstrip(".,)")
+            if path.startswith(roots) and not any(c in path for c in "*<>{}$") and not (ROOT / path).exists():
+                missing.append(f"{doc.relative_to(ROOT)}: {path}")
+    assert not missing, missing
