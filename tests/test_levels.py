@@ -94,3 +94,34 @@ def test_last_demo_refuses_its_levels_before_it_starts_or_writes_anything(tmp_pa
     r = cli("last-demo", "--levels", levels, "--out", out)
     assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["last-record", "--levels", "BabyAI-Nope-v0", "--out", "{out}"],
+    ["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "0", "--out", "{out}"],
+    ["last-train", "{demos}", "--method", "nope", "--out", "{out}"],
+    ["last-train", "{nope}", "--out", "{out}"],
+    ["last-train", "{demos}", "--segmentation", "nope", "--out", "{out}"],
+    ["last-eval", "{nope}", "--in-process", "--out", "{out}"],
+    ["last-eval", "{ckpt}", "--levels", "BabyAI-Nope-v0", "--out", "{out}"],
+    ["last-video", "{nope}", "--out", "{out}"],
+    ["last-video", "{demos}", "--checkpoint", "{nope}", "--out", "{out}"],
+    ["last-skills", "{ckpt}", "--demos", "{nope}", "--out", "{out}"],
+    ["last-skills", "{nope}", "--demos", "{demos}", "--out", "{out}"],
+    ["last-rl", "--checkpoint", "{ckpt}", "--level", "BabyAI-Nope-v0", "--out", "{out}"],
+    ["last-export", "{nope}", "{out}/x.pt"],
+    ["last-experiment", "--root", "{out}", "--methods", "nope"],
+], ids=lambda argv: " ".join(a.strip("{}") for a in argv[:4]))
+def test_every_cli_checks_its_inputs_before_it_writes_anything(demo_bag, tmp_path, argv):
+    """`./last demo --levels BabyAI-GoToLocl-v0` started nodes and left demo.json, so the corrected command was
+    refused (issue 40, point 4); last-train on a bag that is not there left --out holding its .lock. A bad
+    level, bag, checkpoint, method or segmentation is refused (status 2, no traceback) with no --out made."""
+    from conftest import ROOT
+
+    out = tmp_path / "out"
+    fill = {"{out}": str(out), "{demos}": str(demo_bag), "{nope}": str(tmp_path / "nope"),
+            "{ckpt}": str(ROOT / "pretrained" / "last.pt")}
+    args = [fill.get(a, a.replace("{out}", str(out))) for a in argv]
+    r = cli(*args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, (args, r.stdout[-500:], r.stderr[-1500:])
+    assert not out.exists(), (args, list(out.iterdir()))

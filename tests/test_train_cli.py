@@ -170,6 +170,10 @@ def test_unsegmented_bags_and_bad_devices_are_clear_errors(demo_bag, tmp_path):
         in r.stderr, r.stderr
     r = cli("last-train", rec, "--segmentation", "llm", "--out", tmp_path / "y", "--no-progress")
     assert r.returncode == 2 and f"run `last-segment {rec} --backend llm`" in r.stderr, r.stderr
+    r = cli("last-train", tmp_path / "nope", "--out", tmp_path / "z", "--no-progress")
+    assert r.returncode == 2 and f"{tmp_path / 'nope'}: no such bag" in r.stderr, r.stderr
+    # inputs are checked before anything is written: no --out left holding only its .lock (issue 40, point 4)
+    assert not any((tmp_path / o).exists() for o in "xyz")
     if not torch.cuda.is_available():
         r = cli("last-train", demo_bag, "--device", "cuda")
         assert r.returncode == 2 and "CUDA is not available" in r.stderr

@@ -147,12 +147,10 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     torch.manual_seed(cfg.seed + rank)  # each rank its own Gumbel noise
     method = methods_.get(cfg.method, **({"segmentation": cfg.segmentation} if cfg.segmentation else {}))
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    if rank == 0:  # the rank that writes holds the folder: a second last-train on it is refused
-        held = hold(out, "last-train")  # noqa: F841 (held while this runs)
     ckpt_path = out / "checkpoint.pt"
 
-    # 1. data
+    # 1. data: read and checked before --out is made or held, so that a bad bag or a missing segmentation
+    # leaves nothing behind
     # Without the initial segmentation (LOVE and its ablation) no stored segmentation is needed.
     trajs = load_trajectories(cfg.bags, segmentation=method.segmentation if method.initial_segmentation else None)
     if method.initial_segmentation:
@@ -163,6 +161,9 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     if not trajs:
         raise ValueError(f"no complete episodes in {', '.join(map(str, cfg.bags))}")
     check_unique(trajs)
+    out.mkdir(parents=True, exist_ok=True)
+    if rank == 0:  # the rank that writes holds the folder: a second last-train on it is refused
+        held = hold(out, "last-train")  # noqa: F841 (held while this runs)
     texts = {t.goal for t in trajs} | {x for t in trajs for x in (t.g or [])}  # every G and g to embed
     state = load_checkpoint(ckpt_path) if resume and ckpt_path.exists() else None
     train_keys, val_keys = split([t.key for t in trajs], cfg.val_fraction, cfg.seed)
