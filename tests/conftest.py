@@ -275,6 +275,23 @@ def checkpoints(segmented, tmp_path_factory):
     return paths
 
 
+def foxglove_reads(mcap: Path, layout: Path) -> None:
+    """viewers/check_bag.mjs on a bag and its layout: Foxglove's own MCAP, .msg and CDR readers decode every
+    message, every frame is one an Image panel draws, and every topic and field the layout names has a
+    message. Skipped, saying why, where Node.js or the readers (`npm ci --prefix viewers`, which ./last test
+    runs) are missing."""
+    import shutil
+    import warnings
+
+    if shutil.which("node") is None or not (ROOT / "viewers" / "node_modules").is_dir():
+        warnings.warn(f"{mcap}: not read with Foxglove's readers (no Node.js, or no viewers/node_modules: "
+                      "npm ci --prefix viewers)")
+        return
+    r = subprocess.run(["node", str(ROOT / "viewers" / "check_bag.mjs"), str(mcap), "--layout", str(layout)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+
+
 def assert_replays(traj, max_steps=None):
     """Re-run a recorded episode in the simulator from its level, seed and actions: every recorded
     observation must come back (the bag holds what was executed, and only that)."""

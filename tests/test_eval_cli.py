@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import EVAL_LEVEL, ROOT, cli, spinning, wait_for
+from conftest import EVAL_LEVEL, ROOT, cli, foxglove_reads, spinning, wait_for
 from last_ros.agent import Checkpoint
 from last_ros.data import load_trajectories
 from last_ros.envs.levels import eval_seeds
@@ -73,10 +73,12 @@ def test_graph_and_in_process_agree_and_write_the_report(checkpoints, tmp_path):
         text = layout.read_text()
         named = {v for v in re.findall(r'"(/[^"]+?)(?:\.[a-z_]+)?"', text) if v.rsplit("/", 1)[-1] in
                  ("image", "skill", "termination", "action", "mission", "observation")}
-        skills = layout.parent.parent.name != "bc"  # BC has no skill node: its skill panels stay empty
-        assert named and all(t in counts and (counts[t] > 0 or not skills and t.rsplit("/", 1)[-1] in (
-            "skill", "termination")) for t in named), (layout, named, counts)
+        # BC has no skill node: its layout names no skill or termination panel path, which would stay empty
+        kinds = {t.rsplit("/", 1)[-1] for t in named}
+        assert ({"skill", "termination"} <= kinds) == (layout.parent.parent.name != "bc"), (layout, kinds)
+        assert "image" in kinds and all(counts.get(t, 0) > 0 for t in named), (layout, named, counts)
         assert "/e0/" not in text
+        foxglove_reads(mcap, layout)  # and as Foxglove's own readers see them
     assert len(list((out / "bags").glob("*/w*/foxglove_layout.json"))) == 4  # two checkpoints, two workers
     # one policy_node per worker played both checkpoints, BC's swapped in through its lifecycle; the skill
     # node, which BC has no use for, was left unconfigured
@@ -217,10 +219,19 @@ def _eval_under_way(checkpoint, out, *more):
 
 @pytest.mark.ros
 def test_a_signal_to_last_eval_stops_every_node_it_started(checkpoints, tmp_path):
-    """`kill <last-eval>` left its recorder, skill_node, policy_node and env_bridge running with ppid 1."""
-    proc, nodes = _eval_under_way(checkpoints["last"], tmp_path / "eval")
+    """`kill <last-eval>` left its recorder, skill_node, policy_node and env_bridge running with ppid 1. And
+    while it runs, a second last-eval given its --namespace is refused, naming its nodes: two runs in one
+    namespace sent their checkpoint swaps to each other's same-named nodes (7 of 12 episodes lost in one,
+    blamed on a node that stopped answering; issue 38, point 4)."""
+    proc, nodes = _eval_under_way(checkpoints["last"], tmp_path / "eval", "--namespace", "/shared")
     try:
         assert len(nodes) >= 4, nodes  # recorder, skill_node, policy_node, env_bridge (the manager may be done)
+        second = cli("last-eval", checkpoints["bc"], "--levels", EVAL_LEVEL, "--episodes", "2", "--namespace",
+                     "shared", "--no-progress", "--out", tmp_path / "second")
+        assert second.returncode == 1, second.stdout + second.stderr[-2000:]
+        assert "namespace /shared is in use: /shared/w0/" in second.stderr and "give another --namespace" in \
+            second.stderr, second.stderr[-2000:]
+        assert not list((tmp_path / "second").rglob("*.mcap"))  # it started nothing
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=60)
     finally:
@@ -364,23 +375,6 @@ def test_a_checkpoint_swapped_in_mid_run_is_named_and_fails_the_evaluation(check
     assert "were played by another model than" in stderr and str(checkpoints["last"].resolve()) in stderr, \
         stderr[-2000:]
     assert not (out / "table.md").exists()
-
-
-@pytest.mark.ros
-def test_a_namespace_another_evaluation_holds_is_refused_naming_its_nodes(checkpoints, tmp_path):
-    """Two last-eval runs given one --namespace sent their checkpoint swaps to each other's same-named nodes
-    (7 of 12 episodes lost in one, blamed on a node that stopped answering; issue 38, point 4)."""
-    proc, _ = _eval_under_way(checkpoints["last"], tmp_path / "first", "--namespace", "/shared")
-    try:
-        second = cli("last-eval", checkpoints["bc"], "--levels", EVAL_LEVEL, "--episodes", "2", "--namespace",
-                     "shared", "--no-progress", "--out", tmp_path / "second")
-    finally:
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=60)
-    assert second.returncode == 1, second.stdout + second.stderr[-2000:]
-    assert "namespace /shared is in use: /shared/w0/" in second.stderr and "give another --namespace" in \
-        second.stderr, second.stderr[-2000:]
-    assert not list((tmp_path / "second").rglob("*.mcap"))  # it started nothing
 
 
 @pytest.mark.ros

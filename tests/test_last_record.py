@@ -31,6 +31,15 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
         assert t.actions.tolist() == demonstrate(t.provenance.level, t.provenance.seed)[1]
     assert "episodes   6 complete" in r.stdout and "bot success 100.0%" in r.stdout
     assert f"{out}/ (2 file(s)" in r.stdout
+    # each bag opens in the layout beside it: a demonstration has no frames, skills or terminations, so the
+    # layout names none of them (it named them all, as an evaluation's does)
+    from conftest import foxglove_reads
+
+    for w in ("w0", "w1"):
+        layout = (out / w / "foxglove_layout.json").read_text()
+        assert f"/{w}/action.action" in layout
+        assert "imageTopic" not in layout and "/skill" not in layout and "/termination" not in layout, layout
+        foxglove_reads(next((out / w).glob("*.mcap")), out / w / "foxglove_layout.json")
 
     # each bag is held to its bridge's own account, also when a later sitting resumes the folder: one that
     # differs from it (here the account is made to differ, as a bag edited in place would) is not resumed

@@ -4,8 +4,9 @@
 //   npm ci --prefix viewers && node viewers/check_bag.mjs BAG.mcap [--layout LAYOUT.json] [--frame OUT.ppm]
 //
 // Checks: every message decodes by its stored schema; every sensor_msgs/msg/Image is an rgb8 frame an
-// Image panel draws (step = 3 x width, data = step x height) stamped as one of the bag's observations;
-// with --layout, every topic and field a panel of the layout names is in the bag. --frame writes the
+// Image panel draws (step = 3 x width, data = step x height) stamped as one of the bag's observations
+// (frames required unless a --layout names no image topic); with --layout, every topic and field a panel
+// of the layout names is in the bag, with a message. --frame writes the
 // first frame as a PPM. Exit 1 on any failure, naming it.
 import { open } from "node:fs/promises";
 import { readFileSync, writeFileSync } from "node:fs";
@@ -60,9 +61,11 @@ for await (const m of reader.readMessages()) {
 }
 const unmatched = frameStamps.filter((s) => !observed.has(s)).length;
 if (unmatched) failures.push(`${unmatched} of ${frameStamps.length} frames carry no observation's stamp`);
+let wantsFrames = true;  // without a layout, or with one that has an image topic: frames are what is checked
 if (layoutPath) {
   // a panel names "/topic" or "/topic.field.field"; topic names hold no dots
   const layout = JSON.parse(readFileSync(layoutPath, "utf8"));
+  wantsFrames = Object.values(layout.configById).some((c) => c.imageMode?.imageTopic);
   const named = [];
   for (const [panel, config] of Object.entries(layout.configById)) {
     if (config.imageMode?.imageTopic) named.push([panel, config.imageMode.imageTopic]);
@@ -84,7 +87,7 @@ if (layoutPath) {
     }
   }
 }
-if (!frameStamps.length) failures.push("no sensor_msgs/msg/Image frames (was the bridge's render on?)");
+if (!frameStamps.length && wantsFrames) failures.push("no sensor_msgs/msg/Image frames (was the bridge's render on?)");
 if (framePath && first) {
   writeFileSync(framePath, Buffer.concat([Buffer.from(`P6 ${first.width} ${first.height} 255\n`), Buffer.from(first.data)]));
 }

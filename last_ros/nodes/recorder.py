@@ -38,6 +38,25 @@ def foxglove_layout() -> str | None:
     return next((c.read_text() for c in candidates if c.is_file()), None)
 
 
+def fitted_layout(text: str, namespace: str, topics: set[str]) -> str:
+    """The Foxglove layout `text` (its topics under /e0) for one bag: renamed to the bag's `namespace`, and
+    without the paths to topics the bag holds no message of (BC's bag has no skill or termination, one
+    recorded without render:=true no image), so that every topic a panel names is there to show."""
+    import json
+
+    layout = json.loads(text.replace('"/e0/', f'"{namespace}/').replace("(/e0/", f"({namespace}/"))
+    for config in layout.get("configById", {}).values():
+        image = config.get("imageMode", {})
+        if "imageTopic" in image and image["imageTopic"] not in topics:
+            del image["imageTopic"]
+            config["foxglovePanelTitle"] = "the grid: no frames in this bag (recorded without render:=true)"
+        if "paths" in config:
+            config["paths"] = [p for p in config["paths"] if p["value"].split(".")[0] in topics]
+        if "topicPath" in config and config["topicPath"].split(".")[0] not in topics:
+            del config["topicPath"]
+    return json.dumps(layout, indent=1) + "\n"
+
+
 class Recorder(LastNode):
     NAME = "recorder"
     PARAMETERS = {
@@ -86,6 +105,7 @@ class Recorder(LastNode):
         # the last observation's frame, where frames are published)
         self.closing, self.final_frame = False, None
         self.write_failed = False  # a write failed (a full disk): recording stopped, the bag left as flushed
+        self.stored_topics: set[str] = set()  # what the bag holds messages of: what its layout may name
         for topic in contract.TYPES:
             self.create_subscription(self._type(topic), topic, self._callback(topic, names[topic]),
                                      qos_profile(topic), raw=True)
@@ -144,6 +164,7 @@ class Recorder(LastNode):
         if self.bag is None:
             self.bag = self.make_bag()
         self.bag.write(name, data, log_time_ns=t_ns)
+        self.stored_topics.add(name)
 
     def _store(self, topic, name, kind, data, msg, t_ns):
         if self.done or not self._ours(topic, msg):
@@ -274,15 +295,15 @@ class Recorder(LastNode):
             self._cannot_write(exc)
 
     def _write_layout(self) -> None:
-        """viewers/foxglove_eval_layout.json beside the bag, its topics renamed to this recording's namespace
-        (the file names /e0/...), so the bag opens in Foxglove with every panel filled."""
+        """viewers/foxglove_eval_layout.json beside the bag, fitted to it (fitted_layout), so the bag opens in
+        Foxglove with every panel it names filled."""
         namespace = self.resolve_topic_name(contract.OBSERVATION).rsplit("/", 1)[0]
         text = foxglove_layout()
         if text is None:
             self.get_logger().warning("no viewers/foxglove_eval_layout.json found (package share or source tree): "
                                       "no layout written beside the bag")
             return
-        (self.folder / LAYOUT).write_text(text.replace('"/e0/', f'"{namespace}/').replace("(/e0/", f"({namespace}/"))
+        (self.folder / LAYOUT).write_text(fitted_layout(text, namespace, self.stored_topics))
 
     def _finish(self):
         if self.early:  # no observation ever named the run: kept as they came, none is anyone's episode
