@@ -14,9 +14,9 @@ source install/setup.bash
 pip install -r src/last_ros/requirements/base.txt      # in a venv with --system-site-packages
 
 # a recorder and a bridge (two terminals; here the recorder in the background)
-ros2 run last_ros recorder --ros-args -r __ns:=/w0 -p bag:=demos/w0 -p episodes:=10 &
-ros2 run last_ros env_bridge --ros-args -r __ns:=/w0 -p driver:=expert -p levels:=BabyAI-GoTo-v0 -p episodes:=10 -p seed:=1000000
-wait  # the recorder stops by itself once it has the 10 episodes
+ros2 run last_ros recorder --ros-args -r __ns:=/w0 -p bag:=demos/w0 -p episodes:=3 &
+ros2 run last_ros env_bridge --ros-args -r __ns:=/w0 -p driver:=expert -p levels:=BabyAI-GoToLocal-v0 -p episodes:=3 -p seed:=1000000
+wait  # the recorder stops by itself once it has the 3 episodes
 # the same pair from a launch file, in a namespace and bag of its own (demos/r<run id>)
-ros2 launch last_ros record.launch.py levels:="['BabyAI-GoTo-v0']" episodes:=5
+ros2 launch last_ros record.launch.py levels:="['BabyAI-GoToLocal-v0']" episodes:=2
 if ros2 bag --help > /dev/null 2>&1; then ros2 bag info demos/w0; fi   # rosbag2: a ROS 2 install, not the wheels

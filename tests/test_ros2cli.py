@@ -91,19 +91,6 @@ def test_two_record_launches_at_once_each_take_a_namespace_and_a_bag_of_their_ow
     assert sorted(p.name for p in (tmp_path / "demos").iterdir()) == sorted(spaces)
 
 
-def test_eval_launch_plays_its_episodes_into_its_bag(checkpoints, tmp_path):
-    from last_ros.data import load_trajectories
-
-    bag = tmp_path / "bag"
-    r = subprocess.run(["ros2", "launch", "last_ros", "eval.launch.py", f"checkpoint:={checkpoints['last']}",
-                        "levels:=['BabyAI-GoToLocal-v0']", "episodes:=2", f"bag:={bag}", "render:=false"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
-    assert "in namespace /e" in r.stdout + r.stderr
-    trajs = load_trajectories(bag)
-    assert len(trajs) == 2 and all(t.skills is not None for t in trajs)
-
-
 def test_a_configure_that_fails_after_start_up_is_an_error_and_the_node_lives_on(checkpoints):
     """`ros2 param set` of the checkpoint is refused while active, with the reason; swapped in the right
     order to a BC checkpoint, which has no skills, the configure fails: logged ERROR, not FATAL (before: FATAL,
@@ -171,16 +158,25 @@ def test_the_image_names_its_frame(tmp_path):
 
 def test_eval_launch_with_autostart_false_waits_for_its_transitions(checkpoints, tmp_path):
     """autostart:=false hands the model nodes' transitions to the user: they wait unconfigured, the bridge
-    waits for them, and once `ros2 lifecycle set` configures and activates both the launch plays to rc 0."""
+    waits for them, and once `ros2 lifecycle set` configures and activates both, the launch plays its
+    episodes into its bag to rc 0, in a namespace of its own (e<run id>) where none is given."""
+    import re
+
     from last_ros.data import load_trajectories
 
     bag = tmp_path / "bag"
     launch = subprocess.Popen(["ros2", "launch", "last_ros", "eval.launch.py", f"checkpoint:={checkpoints['last']}",
-                               "levels:=['BabyAI-GoToLocal-v0']", "episodes:=1", f"bag:={bag}", "render:=false",
-                               "namespace:=manual", "autostart:=false"],
+                               "levels:=['BabyAI-GoToLocal-v0']", "episodes:=2", f"bag:={bag}", "render:=false",
+                               "autostart:=false"],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
     try:
-        nodes = ["/manual/skill_node", "/manual/policy_node"]
+        for line in launch.stdout:  # the namespace it chose comes first
+            lines.append(line)
+            if m := re.search(r"in namespace (/e[0-9a-f]{8})\b", line):
+                break
+        assert m, "".join(lines)
+        nodes = [f"{m.group(1)}/skill_node", f"{m.group(1)}/policy_node"]
         wait_for(lambda: all(state(n) == "unconfigured" for n in nodes), 120, "both model nodes, unconfigured")
         assert launch.poll() is None and not bag.exists()  # nothing plays before they are up
         for transition in ("configure", "activate"):
@@ -193,7 +189,8 @@ def test_eval_launch_with_autostart_false_waits_for_its_transitions(checkpoints,
             launch.kill()
             launch.communicate()
     assert launch.returncode == 0, out[-3000:]
-    assert len(load_trajectories(bag)) == 1
+    trajs = load_trajectories(bag)
+    assert len(trajs) == 2 and all(t.skills is not None for t in trajs)
 
 
 def test_the_readme_workspace_section_runs_in_order(tmp_path):
@@ -212,9 +209,9 @@ def test_the_readme_workspace_section_runs_in_order(tmp_path):
     r = subprocess.run(["bash", str(script)], env={**os.environ, "WS": str(ws), "REPO": str(ROOT)},
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert len(load_trajectories(ws / "demos" / "w0")) == 10
+    assert len(load_trajectories(ws / "demos" / "w0")) == 3
     (launched,) = [p for p in (ws / "demos").iterdir() if p.name != "w0"]
-    assert launched.name.startswith("r") and len(load_trajectories(launched)) == 5
+    assert launched.name.startswith("r") and len(load_trajectories(launched)) == 2
 
 
 def test_the_nodes_log_each_step_at_debug_level(tmp_path):
