@@ -63,9 +63,10 @@ def pytest_collection_modifyitems(items):
         if NEEDS_ROS & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.ros)
     if os.environ.get("PYTEST_XDIST_WORKER"):
-        # The minutes-long tests first, so that no worker starts one while the other runs out of work: the
-        # order is a function of the collection alone, as pytest-xdist needs it to be the same in each worker
-        items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+        # The minutes-long tests first, then those that start nodes (seconds to half a minute each), and the
+        # in-process ones last, to fill the end: no worker starts a long one while the other runs out of work.
+        # The order is a function of the collection alone, as pytest-xdist needs it to be the same in each worker
+        items.sort(key=lambda item: (item.get_closest_marker("slow") is None, item.get_closest_marker("ros") is None))
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -287,9 +287,11 @@ def test_a_hung_bridge_ends_the_evaluation_in_bounded_time_naming_it(checkpoints
         if proc.poll() is None:
             proc.kill()
             proc.wait(30)
-    assert proc.returncode not in (0, None) and "env_bridge stopped by a signal for 10 s (SIGSTOP?)" in stderr, \
+    assert proc.returncode not in (0, None) and "env_bridge stopped by a signal for 5 s (SIGSTOP?)" in stderr, \
         stderr[-2000:]
-    assert took < 60, took  # 10 s to be sure it is stopped, 10 s of grace before the kill, the rest shutting down
+    # 5 s to be sure it is stopped; then it is continued after its SIGINT, and closes instead of sitting out the
+    # grace before a kill (which took 10 s more)
+    assert took < 40, took
     left = [pid for pid in children if os.path.exists(f"/proc/{pid}")]
     assert left == [], left
 

@@ -94,27 +94,27 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
 
     # online RL added: RL runs, nothing before it (that RL settings leave the evaluations' folders alone:
     # test_options.py)
-    rl_flags = ["--rl-tasks", "BabyAI-GoToLocal-v0", "--rl-methods", "last,flat"]
+    rl_flags = ["--rl-tasks", "BabyAI-GoToLocal-v0", "--rl-methods", "last"]  # flat's own RL: tests/test_rl.py
     rl = subprocess.run(cmd + rl_flags, capture_output=True, text=True, timeout=600)
     assert rl.returncode == 0, rl.stdout[-3000:] + rl.stderr[-3000:]
     assert "start rl GoToLocal-v0 last-s1" in rl.stdout
     assert "start eval" not in rl.stdout and "start train" not in rl.stdout and "start val" not in rl.stdout
     status = cli(*cmd + rl_flags, "--status").stdout
     for line in ("record    1 of 1 chunks", "train     3 jobs: 3 done", "validate  3 jobs: 3 done",
-                 "chosen    LAST with", "evaluate  3 jobs: 3 done", "rl        4 jobs: 4 done", "report    "):
+                 "chosen    LAST with", "evaluate  3 jobs: 3 done", "rl        2 jobs: 2 done", "report    "):
         assert line in status, status
     # another evaluation setting: the evaluations are to do again, and nothing before them
     status = cli(*cmd + rl_flags, "--eval-episodes", "4", "--status").stdout
     for line in ("train     3 jobs: 3 done", "validate  3 jobs: 3 done", "evaluate  3 jobs: 3 to do",
-                 "rl        4 jobs: 4 done"):
+                 "rl        2 jobs: 2 done"):
         assert line in status, status
     text = results.read_text()
     assert "## Online RL on downstream tasks (step 4)" in text and "| method | GoToLocal | avg |" in text
-    assert "\n| flat | " in text and "\n| last | " in text
+    assert "\n| last | " in text
     assert (results.parent / "results" / "rl_GoToLocal.png").read_bytes()[:4] == b"\x89PNG"
     # the band is the mean over the seeds' own curves: it starts at their first evaluation and ends at their last
     rows = list(csv.DictReader(open(results.parent / "results" / "rl_curves.csv")))
-    for method in ("last", "flat"):
+    for method in ("last",):
         curves = [torch.load(p, weights_only=True)["curve"]
                   for p in sorted(root.glob(f"rl-*/GoToLocal-v0/{method}-s*/rl_state.pt"))]
         assert len(curves) == 2, method

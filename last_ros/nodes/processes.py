@@ -25,7 +25,7 @@ DECLARED = re.compile(r"\]: exiting with status (-?\d+)$")  # every node's last 
 STARVED = re.compile(r"\((\S+) seed (\d+)\) truncated at step \d+: (no action within|a model node that did not see)")
 
 
-STOPPED_S = 10  # a node stopped by a signal this long is reported, not waited on
+STOPPED_S = 5  # a node stopped by a signal this long is reported, not waited on (a state, not a guess)
 BRIDGE_STALL_S = 90  # a bridge silent and idle this long is hung (its own action timeout logs within 30 s)
 
 # Set by the test suite (tests/conftest.py) to the test that runs, for a test outside its `ros` tier: no node may
@@ -133,8 +133,16 @@ class NodeProcess:
         return ""
 
     def interrupt(self):
+        """SIGINT; a node stopped by a signal (SIGSTOP, a debugger) is continued after it, so that it closes
+        what it holds (a bag) and exits, instead of sitting out the grace of stop() and being killed."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
+            try:
+                stopped = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in "Tt"
+            except OSError:
+                stopped = False
+            if stopped:
+                self.proc.send_signal(signal.SIGCONT)
 
     def stop(self, grace: float = 10.0) -> int:
         """SIGINT, then SIGKILL if it has not exited within `grace` seconds; its `status`."""
