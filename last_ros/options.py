@@ -45,6 +45,17 @@ def _boolean(text: str) -> bool:
     return value
 
 
+def _with_default(text: str, shown: str) -> str:
+    """The help text and its default, said once: a text that names its own default (what an empty value
+    means, "Table 1's") keeps its words, and an empty default is not printed as "(default: )"."""
+    return text if "(default" in text or not shown else f"{text} (default: {_plain(shown)})"
+
+
+def _choices_metavar(choices) -> str | None:
+    """{a,b,c} without the empty choice (the empty value means "unset", which the help text says)."""
+    return "{" + ",".join(c for c in choices if c != "") + "}" if choices and "" in choices else None
+
+
 def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
     """An option per field of `cls` (the rule above), typed by its default."""
     defaults = cls()
@@ -56,18 +67,20 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
             for name, inner, help_, choices in _overrides(f):
                 kind = _boolean if isinstance(inner, bool) else type(inner)
                 ap.add_argument("--" + name.replace("_", "-"), dest=f"{f.name}.{name}", type=kind,
-                                default=None, choices=choices, help=_plain(f"{help_} (default: {inner})"),
-                                metavar="true|false" if kind is _boolean else None)
+                                default=None, choices=choices, help=_with_default(_plain(help_), str(inner)),
+                                metavar="true|false" if kind is _boolean else _choices_metavar(choices) if choices
+                                else name.upper())
         elif isinstance(default, bool):
             ap.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default, help=text)
         elif isinstance(default, list):
             kind = f.metadata.get("item", str)
             ap.add_argument(flag, dest=f.name, default=default, metavar="A,B,...",
                             type=lambda text, kind=kind: [kind(x) for x in text.split(",") if x.strip()],
-                            help=f"{text} (default: {_plain(','.join(map(str, default)) or 'none')})")
+                            help=_with_default(text, ",".join(map(str, default)) or "none"))
         else:
-            ap.add_argument(flag, dest=f.name, type=type(default), default=default,
-                            choices=f.metadata.get("choices"), help=f"{text} (default: {_plain(default)})")
+            choices = f.metadata.get("choices")
+            ap.add_argument(flag, dest=f.name, type=type(default), default=default, choices=choices,
+                            metavar=_choices_metavar(choices), help=_with_default(text, str(default)))
 
 
 def dataclass_from_args(cls, args, **extra):

@@ -117,3 +117,42 @@ def test_every_tool_prints_its_help(tool):
 
 def test_the_tools_are_found():
     assert len(TOOLS) >= 10 and "last-rl-report" in TOOLS
+
+
+COMMANDS = ["last-record", "last-segment", "last-demo", "last-train", "last-eval", "last-experiment", "last-rl",
+            "last-rl-report", "last-video", "last-export", "last-skills"]
+
+
+def _entries(text: str) -> dict[str, str]:
+    """--help's options section: {the option's flags and metavar: its help text}."""
+    import re
+
+    entries, key = {}, None
+    for line in text.split("\n"):
+        m = re.match(r"^  (-\S.*?)(?:\s{2,}(.*))?$", line)
+        if m:
+            key = m.group(1).strip()
+            entries[key] = (m.group(2) or "").strip()
+        elif key and line.startswith(" " * 8) and line.strip():
+            entries[key] = (entries[key] + " " + line.strip()).strip()
+        elif not line.strip() or not line.startswith(" "):
+            key = None
+    return entries
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_help_text_is_whole_and_says_each_default_once(command):
+    """`--help` printed defaults twice ("(default: Table 1's) (default: BabyAI-..."), an empty default
+    "(default: )" for a required option, an empty choice "{,mdl,...}", a MODEL.BETA_LOGIT_SCALE metavar, and
+    options with no help at all (issue 42)."""
+    import re
+
+    r = cli(command, "--help")
+    assert r.returncode == 0, r.stderr
+    entries = _entries(r.stdout)
+    assert entries, r.stdout
+    faults = [f"{k}: no help" for k, v in entries.items() if not v and k not in ("-h, --help",)]
+    faults += [f"{k}: {v}" for k, v in entries.items() if v.count("(default") > 1 or "(default: )" in v]
+    faults += [f"empty choice: {m}" for m in re.findall(r"\{,[^}]*\}|\{[^}]*,\}|\{[^}]*,,[^}]*\}", r.stdout)]
+    faults += [f"metavar: {m}" for m in re.findall(r"\b[A-Z][A-Z_]*\.[A-Z][A-Z_]*\b", r.stdout)]
+    assert not faults, "\n".join(faults)

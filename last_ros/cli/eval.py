@@ -36,7 +36,7 @@ def parse_args(argv=None):
                                  epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("checkpoints", nargs="+", type=Path, help="checkpoint.pt files, or last-train output folders")
     add_dataclass_options(ap, EvalConfig)
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
     return ap, ap.parse_args(argv)
 
 

@@ -55,7 +55,7 @@ def parse_args(argv=None):
     ap.add_argument("--demo", action="store_true",
                     help=f"last-demo's recording: {', '.join(DEMO_LEVELS)}, {DEMO_EPISODES} each, {DEMO_WORKERS} "
                          "worker, into runs/demo/bags")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
     args = ap.parse_args(argv)
     if args.demo:
         given = argv if argv is not None else sys.argv

@@ -29,7 +29,10 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="last-segment", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
     ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
-    ap.add_argument("--backend", default="rules", choices=("rules", "llm", "expert"))
+    ap.add_argument("--backend", default="rules", choices=("rules", "llm", "expert"),
+                    help="rules: offline, an annotator's rules on what the LLM would see (the mission and the actions in "
+                         "words); llm: an OpenAI-compatible endpoint (below); expert: the runs of actions under each "
+                         "of the bot's recorded subgoals (default: %(default)s)")
     ap.add_argument("--rules", default="pieces", choices=("pieces", "subtasks"),
                     help="rules backend: pieces of 1-5 actions as the paper's prompt asks (the default), or whole "
                          "subtasks, one per mission clause and interaction (stored as 'subtasks' unless --name)")
@@ -43,7 +46,7 @@ def parse_args(argv=None):
                      help="exit 1 when more than this share of the stored episodes fell back to rules (an "
                           "endpoint down, a model that cannot follow the format); last-train refuses such a "
                           f"segmentation above {MAX_FALLBACK_SHARE:g} (default: %(default)s)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
     return ap, ap.parse_args(argv)
 
 

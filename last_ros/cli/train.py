@@ -25,11 +25,11 @@ def parse_args(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("bags", nargs="*", type=Path, help="bag folders, .mcap files or folders of bags")
-    ap.add_argument("--list-methods", action="store_true")
+    ap.add_argument("--list-methods", action="store_true", help="print every method and its flags, and exit")
     add_dataclass_options(ap, TrainConfig, skip=("bags",))
     # how this sitting runs, not what it trains: not TrainConfig settings (stored and compared on resume)
     ap.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
     return ap, ap.parse_args(argv)
 
 

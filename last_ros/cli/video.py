@@ -48,7 +48,7 @@ def parse_args(argv=None):
     ap.add_argument("--demos", nargs="*", type=Path, default=[],
                     help="with --checkpoint: name its skills from these demonstrations instead (a checkpoint "
                          "trained before names were stored)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
     return ap, ap.parse_args(argv)
 
 

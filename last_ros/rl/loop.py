@@ -51,7 +51,8 @@ from .sac import ActionChoice, HighLevelSAC, UniformChoice
 
 @dataclass
 class RLConfig:
-    checkpoint: str = option("", "the offline checkpoint (last-train): its p starts the policy, its pi acts")
+    checkpoint: str = option("", "required: the offline checkpoint (last-train): its p starts the policy, its pi "
+                                 "acts")
     method: str = option("hierarchical", "hierarchical: pi_psi over the checkpoint's skills; bc: a BC checkpoint's "
                                          "policy fine-tuned over actions, kept near itself; flat: SAC over actions "
                                          "from scratch (the checkpoint gives only its shape and goal table)",
