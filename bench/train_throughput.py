@@ -31,7 +31,7 @@ from last_ros.tvi.data import Vocabulary, collate, episodes
 from last_ros.models.checkpoint import build_models
 from last_ros.tvi.loss import losses
 from last_ros.tvi.runtime import batches
-from last_ros.tvi.train import TrainConfig
+from last_ros.tvi.config import TrainConfig
 
 
 def sync(device):

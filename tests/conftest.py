@@ -265,7 +265,8 @@ EVAL_LEVEL = "BabyAI-GoToLocal-v0"  # a level of the shared recording, short epi
 @pytest.fixture(scope="session")
 def checkpoints(segmented, tmp_path_factory):
     """A small LAST and a small BC trained on `segmented`: {"last": path, "bc": path}."""
-    from last_ros.tvi.train import TrainConfig, train
+    from last_ros.tvi.config import TrainConfig
+    from last_ros.tvi.train import train
 
     out = tmp_path_factory.mktemp("checkpoints")
     paths = {}

@@ -8,7 +8,8 @@ import torch.distributed
 
 from conftest import SMALL_MODEL
 from last_ros.models import methods
-from last_ros.tvi.train import TrainConfig, train
+from last_ros.tvi.config import TrainConfig
+from last_ros.tvi.train import train
 
 
 def main(bag: str, out: str) -> None:

@@ -9,7 +9,7 @@ from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate import run_in_process
 from last_ros.models.checkpoint import load_checkpoint
 from last_ros.tvi.runtime import resume_mismatch
-from last_ros.tvi.train import TrainConfig
+from last_ros.tvi.config import TrainConfig
 
 
 def test_weights_only_act_as_the_checkpoint_and_are_smaller(checkpoints, tmp_path, capsys):

@@ -17,7 +17,7 @@ from last_ros.experiment.plan import ExperimentConfig, Plan, digest
 from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.loop import RLConfig
 from last_ros.segment.llm import LLMConfig
-from last_ros.tvi.train import TrainConfig
+from last_ros.tvi.config import TrainConfig
 
 
 def round_trip(cfg, skip=()):

@@ -75,7 +75,7 @@ def _save(path: Path, method: str, mcfg, models, G, kept) -> Path:
     """The checkpoint of hand-made networks, as last-train writes one (models.checkpoint), after an epoch."""
     from last_ros.models import methods
     from last_ros.models.checkpoint import checkpoint, save_checkpoint
-    from last_ros.tvi.train import TrainConfig
+    from last_ros.tvi.config import TrainConfig
 
     save_checkpoint(path, checkpoint(methods.get(method), mcfg, models, [MISSION], G,
                                      config=asdict(TrainConfig(method=method, K=2)), kept=kept, epoch=1))

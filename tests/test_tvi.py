@@ -13,7 +13,8 @@ from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
 from last_ros.models.checkpoint import CheckpointError, build_models, load_checkpoint, save_checkpoint
 from last_ros.models.transformers import previous_skill
 from last_ros.tvi.loss import losses
-from last_ros.tvi.train import TrainConfig, train
+from last_ros.tvi.config import TrainConfig
+from last_ros.tvi.train import train
 
 SMALL = dict(d_modality=16, d_model=32, n_layers=1, n_heads=2, K=8, d_cell=4)
 

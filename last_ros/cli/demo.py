@@ -106,7 +106,7 @@ def _run(argv=None) -> int:
     png = plot_segments([segment_rows(t, f"{t.provenance.level[7:-3]}: {t.goal}") for t in shown],
                         args.out / "segmentation.png", "initial segmentation (rules): one demonstration per level")
 
-    from ..tvi.train import TrainConfig
+    from ..tvi.config import TrainConfig
     from . import train
 
     runs = {"last": args.out / "last", "bc": args.out / "bc"}

@@ -18,7 +18,7 @@ from pathlib import Path
 
 
 def parse_args(argv=None):
-    from ..tvi.train import TrainConfig
+    from ..tvi.config import TrainConfig
     from ..options import add_dataclass_options
 
     ap = argparse.ArgumentParser(prog="last-train", description=__doc__.split("\n\n")[0],
@@ -46,7 +46,8 @@ def main(argv=None) -> int:
     from ..data import BagError
     from ..segment.store import SegmentationMismatch, segment_command
     from ..models.checkpoint import CheckpointError, device_problem, load_checkpoint
-    from ..tvi.train import TrainConfig, train
+    from ..tvi.config import TrainConfig
+    from ..tvi.train import train
     from ..options import dataclass_from_args
 
     why = device_problem(args.device)

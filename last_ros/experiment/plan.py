@@ -22,7 +22,7 @@ from ..models import methods as methods_
 from ..models.transformers import ModelConfig
 from ..options import option, to_argv
 from ..rl.loop import RLConfig
-from ..tvi.train import TrainConfig
+from ..tvi.config import TrainConfig
 
 ALL_METHODS = ["last", "last-no-mdl", "bc", "love", "lisa", "last-no-initial-segmentation", "last-no-g",
                "last-no-constraint", "last-expert-subgoals"]

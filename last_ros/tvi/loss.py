@@ -22,7 +22,7 @@ from .objective import (
 )
 
 if TYPE_CHECKING:
-    from .train import TrainConfig
+    from .config import TrainConfig
 
 
 LISA_COMMITMENT = 0.25  # the VQ commitment weight

@@ -15,7 +15,7 @@ from .loss import llm_starts
 from .objective import decode
 
 if TYPE_CHECKING:
-    from .train import TrainConfig
+    from .config import TrainConfig
 
 
 # metric names that changed, old -> new: a checkpoint or metrics.csv written before keeps the old name
