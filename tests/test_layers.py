@@ -7,7 +7,7 @@ from pathlib import Path
 import last_ros
 
 # lowest first; a module is named by its first component under last_ros
-LAYERS = [{"contract", "language", "options", "outputs", "progress"}, {"envs"}, {"plots"}, {"segment"}, {"data"}, {"models"}, {"agent"},
+LAYERS = [{"contract", "language", "options", "outputs", "progress", "runs"}, {"envs"}, {"plots"}, {"segment"}, {"data"}, {"models"}, {"agent"},
           {"tvi"}, {"nodes"}, {"evaluate"}, {"rl"}, {"experiment"}, {"cli"}]
 PACKAGE = Path(last_ros.__file__).parent
 

@@ -101,7 +101,8 @@ def plain_table(rows: list[dict], levels: list[str]) -> str:
     return "\n".join(out)
 
 
-def write_csv(rows: list[dict], levels: list[str], path: Path) -> Path:
+def write_table_csv(rows: list[dict], levels: list[str], path: Path) -> Path:
+    """table.csv: one row per model and level (and avg), the paper's rows first on Table 1's levels."""
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["model", "level", "episodes", "success", "low95", "high95"])
@@ -185,7 +186,7 @@ def write_report(results: list[EpisodeResult], levels: list[str], out: Path, not
     out.mkdir(parents=True, exist_ok=True)
     rows = summarise(results, levels)
     (out / "table.md").write_text(markdown_table(rows, levels, note) + "\n")
-    paths = [out / "table.md", write_csv(rows, levels, out / "table.csv"), write_jsonl(results, out / "episodes.jsonl"),
+    paths = [out / "table.md", write_table_csv(rows, levels, out / "table.csv"), write_jsonl(results, out / "episodes.jsonl"),
              plot_success(rows, levels, out / "success.png")]
     for method in dict.fromkeys(r.method for r in results):
         mine = [r for r in results if r.method == method]

@@ -44,7 +44,7 @@ from ..options import differences, option
 from ..outputs import hold
 from ..plots import plot_rl_curves
 from ..progress import Progress
-from ..tvi.runtime import restore_threads, tensorboard, write_csv
+from ..runs import restore_threads, tensorboard, write_csv
 from .replay import episode_record
 from .sac import ActionChoice, HighLevelSAC, UniformChoice
 

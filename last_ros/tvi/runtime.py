@@ -4,7 +4,6 @@ that a checkpoint may resume, the checkpoint's contents, and the logs."""
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import math
 import os
@@ -180,16 +179,6 @@ def restore_rng(states: list[dict], rank: int, world: int, device: str, log) -> 
         torch.cuda.set_rng_state(mine["cuda"], device)
 
 
-def restore_threads(threads: int | None, log) -> None:
-    """Run on as many CPU threads as the run began with: a matrix product's sums are split by thread, so
-    another count (torchrun sets OMP_NUM_THREADS=1; last-experiment gives each job its share) changes
-    the last bits of every weight, and the resumed run would no longer be the uninterrupted one."""
-    if threads and threads != torch.get_num_threads():
-        log(f"resuming on {threads} CPU thread(s) as the run began, not this environment's "
-            f"{torch.get_num_threads()}: results depend on the count")
-        torch.set_num_threads(threads)
-
-
 def checkpoint_state(*, cfg, method, mcfg, models, opt, rng, epoch, history, vocab, trajs, train_keys, val_keys,
                      usage, kept=None, final=None, digests=None, schedule_epochs=None) -> dict:
     """A training run's checkpoint: models/checkpoint.py's fields, and the optimiser, the random state and
@@ -216,23 +205,3 @@ def mean_over_ranks(terms: dict, device) -> dict:
     t = torch.tensor([terms[k] for k in keys], dtype=torch.float64, device=device)
     dist.all_reduce(t)
     return {k: v / dist.get_world_size() for k, v in zip(keys, t.tolist())}
-
-
-def write_csv(path: Path, history: list[dict], fields=None) -> None:
-    """Rows as a CSV, written whole; columns `fields`, default every row's keys in order of appearance (a
-    value a row lacks is blank)."""
-    keys = list(fields or dict.fromkeys(k for row in history for k in row))
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, keys)
-        w.writeheader()
-        w.writerows(history)
-
-
-def tensorboard(out: Path, purge_step: int | None = None):
-    """A SummaryWriter on out/tensorboard (None without the tensorboard package); `purge_step`: the first step a
-    resumed run logs, so that what an interrupted sitting logged from there on is dropped."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(str(out / "tensorboard"), purge_step=purge_step)

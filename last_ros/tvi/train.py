@@ -41,6 +41,7 @@ from ..models.checkpoint import (
 from ..models.transformers import ModelConfig
 from ..outputs import hold
 from ..progress import Progress
+from ..runs import restore_threads, tensorboard, write_csv
 from ..segment.store import check_fallbacks
 from .config import TrainConfig
 from .data import Vocabulary, collate, episodes
@@ -53,13 +54,10 @@ from .runtime import (
     distributed,
     mean_over_ranks,
     restore_rng,
-    restore_threads,
     resume_mismatch,
     rng_states,
     schedule_span,
     split,
-    tensorboard,
-    write_csv,
 )
 
 
