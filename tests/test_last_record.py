@@ -74,6 +74,10 @@ def test_two_workers_record_disjoint_seeds_and_summarise(tmp_path):
     assert sorted(p.name for p in out.iterdir() if p.name.startswith("w")) == ["w0", "w0-2", "w1", "w1-2"]
     again = subprocess.run(bigger, capture_output=True, text=True, timeout=60)  # the top-up is what resumes now
     assert again.returncode == 0 and "its 12 episodes are all there" in again.stdout, again.stdout + again.stderr
+    # without --levels, the recording's own (not the 82 training levels)
+    again = subprocess.run(["last-record", "--episodes", "4", "--workers", "2", "--out", str(out)],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and "its 12 episodes are all there" in again.stdout, again.stdout + again.stderr
     for fewer, says in ((cmd, "levels BabyAI-PutNextLocal-v0, more than asked now"),
                         (bigger[:4] + ["3"] + bigger[5:], "4 episodes per level, more than asked now"),
                         (bigger[:6] + ["1"] + bigger[7:], "workers 2 there, 1 now")):
@@ -130,6 +134,10 @@ def test_bad_flags_leave_nothing_and_a_run_that_recorded_nothing_does_not_block_
     r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "1", "--out", str(out),
                         "--no-progress"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert len(load_trajectories(out)) == 1
+    (out / "record.json").write_text("{cut")  # a settings file that is not one: named, nothing recorded over it
+    r = subprocess.run(["last-record", "--episodes", "2", "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"{out / 'record.json'}: not a record.json of last-record" in r.stderr, r.stderr
     assert len(load_trajectories(out)) == 1
 
 

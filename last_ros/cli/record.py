@@ -81,8 +81,11 @@ def main(argv=None) -> int:
 
     cfg = dataclass_from_args(RecordConfig, args)
     out = Path(cfg.out)
+    stored = out / SETTINGS
     try:
-        levels = check_levels(cfg.levels) or list(TRAIN_LEVELS)
+        # no --levels on a folder that holds a recording: its own levels (a top-up of --episodes alone)
+        given = cfg.levels or (read_settings(stored)["levels"] if stored.is_file() else [])
+        levels = check_levels(given) or list(TRAIN_LEVELS)
         check_train_seed(cfg.seed_start)
         if cfg.episodes < 1 or cfg.workers < 1:
             raise ValueError("--episodes and --workers must be >= 1")
@@ -105,6 +108,17 @@ def main(argv=None) -> int:
 
 
 SETTINGS = "record.json"  # what a recording was asked for: a later sitting of the same command resumes it
+
+
+def read_settings(path: Path) -> dict:
+    """What a recording's record.json asked for; ValueError naming the file if it is not one."""
+    try:
+        there = json.loads(path.read_text())
+        if not isinstance(there["levels"], list) or not isinstance(there["episodes"], int):
+            raise TypeError("levels or episodes")
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a record.json of last-record ({exc!r})") from None
+    return there
 
 
 def account_path(out: Path, bag: str) -> Path:
@@ -148,7 +162,7 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
     recorded = defaultdict(list)  # (worker, level) -> seeds
     grown = False
     if path.is_file():
-        there = json.loads(path.read_text())
+        there = read_settings(path)
         grown = top_up(out, there, asked)
         seen, trajs = set(), load_trajectories(out) if any(out.rglob("*.mcap")) else []
         # each earlier sitting's bag against its bridge's account: a bag changed since is not resumed
