@@ -29,12 +29,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.out.exists():
         ap.error(f"{args.out} exists; never overwritten")
-    from ..evaluate.library import LABELS, skill_labels, skill_library
+    from ..evaluate.library import LABELS, with_labels
 
     try:
         state = load_checkpoint(args.checkpoint)
-        if args.demos and state.get("kept_skills") and LABELS not in state:
-            state[LABELS] = skill_labels(skill_library(args.checkpoint, args.demos))
+        if args.demos:
+            state = with_labels(state, args.checkpoint, args.demos)
     except (CheckpointError, ValueError) as exc:
         print(f"last-export: {exc}", file=sys.stderr)
         return 2

@@ -54,10 +54,9 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     from ..data import BagError, find_bags, load_trajectories
-    from ..agent import Checkpoint
-    from ..evaluate.library import skill_labels, skill_library
+    from ..evaluate.library import LABELS, skill_labels, skill_library
     from ..evaluate.video import ReplayMismatch, episode_frames, fit, video_name, write_video
-    from ..models.checkpoint import CheckpointError
+    from ..models.checkpoint import CheckpointError, load_checkpoint
 
     ap, args = parse_args(argv)
     try:
@@ -77,8 +76,8 @@ def main(argv=None) -> int:
         labels = {}
         if args.checkpoint and args.demos:
             labels = skill_labels(skill_library(args.checkpoint, args.demos))
-        elif args.checkpoint:  # the names stored at training
-            labels = Checkpoint(args.checkpoint).labels
+        elif args.checkpoint:  # the names stored at training (no nets built to read them)
+            labels = load_checkpoint(args.checkpoint).get(LABELS, {})
             if not labels:
                 print(f"{args.checkpoint} holds no names of its skills (trained before they were stored): give "
                       "--demos, the demonstrations it trained on, to name them")

@@ -119,19 +119,25 @@ def skill_labels(lib: dict) -> dict[int, str]:
 LABELS = "skill_labels"  # a checkpoint's key: {kept skill: its name}, stored at training and export
 
 
+def with_labels(state: dict, path: str | Path, bags, segmentation: str | None = None) -> dict:
+    """`state`, the checkpoint loaded from `path`, with the name of each kept skill (skill_labels of its
+    library over the demonstrations in `bags`, which it trained on). A checkpoint that holds names keeps
+    them, and one without skills gets none: both come back as they are."""
+    if LABELS in state or not state.get("kept_skills"):
+        return state
+    return {**state, LABELS: skill_labels(skill_library(path, bags, segmentation))}
+
+
 def label_checkpoint(path: str | Path, bags, segmentation: str | None = None) -> dict[int, str]:
-    """Store in the checkpoint at `path` (a file, or a folder's checkpoint.pt) the name of each kept skill
-    (skill_labels of its library over the demonstrations in `bags`, which it trained on), so that films and
-    tables name the skills without the training data; returns them. A checkpoint that holds names keeps
-    them, and one without skills gets none."""
+    """Store the names of with_labels in the checkpoint at `path` (a file, or a folder's checkpoint.pt), so
+    that films and tables name the skills without the training data; returns them."""
     from ..models.checkpoint import checkpoint_file, load_checkpoint, save_checkpoint
 
     state = load_checkpoint(path)
-    if LABELS in state or not state.get("kept_skills"):
-        return state.get(LABELS, {})
-    labels = skill_labels(skill_library(path, bags, segmentation))
-    save_checkpoint(checkpoint_file(path), {**state, LABELS: labels})
-    return labels
+    named = with_labels(state, path, bags, segmentation)
+    if named is not state:
+        save_checkpoint(checkpoint_file(path), named)
+    return named.get(LABELS, {})
 
 
 def library_picture(lib: dict, path: str | Path) -> Path:

@@ -450,7 +450,7 @@ def run(node_class, args=None, teardown_s: float = 0.0) -> int:
         node.finish()  # may set the status: an interrupted run says so
         if ended:  # before the teardown, which under load can take longer than a supervisor waits
             node.get_logger().info(exit_line(node.status))
-        watchdog = bounded_teardown(node) if teardown_s else None
+        watchdog = bounded_teardown(node, teardown_s) if teardown_s else None
         executor.remove_node(node)
         executor.shutdown()
         node.destroy_node()

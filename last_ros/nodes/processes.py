@@ -113,15 +113,21 @@ class NodeProcess:
             self._log = None
         return code
 
+    def _stat(self) -> list[str] | None:
+        """/proc/<pid>/stat's fields after the command name (which may hold spaces): state first, utime and
+        stime at 11 and 12; None where there is none."""
+        try:
+            return Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+
     def stalled(self, limit_s: float) -> str:
         """Why it looks hung, or "": stopped by a signal (SIGSTOP, a debugger) for STOPPED_S, or neither a line
         of output nor any CPU time for `limit_s` (a running node spins its executor: it always uses some).
         Call it while waiting on the node; it reads /proc, and says "" where there is none."""
-        try:
-            stat = Path(f"/proc/{self.proc.pid}/stat").read_text()
-        except OSError:
+        fields = self._stat()
+        if fields is None:
             return ""
-        fields = stat.rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
         now, state, cpu = time.monotonic(), fields[0], int(fields[11]) + int(fields[12])  # utime + stime
         if (len(self.lines), cpu) != self._sign:
             self._sign, self._alive_at = (len(self.lines), cpu), now
@@ -137,11 +143,8 @@ class NodeProcess:
         what it holds (a bag) and exits, instead of sitting out the grace of stop() and being killed."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
-            try:
-                stopped = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in "Tt"
-            except OSError:
-                stopped = False
-            if stopped:
+            fields = self._stat()
+            if fields is not None and fields[0] in "Tt":
                 self.proc.send_signal(signal.SIGCONT)
 
     def stop(self, grace: float = 10.0) -> int:
