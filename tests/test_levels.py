@@ -85,6 +85,48 @@ def test_agent_view_equals_minigrids_observation_at_every_step():
     assert steps > 3000 and carrying > 100 and doors_open > 100, (steps, carrying, doors_open)
 
 
+def test_the_fast_bot_is_minigrids_bot_step_for_step():
+    """envs.bot.Bot (the demonstrator and the oracle's bot) against minigrid's BabyAIBot, side by side on the
+    same episodes: the same action or the same error, the same cells searched and the same map of what is
+    seen after every step, where the agent follows the bot and where it does not (advising mode)."""
+    import numpy as np
+    from minigrid.utils.baby_ai_bot import BabyAIBot
+
+    from last_ros.envs.babyai import Episode
+    from last_ros.envs.bot import Bot
+
+    rng = np.random.default_rng(0)
+    steps = errors = 0
+    for level in ("BabyAI-BossLevel-v0", "BabyAI-MiniBossLevel-v0", "BabyAI-SynthSeq-v0", "BabyAI-KeyCorridorS3R3-v0",
+                  "BabyAI-PutNextLocal-v0", "BabyAI-UnlockPickup-v0", "BabyAI-GoToImpUnlock-v0"):
+        for seed in range(2):
+            episodes = [Episode(level), Episode(level)]
+            for episode in episodes:
+                episode.reset(seed)
+            bots, told = [BabyAIBot(episodes[0].env), Bot(episodes[1].env)], None
+            while True:
+                said = []
+                for bot in bots:
+                    try:
+                        said.append(int(bot.replan(told)))
+                    except Exception as exc:  # the bot's assertions on states it did not expect
+                        said.append(repr(exc))
+                assert said[0] == said[1], (level, seed, steps, said)
+                assert bots[0].bfs_step_counter == bots[1].bfs_step_counter, (level, seed, steps)
+                assert np.array_equal(bots[0].vis_mask, bots[1].vis_mask), (level, seed, steps)
+                if isinstance(said[0], str):
+                    errors += 1
+                    break
+                told = int(rng.integers(6)) if rng.random() < 0.1 else None  # a tenth of steps off its plan
+                done = [episode.step(said[0] if told is None else told).done for episode in episodes][0]
+                steps += 1
+                if done:
+                    break
+            for episode in episodes:
+                episode.close()
+    assert steps > 500, steps
+
+
 @pytest.mark.parametrize("levels, says", [
     ("BabyAI-GoToLocal-v0,BabyAI-GoToLocal-v0", "--levels: BabyAI-GoToLocal-v0 given more than once"),
     ("BabyAI-GoToLocl-v0", "unknown BabyAI level 'BabyAI-GoToLocl-v0'; did you mean BabyAI-GoToLocal-v0"),

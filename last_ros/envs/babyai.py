@@ -89,12 +89,26 @@ def agent_view(env) -> np.ndarray:
     minigrid builds it by slicing the grid into a new Grid, rotating that cell by cell once per
     direction step (up to four new Grids), masking what walls hide and encoding what is left: about
     0.3 ms of a 0.55 ms environment step (0.12 ms here), more than the policy's own step in a batch. The
-    same cells are read here straight from world coordinates: view cell (i, j), i across and j away
-    from the agent (which stands at (VIEW // 2, VIEW - 1) facing j = 0), lies at
-    top + i * right - j * forward, with minigrid's top-left corner; the visibility sweep and the
-    carried object's cell are minigrid's (Grid.process_vis, gen_obs_grid). tests/test_levels.py
-    compares the two at every step of random episodes."""
-    from minigrid.core.constants import COLOR_TO_IDX, DIR_TO_VEC, OBJECT_TO_IDX
+    same cells are read here straight from world coordinates (view_cells); the carried object's cell is
+    minigrid's (gen_obs_grid). tests/test_levels.py compares the two at every step of random episodes."""
+    from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+
+    view, seen, _ = view_cells(env)
+    size, half = env.agent_view_size, env.agent_view_size // 2
+    view[half][size - 1] = env.carrying  # the agent sees what it carries where it stands
+    empty, outside = (OBJECT_TO_IDX["empty"], 0, 0), (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0)
+    codes = [(empty if c is None else outside if c is _OUTSIDE else c.encode()) if s else (0, 0, 0)
+             for col, vis in zip(view, seen) for c, s in zip(col, vis)]
+    return np.array(codes, dtype=np.uint8).reshape(size, size, 3)
+
+
+def view_cells(env) -> tuple[list, list, tuple]:
+    """The agent's view as minigrid's gen_obs_grid sees it, before the carried object is placed:
+    (view, seen, (top, right, forward)). view[i][j] is the grid cell at view cell (i, j), i across and j
+    away from the agent (which stands at (VIEW // 2, VIEW - 1) facing j = 0), or _OUTSIDE past the grid's
+    edge; seen[i][j] is minigrid's visibility mask (Grid.process_vis). View cell (i, j) lies at world
+    top + i * right - j * forward, with minigrid's top-left corner."""
+    from minigrid.core.constants import DIR_TO_VEC
 
     size, half = env.agent_view_size, env.agent_view_size // 2
     ax, ay = int(env.agent_pos[0]), int(env.agent_pos[1])
@@ -122,11 +136,7 @@ def agent_view(env) -> np.ndarray:
                     seen[i - 1][j] = True
                     if j > 0:
                         seen[i - 1][j - 1] = seen[i][j - 1] = True
-    view[half][size - 1] = env.carrying  # the agent sees what it carries where it stands
-    empty, outside = (OBJECT_TO_IDX["empty"], 0, 0), (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0)
-    codes = [(empty if c is None else outside if c is _OUTSIDE else c.encode()) if s else (0, 0, 0)
-             for col, vis in zip(view, seen) for c, s in zip(col, vis)]
-    return np.array(codes, dtype=np.uint8).reshape(size, size, 3)
+    return view, seen, ((tx, ty), (rx, ry), (dx, dy))
 
 
 @dataclass

@@ -105,10 +105,10 @@ class Expert:
 
     def start(self) -> None:
         """Call after `episode.reset()`: the bot plans from the mission at construction."""
-        from minigrid.utils.baby_ai_bot import BabyAIBot
+        from .bot import Bot
 
         self.bot = None
-        bot = self._guarded(lambda: BabyAIBot(self.episode.env))
+        bot = self._guarded(lambda: Bot(self.episode.env))
         self.bot = bound_bot(bot, self.budget)
 
     def act(self) -> tuple[int, str]:

@@ -97,10 +97,12 @@ def _pending(bot, instr) -> None:
 def planning_bot(env, seen: np.ndarray):
     """A BabyAIBot on `env`'s current state that plans the clauses not yet done, with `seen` (W, H) as what
     it has seen; an object carried that the plan has no use for is put down first."""
-    from minigrid.utils.baby_ai_bot import BabyAIBot, DropSubgoal, GoNextToSubgoal
+    from minigrid.utils.baby_ai_bot import DropSubgoal, GoNextToSubgoal
+
+    from ..envs.bot import Bot
 
     u = env.unwrapped
-    bot = BabyAIBot(env)
+    bot = Bot(env)
     bot.stack = []
     _pending(bot, u.instrs)
     bot.vis_mask |= seen
@@ -138,19 +140,29 @@ def _state(env) -> bytes:
     return u.grid.encode().tobytes() + bytes([*map(int, u.agent_pos), int(u.agent_dir), *held])
 
 
-def remaining_path(episode: Episode, bot, limit: int = REMAINING_MAX) -> int | None:
-    """The bot's own steps from `episode`'s state to success (it drives the env), or None past `limit` or
-    where it cannot plan."""
-    try:
-        for n in range(limit):
-            step = episode.step(int(bot.replan()))
-            if step.terminated:
-                return n + 1 if step.reward > 0 else None
-            if step.truncated:
-                return None
-    except _bot_errors():
-        return None
-    return None
+def remaining_paths(copies: dict, limit: int = REMAINING_MAX) -> dict:
+    """{j: n} for the copies whose bots reach success soonest, in n <= `limit` of their own steps (each bot
+    drives its copy's env); {} where none does. `copies` is {j: (episode, bot)}.
+
+    The bots are stepped in lockstep, one step each a round, and the race ends at the round where the first
+    reaches success: the others' paths are longer, and need not be followed further (ties all come back). A
+    copy whose bot cannot plan, or whose episode ends without success, drops out."""
+    alive = dict(copies)
+    for n in range(limit):
+        winners = {}
+        for j, (episode, bot) in list(alive.items()):
+            try:
+                step = episode.step(int(bot.replan()))
+            except _bot_errors():
+                del alive[j]
+                continue
+            if step.terminated and step.reward > 0:
+                winners[j] = n + 1
+            elif step.done:
+                del alive[j]
+        if winners or not alive:
+            return winners
+    return {}
 
 
 class Oracle:
@@ -212,23 +224,16 @@ class Oracle:
         if finished:
             ep.completed += 1
             return self.kept[min(finished, key=lambda j: (done_at[j], j))]
-        # Each copy's bot need only beat the shortest path so far (a tie goes to the earlier skill): at most
-        # n times the shortest instead of the sum of them all. A choice that changed nothing (a drop with empty
-        # hands, a turn there and back) would leave the same decision to take again, and be chosen for ever:
-        # those are ranked only if no other choice is.
-        paths = [None] * n
-        for group in ([j for j in range(n) if not unchanged[j]], [j for j in range(n) if unchanged[j]]):
-            best = REMAINING_MAX + 1
-            for j in group:
-                c, twin, _ = copies[j]
-                if bots_ok[j] and not c.last.done:
-                    paths[j] = remaining_path(c, twin, best - 1)
-                    best = min(best, paths[j] or best)
-            ranked = [j for j in group if paths[j] is not None]
-            if ranked:
+        # The shortest remaining path, raced (remaining_paths; a tie goes to the earlier skill). A choice that
+        # changed nothing (a drop with empty hands, a turn there and back) would leave the same decision to
+        # take again, and be chosen for ever: those are ranked only if no other choice is.
+        for still in (False, True):
+            paths = remaining_paths({j: copies[j][:2] for j in range(n)
+                                     if unchanged[j] == still and bots_ok[j] and not copies[j][0].last.done})
+            if paths:
                 ep.ranked += 1
-                ep.still += unchanged[ranked[0]]  # only a choice that changed nothing could be ranked
-                return self.kept[min(ranked, key=lambda j: (paths[j], j))]
+                ep.still += still  # only a choice that changed nothing could be ranked
+                return self.kept[min(paths, key=lambda j: (paths[j], j))]
         ep.blind += 1
         return k_now
 
@@ -240,9 +245,9 @@ class Oracle:
             self.low.reset(0, self.ckpt.goals(first.mission), seed)
             for j in range(len(self.kept)):
                 self.look.reset(j, self.ckpt.goals(first.mission), seed)
-            from minigrid.utils.baby_ai_bot import BabyAIBot
+            from ..envs.bot import Bot
 
-            seer = BabyAIBot(episode.env)  # only its map of what the agent has seen (vis_mask) is used
+            seer = Bot(episode.env)  # only its map of what the agent has seen (vis_mask) is used
             ep = OracleEpisode(level, seed, False, 0, first.mission)
             watch, k, ran, step = EventWatch(episode.env), self.kept[0], 0, first
             due = True
