@@ -87,8 +87,8 @@ def main() -> int:
     next(iter(ckpts.values())).goals.warm()
     replays = [sac.new_replay(100_000) for sac, _ in learners]
 
-    def minigrid_episode():  # minigrid's own observations: the instance's agent_view hook removed
-        episode = Episode(args.level, args.max_steps)
+    def minigrid_episode(level):  # minigrid's own observations: the instance's agent_view hook removed
+        episode = Episode(level, args.max_steps)
         del episode.env.unwrapped.gen_obs
         return episode
 
@@ -109,7 +109,7 @@ def main() -> int:
             agent.low.step = timed
             t0 = time.perf_counter()
             # each configuration its own seeds, the same in every run
-            results = run_episodes(agent, args.level, rl_seeds(args.level, it * 64, envs), "bench",
+            results = run_episodes(agent, [(args.level, s) for s in rl_seeds(args.level, it * 64, envs)], "bench",
                                    max_steps=args.max_steps, trace=True, make_env=minigrid_episode if minigrid else None)
             collect = time.perf_counter() - t0
             records = [episode_record(r, ckpt.goals(r.mission)) for r in results]

@@ -4,7 +4,8 @@ Method. Real demonstrations (a segmented bag, `--bags`) are batched as the
 trainer batches them (length-bucketed, batch 16) and LAST's full training
 step (q, p and pi forward, the ELBO, KLs and MDL, backward, AdamW) is timed
 for `--steps` steps after 3 warm-up steps, at the default size and at the
-paper's (256/512, 3 layers, 8 heads). Language vectors are random unit
+paper's (256/512, 3 layers, 8 heads), each with AdamW's per-tensor loop (torch's default on CPU, what
+training used before) and with foreach (what it uses now; bit-identical). Language vectors are random unit
 vectors: their content does not change the cost, and it spares loading the
 encoder. FLOPs per step are counted by torch's FlopCounterMode on one step
 (matmuls and attention, forward and backward). The peak is a dense fp32
@@ -54,13 +55,13 @@ def matmul_peak(device, n=2048, repeats=5) -> float:
     return statistics.median(rates)
 
 
-def bench_size(size, eps, table, device, steps) -> dict:
+def bench_size(size, eps, table, device, steps, foreach: bool = True) -> dict:
     from torch.utils.flop_counter import FlopCounterMode
 
     method = methods.get("last")
     mcfg = (ModelConfig.paper if size == "paper" else ModelConfig)(window=max(len(e) for e in eps))  # as train() sets it
     models = build_models(method, mcfg).to(device)
-    opt = torch.optim.AdamW(models.parameters(), lr=3e-4)
+    opt = torch.optim.AdamW(models.parameters(), lr=3e-4, foreach=foreach)
     cfg = TrainConfig()
     plan = batches([len(e) for e in eps], cfg.batch_size, seed=0)
     plan = [plan[i % len(plan)] for i in range(steps + 4)]  # a small bag is cycled
@@ -87,7 +88,7 @@ def bench_size(size, eps, table, device, steps) -> dict:
     seconds = time.perf_counter() - t0
     real = sum(b["mask"].sum().item() for b in timed)
     padded = sum(b["mask"].numel() for b in timed)
-    return {"size": size, "params_M": sum(p.numel() for p in models.parameters()) / 1e6, "steps": len(timed),
+    return {"size": size, "adamw": "foreach" if foreach else "loop", "params_M": sum(p.numel() for p in models.parameters()) / 1e6, "steps": len(timed),
             "seconds": seconds, "timesteps_per_s": real / seconds, "padded_per_s": padded / seconds,
             "gflops": flops_per_token * padded / seconds / 1e9}
 
@@ -114,16 +115,16 @@ def main():
     peaks = [matmul_peak(args.device)]
     rows = []
     for size in args.sizes.split(","):
-        r = bench_size(size, eps, table, args.device, args.steps)
-        peaks.append(matmul_peak(args.device))
-        rows.append(r)
+        for foreach in (False, True):  # AdamW's per-tensor loop (torch's CPU default, before) and foreach (now)
+            rows.append(bench_size(size, eps, table, args.device, args.steps, foreach))
+            peaks.append(matmul_peak(args.device))
     peak = statistics.median(peaks)
     print(f"dense fp32 matmul peak (2048^2, median of {len(peaks)} measurements): {peak:.1f} GFLOP/s")
-    print(f"{'size':<8} {'params':>8} {'timesteps/s':>12} {'padded/s':>10} {'GFLOP/s':>9} {'of peak':>8}")
+    print(f"{'size':<8} {'AdamW':<8} {'params':>8} {'timesteps/s':>12} {'padded/s':>10} {'GFLOP/s':>9} {'of peak':>8}")
     for r in rows:
         r["fraction_of_peak"] = r["gflops"] / peak
-        print(f"{r['size']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} {r['padded_per_s']:>10.0f} "
-              f"{r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%}")
+        print(f"{r['size']:<8} {r['adamw']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} "
+              f"{r['padded_per_s']:>10.0f} {r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"peak_gflops": peak, "peaks": peaks, "rows": rows, "device": args.device}, f, indent=1)

@@ -8,6 +8,7 @@ from conftest import EVAL_LEVEL
 from last_ros.agent import Checkpoint, HighLevel
 from last_ros.envs.levels import eval_seeds
 from last_ros.evaluate import run_in_process
+from last_ros.evaluate.rollout import run_levels
 from last_ros.nodes.lockstep import AHEAD, CURRENT, NEW, SKIPPED, STALE, UNSEEN, Lockstep
 from last_ros.models.checkpoint import CheckpointError
 
@@ -202,3 +203,18 @@ def test_bytes_flipped_inside_a_checkpoint_are_found_at_load(checkpoints, tmp_pa
     with pytest.raises(CheckpointError, match=f"{bad}: damaged: its contents differ from the digest"):
         Checkpoint(bad)
     assert Checkpoint(good).kept is not None  # the file it came from loads
+
+
+def test_levels_in_one_batch_play_the_episodes_each_level_plays_alone():
+    """last-eval's in-process loop (run_levels: the levels' episodes share one batch of environments, the
+    longest step limit first) plays every episode as each level on its own does, returned in the order
+    given; a slot that moves from one level to another keeps nothing of the last."""
+    ckpt = Checkpoint("pretrained/last.pt")
+    seeds = {"BabyAI-GoToLocal-v0": eval_seeds("BabyAI-GoToLocal-v0", 5),  # 64 steps at most: played second
+             "BabyAI-MiniBossLevel-v0": eval_seeds("BabyAI-MiniBossLevel-v0", 4)}  # 100
+    together = run_levels(ckpt, seeds, batch=3)
+    alone = [r for lv, ss in seeds.items() for r in run_in_process(ckpt, lv, ss, batch=3)]
+    assert [(r.level, r.seed) for r in together] == [(lv, s) for lv, ss in seeds.items() for s in ss]
+    assert [(r.success, r.steps, r.actions, r.skills, r.betas) for r in together] == \
+        [(r.success, r.steps, r.actions, r.skills, r.betas) for r in alone]
+    assert len({r.steps for r in together}) > 2  # episodes of different lengths: slots change level mid-run

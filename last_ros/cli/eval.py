@@ -160,7 +160,7 @@ def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
 def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), progress: bool = True) -> int:
     from ..evaluate.graph import GraphRunError, run_on_graph
     from ..evaluate.report import file_name, plain_table, write_report
-    from ..evaluate.rollout import run_in_process
+    from ..evaluate.rollout import run_levels
 
     mode = "in-process" if args.in_process else f"through the nodes ({args.workers} worker(s))"
     runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
@@ -171,13 +171,11 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
         bar.write(f"{label}: {ckpt.path} ({kept}), {mode}")
         if args.in_process:
-            for skills, row in runs[label]:
-                for lv in levels:
-                    bar.set_postfix(level=lv.removeprefix("BabyAI-"), skills=skills)
-                    results += run_in_process(ckpt, lv, seeds[lv], row, max_steps=args.max_steps or None,
-                                              batch=args.batch, greedy=not args.sample,
-                                              on_episode=lambda r: bar.update(1), skills=skills,
-                                              min_steps=args.min_skill_steps)
+            for skills, row in runs[label]:  # every level in one batch of environments (rollout.run_levels)
+                bar.set_postfix(skills=skills)
+                results += run_levels(ckpt, {lv: seeds[lv] for lv in levels}, row, max_steps=args.max_steps or None,
+                                      batch=args.batch, greedy=not args.sample, on_episode=lambda r: bar.update(1),
+                                      skills=skills, min_steps=args.min_skill_steps)
         else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle
             graph.append((ckpt.path, label, ckpt.method.skills, args.out / "bags" / file_name(label)))
     if graph:

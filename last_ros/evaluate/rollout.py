@@ -59,40 +59,69 @@ def run_in_process(ckpt, level: str, seeds, label: str = "", *, max_steps: int |
 
     `skills` is p's own choice ("p") or a skill probe (agent.hierarchy); `min_steps` makes p's skills last
     (agent.hierarchy.HighLevel). `on_episode(result)` is called as each one ends (progress)."""
-    seeds = list(seeds)
-    agent = ckpt.agent(max(1, min(batch, len(seeds))), greedy, skills=skills, min_steps=min_steps)
-    return run_episodes(agent, level, seeds, label or ckpt.name, max_steps=max_steps, on_episode=on_episode)
+    return run_levels(ckpt, {level: seeds}, label, max_steps=max_steps, batch=batch, greedy=greedy,
+                      on_episode=on_episode, skills=skills, min_steps=min_steps)
 
 
-def run_episodes(agent, level: str, seeds, label: str, *, max_steps: int | None = None, on_episode=None,
+def run_levels(ckpt, seeds: dict, label: str = "", *, max_steps: int | None = None, batch: int = 32,
+               greedy: bool = True, on_episode=None, skills: str = "p", min_steps: int = 0) -> list[EpisodeResult]:
+    """run_in_process over several levels at once, `seeds` {level: seeds}: one batch of environments
+    takes the episodes of every level, the levels with the longest step limits first, so that the slots
+    left idle beside the last long episodes are few (each level on its own leaves that tail once per
+    level, beside its longest failures). The same episodes, returned in the order of `seeds`."""
+    jobs = [(lv, int(s)) for lv, ss in seeds.items() for s in ss]
+    limits = {lv: step_limit(lv, max_steps) for lv in seeds}
+    order = sorted(range(len(jobs)), key=lambda j: -limits[jobs[j][0]])  # stable: seed order within a level
+    agent = ckpt.agent(max(1, min(batch, len(jobs))), greedy, skills=skills, min_steps=min_steps)
+    played = run_episodes(agent, [jobs[j] for j in order], label or ckpt.name, max_steps=max_steps,
+                          on_episode=on_episode)
+    return [r for _, r in sorted(zip(order, played), key=lambda pair: pair[0])]
+
+
+def step_limit(level: str, max_steps: int | None = None) -> int:
+    """The step limit of `level`'s episodes (`max_steps`, or the level's own after a reset)."""
+    episode = Episode(level, max_steps)
+    try:
+        episode.reset(0)
+        return int(episode.env.unwrapped.max_steps)
+    finally:
+        episode.close()
+
+
+def run_episodes(agent, jobs, label: str, *, max_steps: int | None = None, on_episode=None,
                  trace: bool = False, make_env=None, budget: int | None = None) -> list[EpisodeResult]:
-    """Episodes of an agent.Agent (as many at once as its batch) on `level`, one per seed, in order.
+    """Episodes of an agent.Agent (as many at once as its batch), one per job (level, seed), in order.
 
     With `trace`, each result also keeps what the RL learner replays: `trace` = {"images" (T+1, 7, 7, 3),
     "directions" (T+1,), "rewards" (T,), "terminated", "cut" (ended by `budget`)}, the final observation
-    included. `make_env()`
-    replaces envs.Episode(level, max_steps) (any object with its reset, step, last and close).
+    included. `make_env(level)` replaces envs.Episode(level, max_steps) (any object with its reset, step,
+    last and close).
 
     `budget` caps the environment steps of all episodes together (last-rl's budget and evaluation grid):
-    when it is spent, the episodes still running end there, truncated as by a time limit, and the seeds
+    when it is spent, the episodes still running end there, truncated as by a time limit, and the jobs
     not begun are left out of the results."""
-    seeds = list(seeds)
+    jobs = list(jobs)
     B = agent.batch
-    envs = [(make_env or (lambda: Episode(level, max_steps)))() for _ in range(B)]
-    queue = list(enumerate(seeds))
+    envs: list[dict] = [{} for _ in range(B)]  # slot i's environment of each level it has played
+    queue = list(enumerate(jobs))
     running: list[dict | None] = [None] * B
     results: dict[int, EpisodeResult] = {}
     blank = np.zeros(IMAGE_SHAPE, np.uint8)
 
+    def env(i):
+        return envs[i][running[i]["level"]]
+
     def start(i):
-        index, seed = queue.pop(0)
-        first = envs[i].reset(seed)
+        index, (level, seed) = queue.pop(0)
+        if level not in envs[i]:
+            envs[i][level] = (make_env or (lambda lv: Episode(lv, max_steps)))(level)
+        first = envs[i][level].reset(seed)
         agent.reset(i, first.mission, seed)
-        running[i] = {"index": index, "seed": seed, "mission": first.mission, "actions": [], "skills": [], "betas": [],
-                      "views": [first], "rewards": []}
+        running[i] = {"index": index, "level": level, "seed": seed, "mission": first.mission, "actions": [],
+                      "skills": [], "betas": [], "views": [first], "rewards": []}
 
     def finish(run, step, cut=False):
-        res = EpisodeResult(label, level, run["seed"], bool(step.terminated and step.reward > 0), step.step,
+        res = EpisodeResult(label, run["level"], run["seed"], bool(step.terminated and step.reward > 0), step.step,
                             float(step.reward), bool(step.truncated), run["mission"], run["actions"],
                             run["skills"], run["betas"])
         if trace:
@@ -109,9 +138,9 @@ def run_episodes(agent, level: str, seeds, label: str, *, max_steps: int | None 
         for i in range(B):
             if running[i] is None and queue and left > 0:
                 start(i)
-        # Idle slots (no seeds left) step on a blank view; their outputs are dropped.
-        images = np.stack([envs[i].last.image if running[i] else blank for i in range(B)])
-        directions = [envs[i].last.direction if running[i] else 0 for i in range(B)]
+        # Idle slots (no jobs left) step on a blank view; their outputs are dropped.
+        images = np.stack([env(i).last.image if running[i] else blank for i in range(B)])
+        directions = [env(i).last.direction if running[i] else 0 for i in range(B)]
         actions, choice = agent.step(images, directions)
         actions = actions.tolist()
         ks = choice.k.tolist() if choice is not None else None
@@ -121,15 +150,15 @@ def run_episodes(agent, level: str, seeds, label: str, *, max_steps: int | None 
             if run is None:
                 continue
             if left <= 0:  # spent by the slots stepped before this one: its episode ends where it is
-                running[i] = None
                 if run["actions"]:  # (one begun at this step has taken none: its seed is left out)
-                    finish(run, dataclasses.replace(envs[i].last, truncated=True), cut=True)
+                    finish(run, dataclasses.replace(env(i).last, truncated=True), cut=True)
+                running[i] = None
                 continue
             run["actions"].append(actions[i])
             if ks is not None:
                 run["skills"].append(ks[i])
                 run["betas"].append(int(betas[i]))
-            step = envs[i].step(actions[i])
+            step = env(i).step(actions[i])
             left -= 1
             cut = left <= 0 and not step.done
             if cut:  # the budget is spent: a time limit for this episode
@@ -140,6 +169,7 @@ def run_episodes(agent, level: str, seeds, label: str, *, max_steps: int | None 
             if step.done:
                 running[i] = None
                 finish(run, step, cut)
-    for env in envs:
-        env.close()
-    return [results[i] for i in range(len(seeds)) if i in results]
+    for per_level in envs:
+        for episode in per_level.values():
+            episode.close()
+    return [results[i] for i in range(len(jobs)) if i in results]

@@ -36,7 +36,7 @@ from .library import q_decoded
 from .oracle import Oracle, OracleEpisode
 from .report import plain_table, write_report
 from .results import paired_table
-from .rollout import EpisodeResult, run_in_process
+from .rollout import EpisodeResult, run_levels
 from .steer import demo_macros, forced_rollouts, horizon_for, start_states, steer_markdown, summarise
 
 
@@ -103,12 +103,9 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
     if baseline is not None:
         labels.append(baseline.name if baseline.name not in (ckpt.name,) else f"{baseline.name} (baseline)")
     bar = Progress(len(jobs) * len(labels), "oracle, p and baseline", "ep", progress)
-    for lv in cfg.levels:  # p's own choices (and the baseline), batched: minutes against the oracle's hour
-        results += run_in_process(ckpt, lv, seeds[lv], labels[1], max_steps=cfg.max_steps or None,
-                                  on_episode=lambda r: bar.update())
-        if baseline is not None:
-            results += run_in_process(baseline, lv, seeds[lv], labels[2], max_steps=cfg.max_steps or None,
-                                      on_episode=lambda r: bar.update())
+    # p's own choices (and the baseline), batched: minutes against the oracle's hour
+    for model, label in ((ckpt, labels[1]), *(((baseline, labels[2]),) if baseline is not None else ())):
+        results += run_levels(model, seeds, label, max_steps=cfg.max_steps or None, on_episode=lambda r: bar.update())
     stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0, "still": 0} for lv in cfg.levels}
     t0 = time.perf_counter()
     out = cfg.out / "oracle"

@@ -115,6 +115,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
     sitting's [(perf_counter seconds, "eval" or "update", environment steps so far)], what the benchmark
     times}."""
     tune = resolved_tune(cfg)  # before --out is made: contradictory settings leave nothing behind
+    level_env = (lambda level: make_env()) if make_env is not None else None  # run_episodes' make_env(level)
     out = Path(cfg.out)
     ckpt = Checkpoint(cfg.checkpoint, cfg.device, window=cfg.window or None)  # a bad one: --out is not made
     held = hold(out, "last-rl")  # noqa: F841 (held while this runs: a second last-rl on it is refused)
@@ -179,8 +180,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 # seeded per episode: the same episodes every time, the training's random state untouched)
                 bar = Progress(2 * cfg.eval_episodes, f"evaluating at {done_steps} steps", "ep", progress)
                 res, sampled = (run_episodes(Agent(ckpt, min(cfg.eval_episodes, 32), greedy, sac.actor, primitive=flat),
-                                             cfg.level, eval_seeds(cfg.level, cfg.eval_episodes), "rl",
-                                             max_steps=cfg.max_steps, make_env=make_env,
+                                             [(cfg.level, s) for s in eval_seeds(cfg.level, cfg.eval_episodes)],
+                                             "rl", max_steps=cfg.max_steps, make_env=level_env,
                                              on_episode=lambda r: bar.update(1))
                                 for greedy in (True, False))
                 bar.close()
@@ -214,8 +215,8 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 seeds = rl_seeds(cfg.level, episodes, cfg.envs)
                 # collection stops on the step of the next evaluation or the end of the budget, cutting the
                 # episodes still running there as a time limit would
-                res = run_episodes(agent, cfg.level, seeds, "rl", max_steps=cfg.max_steps, trace=True,
-                                   make_env=make_env, budget=min(next_eval, cfg.steps) - done_steps)
+                res = run_episodes(agent, [(cfg.level, s) for s in seeds], "rl", max_steps=cfg.max_steps, trace=True,
+                                   make_env=level_env, budget=min(next_eval, cfg.steps) - done_steps)
                 records = [episode_record(r, ckpt.goals(r.mission)) for r in res]
                 used = max(seeds.index(r.seed) for r in res) + 1  # the seeds up to the last that played
             sac.remember(replay, records)

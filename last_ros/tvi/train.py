@@ -127,7 +127,9 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     # online step past that length attends to the steps at distances training saw (models/transformers.py).
     mcfg = preset(**{"K": cfg.K, "window": longest, **cfg.model})
     models = build_models(method, mcfg).to(cfg.device)
-    opt = torch.optim.AdamW(models.parameters(), lr=cfg.lr)
+    # foreach: one kernel per step for all tensors instead of a Python loop over them (on CPU torch's default
+    # is the loop), about 10% of a default-size step; bit-identical to the loop (fused is not)
+    opt = torch.optim.AdamW(models.parameters(), lr=cfg.lr, foreach=True)
     start_epoch, history = 0, []
     if state is not None:
         models.load_state_dict(state["models"])
