@@ -350,21 +350,29 @@ def test_flat_baselines_are_the_same_sac_over_actions(bc_bandit_checkpoint, tmp_
 @pytest.mark.ros
 def test_collection_over_the_graph_feeds_the_learner_and_the_skill_nodes_follow_it(checkpoints, tmp_path):
     """--graph: node teams play training seeds, the learner takes their episodes from the recorders' bags,
-    and each skill node reads the policy again as the learner rewrites it."""
+    and each skill node reads the policy again as the learner rewrites it. Paced (the default), the teams
+    play just the episodes the learner uses: every recorded episode is learned from, none is passed over,
+    and no bridge is left with an episode begun."""
     r = subprocess.run(["last-rl", "--checkpoint", str(checkpoints["last"]), "--level", EVAL_LEVEL, "--graph",
-                        "--workers", "2", "--steps", "200", "--envs", "4", "--eval-every", "100", "--eval-episodes",
+                        "--workers", "2", "--steps", "600", "--envs", "2", "--eval-every", "300", "--eval-episodes",
                         "4", "--updates-per-step", "0.1", "--batch", "4", "--out", str(tmp_path / "g")],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     state = torch.load(tmp_path / "g" / "rl_state.pt", weights_only=True)
-    assert state["steps"] >= 200 and state["learner"]["updates"] > 0 and state["episodes"] >= 4
+    # rounds of 2 episodes of at most 256 steps: at least two, so the second plays a policy the first changed
+    assert state["steps"] >= 600 and state["learner"]["updates"] > 0 and state["episodes"] >= 4
     skill_logs = [p.read_text() for p in (tmp_path / "g" / "logs").glob("skill_node_*.log")]
     assert len(skill_logs) == 2 and all("reloads of" in log for log in skill_logs)
     assert any(int(log.rsplit("; ", 1)[1].split()[0]) > 0 for log in skill_logs)  # a new policy was taken up
     from last_ros.data import load_trajectories
-    seeds = {t.provenance.seed for t in load_trajectories(tmp_path / "g" / "bags")}
+    played = load_trajectories(tmp_path / "g" / "bags")
+    seeds = {t.provenance.seed for t in played}
     from last_ros.envs.levels import rl_seeds
     assert seeds <= set(rl_seeds(EVAL_LEVEL, 0, 1000))  # training seeds, never evaluation ones
+    assert len(played) == state["episodes"], (len(played), state["episodes"])  # played = used
+    assert f"graph: {state['episodes']} episodes learned from, 0 older ones passed over" in r.stdout, r.stdout[-800:]
+    bridge_logs = [p.read_text() for p in (tmp_path / "g" / "logs").glob("env_bridge_*.log")]
+    assert len(bridge_logs) == 2 and not any("left unfinished" in log for log in bridge_logs)
 
 
 @pytest.mark.parametrize("flags, says", [

@@ -41,7 +41,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
                device: str = "cpu", action_timeout_s: float = 30.0, logs: Path | None = None, on_line=None,
                env: dict | None = None, run_id: str = "", reload: bool = False, watchers: int = 0,
                render: bool = False, running: dict | None = None, window: int = 0,
-               account: Path | None = None) -> dict:
+               account: Path | None = None, credit_file: Path | None = None) -> dict:
     """Start one closed loop in `namespace`: recorder (if `bag`), skill_node (if `skills`), policy_node,
     and env_bridge (driver:=policy), each its own process. The model nodes configure and activate
     themselves (autostart): a lifecycle manager cannot tell two same-named nodes apart, and a team may
@@ -53,7 +53,8 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
     nodes already up in `namespace` with this checkpoint and run id (run_on_graph's), taken instead of new ones.
     `window`: the model nodes' causal attention span (0: each checkpoint's own), as last-eval --window.
     `account`: the file of the bridge's own account of its episodes (data/account.py), for its recording
-    to be checked against."""
+    to be checked against. `credit_file`: the bridge begins only as many episodes as it says (online RL's
+    pacing)."""
     run_id = run_id or uuid.uuid4().hex[:12]  # the bridge's, and the only one the team answers or records
     # each model node's answers go to the next node (policy_node; the bridge) and to the recorder
     model = {"checkpoint": str(Path(checkpoint).resolve()), "device": device, "greedy": greedy, "run_id": run_id,
@@ -76,7 +77,7 @@ def start_team(namespace: str, checkpoint: Path, skills: bool, levels: list[str]
         "driver": "policy", "levels": list(levels), "episodes": episodes, "seed": list(first_seeds),
         "seed_stride": seed_stride, "max_steps": max_steps, "action_timeout_s": action_timeout_s,
         "wait_for_subscribers": subscribers, "run_id": run_id, "render": render,
-        "account": str(account or "")}, log("env_bridge"),
+        "account": str(account or ""), "credit_file": str(credit_file or "")}, log("env_bridge"),
         line("env_bridge"), env)
     return team
 

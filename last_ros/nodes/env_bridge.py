@@ -53,6 +53,9 @@ class EnvBridge(LastNode):
         "account": ("", "a file for the bridge's own account of every episode it ends (one JSON line each: "
                         "actions, outcome, a digest of its observations), against which a recording is checked "
                         "(data/account.py); empty: none"),
+        "credit_file": ("", "driver:=policy: a file holding how many episodes this bridge may begin, a count its "
+                            "writer only raises (online RL's learner paces its teams with it, so that no episode "
+                            "is played only to be passed over); empty: no limit"),
         "render": (False, "publish each step's frame on image (sensor_msgs/Image rgb8: the whole grid, the agent's "
                           "view highlighted, as minigrid renders it), stamped as its observation"),
     }
@@ -75,6 +78,10 @@ class EnvBridge(LastNode):
         self.max_skips = get("max_skips")
         self.run_id = get("run_id") or uuid.uuid4().hex[:12]
         self.render = bool(get("render"))
+        self.credit_file = get("credit_file")
+        if self.credit_file and self.driver != "policy":
+            raise ParameterError(f"parameter credit_file={self.credit_file!r}: only driver:=policy is paced")
+        self.waiting_credit = False  # an episode is due and the credit file allows no more yet
         try:
             self.account = Account(get("account")) if get("account") else None
         except OSError as exc:
@@ -159,7 +166,9 @@ class EnvBridge(LastNode):
             if self.driver == "expert":
                 self.timer = self.create_timer(0.0, self.tick)  # from now on: as fast as the bot goes
             elif self.driver == "policy":  # the action timeout, and resuming after a pause
-                self.timer = self.create_timer(min(0.1, self.timeout_s / 4), self.check_timeout)
+                # (paced, it also looks for credit: a round of the learner waits on the first episodes' start)
+                self.timer = self.create_timer(min(0.02 if self.credit_file else 0.1, self.timeout_s / 4),
+                                               self.check_timeout)
             self.begin_episode()
             return
         if self.active and self.driver == "expert":
@@ -184,6 +193,13 @@ class EnvBridge(LastNode):
                 self.finish_run()
             return
         self.paused = False
+        if self.credit_file and self.episode_id + 1 >= self.credit():
+            if not self.waiting_credit:
+                self.get_logger().debug(f"{self.episode_id + 1} episodes begun, as many as {self.credit_file} "
+                                        "allows: waiting for more")
+            self.waiting_credit = True  # check_timeout() asks again
+            return
+        self.waiting_credit = False
         level = self.levels[self.level_index]
         if self.env is None or self.env.level != level:
             if self.env is not None:
@@ -254,8 +270,17 @@ class EnvBridge(LastNode):
             self.end_episode(step)
         self.publish(step)
 
+    def credit(self) -> int:
+        """The episodes the credit file allows in all (0 while it is missing or not yet a count: its writer
+        replaces it whole, so a partial count is never read)."""
+        try:
+            with open(self.credit_file) as f:
+                return int(f.read().strip() or 0)
+        except (OSError, ValueError):
+            return 0
+
     def check_timeout(self):
-        if self.paused:
+        if self.paused or self.waiting_credit:
             return self.begin_episode()
         if not self.active:
             return

@@ -27,6 +27,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import math
+import os
 import time
 import uuid
 from dataclasses import asdict, dataclass
@@ -108,6 +109,9 @@ class RLConfig:
     graph: bool = option(False, "collect through node teams (env_bridge, skill_node, policy_node, recorder) on the "
                                 "ROS graph instead of in-process; the skill nodes follow the policy as it learns")
     workers: int = option(2, "--graph: node teams side by side")
+    pace: bool = option(True, "--graph: each round lets the teams begin just the episodes it learns from, so none "
+                              "is played only to be passed over and the teams idle while the learner updates "
+                              "(--no-pace: they play on, and the older episodes are passed over)")
 
 
 def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> dict:
@@ -207,7 +211,7 @@ def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> 
                 break
             # 1. collect, 2. replay
             if cfg.graph:
-                collector = collector or GraphCollector(cfg, out, episodes)
+                collector = collector or GraphCollector(cfg, out, episodes, paced=cfg.pace)
                 records = collector.collect(cfg.envs, ckpt.goals)
                 used = len(records)
             else:
@@ -307,28 +311,57 @@ def _policy_and_prior(cfg: RLConfig, ckpt) -> tuple:
 
 class GraphCollector:
     """Experience from node teams on the ROS graph: per worker an env_bridge (driver:=policy, playing
-    training seeds of the task until stopped), a skill_node that samples and reads the policy file again
-    whenever the learner rewrites it, a policy_node and a recorder. The learner takes the completed
-    episodes from the recorders' bags. Which weights played which episode depends on timing, so a run
-    over the graph resumes, but not to the identical result."""
+    training seeds of the task), a skill_node that samples and reads the policy file again whenever the
+    learner rewrites it, a policy_node and a recorder. The learner takes the completed episodes from the
+    recorders' bags. Which weights played which episode depends on timing, so a run over the graph resumes,
+    but not to the identical result.
 
-    def __init__(self, cfg: RLConfig, out: Path, episodes_done: int):
+    The teams are paced by the learner (`paced`, the default): each bridge begins only the episodes its
+    credit file grants (env_bridge's credit_file), and a round grants just the episodes it asks for, so the
+    teams play while the learner waits for them and are idle while it updates: no episode is played only to be
+    passed over, and the teams take no CPU from the updates. Unpaced, they play on while the learner
+    updates, and the older episodes are passed over (`passed_over`)."""
+
+    def __init__(self, cfg: RLConfig, out: Path, episodes_done: int, paced: bool = True):
         run = uuid.uuid4().hex[:8]
         self.bags = out / "bags" / run
         (out / "logs").mkdir(parents=True, exist_ok=True)
+        self.credits = [out / "credits" / run / f"w{w}" for w in range(cfg.workers)] if paced else []
+        self.granted = [0] * cfg.workers
+        for w in range(len(self.credits)):
+            self._grant(w, 0)
         self.teams = [start_team(f"/rl{run}/w{w}", out / "checkpoint.pt", True, [cfg.level],
                                  [rl_seeds(cfg.level, episodes_done + w, 1).start], 0, self.bags / f"w{w}",
                                  seed_stride=cfg.workers, max_steps=cfg.max_steps, greedy=False, reload=True,
-                                 logs=out / "logs", action_timeout_s=60.0, device=cfg.device)
+                                 logs=out / "logs", action_timeout_s=60.0, device=cfg.device,
+                                 credit_file=self.credits[w] if paced else None)
                       for w in range(cfg.workers)]
         self.tails: dict = {}  # bag file -> BagTail: each look reads only what was appended
         self.pending: list = []  # complete episodes not yet handed to the learner
+        self.arrived = 0  # episodes recorded so far, those left out as unusable included
         self.passed_over = 0
+        self.next_team = 0  # where the next single credit goes
+
+    def _grant(self, w: int, more: int) -> None:
+        """Team w may begin `more` episodes beyond those granted so far (written whole: never read in part)."""
+        self.granted[w] += more
+        path = self.credits[w]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(f"{self.granted[w]}\n")
+        os.replace(tmp, path)
 
     def collect(self, n: int, goals) -> list[dict]:
-        """The `n` newest episodes completed since the last call, as replay records. The teams play on while
-        the learner updates, faster than it learns at its updates per step: older episodes, played by older
-        policies, are passed over, so that the budget and the update ratio count what the learner used."""
+        """The `n` newest episodes completed since the last call, as replay records. Paced, the round grants
+        `n` episodes over the teams (and one more for each that arrives unusable); unpaced, the teams play
+        on while the learner updates, faster than it learns at its updates per step, and older episodes,
+        played by older policies, are passed over, so that the budget and the update ratio count what the
+        learner used."""
+        wanted = n
+        while self.credits and wanted > 0:
+            self._grant(self.next_team, 1)
+            self.next_team = (self.next_team + 1) % len(self.credits)
+            wanted -= 1
         while True:
             for team in self.teams:
                 proc = failed_member(team, skip=())  # its bridge plays for ever: it too must not end
@@ -337,14 +370,18 @@ class GraphCollector:
                                        + " | ".join(proc.lines[-3:]))
             for path in sorted(self.bags.rglob("*.mcap")) if self.bags.exists() else []:
                 tail = self.tails.setdefault(path, BagTail(path))
-                self.pending += [t for t in tail.new_episodes(skills=True)
-                                 if t.skills is not None and (t.skills >= 0).all()]
+                new = tail.new_episodes(skills=True)
+                self.arrived += len(new)
+                self.pending += [t for t in new if t.skills is not None and (t.skills >= 0).all()]
             if len(self.pending) >= n:
                 new, self.pending = self.pending, []
                 self.passed_over += len(new) - n
                 newest = sorted(new, key=lambda t: t.provenance.episode_id)[-n:]  # the teams keep pace
                 return [_record(t, goals(t.goal)) for t in newest]
-            time.sleep(0.2)
+            if self.credits and self.arrived >= sum(self.granted):  # all granted came, some unusable: more
+                self._grant(self.next_team, n - len(self.pending))
+                self.next_team = (self.next_team + 1) % len(self.credits)
+            time.sleep(0.02 if self.credits else 0.2)
 
     def close(self) -> None:
         for team in self.teams:
