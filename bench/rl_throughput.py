@@ -24,8 +24,9 @@ first configuration is given beside it. Repeats are medians.
 
 Then, with `--loop-steps N` (0 skips it), the whole of last-rl's loop (rl.loop.train_rl, at the last of
 `--configs`) in-process and over the graph (`--graph`: `--workers` node teams of env_bridge, skill_node,
-policy_node and recorder in their own processes, the learner here), alternately, `--loop-repeats` times
-each, on the same budget. Its figure is environment steps per second between the first held-out
+policy_node and recorder in their own processes, the learner here; paced to the learner, last-rl's
+default, and unpaced, `--no-pace`, as it was before), alternately, `--loop-repeats` times each, on the
+same budget. Its figure is environment steps per second (of the episodes learned from) between the first held-out
 evaluation and the end of the budget (the evaluations themselves are left out: both run them
 in-process), and the ratio graph / in-process of runs next to each other.
 
@@ -156,7 +157,8 @@ def main() -> int:
 
 
 def loops(args, config) -> dict:
-    """last-rl's whole loop in-process and over the graph, alternately, on the same budget."""
+    """last-rl's whole loop in-process, over the graph paced and over the graph unpaced, alternately, on the
+    same budget."""
     import tempfile
 
     from last_ros.rl.loop import RLConfig, train_rl
@@ -164,13 +166,15 @@ def loops(args, config) -> dict:
     rows = []
     for rep in range(args.loop_repeats):
         pair = {}
-        for graph in (False, True):
+        for key in ("in_process", "graph", "graph_unpaced"):
+            graph = key != "in_process"
             with tempfile.TemporaryDirectory() as out:
                 tune, ratio, batch, envs, _ = config
                 cfg = RLConfig(checkpoint=str(args.checkpoint), level=args.level, out=out, steps=args.loop_steps,
                                envs=envs, max_steps=args.max_steps, tune=tune, batch=batch, batch_episodes=batch,
                                updates_per_step=ratio, eval_every=10 * args.loop_steps,
-                               eval_episodes=1, graph=graph, workers=args.workers, seed=rep)
+                               eval_episodes=1, graph=graph, workers=args.workers, seed=rep,
+                               pace=key != "graph_unpaced")
                 timeline = train_rl(cfg, log=lambda m: None)["timeline"]
             evals = [t for t, kind, _ in timeline if kind == "eval"]
             updates = [(t, steps) for t, kind, steps in timeline if kind == "update"]
@@ -179,21 +183,26 @@ def loops(args, config) -> dict:
                                  "time a steady rate; give a larger budget")
             # whole: from the end of the first evaluation to the last update (collection and updates, the
             # graph's process start included); steady: from the first update on, start-up left out
-            key = "graph" if graph else "in_process"
             pair[key] = updates[-1][1] / (updates[-1][0] - evals[0])
             pair[key + "_steady"] = (updates[-1][1] - updates[0][1]) / (updates[-1][0] - updates[0][0])
             pair[key + "_first_batch_s"] = updates[0][0] - evals[0]
-        pair["ratio"] = pair["graph"] / pair["in_process"]
-        pair["ratio_steady"] = pair["graph_steady"] / pair["in_process_steady"]
+        for key in ("graph", "graph_unpaced"):
+            pair[f"ratio_{key}"] = pair[key] / pair["in_process"]
+            pair[f"ratio_{key}_steady"] = pair[f"{key}_steady"] / pair["in_process_steady"]
         rows.append(pair)
         print(f"loop {rep}: in-process {pair['in_process']:.0f} steps/s (steady {pair['in_process_steady']:.0f}, "
-              f"first batch after {pair['in_process_first_batch_s']:.1f} s), graph ({args.workers} teams) "
+              f"first batch after {pair['in_process_first_batch_s']:.1f} s); graph ({args.workers} teams) paced "
               f"{pair['graph']:.0f} steps/s (steady {pair['graph_steady']:.0f}, first batch after "
-              f"{pair['graph_first_batch_s']:.1f} s), ratio {pair['ratio']:.2f} (steady {pair['ratio_steady']:.2f})")
+              f"{pair['graph_first_batch_s']:.1f} s), ratio {pair['ratio_graph']:.2f} (steady "
+              f"{pair['ratio_graph_steady']:.2f}); unpaced {pair['graph_unpaced']:.0f} steps/s (steady "
+              f"{pair['graph_unpaced_steady']:.0f}), ratio {pair['ratio_graph_unpaced']:.2f} (steady "
+              f"{pair['ratio_graph_unpaced_steady']:.2f})", flush=True)
     med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
-    print(f"loop summary: median in-process {med['in_process']:.0f}, graph {med['graph']:.0f} steps/s, ratio "
-          f"{med['ratio']:.2f} ({min(r['ratio'] for r in rows):.2f}-{max(r['ratio'] for r in rows):.2f}); steady "
-          f"{med['in_process_steady']:.0f} and {med['graph_steady']:.0f} steps/s, ratio {med['ratio_steady']:.2f}")
+    print(f"loop summary (medians): in-process {med['in_process']:.0f} steps/s (steady "
+          f"{med['in_process_steady']:.0f}); graph paced {med['graph']:.0f} (steady {med['graph_steady']:.0f}), "
+          f"ratio {med['ratio_graph']:.2f} (steady {med['ratio_graph_steady']:.2f}); graph unpaced "
+          f"{med['graph_unpaced']:.0f} (steady {med['graph_unpaced_steady']:.0f}), ratio "
+          f"{med['ratio_graph_unpaced']:.2f} (steady {med['ratio_graph_unpaced_steady']:.2f})")
     return {**med, "rows": rows}
 
 

@@ -24,6 +24,8 @@ def test_bad_driver_and_negative_episodes():
     assert r.returncode == 2 and "driver='robot'" in r.stderr
     r = run_node("env_bridge", "-p", "episodes:=-1")
     assert r.returncode == 2 and "episodes=-1" in r.stderr
+    r = run_node("env_bridge", "-p", "driver:=expert", "-p", "credit_file:=/tmp/credit")  # paced: policy only
+    assert r.returncode == 2 and "credit_file='/tmp/credit': only driver:=policy is paced" in r.stderr, r.stderr
 
 
 def test_wrong_parameter_type_is_reported():
