@@ -152,6 +152,12 @@ def test_first_episode_gives_unused_episodes_and_checkpoints_a_paired_table(chec
     assert paired.startswith("| checkpoint - bc, paired | GoToLocal | avg |"), paired
     assert f"| last | {100 * (won['last'] - won['bc']) / 4:+.1f} [" in paired and paired in r.stdout
     assert "from its episode 200" in (tmp_path / "e" / "table.md").read_text()
+    # in two processes (each checkpoint's episodes dealt out between them): the same sampled episodes
+    r = cli("last-eval", checkpoints["bc"], checkpoints["last"], "--levels", EVAL_LEVEL, "--episodes", "4",
+            "--first-episode", "200", "--max-steps", "20", "--sample", "--in-process", "--workers", "2", "--out",
+            tmp_path / "e2", "--no-progress")
+    assert r.returncode == 0 and "in-process (2 processes)" in r.stdout, r.stderr[-2000:]
+    assert _rows(tmp_path / "e2") == rows
     r = cli("last-eval", checkpoints["bc"], "--first-episode", "9999", "--episodes", "2", "--out", tmp_path / "f")
     assert r.returncode == 2 and "--first-episode 9999 --episodes 2" in r.stderr and not (tmp_path / "f").exists()
 

@@ -56,8 +56,8 @@ def main(argv=None) -> int:
         levels = check_levels(args.levels)
         if args.window < 0:
             raise ValueError(f"--window {args.window}: a number of steps >= 1, or 0 for the checkpoint's own")
-        if args.episodes < 1 or args.workers < 1 or args.batch < 1 or args.max_steps < 0 or args.first_episode < 0:
-            raise ValueError("--episodes, --workers and --batch must be >= 1, --max-steps and --first-episode >= 0")
+        if args.episodes < 1 or args.workers < 0 or args.batch < 1 or args.max_steps < 0 or args.first_episode < 0:
+            raise ValueError("--episodes and --batch must be >= 1, --workers, --max-steps and --first-episode >= 0")
         try:
             seeds = {lv: eval_seeds(lv, args.episodes, args.first_episode) for lv in levels}
         except ValueError as exc:
@@ -160,28 +160,31 @@ def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
 def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), progress: bool = True) -> int:
     from ..evaluate.graph import GraphRunError, run_on_graph
     from ..evaluate.report import file_name, plain_table, write_report
-    from ..evaluate.rollout import run_levels
+    from ..evaluate.rollout import in_process_workers, run_shards
 
-    mode = "in-process" if args.in_process else f"through the nodes ({args.workers} worker(s))"
     runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
     total = sum(len(r) for r in runs.values()) * len(levels) * args.episodes
+    workers = in_process_workers(args.workers, total) if args.in_process else (args.workers or 1)
+    mode = (f"in-process ({workers} process{'es' if workers > 1 else ''})" if args.in_process
+            else f"through the nodes ({workers} worker(s))")
     bar = Progress(total, "evaluating", "ep", progress)
-    results, t0, steps, graph = [], time.perf_counter(), 0, []
+    results, t0, steps, graph, shards = [], time.perf_counter(), 0, [], []
     for ckpt, label in zip(ckpts, labels):
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
         bar.write(f"{label}: {ckpt.path} ({kept}), {mode}")
-        if args.in_process:
-            for skills, row in runs[label]:  # every level in one batch of environments (rollout.run_levels)
-                bar.set_postfix(skills=skills)
-                results += run_levels(ckpt, {lv: seeds[lv] for lv in levels}, row, max_steps=args.max_steps or None,
-                                      batch=args.batch, greedy=not args.sample, on_episode=lambda r: bar.update(1),
-                                      skills=skills, min_steps=args.min_skill_steps)
+        if args.in_process:  # every level in one batch of environments (rollout.run_levels), in `workers` shards
+            shards += [dict(checkpoint=str(ckpt.path), device=args.device, window=args.window or None, label=row,
+                            max_steps=args.max_steps or None, batch=args.batch, greedy=not args.sample,
+                            skills=skills, min_steps=args.min_skill_steps) for skills, row in runs[label]]
         else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle
             graph.append((ckpt.path, label, ckpt.method.skills, args.out / "bags" / file_name(label)))
+    if shards:
+        results += run_shards(shards, {lv: seeds[lv] for lv in levels}, workers, args.threads,
+                              on_results=lambda played: bar.update(len(played)))
     if graph:
         try:
             for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, args.episodes,
-                                       workers=args.workers, max_steps=args.max_steps, greedy=not args.sample,
+                                       workers=workers, max_steps=args.max_steps, greedy=not args.sample,
                                        device=args.device, action_timeout_s=args.action_timeout, say=bar.write,
                                        on_episode=lambda w: bar.update(1), namespace=args.namespace,
                                        render=args.render, window=args.window):

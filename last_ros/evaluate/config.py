@@ -16,7 +16,8 @@ class EvalConfig:
     first_episode: int = option(0, "the first episode of each level's seed block (0: the episodes every table "
                                    "uses; a later one gives unused episodes, for a second look at a choice)")
     in_process: bool = option(False, "batched in this process instead of through the nodes")
-    workers: int = option(1, "node triplets side by side (graph mode)")
+    workers: int = option(0, "graph mode: node triplets side by side (0: one); in-process: processes side by side "
+                             "(0: one per core, each with at least 100 episodes to play)")
     batch: int = option(32, "environments stepped at once (in-process)")
     max_steps: int = option(0, "step limit per episode (0: each level's own)")
     sample: bool = option(False, "sample skills and actions instead of the most likely")

@@ -173,3 +173,72 @@ def run_episodes(agent, jobs, label: str, *, max_steps: int | None = None, on_ep
         for episode in per_level.values():
             episode.close()
     return [results[i] for i in range(len(jobs)) if i in results]
+
+
+def in_process_workers(workers: int, episodes: int) -> int:
+    """Processes for an in-process evaluation: `workers`, or with 0 one per core where each has at least
+    EPISODES_PER_WORKER episodes to play (a process costs seconds to start: a small run stays in one)."""
+    import os
+
+    if workers:
+        return workers
+    return max(1, min(os.cpu_count() or 1, episodes // EPISODES_PER_WORKER))
+
+
+EPISODES_PER_WORKER = 100
+
+
+def run_shards(runs: list[dict], seeds: dict, workers: int, threads: int = 1, on_results=None) -> list[EpisodeResult]:
+    """run_levels for each of `runs` (its keyword arguments, with "checkpoint", "device" and "window" for
+    agent.Checkpoint and "label"), in `workers` processes side by side: each run's episodes are dealt out
+    in turn (seed i of each level to shard i % workers), so every process gets a like share of the long
+    levels. Every episode is what run_levels plays in one process; the results come back run by run,
+    each in the order of `seeds`. `on_results(results)` is called as each shard ends (progress)."""
+    if workers <= 1:
+        out = []
+        for run in runs:
+            out += _play(run, seeds)
+            if on_results is not None:
+                on_results(out[-sum(len(s) for s in seeds.values()):])
+        return out
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    shards = [(i, {lv: list(ss)[w::workers] for lv, ss in seeds.items()}) for i in range(len(runs))
+              for w in range(workers)]
+    played: dict = {}
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_shard_init,
+                             initargs=(threads, os.getpid())) as pool:
+        futures = {pool.submit(_play, runs[i], part): i for i, part in shards}
+        for future in as_completed(futures):
+            results = future.result()
+            for r in results:
+                played[(futures[future], r.level, r.seed)] = r
+            if on_results is not None:
+                on_results(results)
+    return [played[(i, lv, int(s))] for i in range(len(runs)) for lv, ss in seeds.items() for s in ss]
+
+
+_CHECKPOINTS: dict = {}  # a shard process's checkpoints, loaded once
+
+
+def _shard_init(threads: int, parent: int) -> None:
+    import os
+
+    import torch
+
+    from ..nodes.processes import on_parent_gone
+
+    torch.set_num_threads(max(1, threads))
+    on_parent_gone(parent, lambda: os._exit(1))  # a killed last-eval left its shards playing on
+
+
+def _play(run: dict, seeds: dict) -> list[EpisodeResult]:
+    from ..agent import Checkpoint
+
+    run = dict(run)
+    key = (run.pop("checkpoint"), run.pop("device", "cpu"), run.pop("window", None))
+    if key not in _CHECKPOINTS:
+        _CHECKPOINTS[key] = Checkpoint(*key)
+    return run_levels(_CHECKPOINTS[key], seeds, run.pop("label"), **run)

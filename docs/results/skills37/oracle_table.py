@@ -1,14 +1,20 @@
 """Issue 37's eval-level ceiling from oracle_seeds.sh's outputs: the look-ahead oracle over each training
 seed's library beside p and the BC of the same seed index, on the same episodes of Table 1's levels.
 
-    ./last run python docs/results/skills37/oracle_table.py runs/seeds37
+    ./last run python docs/results/skills37/oracle_table.py runs/seeds37 [--save docs/results/skills37/seeds]
+    ./last run python docs/results/skills37/oracle_table.py docs/results/skills37/seeds    (from the saved files)
+
+`--save` writes each finished seed's episodes (method, level, seed, success, steps: what the tables need) as
+last<seed>_oracle_episodes.csv, with its table.md, paired.md and oracle.json, into the folder given.
 
 Per training seed: p, BC and the oracle (average over the levels, 95% intervals over episodes), and the
 oracle's paired differences to p and to BC. Then each over the seeds (the hierarchical bootstrap of
 last_ros.evaluate.results) and per level. Seeds whose oracle has not finished are left out, and said.
 """
 
+import csv
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -17,15 +23,41 @@ from last_ros.evaluate.report import short
 from last_ros.evaluate.results import cell, from_rows, paired_difference, summarise, table1
 
 
-def main(root: Path) -> None:
+FIELDS = ("method", "level", "seed", "success", "steps")
+
+
+def episodes(root: Path, s: int) -> list[dict] | None:
+    """Seed s's oracle, p and BC episodes: from the run's folder, or from a saved csv."""
+    path = root / f"last{s}.oracle" / "oracle" / "episodes.jsonl"
+    if path.exists():
+        return [json.loads(line) for line in path.open()]
+    saved = root / f"last{s}_oracle_episodes.csv"
+    if saved.exists():
+        return [{**r, "seed": int(r["seed"]), "success": r["success"] == "True", "steps": int(r["steps"])}
+                for r in csv.DictReader(saved.open())]
+    return None
+
+
+def save(root: Path, s: int, rows: list[dict], to: Path) -> None:
+    to.mkdir(parents=True, exist_ok=True)
+    with (to / f"last{s}_oracle_episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, FIELDS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    for name in ("table.md", "paired.md", "oracle.json"):
+        shutil.copy(root / f"last{s}.oracle" / "oracle" / name, to / f"last{s}_oracle_{name}")
+
+
+def main(root: Path, to: Path | None = None) -> None:
     levels = list(EVAL_LEVELS)
     runs, missing = {}, []
     for s in range(5):
-        path = root / f"last{s}.oracle" / "oracle" / "episodes.jsonl"
-        if not path.exists():
+        rows = episodes(root, s)
+        if rows is None:
             missing.append(s)
             continue
-        rows = [json.loads(line) for line in path.open()]
+        if to is not None and (root / f"last{s}.oracle").exists():
+            save(root, s, rows, to)
         by = {}
         for r in rows:
             kind = "oracle" if r["method"].endswith("oracle") else "p" if r["method"].endswith(" p") else "bc"
@@ -60,4 +92,6 @@ def main(root: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1] if len(sys.argv) > 1 else "runs/seeds37"))
+    args = sys.argv[1:]
+    to = Path(args[args.index("--save") + 1]) if "--save" in args else None
+    main(Path(args[0] if args and args[0] != "--save" else "runs/seeds37"), to)
