@@ -7,7 +7,7 @@ episode, so that drifting load falls on both alike): oracle episodes of a checkp
 (actions, skills, and the oracle's count of decisions and how each was settled), or the run fails. The
 baseline is minigrid's class put in Bot's place for the whole run of its episodes.
 
-    ./last run python bench/oracle_throughput.py runs/v37/lambda1/checkpoint.pt [--episodes 3] [--json F]
+    ./last run python bench/oracle_throughput.py runs/v37/lambda1/checkpoint.pt [--episodes 3] [--first-episode 1] [--json F]
 """
 
 from __future__ import annotations
@@ -45,6 +45,8 @@ def main():
     ap.add_argument("checkpoint")
     ap.add_argument("--levels", default="BabyAI-BossLevel-v0,BabyAI-SynthSeq-v0,BabyAI-MiniBossLevel-v0")
     ap.add_argument("--episodes", type=int, default=3, help="oracle episodes per level")
+    ap.add_argument("--first-episode", type=int, default=1,
+                    help="of last-eval's seeds (BossLevel's episode 0 fails, 2,880 steps: an hour for both bots)")
     ap.add_argument("--demos", type=int, default=20, help="bot demonstrations per level")
     ap.add_argument("--horizon", type=int, default=8)
     ap.add_argument("--json")
@@ -53,7 +55,7 @@ def main():
     oracle = Oracle(Checkpoint(args.checkpoint), args.horizon)
     rows = []
     for level in args.levels.split(","):
-        for kind, seeds in (("oracle", eval_seeds(level, args.episodes)),
+        for kind, seeds in (("oracle", eval_seeds(level, args.episodes, args.first_episode)),
                             ("demonstrate", range(TRAIN_SEED_START, TRAIN_SEED_START + args.demos))):
             spent = {"minigrid": 0.0, "ours": 0.0}
             steps = 0
