@@ -62,7 +62,7 @@ def main():
         across = run_levels(ckpt, seeds, batch=args.batch)
         t_across = time.perf_counter() - t
         t = time.perf_counter()
-        shards = run_shards([{"checkpoint": path, "label": ckpt.name, "batch": args.batch}], seeds, args.workers,
+        shards = run_shards([{"checkpoint": ckpt, "label": ckpt.name, "batch": args.batch}], seeds, args.workers,
                             torch.get_num_threads())
         t_shards = time.perf_counter() - t
         for other, name in ((across, "across levels"), (shards, f"{args.workers} processes")):

@@ -173,7 +173,7 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
         bar.write(f"{label}: {ckpt.path} ({kept}), {mode}")
         if args.in_process:  # every level in one batch of environments (rollout.run_levels), in `workers` shards
-            shards += [dict(checkpoint=str(ckpt.path), device=args.device, window=args.window or None, label=row,
+            shards += [dict(checkpoint=ckpt, window=args.window or None, label=row,
                             max_steps=args.max_steps or None, batch=args.batch, greedy=not args.sample,
                             skills=skills, min_steps=args.min_skill_steps) for skills, row in runs[label]]
         else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle

@@ -70,7 +70,7 @@ def run_levels(ckpt, seeds: dict, label: str = "", *, max_steps: int | None = No
     left idle beside the last long episodes are few (each level on its own leaves that tail once per
     level, beside its longest failures). The same episodes, returned in the order of `seeds`."""
     jobs = [(lv, int(s)) for lv, ss in seeds.items() for s in ss]
-    limits = {lv: step_limit(lv, max_steps) for lv in seeds}
+    limits = {lv: step_limit(lv, max_steps) for lv in seeds} if len(seeds) > 1 else {lv: 0 for lv in seeds}
     order = sorted(range(len(jobs)), key=lambda j: -limits[jobs[j][0]])  # stable: seed order within a level
     agent = ckpt.agent(max(1, min(batch, len(jobs))), greedy, skills=skills, min_steps=min_steps)
     played = run_episodes(agent, [jobs[j] for j in order], label or ckpt.name, max_steps=max_steps,
@@ -189,17 +189,21 @@ EPISODES_PER_WORKER = 100
 
 
 def run_shards(runs: list[dict], seeds: dict, workers: int, threads: int = 1, on_results=None) -> list[EpisodeResult]:
-    """run_levels for each of `runs` (its keyword arguments, with "checkpoint", "device" and "window" for
-    agent.Checkpoint and "label"), in `workers` processes side by side: each run's episodes are dealt out
+    """run_levels for each of `runs` (its keyword arguments, "checkpoint" an agent.Checkpoint and "window"
+    the span it was loaded with), in `workers` processes side by side: each run's episodes are dealt out
     in turn (seed i of each level to shard i % workers), so every process gets a like share of the long
-    levels. Every episode is what run_levels plays in one process; the results come back run by run,
-    each in the order of `seeds`. `on_results(results)` is called as each shard ends (progress)."""
-    if workers <= 1:
+    levels, and each process loads the checkpoint again from its file. Every episode is what run_levels
+    plays in one process; the results come back run by run, each in the order of `seeds`.
+    `on_results(results)` is called as each shard ends (progress)."""
+    plays = [((str(run["checkpoint"].path), run["checkpoint"].device, run.get("window")),
+              {k: v for k, v in run.items() if k not in ("checkpoint", "window")}) for run in runs]
+    if workers <= 1:  # here, with the checkpoints already loaded
         out = []
-        for run in runs:
-            out += _play(run, seeds)
+        for run, (_, kwargs) in zip(runs, plays):
+            results = run_levels(run["checkpoint"], seeds, **kwargs)
+            out += results
             if on_results is not None:
-                on_results(out[-sum(len(s) for s in seeds.values()):])
+                on_results(results)
         return out
     import os
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -210,7 +214,7 @@ def run_shards(runs: list[dict], seeds: dict, workers: int, threads: int = 1, on
     played: dict = {}
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_shard_init,
                              initargs=(threads, os.getpid())) as pool:
-        futures = {pool.submit(_play, runs[i], part): i for i, part in shards}
+        futures = {pool.submit(_play, *plays[i], part): i for i, part in shards}
         for future in as_completed(futures):
             results = future.result()
             for r in results:
@@ -234,11 +238,10 @@ def _shard_init(threads: int, parent: int) -> None:
     on_parent_gone(parent, lambda: os._exit(1))  # a killed last-eval left its shards playing on
 
 
-def _play(run: dict, seeds: dict) -> list[EpisodeResult]:
+def _play(key: tuple, kwargs: dict, seeds: dict) -> list[EpisodeResult]:
+    """A shard: run_levels with the checkpoint `key` = (path, device, window), loaded once per process."""
     from ..agent import Checkpoint
 
-    run = dict(run)
-    key = (run.pop("checkpoint"), run.pop("device", "cpu"), run.pop("window", None))
     if key not in _CHECKPOINTS:
         _CHECKPOINTS[key] = Checkpoint(*key)
-    return run_levels(_CHECKPOINTS[key], seeds, run.pop("label"), **run)
+    return run_levels(_CHECKPOINTS[key], seeds, **kwargs)

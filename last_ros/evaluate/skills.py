@@ -104,7 +104,7 @@ def _oracle(cfg: SkillsConfig, ckpt, H: int, result: SkillsResult, progress: boo
         labels.append(baseline.name if baseline.name not in (ckpt.name,) else f"{baseline.name} (baseline)")
     bar = Progress(len(jobs) * len(labels), "oracle, p and baseline", "ep", progress)
     # p's own choices (and the baseline), batched: minutes against the oracle's hour
-    for model, label in ((ckpt, labels[1]), *(((baseline, labels[2]),) if baseline is not None else ())):
+    for model, label in [(ckpt, labels[1])] + ([(baseline, labels[2])] if baseline is not None else []):
         results += run_levels(model, seeds, label, max_steps=cfg.max_steps or None, on_episode=lambda r: bar.update())
     stats: dict = {lv: {"decisions": 0, "completed": 0, "ranked": 0, "blind": 0, "still": 0} for lv in cfg.levels}
     t0 = time.perf_counter()

@@ -329,7 +329,7 @@ class GraphCollector:
         self.credits = [out / "credits" / run / f"w{w}" for w in range(cfg.workers)] if paced else []
         self.granted = [0] * cfg.workers
         for w in range(len(self.credits)):
-            self._grant(w, 0)
+            self._write_credit(w)
         self.teams = [start_team(f"/rl{run}/w{w}", out / "checkpoint.pt", True, [cfg.level],
                                  [rl_seeds(cfg.level, episodes_done + w, 1).start], 0, self.bags / f"w{w}",
                                  seed_stride=cfg.workers, max_steps=cfg.max_steps, greedy=False, reload=True,
@@ -340,11 +340,20 @@ class GraphCollector:
         self.pending: list = []  # complete episodes not yet handed to the learner
         self.arrived = 0  # episodes recorded so far, those left out as unusable included
         self.passed_over = 0
-        self.next_team = 0  # where the next single credit goes
+        self.next_team = 0  # where the next credit goes
 
-    def _grant(self, w: int, more: int) -> None:
-        """Team w may begin `more` episodes beyond those granted so far (written whole: never read in part)."""
-        self.granted[w] += more
+    def _grant(self, more: int) -> None:
+        """`more` episodes more, dealt to the teams in turn from where the last grant stopped."""
+        touched = set()
+        for _ in range(more):
+            self.granted[self.next_team] += 1
+            touched.add(self.next_team)
+            self.next_team = (self.next_team + 1) % len(self.credits)
+        for w in touched:
+            self._write_credit(w)
+
+    def _write_credit(self, w: int) -> None:
+        """Team w's credit file, written whole (a bridge never reads a count in part)."""
         path = self.credits[w]
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
@@ -357,11 +366,8 @@ class GraphCollector:
         on while the learner updates, faster than it learns at its updates per step, and older episodes,
         played by older policies, are passed over, so that the budget and the update ratio count what the
         learner used."""
-        wanted = n
-        while self.credits and wanted > 0:
-            self._grant(self.next_team, 1)
-            self.next_team = (self.next_team + 1) % len(self.credits)
-            wanted -= 1
+        if self.credits:
+            self._grant(n)
         while True:
             for team in self.teams:
                 proc = failed_member(team, skip=())  # its bridge plays for ever: it too must not end
@@ -379,8 +385,7 @@ class GraphCollector:
                 newest = sorted(new, key=lambda t: t.provenance.episode_id)[-n:]  # the teams keep pace
                 return [_record(t, goals(t.goal)) for t in newest]
             if self.credits and self.arrived >= sum(self.granted):  # all granted came, some unusable: more
-                self._grant(self.next_team, n - len(self.pending))
-                self.next_team = (self.next_team + 1) % len(self.credits)
+                self._grant(n - len(self.pending))
             time.sleep(0.02 if self.credits else 0.2)
 
     def close(self) -> None:
