@@ -182,7 +182,7 @@ def main() -> int:
     from last_ros.envs import Episode
     from last_ros.envs.levels import eval_seeds
 
-    torch.set_num_threads(1)  # as the nodes run (nodes/_common.py)
+    torch.set_num_threads(1)  # as the nodes run (nodes/model.py)
     ckpt = Checkpoint(args.checkpoint)
     ckpt.goals.warm()
     seeds = list(eval_seeds(args.level, args.episodes))

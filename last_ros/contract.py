@@ -19,6 +19,9 @@ IMAGE = "image"
 # in its order.
 VIEW = 7
 IMAGE_SHAPE = (VIEW, VIEW, 3)
+# Each cell's (object, colour, state) index is below these (minigrid's OBJECT_TO_IDX, COLOR_TO_IDX,
+# STATE_TO_IDX); the models read one row of a table per value, so a larger one is a damaged message.
+CELL_VALUES = (11, 6, 3)
 ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
 NUM_ACTIONS = len(ACTION_NAMES)
 # No episode is longer (env_bridge refuses a max_steps past it; the longest BabyAI limit is a few

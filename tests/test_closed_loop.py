@@ -153,7 +153,7 @@ class _Driver:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        from last_ros.nodes._common import qos_profile
+        from last_ros.nodes.qos import qos_profile
         from last_ros_msgs.msg import Action, Observation, Skill
 
         self.Observation, self.Skill = Observation, Skill
@@ -406,6 +406,9 @@ def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoint
                 bad = drv.obs(5, 3, views[3], ep.actions[2], run="r5")
                 bad.direction = 9  # no such direction: ignored, not a crash
                 drv.obs_pub.publish(bad)
+                bad = drv.obs(5, 3, views[3], ep.actions[2], run="r5")
+                bad.image[4] = 6  # no such colour (the grid encoder would read another cell's row): ignored
+                drv.obs_pub.publish(bad)
         # unseen (begun before this node started): answered once, "cannot join", so the bridge can end it
         drv.obs_pub.publish(drv.obs(6, 2, views[0], run="r5"))
         wait_for(lambda: len(drv.skills) == n + 1, 20, "the answer to an unseen episode")
@@ -419,7 +422,7 @@ def test_skill_node_answers_each_step_once_and_counts_what_it_ignores(checkpoint
     assert [s.skill for s in played] == ep.skills[:n] and [int(s.beta) for s in played] == ep.betas[:n]
     assert all(len(s.skill_probs) == ckpt.config.K for s in played)
     assert [(s.episode_id, s.step, s.cannot_join) for s in declined] == [(6, 2, True)]
-    assert ignored == ("1 ahead observation, 1 foreign observation, 1 malformed observation, 2 stale observation, "
+    assert ignored == ("1 ahead observation, 1 foreign observation, 2 malformed observation, 2 stale observation, "
                        "2 unseen observation")
 
 

@@ -307,7 +307,7 @@ def test_a_forged_observation_fails_the_evaluation_instead_of_passing_as_a_succe
     """Another node publishes, during a real team's episode, an end-of-episode Observation with the run's own
     id: before, it turned a long failure into a 1-step success at rc 0 (issue 38, point 1). The recording
     now disagrees with the bridge's own account, and last-eval says so, with the count, and reports nothing."""
-    from last_ros.nodes._common import qos_profile
+    from last_ros.nodes.qos import qos_profile
     from last_ros_msgs.msg import Observation
 
     want = cli("last-eval", str(checkpoints["last"]), "--levels", EVAL_LEVEL, "--episodes", "4", "--in-process",
@@ -346,7 +346,7 @@ def test_a_checkpoint_swapped_in_mid_run_is_named_and_fails_the_evaluation(check
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
-    from last_ros.nodes._common import qos_profile
+    from last_ros.nodes.qos import qos_profile
     from last_ros_msgs.msg import Observation
 
     ended, out = [], tmp_path / "eval"

@@ -20,7 +20,7 @@ def test_lockstep_ignores_stale_and_duplicate_actions(tmp_path):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from last_ros.nodes._common import qos_profile
+    from last_ros.nodes.qos import qos_profile
     from last_ros_msgs.msg import Action, Observation
 
     expected = [demonstrate(LEVEL, SEED + i)[1] for i in range(2)]
@@ -90,7 +90,7 @@ def test_a_policy_that_stops_answering_costs_a_bounded_wait_and_fails_the_run():
     """The policy answers three steps, then goes: the episode ends truncated after action_timeout_s, the
     bridge waits policy_wait_s for another policy before the next episode, then ends the run, failed (it
     waited without bound: 11 minutes, until the policy came back)."""
-    from last_ros.nodes._common import qos_profile
+    from last_ros.nodes.qos import qos_profile
     from last_ros_msgs.msg import Action, Observation
 
     with spinning("/gone", "test_policy") as node:

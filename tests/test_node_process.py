@@ -79,7 +79,7 @@ def test_a_missing_or_foreign_checkpoint_is_refused_before_torch_is_imported(tmp
     interpreter takes to import torch: the file's absence and a file that is no torch archive need no torch."""
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    code = ("import sys\nfrom last_ros.nodes._common import ParameterError, load_checkpoint_parameter\n"
+    code = ("import sys\nfrom last_ros.nodes.model import load_checkpoint_parameter\nfrom last_ros.nodes.parameters import ParameterError\n"
             "for path in sys.argv[1:]:\n"
             "    try:\n        load_checkpoint_parameter(path, 'cpu')\n"
             "    except ParameterError as exc:\n        print(exc)\n"
@@ -126,7 +126,7 @@ def test_a_teardown_that_hangs_ends_the_process_with_the_nodes_status():
     the process with the node's own status, saying why; here the teardown is a call that never returns."""
     import time
 
-    code = ("import threading\nfrom last_ros.nodes._common import bounded_teardown\n"
+    code = ("import threading\nfrom last_ros.nodes.spin import bounded_teardown\n"
             "class Node:\n    NAME, status = 'recorder', 3\n"
             "bounded_teardown(Node(), 0.5)\nthreading.Event().wait()  # a teardown that never returns\n")
     t0 = time.monotonic()

@@ -154,7 +154,7 @@ class _Bridge:
 
     def __init__(self, namespace):
         import rclpy
-        from last_ros.nodes._common import qos_profile
+        from last_ros.nodes.qos import qos_profile
         from last_ros_msgs.msg import Action, Mission, Observation
 
         self.Action, self.Observation, self.Mission = Action, Observation, Mission

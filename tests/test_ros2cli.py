@@ -129,7 +129,7 @@ def test_the_image_names_its_frame(tmp_path):
     """`ros2 topic echo --once` of a bridge's image: its frame_id was empty; it is babyai_grid (the level's
     grid from above, env_bridge.FRAME)."""
     from conftest import spinning
-    from last_ros.nodes._common import qos_profile
+    from last_ros.nodes.qos import qos_profile
     from last_ros_msgs.msg import Action, Observation
 
     seen = []

@@ -16,49 +16,61 @@ from __future__ import annotations
 
 import time
 import uuid
+from dataclasses import dataclass
 
 from rclpy.duration import Duration
 
 from last_ros_msgs.msg import Action, Mission, Observation
 
 from .. import contract
+from ..options import option
 from ..data.account import Account
 from ..envs import DONE, PLANNING_BUDGET, Episode, Expert, ExpertError, ExpertOverBudget, ExpertStalled, check_level
-from ._common import ANY, ONE_OR_LIST, POSITIVE, LastNode, one_or_list, ParameterError, qos_profile, main as node_main
+from .base import LastNode
+from .parameters import ANY, ONE_OR_LIST, POSITIVE, ParameterError, one_or_list
+from .qos import qos_profile
+from .spin import main as node_main
 
 
 RESEND_S = 1.0  # driver:=policy: an observation unanswered this long is sent again (once per RESEND_S)
 
 
+@dataclass
+class BridgeParameters:
+    levels: str | list = option("BabyAI-GoToLocal-v0", "a BabyAI level id, or a list of them played in turn",
+                                bounds=ONE_OR_LIST)
+    episodes: int | list = option(1, "episodes per level, or a list of counts, one per level; 0 runs forever",
+                                  bounds=ONE_OR_LIST)
+    seed: int | list = option(0, "first seed of every level, or a list of first seeds, one per level",
+                              bounds=ONE_OR_LIST)
+    seed_stride: int = option(1, "distance between this bridge's seeds, so bridges side by side never share one",
+                              bounds=POSITIVE)
+    driver: str = option("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)")
+    expert_budget: int = option(PLANNING_BUDGET, "grid cells the bot's searches may expand per episode (its own "
+                                "work, not seconds); a seed that overruns it is skipped", bounds=POSITIVE)
+    action_timeout_s: float = option(30.0, "driver:=policy: an episode whose action does not come in this time ends "
+                                     "truncated", bounds=(0.001, float("inf")))
+    policy_wait_s: float = option(120.0, "driver:=policy: how long to wait for a policy to answer again before the "
+                                  "next episode; then the run ends, failed", bounds=(0.001, float("inf")))
+    max_steps: int = option(0, "step limit per episode; 0: the level's own", bounds=(0, contract.MAX_STEP))
+    wait_for_subscribers: int = option(1, "observation subscribers to wait for before the first reset", bounds=ANY)
+    done_ends_episode: bool = option(False, "the done action ends the episode (unrewarded)")
+    max_skips: int = option(20, "consecutive skipped seeds before a level is abandoned", bounds=POSITIVE)
+    run_id: str = option("", "this run's id, stamped on every observation (empty: a new random one); only actions "
+                         "that carry it are taken")
+    account: str = option("", "a file for the bridge's own account of every episode it ends (one JSON line each: "
+                          "actions, outcome, a digest of its observations), against which a recording is checked "
+                          "(data/account.py); empty: none")
+    credit_file: str = option("", "driver:=policy: a file holding how many episodes this bridge may begin, a count "
+                              "its writer only raises (online RL's learner paces its teams with it, so that no "
+                              "episode is played only to be passed over); empty: no limit")
+    render: bool = option(False, "publish each step's frame on image (sensor_msgs/Image rgb8: the whole grid, the "
+                          "agent's view highlighted, as minigrid renders it), stamped as its observation")
+
+
 class EnvBridge(LastNode):
     NAME = "env_bridge"
-    PARAMETERS = {
-        "levels": ("BabyAI-GoToLocal-v0", "a BabyAI level id, or a list of them played in turn", ONE_OR_LIST),
-        "episodes": (1, "episodes per level, or a list of counts, one per level; 0 runs forever", ONE_OR_LIST),
-        "seed": (0, "first seed of every level, or a list of first seeds, one per level", ONE_OR_LIST),
-        "seed_stride": (1, "distance between this bridge's seeds, so bridges side by side never share one", POSITIVE),
-        "driver": ("external", "expert (the BabyAI bot), policy (a policy node) or external (anything)"),
-        "expert_budget": (PLANNING_BUDGET, "grid cells the bot's searches may expand per episode (its own work, not "
-                                           "seconds); a seed that overruns it is skipped", POSITIVE),
-        "action_timeout_s": (30.0, "driver:=policy: an episode whose action does not come in this time ends "
-                                   "truncated", (0.001, float("inf"))),
-        "policy_wait_s": (120.0, "driver:=policy: how long to wait for a policy to answer again before the next "
-                                 "episode; then the run ends, failed", (0.001, float("inf"))),
-        "max_steps": (0, "step limit per episode; 0: the level's own", (0, contract.MAX_STEP)),
-        "wait_for_subscribers": (1, "observation subscribers to wait for before the first reset", ANY),
-        "done_ends_episode": (False, "the done action ends the episode (unrewarded)"),
-        "max_skips": (20, "consecutive skipped seeds before a level is abandoned", POSITIVE),
-        "run_id": ("", "this run's id, stamped on every observation (empty: a new random one); only "
-                       "actions that carry it are taken"),
-        "account": ("", "a file for the bridge's own account of every episode it ends (one JSON line each: "
-                        "actions, outcome, a digest of its observations), against which a recording is checked "
-                        "(data/account.py); empty: none"),
-        "credit_file": ("", "driver:=policy: a file holding how many episodes this bridge may begin, a count its "
-                            "writer only raises (online RL's learner paces its teams with it, so that no episode "
-                            "is played only to be passed over); empty: no limit"),
-        "render": (False, "publish each step's frame on image (sensor_msgs/Image rgb8: the whole grid, the agent's "
-                          "view highlighted, as minigrid renders it), stamped as its observation"),
-    }
+    PARAMETERS = BridgeParameters
     TILE = 16  # pixels per grid cell of the rendered frame
     # The frame of the rendered image: the level's whole grid seen from above, cell (0, 0) (minigrid's x
     # right, y down) at the image's top-left corner, TILE pixels per cell; no transform links it to others.
@@ -189,7 +201,7 @@ class EnvBridge(LastNode):
             elif time.monotonic() - self.paused_since > self.policy_wait_s:
                 self.get_logger().error(f"no policy answered for {self.policy_wait_s:g} s: ending the run after "
                                         f"{self.stats['episodes']} episodes")
-                self.status = 1
+                self.fail()
                 self.finish_run()
             return
         self.paused = False
@@ -253,7 +265,7 @@ class EnvBridge(LastNode):
             self.stats["declined"] += 1
             return self.truncate("a model node that did not see it begin cannot play it (restarted?)")
         self.apply(msg.action)
-        if not self.active and not self.done:
+        if not self.active and not self.ended:
             self.begin_episode()  # a driven bridge goes on at once, not on a timer
 
     def apply(self, action: int):
@@ -350,7 +362,7 @@ class EnvBridge(LastNode):
         if self.skips >= self.max_skips:
             self.get_logger().error(f"abandoned level {self.env.level}: {self.skips} seeds skipped in a row")
             self.next_level()
-            self.status = 1
+            self.fail()
 
     def next_level(self):
         self.level_index, self.level_episodes, self.seed_index, self.skips = self.level_index + 1, 0, 0, 0
@@ -370,7 +382,7 @@ class EnvBridge(LastNode):
     def finish_run(self):
         self.get_logger().info(f"finished: {self.summary()}")
         self.deliver(10)
-        self.done = True
+        self.end()
         self.timer.cancel()
 
     def deliver(self, seconds: float):
@@ -381,7 +393,7 @@ class EnvBridge(LastNode):
                 pub.wait_for_all_acked(Duration(seconds=seconds))
 
     def finish(self):
-        if not self.done:  # stopped by a signal before its episodes were played
+        if not self.ended:  # stopped by a signal before its episodes were played
             self.deliver(1)  # the episodes it did finish reach the recorder
             target = f" of {self.episodes}" if self.episodes else ""
             log = self.get_logger().warning if self.episodes else self.get_logger().info
@@ -392,7 +404,7 @@ class EnvBridge(LastNode):
                     else ""
                 log(f"interrupted after {self.stats['episodes']}{target} episodes{where}: {self.summary()}")
             if self.episodes:  # a run asked for a number of episodes and did not play them all
-                self.status = 1
+                self.fail()
         if self.env is not None:
             self.env.close()
         if self.account is not None:

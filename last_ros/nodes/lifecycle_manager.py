@@ -21,24 +21,32 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 
-from ._common import LastNode, ONE_OR_LIST, one_or_list
-from ._common import main as node_main
+from ..options import option
+from .base import LastNode
+from .parameters import ONE_OR_LIST, one_or_list
+from .spin import main as node_main
 
 
 # What a step asks for: the states that satisfy it.
 TARGETS = {"configure": ("inactive", "active"), "activate": ("active",)}
 
 
+@dataclass
+class ManagerParameters:
+    node_names: list = option(["skill_node", "policy_node"], "the managed nodes to bring up, in this order",
+                              bounds=ONE_OR_LIST)
+    timeout_s: float = option(60.0, "how long to wait for a node's lifecycle services and each answer",
+                              bounds=(0.0, float("inf")))
+
+
 class LifecycleManager(LastNode):
     NAME = "lifecycle_manager"
-    PARAMETERS = {
-        "node_names": (["skill_node", "policy_node"], "the managed nodes to bring up, in this order", ONE_OR_LIST),
-        "timeout_s": (60.0, "how long to wait for a node's lifecycle services and each answer", (0.0, float("inf"))),
-    }
+    PARAMETERS = ManagerParameters
 
     def setup(self):
         names = one_or_list(self.param("node_names"), str, "node_names")
@@ -55,7 +63,7 @@ class LifecycleManager(LastNode):
     def tick(self):
         """Each step brings a node to a state, not through a transition: it asks the node's state first, and
         again after a transition, so a node that is there already is not an error."""
-        if self.done or not self.steps:
+        if self.ended or not self.steps:
             return self.finish_up()
         name, what = self.steps[0]
         if self.future is not None:
@@ -87,13 +95,13 @@ class LifecycleManager(LastNode):
                        if kind == "change" else self.state[name].call_async(GetState.Request()))
 
     def finish_up(self):
-        if not self.done:
+        if not self.ended:
             self.get_logger().info(f"active: {', '.join(self.change)}")
-            self.done = True
+            self.end()
 
     def fail(self, why: str):
         self.get_logger().error(why)
-        self.status, self.done = 1, True
+        self.end(failed=True)
 
 
 class LifecycleClient:

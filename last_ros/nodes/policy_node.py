@@ -12,18 +12,27 @@ observations and skills are ignored and counted.
 """
 
 from __future__ import annotations
+from dataclasses import dataclass
 
 from last_ros_msgs.msg import Action, Observation, Skill
 
 from .. import contract
-from ._common import MODEL_CONFIGURED, ManagedNode, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
+from ..options import option
+from .lifecycle import ManagedNode
+from .model import MODEL_CONFIGURED, ModelParameters, image_of, load_checkpoint_parameter, well_formed
+from .qos import qos_profile
+from .spin import main as node_main
 from .lockstep import CURRENT, NEW, UNSEEN, Lockstep
+
+
+@dataclass
+class PolicyNodeParameters(ModelParameters):
+    greedy: bool = option(True, "the most likely action; false samples it (seeded by each episode's seed)")
 
 
 class PolicyNode(ManagedNode):
     NAME = "policy_node"
-    PARAMETERS = model_parameters("a last-train checkpoint.pt",
-                                  "the most likely action; false samples it (seeded by each episode's seed)")
+    PARAMETERS = PolicyNodeParameters
     CONFIGURED = MODEL_CONFIGURED
 
     def setup(self):

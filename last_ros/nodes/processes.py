@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-PARENT_PID = "LAST_ROS_PARENT_PID"  # a node started by our tools stops when that process is gone (nodes/_common.run)
+PARENT_PID = "LAST_ROS_PARENT_PID"  # a node started by our tools stops when that process is gone (nodes/spin.run)
 RECORDED = re.compile(r"recorded (\d+)/")  # the recorder's progress line
 FINISHED = re.compile(r"finished: (\d+) episodes")  # the bridge's closing line
 DECLARED = re.compile(r"\]: exiting with status (-?\d+)$")  # every node's last word before its teardown
@@ -67,7 +67,7 @@ class NodeProcess:
     def __init__(self, node: str, namespace: str = "", params: dict | None = None, log: Path | None = None,
                  on_line: Callable[[str], None] | None = None, env: dict | None = None, pass_fds=()):
         """`pass_fds`: open files the node inherits (a folder's lock, held until the last of them is gone).
-        The node stops by itself if this process dies (nodes._common.run watches for it)."""
+        The node stops by itself if this process dies (nodes.spin.run watches for it)."""
         args = [str(executable(node)), "--ros-args"]
         namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""  # __ns:= wants it absolute
         if namespace:
@@ -165,7 +165,7 @@ class NodeProcess:
 
 
 def exit_line(status: int) -> str:
-    """What a node logs once its work is closed (nodes/_common.run), before its teardown."""
+    """What a node logs once its work is closed (nodes/spin.run), before its teardown."""
     return f"exiting with status {status}"
 
 

@@ -12,6 +12,7 @@ import os
 import shutil
 import time
 from collections import Counter, deque
+from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.serialization import deserialize_message
@@ -19,8 +20,12 @@ from rclpy.serialization import deserialize_message
 from last_ros_msgs.msg import Action, Mission, Observation, Skill
 
 from .. import contract
+from ..options import option
 from ..data.writer import BagWriter
-from ._common import ANY, LastNode, ParameterError, qos_profile, main as node_main
+from .base import LastNode
+from .parameters import ANY, ParameterError
+from .qos import qos_profile
+from .spin import main as node_main
 
 
 LAYOUT = "foxglove_layout.json"  # written beside each bag: the eval layout with this bag's topic names
@@ -57,14 +62,17 @@ def fitted_layout(text: str, namespace: str, topics: set[str]) -> str:
     return json.dumps(layout, indent=1) + "\n"
 
 
+@dataclass
+class RecorderParameters:
+    bag: str = option("", "output folder, new or empty (empty: last_ros_bag_<date>_<time> here)")
+    episodes: int = option(0, "stop after this many complete episodes; 0: until interrupted", bounds=ANY)
+    compression: str = option("zstd", "chunk compression: zstd, lz4 or none")
+    run_id: str = option("", "record only this run's messages (empty: the run of the first observation)")
+
+
 class Recorder(LastNode):
     NAME = "recorder"
-    PARAMETERS = {
-        "bag": ("", "output folder, new or empty (empty: last_ros_bag_<date>_<time> here)"),
-        "episodes": (0, "stop after this many complete episodes; 0: until interrupted", ANY),
-        "compression": ("zstd", "chunk compression: zstd, lz4 or none"),
-        "run_id": ("", "record only this run's messages (empty: the run of the first observation)"),
-    }
+    PARAMETERS = RecorderParameters
 
     MAX_EARLY = 100_000  # held messages while no observation has come (a bridge that never starts)
 
@@ -127,7 +135,7 @@ class Recorder(LastNode):
         kind = self._type(topic)
 
         def store(data: bytes):
-            if self.done or (self.closing and topic not in (contract.IMAGE, contract.MISSION)):
+            if self.ended or (self.closing and topic not in (contract.IMAGE, contract.MISSION)):
                 return
             try:
                 handle(data)
@@ -167,7 +175,7 @@ class Recorder(LastNode):
         self.stored_topics.add(name)
 
     def _store(self, topic, name, kind, data, msg, t_ns):
-        if self.done or not self._ours(topic, msg):
+        if self.ended or not self._ours(topic, msg):
             return
         self._write(name, data, t_ns)
         self.get_logger().debug(f"stored {topic} of episode {msg.episode_id}, step {getattr(msg, 'step', '-')}")
@@ -267,14 +275,14 @@ class Recorder(LastNode):
     def _close_if_whole(self) -> bool:
         """Closing, and nothing more to wait for: done (True)."""
         if self.closing and not self._awaited():
-            self.done = True
-        return self.done
+            self.end()
+        return self.ended
 
     def _closed(self) -> None:
-        if not self.done:
+        if not self.ended:
             self.get_logger().warning(f"still missing 1 s after the last episode: {', '.join(self._awaited())}; "
                                       "the bag ends without it")
-        self.done = True
+        self.end()
 
     def _cannot_write(self, exc: OSError) -> None:
         free = shutil.disk_usage(self.folder if self.folder.exists() else self.folder.parent).free / 2**20
@@ -282,7 +290,8 @@ class Recorder(LastNode):
                                 f"{free:.0f} MiB free on its disk): recording stopped; at least the "
                                 f"{self.completed} episode(s) flushed before stay readable")  # the failed write may
         # have landed its episode's chunk and failed after it: one more can read back
-        self.write_failed, self.done, self.status = True, True, 1
+        self.write_failed = True
+        self.end(failed=True)
         if self.bag is not None:
             self.bag.abandon()
 

@@ -15,22 +15,31 @@ out-of-order observations are ignored and counted.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 from last_ros_msgs.msg import Observation, Skill, Termination
 
 from .. import contract
-from ._common import MODEL_CONFIGURED, ManagedNode, ParameterError, image_of, well_formed, load_checkpoint_parameter, model_parameters, qos_profile, main as node_main
+from ..options import option
+from .lifecycle import ManagedNode
+from .model import MODEL_CONFIGURED, ModelParameters, image_of, load_checkpoint_parameter, well_formed
+from .parameters import ParameterError
+from .qos import qos_profile
+from .spin import main as node_main
 from .lockstep import CURRENT, NEW, STALE, UNSEEN, Lockstep
+
+
+@dataclass
+class SkillNodeParameters(ModelParameters):
+    checkpoint: str = option("", "a last-train checkpoint.pt (a method with skills)")
+    greedy: bool = option(True, "the most likely beta and k; false samples them (seeded by each episode's seed)")
+    reload: bool = option(False, "read the checkpoint's p again at an episode's start when the file has changed "
+                          "(how online RL over the graph hands its policy to the skill nodes)")
 
 
 class SkillNode(ManagedNode):
     NAME = "skill_node"
-    PARAMETERS = {
-        **model_parameters("a last-train checkpoint.pt (a method with skills)",
-                           "the most likely beta and k; false samples them (seeded by each episode's seed)"),
-        "reload": (False, "read the checkpoint's p again at an episode's start when the file has changed "
-                          "(how online RL over the graph hands its policy to the skill nodes)"),
-    }
+    PARAMETERS = SkillNodeParameters
     CONFIGURED = (*MODEL_CONFIGURED, "reload")
 
     def setup(self):
