@@ -2,15 +2,20 @@
 
 Method. Real demonstrations (a segmented bag, `--bags`) are batched as the
 trainer batches them (length-bucketed, batch 16) and LAST's full training
-step (q, p and pi forward, the ELBO, KLs and MDL, backward, AdamW) is timed
+step (q, p and pi forward, the ELBO, KLs and MDL, backward, gradient clipping, AdamW) is timed
 for `--steps` steps after 3 warm-up steps, at the default size and at the
-paper's (256/512, 3 layers, 8 heads), each with AdamW's per-tensor loop (torch's default on CPU, what
-training used before) and with foreach (what it uses now; bit-identical). Language vectors are random unit
-vectors: their content does not change the cost, and it spares loading the
-encoder. FLOPs per step are counted by torch's FlopCounterMode on one step
-(matmuls and attention, forward and backward). The peak is a dense fp32
-torch.matmul of 2048x2048 matrices timed in the same run, before and after
-the training steps; the fraction is achieved GFLOP/s over the median peak.
+paper's (256/512, 3 layers, 8 heads), three ways from the same initial weights, a step of each in
+turn on every batch (so that the machine's drift falls on all alike):
+  before   the grid encoder written out (GridEncoder.written_out) and torch's AdamW with its
+           per-tensor loop (torch's CPU default): training before issue 41;
+  foreach  the same with AdamW's foreach (bit-identical; issue 41's first change);
+  now      the grid encoder's table and FlatAdamW (tvi/optim.py): what last-train runs.
+Language vectors are random unit vectors: their content does not change the cost, and it spares
+loading the encoder. FLOPs per step are counted by torch's FlopCounterMode on one step of `now`
+(matmuls and attention, forward and backward; the written-out encoder does more of them, so GFLOP/s
+compares the useful work). The peak is a dense fp32 torch.matmul of 2048x2048 matrices timed in
+the same run, before and after the training steps; the fraction is achieved GFLOP/s over the median
+peak. Per-step ratios against `before` are medians over the batches.
 
     ./last run python bench/train_throughput.py --bags data/demos [--device cuda] [--json out.json]
 """
@@ -18,12 +23,14 @@ the training steps; the fraction is achieved GFLOP/s over the median peak.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 import time
 
 import numpy as np
 import torch
+import torch.nn as nn
 
 from last_ros.data import load_trajectories
 from last_ros.models.transformers import ModelConfig
@@ -33,6 +40,7 @@ from last_ros.models.checkpoint import build_models
 from last_ros.tvi.loss import losses
 from last_ros.tvi.runtime import batches
 from last_ros.tvi.config import TrainConfig
+from last_ros.tvi.optim import FlatAdamW
 
 
 def sync(device):
@@ -55,42 +63,62 @@ def matmul_peak(device, n=2048, repeats=5) -> float:
     return statistics.median(rates)
 
 
-def bench_size(size, eps, table, device, steps, foreach: bool = True) -> dict:
+VARIANTS = ("before", "foreach", "now")
+
+
+def build(variant, models):
+    """The optimizer and grid encoder of one variant, on its own copy of the models."""
+    models = copy.deepcopy(models)
+    if variant == "now":
+        return models, FlatAdamW(models.parameters(), lr=3e-4)
+    for net in models.values():  # the grid encoder as it was computed before its table
+        net.grid.forward = net.grid.written_out
+    return models, torch.optim.AdamW(models.parameters(), lr=3e-4, foreach=variant == "foreach")
+
+
+def bench_size(size, eps, table, device, steps) -> list[dict]:
     from torch.utils.flop_counter import FlopCounterMode
 
     method = methods.get("last")
     mcfg = (ModelConfig.paper if size == "paper" else ModelConfig)(window=max(len(e) for e in eps))  # as train() sets it
-    models = build_models(method, mcfg).to(device)
-    opt = torch.optim.AdamW(models.parameters(), lr=3e-4, foreach=foreach)
+    built = build_models(method, mcfg).to(device)
+    runs = {v: build(v, built) for v in VARIANTS}
     cfg = TrainConfig()
     plan = batches([len(e) for e in eps], cfg.batch_size, seed=0)
     plan = [plan[i % len(plan)] for i in range(steps + 4)]  # a small bag is cycled
     data = [collate([eps[i] for i in idx], table, device) for idx in plan]
 
-    def step(batch):
+    def step(variant, batch) -> float:
+        models, opt = runs[variant]
+        sync(device)
+        t = time.perf_counter()
         loss, _ = losses(models, batch, method, cfg, compress=True)
-        opt.zero_grad(set_to_none=True)
+        opt.zero_grad()
         loss.backward()
+        nn.utils.clip_grad_norm_(models.parameters(), 1.0)
         opt.step()
+        sync(device)
+        return time.perf_counter() - t
 
     for batch in data[:3]:
-        step(batch)
+        for v in VARIANTS:
+            step(v, batch)
     counter = FlopCounterMode(display=False)
     with counter:
-        step(data[3])
+        step("now", data[3])
     flops_per_token = counter.get_total_flops() / data[3]["mask"].numel()
     timed = data[4:]
-    sync(device)
-    t0 = time.perf_counter()
-    for batch in timed:
-        step(batch)
-    sync(device)
-    seconds = time.perf_counter() - t0
+    seconds = {v: [] for v in VARIANTS}
+    for i, batch in enumerate(timed):
+        for v in VARIANTS[i % 3:] + VARIANTS[:i % 3]:  # each variant first in turn
+            seconds[v].append(step(v, batch))
     real = sum(b["mask"].sum().item() for b in timed)
     padded = sum(b["mask"].numel() for b in timed)
-    return {"size": size, "adamw": "foreach" if foreach else "loop", "params_M": sum(p.numel() for p in models.parameters()) / 1e6, "steps": len(timed),
-            "seconds": seconds, "timesteps_per_s": real / seconds, "padded_per_s": padded / seconds,
-            "gflops": flops_per_token * padded / seconds / 1e9}
+    return [{"size": size, "variant": v, "params_M": sum(p.numel() for p in built.parameters()) / 1e6,
+             "steps": len(timed), "seconds": sum(seconds[v]), "timesteps_per_s": real / sum(seconds[v]),
+             "padded_per_s": padded / sum(seconds[v]), "gflops": flops_per_token * padded / sum(seconds[v]) / 1e9,
+             "vs_before": statistics.median(b / s for b, s in zip(seconds["before"], seconds[v]))}
+            for v in VARIANTS]
 
 
 def main():
@@ -115,16 +143,16 @@ def main():
     peaks = [matmul_peak(args.device)]
     rows = []
     for size in args.sizes.split(","):
-        for foreach in (False, True):  # AdamW's per-tensor loop (torch's CPU default, before) and foreach (now)
-            rows.append(bench_size(size, eps, table, args.device, args.steps, foreach))
-            peaks.append(matmul_peak(args.device))
+        rows += bench_size(size, eps, table, args.device, args.steps)
+        peaks.append(matmul_peak(args.device))
     peak = statistics.median(peaks)
     print(f"dense fp32 matmul peak (2048^2, median of {len(peaks)} measurements): {peak:.1f} GFLOP/s")
-    print(f"{'size':<8} {'AdamW':<8} {'params':>8} {'timesteps/s':>12} {'padded/s':>10} {'GFLOP/s':>9} {'of peak':>8}")
+    print(f"{'size':<8} {'variant':<8} {'params':>8} {'timesteps/s':>12} {'padded/s':>10} {'GFLOP/s':>9} "
+          f"{'of peak':>8} {'vs before (median per step)':>28}")
     for r in rows:
         r["fraction_of_peak"] = r["gflops"] / peak
-        print(f"{r['size']:<8} {r['adamw']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} "
-              f"{r['padded_per_s']:>10.0f} {r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%}")
+        print(f"{r['size']:<8} {r['variant']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} "
+              f"{r['padded_per_s']:>10.0f} {r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%} {r['vs_before']:>27.2f}x")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"peak_gflops": peak, "peaks": peaks, "rows": rows, "device": args.device}, f, indent=1)

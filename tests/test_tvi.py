@@ -6,7 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from last_ros.models.transformers import CausalEncoder, ModelConfig, Policy, VariationalEncoder
+from last_ros.models.transformers import (N_COLOURS, N_OBJECTS, N_STATES, CausalEncoder, GridEncoder, ModelConfig,
+                                          Policy, VariationalEncoder)
 from last_ros.models import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
 from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
@@ -151,6 +152,108 @@ def test_no_mdl_gradient_reaches_q_during_warm_up(batch_data):
     for n, g in grads["warm-up"].items():
         assert torch.equal(g, grads["no mdl"][n]), n  # the MDL term adds nothing to q's gradient
     assert any(not torch.equal(g, grads["after"][n]) for n, g in grads["warm-up"].items())
+
+
+# -- the grid encoder ---------------------------------------------------------------------------
+
+def every_cell_value(B=6, T=12):
+    """Grids that hold every value of every channel in every cell, and every direction."""
+    g = torch.Generator().manual_seed(0)
+    images = torch.stack([torch.randint(0, n, (B, T, 7, 7), generator=g) for n in (N_OBJECTS, N_COLOURS, N_STATES)], -1)
+    for c, n in enumerate((N_OBJECTS, N_COLOURS, N_STATES)):
+        images[0, :n, :, :, c] = torch.arange(n)[:, None, None]
+    return images, torch.arange(B * T).remainder(4).view(B, T)
+
+
+@pytest.mark.parametrize("size", ["default", "paper"])
+def test_the_grid_table_is_the_written_out_encoder(size):
+    """Its output and every parameter's gradient equal the concatenated-embeddings form within float
+    rounding (issue 41: the same objective, a fifth of a training step less)."""
+    torch.manual_seed(0)
+    grid = GridEncoder(ModelConfig.paper() if size == "paper" else ModelConfig())
+    images, directions = every_cell_value()
+    out = grid(images, directions)
+    ref = grid.written_out(images, directions)
+    assert out.shape == ref.shape and torch.allclose(out, ref, rtol=1e-5, atol=1e-6), (out - ref).abs().max()
+    weights = torch.randn_like(out)
+    new = torch.autograd.grad((out * weights).sum(), list(grid.parameters()))
+    old = torch.autograd.grad((ref * weights).sum(), list(grid.parameters()))
+    for (name, _), a, b in zip(grid.named_parameters(), new, old):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-5 * b.abs().max().item()), (name, (a - b).abs().max())
+
+
+def test_two_epochs_with_the_grid_table_train_as_the_written_out_encoder(segmented, tmp_path, monkeypatch):
+    """A 2-epoch training with the table and with the written-out form: its metrics, epoch by epoch, and its
+    weights agree within float rounding (the path the checkpoints before issue 41 were trained on)."""
+    quiet = dict(progress=False, log=lambda *_: None)
+    cfg = dict(val_fraction=0.3, lam=0.1)
+    table = train(_cfg(segmented, tmp_path / "table", **cfg), **quiet)
+    monkeypatch.setattr(GridEncoder, "forward", GridEncoder.written_out)
+    ref = train(_cfg(segmented, tmp_path / "written", **cfg), **quiet)
+    for a, b in zip(table["history"], ref["history"]):
+        for k, v in b.items():
+            if k != "seconds":
+                assert a[k] == pytest.approx(v, rel=1e-4, abs=1e-5), (a["epoch"], k)
+    # Adam divides each gradient by its own running scale, so where a gradient is at rounding level (the
+    # key biases, which attention nearly ignores) rounding becomes a step; a tenth of one (lr 1e-3) at most
+    new, old = table["models"].state_dict(), ref["models"].state_dict()
+    far = {n: (new[n] - old[n]).abs().max().item() for n in old if not torch.allclose(new[n], old[n], rtol=1e-4, atol=1e-4)}
+    assert not far, far
+    assert table["kept_skills"] == ref["kept_skills"]
+
+
+# -- the optimizer ------------------------------------------------------------------------------
+
+def _steps(models, opt, batch, method, seeds):
+    import torch.nn as nn
+
+    for seed in seeds:
+        torch.manual_seed(seed)
+        loss, _ = losses(models, batch, method, TrainConfig(), compress=True)
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(models.parameters(), 1.0)
+        opt.step()
+
+
+@pytest.mark.parametrize("name", ["last", "lisa"])
+def test_flat_adamw_is_torchs_adamw_to_the_bit_and_their_states_resume_each_other(batch_data, name):
+    """Weights, moments and steps equal to the bit after 6 steps of each; a state dict of either, loaded
+    into the other, goes on as the uninterrupted run (checkpoints from before FlatAdamW resume). LISA never
+    runs q's heads: they stay as built, with no optimizer state, as under torch's AdamW."""
+    import copy
+
+    from last_ros.tvi.optim import FlatAdamW
+
+    eps, table = batch_data
+    method = methods.get(name)
+    batch = collate(eps, table)
+    torch.manual_seed(0)
+    built = build_models(method, ModelConfig(**SMALL))
+    ours, theirs = copy.deepcopy(built), copy.deepcopy(built)
+    o_ours = FlatAdamW(ours.parameters(), lr=1e-3)
+    o_theirs = torch.optim.AdamW(theirs.parameters(), lr=1e-3, foreach=True)
+    _steps(ours, o_ours, batch, method, range(6))
+    _steps(theirs, o_theirs, batch, method, range(6))
+    a, b = ours.state_dict(), copy.deepcopy(theirs.state_dict())  # (theirs steps on below)
+    assert all(torch.equal(a[n], b[n]) for n in a)
+    sa, sb = o_ours.state_dict(), o_theirs.state_dict()
+    assert sa["param_groups"] == sb["param_groups"] and sorted(sa["state"]) == sorted(sb["state"])
+    assert all(torch.equal(sa["state"][i][k], sb["state"][i][k]) for i in sb["state"] for k in sb["state"][i])
+    if name == "lisa":
+        assert torch.equal(ours["q"].k_head[0].weight, built["q"].k_head[0].weight)
+        assert len(sb["state"]) < len(list(built.parameters()))
+    # each resumed from the other's state: on as one run (its models and optimizer from their state dicts)
+    for resumed_opt, state in ((FlatAdamW, sb), (torch.optim.AdamW, sa)):
+        m = copy.deepcopy(built)
+        m.load_state_dict(b)
+        opt = resumed_opt(m.parameters(), lr=1e-3)
+        opt.load_state_dict(copy.deepcopy(state))
+        _steps(m, opt, batch, method, range(6, 9))
+        if resumed_opt is FlatAdamW:
+            _steps(theirs, o_theirs, batch, method, range(6, 9))
+        final = m.state_dict()
+        assert all(torch.equal(final[n], theirs.state_dict()[n]) for n in final), resumed_opt.__name__
 
 
 # -- training -------------------------------------------------------------------------------

@@ -32,7 +32,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-N_OBJECTS, N_COLOURS, N_STATES, N_DIRECTIONS = 11, 6, 3, 4  # minigrid's index ranges
+from ..contract import CELL_VALUES
+
+N_OBJECTS, N_COLOURS, N_STATES = CELL_VALUES  # minigrid's index ranges
+N_DIRECTIONS = 4
 
 
 @dataclass
@@ -72,7 +75,13 @@ class ModelConfig:
 
 
 class GridEncoder(nn.Module):
-    """o_t: the 7x7 grid (an embedding per cell channel) and the agent's direction."""
+    """o_t: the 7x7 grid (an embedding per cell channel) and the agent's direction.
+
+    The map is proj(the 147 cell-channel embeddings, concatenated), computed as its equal, a sum over
+    the cells of (E_c W_pc^T)[value]: a table of (11 + 6 + 3) x 49 rows read by a one-hot matmul. Written
+    out, the 1,176-wide activation and the embeddings' backward were a fifth of a training step at the
+    default size; the table is the same parameters, equal within float rounding (tests/test_tvi.py).
+    """
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -81,8 +90,27 @@ class GridEncoder(nn.Module):
         self.state = nn.Embedding(N_STATES, cfg.d_cell)
         self.direction = nn.Embedding(N_DIRECTIONS, cfg.d_modality)
         self.proj = nn.Linear(49 * 3 * cfg.d_cell, cfg.d_modality)
+        # row of value v of channel c in cell p: (first value of c + v) * 49 + p
+        first = torch.tensor([0, N_OBJECTS, N_OBJECTS + N_COLOURS])
+        self.register_buffer("row_of_zero", first[None, :] * 49 + torch.arange(49)[:, None], persistent=False)
+
+    def table(self) -> torch.Tensor:
+        """(20 * 49, d_modality): the row of (value v of channel c, cell p) is E_c[v] W_pc^T, all in one
+        matmul of the three embeddings as one block-diagonal (20, 3 d_cell) matrix."""
+        d = self.proj.out_features
+        cells = torch.block_diag(self.object.weight, self.colour.weight, self.state.weight)  # (20, 3 d_cell)
+        W = self.proj.weight.view(d, 49, -1).permute(2, 1, 0).reshape(cells.shape[1], -1)  # (3 d_cell, 49 d)
+        return (cells @ W).view(-1, d)
 
     def forward(self, images, directions):  # (B, T, 7, 7, 3) long, (B, T) long
+        rows = (self.row_of_zero + 49 * images.flatten(-3, -2)).flatten(-2)  # (B, T, 147)
+        table = self.table()
+        onehot = torch.zeros(*rows.shape[:-1], table.shape[0], dtype=table.dtype, device=rows.device)
+        return torch.tanh(onehot.scatter_(-1, rows, 1.0) @ table + self.proj.bias + self.direction(directions))
+
+    def written_out(self, images, directions):
+        """The same map as App. C's modality encoder reads, written out (what `forward` computed before issue
+        41): for the tests and bench/train_throughput.py, which hold the two equal and time them."""
         cells = torch.cat([self.object(images[..., 0]), self.colour(images[..., 1]), self.state(images[..., 2])], -1)
         return torch.tanh(self.proj(cells.flatten(2)) + self.direction(directions))
 

@@ -47,6 +47,7 @@ from .config import TrainConfig
 from .data import Vocabulary, collate, episodes
 from .loss import Objective, gumbel_temperature
 from .metrics import current_names, evaluate, prune
+from .optim import FlatAdamW
 from .runtime import (
     batches,
     checkpoint_state,
@@ -127,9 +128,9 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
     # online step past that length attends to the steps at distances training saw (models/transformers.py).
     mcfg = preset(**{"K": cfg.K, "window": longest, **cfg.model})
     models = build_models(method, mcfg).to(cfg.device)
-    # foreach: one kernel per step for all tensors instead of a Python loop over them (on CPU torch's default
-    # is the loop), about 10% of a default-size step; bit-identical to the loop (fused is not)
-    opt = torch.optim.AdamW(models.parameters(), lr=cfg.lr, foreach=True)
+    # AdamW on the parameters as one flat tensor: torch.optim.AdamW's arithmetic to the bit, in a dozen ops
+    # a step instead of a dozen per parameter tensor (tvi/optim.py)
+    opt = FlatAdamW(models.parameters(), lr=cfg.lr)
     start_epoch, history = 0, []
     if state is not None:
         models.load_state_dict(state["models"])
@@ -174,7 +175,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
                 raise ValueError(f"epoch {epoch + 1}: {', '.join(f'{k} = {terms[k]}' for k in bad)} (not finite) "
                                  f"at batch {plan.index(idx) + 1} of {n_batches}; training stopped, "
                                  f"{'the last checkpoint kept' if ckpt_path.exists() else 'nothing saved'}")
-            opt.zero_grad(set_to_none=True)
+            opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(models.parameters(), 1.0)
             opt.step()
