@@ -317,8 +317,11 @@ def test_a_forged_observation_fails_the_evaluation_instead_of_passing_as_a_succe
     with spinning("/forge/w0", "forger") as node:
         pub = node.create_publisher(Observation, "observation", qos_profile("observation"))
 
-        def forge(msg):  # at the first step of an episode: its end, a success, under the run's own id (the
-            if msg.step == 0 and not forged:  # first this node sees: the bridge does not wait for it)
+        # at the first step of an episode: its end, a success, under the run's own id (the bridge does not
+        # wait for it), once the forger's publisher reaches its own subscription and the team's three (skill_node,
+        # policy_node, the recorder): sent before, it was lost to the recorder under load, and the run passed
+        def forge(msg):
+            if msg.step == 0 and not forged and pub.get_subscription_count() >= 4:
                 forged.append(Observation(episode_id=msg.episode_id, step=1, run_id=msg.run_id, level=msg.level,
                                           seed=msg.seed, image=msg.image, direction=msg.direction, last_action=2,
                                           mission=msg.mission, reward=1.0, terminated=True))

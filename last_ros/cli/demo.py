@@ -92,11 +92,14 @@ def _run(argv=None) -> int:
             return status
 
     print("\n== 2. initial segmentation (rules) ==")
-    from . import segment
+    from ..segment.config import SegmentConfig
+    from ..data.segmenting import SegmentStopped, run as segment_bags
 
-    status = segment.main([str(bags)])
-    if status:
-        return status
+    try:
+        print(segment_bags(SegmentConfig(bags=[str(bags)])).lines())
+    except SegmentStopped as exc:
+        print(f"last-demo: {exc}", file=sys.stderr)
+        return exc.status
     from ..data import load_trajectories
     from ..plots import plot_segments, segment_rows
 

@@ -115,13 +115,17 @@ class Experiment:
 
     # -- 2. segment --------------------------------------------------------------------------------------
     def segment(self) -> None:
-        from . import segment
+        from ..segment.config import SegmentConfig
+        from ..data.segmenting import SegmentStopped, run as segment_bags
 
         backends = ["rules"] + (["expert"] if "last-expert-subgoals" in self.cfg.methods else [])
         t0 = time.perf_counter()
         for backend in backends:
-            if segment.main([*map(str, self.plan.bags()), "--backend", backend, "--no-progress"]):
-                raise RuntimeError(f"segmenting {self.plan.demos} ({backend}) failed")
+            try:
+                print(segment_bags(SegmentConfig(bags=list(map(str, self.plan.bags())), backend=backend), progress=False)
+                      .lines())
+            except SegmentStopped as exc:
+                raise RuntimeError(f"segmenting {self.plan.demos} ({backend}) failed: {exc}") from None
         self.timed("segment", time.perf_counter() - t0)
 
     # -- 3. train, 4. validate, 5. evaluate, 6. online RL ------------------------------------------------
