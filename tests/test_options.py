@@ -15,7 +15,7 @@ from last_ros.cli.record import RecordConfig
 from last_ros.evaluate.config import EvalConfig
 from last_ros.experiment.plan import ExperimentConfig, Plan, digest
 from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
-from last_ros.rl.loop import RLConfig
+from last_ros.rl.config import RLConfig
 from last_ros.segment.llm import LLMConfig
 from last_ros.tvi.config import TrainConfig
 

@@ -27,7 +27,7 @@ def test_targets_keep_the_intra_option_bookkeeping(n_step):
     from last_ros.models.transformers import CausalEncoder, ModelConfig
     from last_ros.models.transformers import previous_skill
     from last_ros.rl import HighLevelSAC, collate_episodes
-    from last_ros.rl.loop import RLConfig
+    from last_ros.rl.config import RLConfig
 
     torch.manual_seed(1)
     p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))
@@ -72,7 +72,7 @@ def test_spans_of_episodes_give_what_whole_episodes_give_at_their_steps():
     and time-limited ends included), and one step less of history does not."""
     from last_ros.models.transformers import CausalEncoder, ModelConfig
     from last_ros.rl import HighLevelSAC, Replay, collate_episodes
-    from last_ros.rl.loop import RLConfig
+    from last_ros.rl.config import RLConfig
     from last_ros.rl.replay import collate_spans
 
     torch.manual_seed(3)
@@ -132,7 +132,7 @@ def test_heads_only_updates_replay_the_same_transitions_as_whole_episodes():
     and one update moves only the heads."""
     from last_ros.models.transformers import CausalEncoder, ModelConfig
     from last_ros.rl import HighLevelSAC, collate_episodes
-    from last_ros.rl.loop import RLConfig
+    from last_ros.rl.config import RLConfig
 
     torch.manual_seed(2)
     p = CausalEncoder(ModelConfig(**SMALL_MODEL, K=3, window=16))

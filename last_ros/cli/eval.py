@@ -47,47 +47,16 @@ def main(argv=None) -> int:
     ap, parsed = parse_args(argv)
     args = dataclass_from_args(EvalConfig, parsed)
     from ..agent import Checkpoint
-    from ..agent.hierarchy import SKILL_PROBES
     from ..envs.babyai import UnknownLevelError, check_levels
     from ..envs.levels import eval_seeds
-    from ..models.checkpoint import CheckpointError, checkpoint_file, device_problem
+    from ..models.checkpoint import CheckpointError, checkpoint_file
 
     try:
-        levels = check_levels(args.levels)
-        if args.window < 0:
-            raise ValueError(f"--window {args.window}: a number of steps >= 1, or 0 for the checkpoint's own")
-        if args.episodes < 1 or args.workers < 0 or args.batch < 1 or args.max_steps < 0 or args.first_episode < 0:
-            raise ValueError("--episodes and --batch must be >= 1, --workers, --max-steps and --first-episode >= 0")
-        try:
-            seeds = {lv: eval_seeds(lv, args.episodes, args.first_episode) for lv in levels}
-        except ValueError as exc:
-            raise ValueError(f"--first-episode {args.first_episode} --episodes {args.episodes}: {exc}") from None
-        if args.namespace.strip("/"):
-            from rclpy.exceptions import InvalidNamespaceException
-            from rclpy.validate_namespace import validate_namespace
-
-            try:
-                validate_namespace("/" + args.namespace.strip("/"))
-            except InvalidNamespaceException as exc:
-                raise ValueError(f"--namespace {args.namespace!r}: {str(exc).splitlines()[0].rstrip(':')}") from None
-        if not 0 < args.action_timeout < float("inf"):  # nan too: every wait has a bound
-            raise ValueError(f"--action-timeout {args.action_timeout}: a number of seconds > 0")
-        probes = [x.strip() for x in args.skills if x.strip()]
-        unknown = [x for x in probes if x not in SKILL_PROBES]
-        if unknown:
-            raise ValueError(f"--skills {','.join(map(repr, unknown))}: choose from {', '.join(SKILL_PROBES)}")
-        if args.min_skill_steps < 0:
-            raise ValueError(f"--min-skill-steps {args.min_skill_steps}: a number of steps >= 0")
-        if args.min_skill_steps and not args.in_process:
-            raise ValueError("--min-skill-steps: in-process only (add --in-process); skill_node terminates as p does")
-        if probes != ["p"] and not args.in_process:
-            raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
+        args.check()
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
-    if device_problem(args.device):
-        ap.error(f"--device {args.device}: {device_problem(args.device)}")
-    if args.out.exists() and any(args.out.iterdir()):
-        ap.error(f"--out {args.out} exists and is not empty; results are never overwritten")
+    levels, probes = check_levels(args.levels), args.probes
+    seeds = {lv: eval_seeds(lv, args.episodes, args.first_episode) for lv in levels}
     import torch
 
     torch.set_num_threads(max(1, args.threads))

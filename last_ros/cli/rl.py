@@ -10,7 +10,6 @@ them, kept near p by the KL terms. Progress, a held-out evaluation every --eval-
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,8 @@ def main(argv=None) -> int:
 
     stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
 
-    from ..rl.loop import RLConfig, resolved_tune, train_rl
+    from ..rl.config import RLConfig
+    from ..rl.loop import train_rl
 
     ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
@@ -31,35 +31,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-progress", action="store_true", help="no progress lines while it evaluates")
     args = ap.parse_args(argv)
     cfg = dataclass_from_args(RLConfig, args)
-    from ..envs.babyai import UnknownLevelError, check_level
-    from ..models.checkpoint import CheckpointError, device_problem
+    from ..envs.babyai import UnknownLevelError
+    from ..models.checkpoint import CheckpointError
 
     try:
-        check_level(cfg.level)
-        if not cfg.checkpoint:
-            raise ValueError("--checkpoint: required (a checkpoint.pt written by last-train)")
-        flag = lambda name: f"--{name.replace('_', '-')}"  # noqa: E731
-        for name in ("steps", "envs", "batch", "batch_episodes", "n_step", "replay", "eval_every", "eval_episodes",
-                     "max_steps", "workers"):
-            if getattr(cfg, name) < 1:
-                raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 1")
-        for name in ("window", "update_span", "save_every"):  # 0: off
-            if getattr(cfg, name) < 0:
-                raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be >= 0 (0: off)")
-        resolved_tune(cfg)
-        bounds = {"updates_per_step": (0, False), "alpha_1": (0, True), "alpha_2": (0, True), "target_kl": (0, True),
-                  "temperature": (0, False), "lr": (0, False), "critic_lr": (0, False), "temperature_lr": (0, False),
-                  "gamma": (0, False),
-                  "polyak": (0, False)}  # name: (lower bound, whether it may equal it)
-        for name, (low, equal) in bounds.items():
-            v = getattr(cfg, name)
-            if not math.isfinite(v) or v < low or (v == low and not equal):
-                raise ValueError(f"{flag(name)} {v}: must be a finite number {'>=' if equal else '>'} {low}")
-        for name in ("gamma", "polyak"):
-            if getattr(cfg, name) > 1:
-                raise ValueError(f"{flag(name)} {getattr(cfg, name)}: must be at most 1")
-        if device_problem(cfg.device):
-            raise ValueError(f"--device {cfg.device}: {device_problem(cfg.device)}")
+        cfg.check()
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:

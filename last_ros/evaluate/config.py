@@ -40,6 +40,52 @@ class EvalConfig:
                             "lowest seeds, successes and failures as they come (never chosen by outcome)")
     out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")
 
+    @property
+    def probes(self) -> list[str]:
+        return [x.strip() for x in self.skills if x.strip()]
+
+    def check(self) -> None:
+        """ValueError (UnknownLevelError, a ValueError, for a level) naming the first setting that cannot work
+        (as its command-line flag), before any checkpoint is read or node started."""
+        from ..agent.hierarchy import SKILL_PROBES
+        from ..envs.babyai import check_levels
+        from ..envs.levels import eval_seeds
+        from ..models.checkpoint import device_problem
+
+        levels = check_levels(self.levels)
+        if self.window < 0:
+            raise ValueError(f"--window {self.window}: a number of steps >= 1, or 0 for the checkpoint's own")
+        if self.episodes < 1 or self.workers < 0 or self.batch < 1 or self.max_steps < 0 or self.first_episode < 0:
+            raise ValueError("--episodes and --batch must be >= 1, --workers, --max-steps and --first-episode >= 0")
+        for lv in levels:
+            try:
+                eval_seeds(lv, self.episodes, self.first_episode)
+            except ValueError as exc:
+                raise ValueError(f"--first-episode {self.first_episode} --episodes {self.episodes}: {exc}") from None
+        if self.namespace.strip("/"):
+            from rclpy.exceptions import InvalidNamespaceException
+            from rclpy.validate_namespace import validate_namespace
+
+            try:
+                validate_namespace("/" + self.namespace.strip("/"))
+            except InvalidNamespaceException as exc:
+                raise ValueError(f"--namespace {self.namespace!r}: {str(exc).splitlines()[0].rstrip(':')}") from None
+        if not 0 < self.action_timeout < float("inf"):  # nan too: every wait has a bound
+            raise ValueError(f"--action-timeout {self.action_timeout}: a number of seconds > 0")
+        unknown = [x for x in self.probes if x not in SKILL_PROBES]
+        if unknown:
+            raise ValueError(f"--skills {','.join(map(repr, unknown))}: choose from {', '.join(SKILL_PROBES)}")
+        if self.min_skill_steps < 0:
+            raise ValueError(f"--min-skill-steps {self.min_skill_steps}: a number of steps >= 0")
+        if self.min_skill_steps and not self.in_process:
+            raise ValueError("--min-skill-steps: in-process only (add --in-process); skill_node terminates as p does")
+        if self.probes != ["p"] and not self.in_process:
+            raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
+        if device_problem(self.device):
+            raise ValueError(f"--device {self.device}: {device_problem(self.device)}")
+        if self.out.exists() and any(self.out.iterdir()):
+            raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten")
+
 
 @dataclass
 class SkillsConfig:

@@ -21,7 +21,7 @@ from ..evaluate.report import read_jsonl
 from ..models import methods as methods_
 from ..models.transformers import ModelConfig
 from ..options import option, to_argv
-from ..rl.loop import RLConfig
+from ..rl.config import RLConfig
 from ..tvi.config import TrainConfig
 
 ALL_METHODS = ["last", "last-no-mdl", "bc", "love", "lisa", "last-no-initial-segmentation", "last-no-g",
