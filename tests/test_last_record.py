@@ -151,7 +151,9 @@ def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_was_flushed(
         resource.setrlimit(resource.RLIMIT_FSIZE, (40_000, 40_000))  # about 45 short episodes
 
     out = tmp_path / "demos"
-    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "80", "--workers", "1",
+    # far more episodes than fit, so that the bridge is still playing when the recorder's failure is seen (with
+    # 80, under the suite's load the bridge once finished first, and nothing was left to stop)
+    r = subprocess.run(["last-record", "--levels", "BabyAI-GoToLocal-v0", "--episodes", "400", "--workers", "1",
                         "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=120,
                        preexec_fn=small_files)
     assert r.returncode == 1 and "Traceback" not in r.stderr + r.stdout, r.stderr[-3000:]
@@ -166,7 +168,7 @@ def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_what_was_flushed(
         readable = len(load_trajectories(out))  # the chunk of the write that failed may have landed whole
         assert 10 < flushed < 80 and flushed <= readable <= flushed + 1, (flushed, readable)
     assert f"episodes   {readable} complete" in r.stdout and f"damaged    {out}/w0/w0_0.mcap: damaged bag" in r.stdout
-    assert f"last-record: recorded {readable} of the 80 episodes asked for" in r.stderr
+    assert f"last-record: recorded {readable} of the 400 episodes asked for" in r.stderr
 
 
 def test_recording_an_evaluation_level_warns(tmp_path):

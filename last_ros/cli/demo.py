@@ -116,9 +116,9 @@ def _run(argv=None) -> int:
     for name, out in runs.items():
         print(f"\n== 3. {'temporal variational inference (LAST' if name == 'last' else 'behaviour cloning (BC'}, "
               f"{args.epochs} epochs) ==")
-        cfg = TrainConfig(method=name, out=str(out), epochs=args.epochs, K=20, batch_size=8,
+        cfg = TrainConfig(bags=[str(bags)], method=name, out=str(out), epochs=args.epochs, K=20, batch_size=8,
                           **({"lam": args.lam} if name == "last" else {}))
-        status = train.main([str(bags), *to_argv(cfg, skip=("bags",)), "--no-progress"])
+        status = train.run(cfg, progress=False)
         if status:
             return status
 

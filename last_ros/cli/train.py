@@ -43,26 +43,32 @@ def main(argv=None) -> int:
         return 0
     if not args.bags:
         ap.error("give at least one bag folder")
-    from ..data import BagError
-    from ..segment.store import SegmentationMismatch, segment_command
-    from ..models.checkpoint import CheckpointError, device_problem, load_checkpoint
     from ..tvi.config import TrainConfig
-    from ..tvi.train import train
     from ..options import dataclass_from_args
 
-    why = device_problem(args.device)
-    if why:
-        print(f"last-train: --device {args.device}: {why}", file=sys.stderr)
-        return 2
-    if args.method not in METHODS:
-        ap.error(f"--method {args.method}: choose from {', '.join(METHODS)}")
     cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags])
+    try:
+        cfg.check()
+    except ValueError as exc:  # one line, as every refusal of last-train
+        print(f"last-train: {exc}", file=sys.stderr)
+        return 2
+    return run(cfg, resume=not args.no_resume, progress=not args.no_progress)
+
+
+def run(cfg, resume: bool = True, progress: bool = True) -> int:
+    """Train (tvi/train.py), name the kept skills from the demonstrations, print the summary and draw the
+    pictures; the exit status, an error said in one line. last-train after parsing, and last-demo's step 3."""
+    from ..data import BagError
+    from ..models.checkpoint import CheckpointError, load_checkpoint
+    from ..segment.store import SegmentationMismatch, segment_command
+    from ..tvi.train import train
+
     t0 = time.perf_counter()
     try:
-        result = train(cfg, resume=not args.no_resume, progress=not args.no_progress)
+        result = train(cfg, resume=resume, progress=progress)
     except (BagError, SegmentationMismatch, CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
         missing = getattr(exc, "missing", None)  # a segmentation not stored: segment every bag given, not one
-        text = (f"{str(exc).split('; run ')[0]}; run `{segment_command(args.bags, missing)}`, then this again"
+        text = (f"{str(exc).split('; run ')[0]}; run `{segment_command(cfg.bags, missing)}`, then this again"
                 if missing else str(exc))
         print(f"last-train: {text}", file=sys.stderr)
         return 2

@@ -69,3 +69,10 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} {value}: must be a finite number")
         if Path(self.out).exists() and not Path(self.out).is_dir():
             raise ValueError(f"--out {self.out}: a file, not a folder")
+        from ..models.checkpoint import device_problem
+        from ..models.methods import METHODS
+
+        if self.method not in METHODS:
+            raise ValueError(f"--method {self.method}: choose from {', '.join(METHODS)}")
+        if device_problem(self.device):
+            raise ValueError(f"--device {self.device}: {device_problem(self.device)}")
