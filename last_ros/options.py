@@ -56,6 +56,14 @@ def _choices_metavar(choices) -> str | None:
     return "{" + ",".join(c for c in choices if c != "") + "}" if choices and "" in choices else None
 
 
+def _list_of(kind):
+    """A list option's type: comma-separated `kind`s; argparse names it in a refusal ("invalid int list value")."""
+    def parse(text: str) -> list:
+        return [kind(x) for x in text.split(",") if x.strip()]
+    parse.__name__ = f"{kind.__name__} list"
+    return parse
+
+
 def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
     """An option per field of `cls` (the rule above), typed by its default."""
     defaults = cls()
@@ -74,8 +82,7 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
             ap.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default, help=text)
         elif isinstance(default, list):
             kind = f.metadata.get("item", str)
-            ap.add_argument(flag, dest=f.name, default=default, metavar="A,B,...",
-                            type=lambda text, kind=kind: [kind(x) for x in text.split(",") if x.strip()],
+            ap.add_argument(flag, dest=f.name, default=default, metavar="A,B,...", type=_list_of(kind),
                             help=_with_default(text, ",".join(map(str, default)) or "none"))
         else:
             choices = f.metadata.get("choices")

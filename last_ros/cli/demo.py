@@ -139,9 +139,10 @@ def _run(argv=None) -> int:
         folder = args.out / "videos"  # removed with the evaluation it films
         if not any(folder.glob("*.mp4")):
             # its first success and its first failure, each said as such (never one chosen by outcome silently)
-            status = video.main([str(args.out / "eval" / "bags" / "pretrained-last"), "--first-of",
-                                 "success,failure", "--max-steps", str(args.eval_max_steps), "--out", str(folder),
-                                 "--checkpoint", str(evaluated["pretrained-last"]), "--no-progress"])
+            status = video.run(video.VideoConfig(
+                bags=[args.out / "eval" / "bags" / "pretrained-last"], first_of=["success", "failure"],
+                max_steps=args.eval_max_steps, out=folder, checkpoint=str(evaluated["pretrained-last"])),
+                progress=False)
             if status:
                 return status
         films = sorted(folder.glob("*.mp4"))

@@ -17,60 +17,79 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
+from ..options import add_dataclass_options, dataclass_from_args, option
 from ..progress import Progress
+
+
+@dataclass
+class VideoConfig:
+    """last-video's settings: which episodes of the bags, filmed how."""
+
+    bags: list = option([], "bag folders, .mcap files or folders of bags")
+    out: Path = option(Path("runs/videos"), "where the videos go")
+    episodes: list = option([], "only these episode ids, as the recorder numbered them (default: every episode)",
+                            item=int)
+    limit: int = option(0, "at most this many videos (0: no limit)")
+    first_of: list = option([], "film the first episode (in recording order) of each outcome named, success "
+                            "and/or failure, each said as such; the films are chosen by outcome only when asked")
+    max_seconds: float = option(60.0, "a film lasts at most about this long: a long episode plays faster (up to 30 "
+                                "steps/s), then loses its middle to a marked cut, said in the output (0: no bound)")
+    gif: bool = option(False, "animated GIFs instead of MP4s (for READMEs and issues)")
+    fps: float = option(4.0, "steps per second")
+    tile_size: int = option(16, "pixels per grid cell")
+    max_steps: int = option(0, "the step limit the episodes were played under (last-eval --max-steps), which a "
+                            "success's reward depends on; 0: each level's own")
+    checkpoint: str = option("", "the checkpoint that drove the episodes: names its skills (the names stored at "
+                             "training)")
+    demos: list = option([], "with --checkpoint: name its skills from these demonstrations instead (a checkpoint "
+                         "trained before names were stored)")
+
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot work, before any bag is read."""
+        if not self.bags:
+            raise ValueError("give at least one bag folder")
+        if self.fps <= 0 or self.tile_size < 4 or self.limit < 0 or self.max_seconds < 0 or self.max_steps < 0:
+            raise ValueError("--fps must be positive, --tile-size at least 4 and --limit, --max-seconds and "
+                             "--max-steps not negative")
+        outcomes = [o.strip() for o in self.first_of if o.strip()]
+        if any(o not in ("success", "failure") for o in outcomes) or len(set(outcomes)) < len(outcomes):
+            raise ValueError(f"--first-of {','.join(self.first_of)!r}: success, failure or both")
+        if self.demos and not self.checkpoint:
+            raise ValueError("--demos labels a checkpoint's skills: give --checkpoint too")
 
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="last-video", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
     ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
-    ap.add_argument("--out", type=Path, default=Path("runs/videos"), help="where the videos go (default: %(default)s)")
-    ap.add_argument("--episodes", default="", metavar="ID,...",
-                    help="only these episode ids (as the recorder numbered them; default: every episode)")
-    ap.add_argument("--limit", type=int, default=0, help="at most this many videos (0: no limit)")
-    ap.add_argument("--first-of", default="", metavar="OUTCOME,...",
-                    help="film the first episode (in recording order) of each outcome named, success and/or "
-                         "failure, each said as such; the films are chosen by outcome only when asked")
-    ap.add_argument("--max-seconds", type=float, default=60.0,
-                    help="a film lasts at most about this long: a long episode plays faster (up to 30 steps/s), "
-                         "then loses its middle to a marked cut, said in the output (0: no bound; default: "
-                         "%(default)s)")
-    ap.add_argument("--gif", action="store_true", help="animated GIFs instead of MP4s (for READMEs and issues)")
-    ap.add_argument("--fps", type=float, default=4.0, help="steps per second (default: %(default)s)")
-    ap.add_argument("--tile-size", type=int, default=16, help="pixels per grid cell (default: %(default)s)")
-    ap.add_argument("--max-steps", type=int, default=0,
-                    help="the step limit the episodes were played under (last-eval --max-steps), which a success's "
-                         "reward depends on; 0: each level's own (default: %(default)s)")
-    ap.add_argument("--checkpoint", default="", help="the checkpoint that drove the episodes: names its skills "
-                                                     "(the names stored at training)")
-    ap.add_argument("--demos", nargs="*", type=Path, default=[],
-                    help="with --checkpoint: name its skills from these demonstrations instead (a checkpoint "
-                         "trained before names were stored)")
+    add_dataclass_options(ap, VideoConfig, skip=("bags",))
     ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
     return ap, ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
+    ap, parsed = parse_args(argv)
+    cfg = dataclass_from_args(VideoConfig, parsed, bags=list(parsed.bags))
+    try:
+        cfg.check()
+    except ValueError as exc:
+        ap.error(str(exc))
+    return run(cfg, progress=not parsed.no_progress)
+
+
+def run(cfg: VideoConfig, progress: bool = True) -> int:
+    """Film the chosen episodes and print what was written; the exit status, an error said in one line.
+    last-video after parsing, and last-demo's films."""
     from ..data import BagError, find_bags, load_trajectories
     from ..evaluate.library import LABELS, skill_labels, skill_library
     from ..evaluate.video import ReplayMismatch, episode_frames, fit, video_name, write_video
     from ..models.checkpoint import CheckpointError, load_checkpoint
 
-    ap, args = parse_args(argv)
-    try:
-        wanted = {int(x) for x in args.episodes.split(",") if x.strip()}
-    except ValueError:
-        ap.error(f"--episodes {args.episodes!r}: expected episode ids, e.g. 0,3,7")
-    if args.fps <= 0 or args.tile_size < 4 or args.limit < 0 or args.max_seconds < 0 or args.max_steps < 0:
-        ap.error("--fps must be positive, --tile-size at least 4 and --limit, --max-seconds and --max-steps not "
-                 "negative")
-    outcomes = [o.strip() for o in args.first_of.split(",") if o.strip()]
-    if any(o not in ("success", "failure") for o in outcomes) or len(set(outcomes)) < len(outcomes):
-        ap.error(f"--first-of {args.first_of!r}: success, failure or both")
-    if args.demos and not args.checkpoint:
-        ap.error("--demos labels a checkpoint's skills: give --checkpoint too")
+    args, wanted = cfg, set(cfg.episodes)
+    outcomes = [o.strip() for o in cfg.first_of if o.strip()]
     try:
         trajs = [t for path in find_bags(args.bags) for t in load_trajectories(path)]
         labels = {}
@@ -103,7 +122,7 @@ def main(argv=None) -> int:
         print(f"last-video: no complete episode in {', '.join(map(str, args.bags))}", file=sys.stderr)
         return 2
     suffix = ".gif" if args.gif else ".mp4"
-    bar = Progress(len(chosen), "videos", "ep", not args.no_progress)
+    bar = Progress(len(chosen), "videos", "ep", progress)
     written, notes, frames, t0 = [], [], 0, time.perf_counter()
     try:
         for traj in chosen:
