@@ -27,7 +27,7 @@ from pathlib import Path
 
 from ..envs.levels import TRAIN_SEED_START
 from ..evaluate.config import EvalConfig
-from ..options import add_dataclass_options, dataclass_from_args, differences, option, to_argv
+from ..options import add_dataclass_options, dataclass_from_args, differences, option
 from .record import DEMO_EPISODES, DEMO_LEVELS, DEMO_WORKERS
 
 
@@ -212,7 +212,12 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
         shutil.rmtree(out.parent / "videos", ignore_errors=True)  # filmed from its bags
         cfg = EvalConfig(episodes=episodes, out=out, max_steps=max_steps, labels=list(runs))
-        status = eval_.main([*map(str, runs.values()), *to_argv(cfg), "--no-progress"])
+        try:
+            cfg.check(checkpoints=len(runs))
+        except ValueError as exc:
+            print(f"last-demo: {exc}", file=sys.stderr)
+            return 2, ""
+        status = eval_.run(cfg, list(runs.values()), progress=False)
         if status:
             return status, ""
     return 0, plain_table(summarise(read_jsonl(stored), list(EVAL_LEVELS)), list(EVAL_LEVELS))

@@ -41,36 +41,41 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
+    from ..envs.babyai import UnknownLevelError
     from ..nodes.processes import stop_on_signals
 
     stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
     ap, parsed = parse_args(argv)
-    args = dataclass_from_args(EvalConfig, parsed)
+    cfg = dataclass_from_args(EvalConfig, parsed)
+    try:
+        cfg.check(checkpoints=len(parsed.checkpoints))
+    except (UnknownLevelError, ValueError) as exc:
+        ap.error(str(exc))
+    return run(cfg, parsed.checkpoints, progress=not parsed.no_progress)
+
+
+def run(args: EvalConfig, checkpoints: list, progress: bool = True) -> int:
+    """last-eval after parsing (its settings checked): load every checkpoint, evaluate, write the tables and
+    pictures; the exit status, an error said in one line. last-demo's evaluation calls it."""
     from ..agent import Checkpoint
-    from ..envs.babyai import UnknownLevelError, check_levels
+    from ..envs.babyai import check_levels
     from ..envs.levels import eval_seeds
     from ..models.checkpoint import CheckpointError, checkpoint_file
 
-    try:
-        args.check()
-    except (UnknownLevelError, ValueError) as exc:
-        ap.error(str(exc))
     levels, probes = check_levels(args.levels), args.probes
     seeds = {lv: eval_seeds(lv, args.episodes, args.first_episode) for lv in levels}
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    paths = [checkpoint_file(c) for c in parsed.checkpoints]
+    paths = [checkpoint_file(c) for c in checkpoints]
     try:  # every checkpoint up front: a bad one is an error before anything runs
         ckpts = [Checkpoint(p, args.device, args.window or None) for p in paths]
     except CheckpointError as exc:
         print(f"last-eval: {exc}", file=sys.stderr)
         return 2
     labels = [x.strip() for x in args.labels] if args.labels else _labels(ckpts)
-    if len(labels) != len(ckpts) or len(set(labels)) != len(labels):
-        ap.error(f"--labels: {len(ckpts)} distinct names needed, one per checkpoint")
     try:
-        return evaluate(ckpts, labels, levels, seeds, args, probes, progress=not parsed.no_progress)
+        return evaluate(ckpts, labels, levels, seeds, args, probes, progress=progress)
     except KeyboardInterrupt:  # the nodes are stopped and the bags closed by then (evaluate.graph)
         from ..nodes.processes import interrupted_status
 

@@ -44,9 +44,10 @@ class EvalConfig:
     def probes(self) -> list[str]:
         return [x.strip() for x in self.skills if x.strip()]
 
-    def check(self) -> None:
+    def check(self, checkpoints: int = 0) -> None:
         """ValueError (UnknownLevelError, a ValueError, for a level) naming the first setting that cannot work
-        (as its command-line flag), before any checkpoint is read or node started."""
+        (as its command-line flag), before any checkpoint is read or node started; with `checkpoints`, how many
+        are to be evaluated, --labels must name each once."""
         from ..agent.hierarchy import SKILL_PROBES
         from ..envs.babyai import check_levels
         from ..envs.levels import eval_seeds
@@ -83,6 +84,9 @@ class EvalConfig:
             raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
         if device_problem(self.device):
             raise ValueError(f"--device {self.device}: {device_problem(self.device)}")
+        labels = [x.strip() for x in self.labels]
+        if checkpoints and labels and (len(labels) != checkpoints or len(set(labels)) != len(labels)):
+            raise ValueError(f"--labels: {checkpoints} distinct names needed, one per checkpoint")
         if self.out.exists() and any(self.out.iterdir()):
             raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten")
 
