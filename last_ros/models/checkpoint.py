@@ -43,7 +43,10 @@ def checkpoint(method, mcfg: ModelConfig, models: nn.Module, strings: list[str],
     (strings and their sentence vectors) and the kept skills (id -> segments), what every reader needs;
     the training run adds its own fields (`more`: optimiser, random state, history, provenance)."""
     return {"format": CHECKPOINT_FORMAT, "config": config, "method": method.to_dict(), "model_config": mcfg.to_dict(),
-            "models": models.state_dict(), "vocab": {"strings": list(strings), "vectors": vectors},
+            # each tensor its own storage: a training's parameters are views of one buffer (tvi/optim.py), which
+            # torch.save would store as one, shared by every tensor of the file
+            "models": {k: v.clone() for k, v in models.state_dict().items()},
+            "vocab": {"strings": list(strings), "vectors": vectors},
             "kept_skills": {int(k): int(v) for k, v in (kept or {}).items()}, **more}
 
 
