@@ -83,7 +83,10 @@ def test_two_record_launches_at_once_each_take_a_namespace_and_a_bag_of_their_ow
     procs = [subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for _ in range(2)]
     outs = [p.communicate(timeout=240)[0] for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outs
+    # the whole of each launch's output (a list would be shortened in the report): once under the suite's
+    # load one launch returned 1 with both its processes "finished cleanly", and the shortened report hid why
+    assert [p.returncode for p in procs] == [0, 0], "\n\n".join(f"launch {i}, rc {p.returncode}:\n{o}"
+                                                             for i, (p, o) in enumerate(zip(procs, outs)))
     spaces = [re.search(r"in namespace /(r[0-9a-f]{8}), recording to demos/\1", o).group(1) for o in outs]
     assert spaces[0] != spaces[1]
     for ns in spaces:
