@@ -73,7 +73,7 @@ def run(args: EvalConfig, checkpoints: list, progress: bool = True) -> int:
     except CheckpointError as exc:
         print(f"last-eval: {exc}", file=sys.stderr)
         return 2
-    labels = [x.strip() for x in args.labels] if args.labels else _labels(ckpts)
+    labels = args.label_names or _labels(ckpts)
     try:
         return evaluate(ckpts, labels, levels, seeds, args, probes, progress=progress)
     except KeyboardInterrupt:  # the nodes are stopped and the bags closed by then (evaluate.graph)

@@ -47,6 +47,10 @@ class VideoConfig:
     demos: list = option([], "with --checkpoint: name its skills from these demonstrations instead (a checkpoint "
                          "trained before names were stored)")
 
+    @property
+    def outcomes(self) -> list[str]:
+        return [o.strip() for o in self.first_of if o.strip()]
+
     def check(self) -> None:
         """ValueError naming the first setting that cannot work, before any bag is read."""
         if not self.bags:
@@ -54,7 +58,7 @@ class VideoConfig:
         if self.fps <= 0 or self.tile_size < 4 or self.limit < 0 or self.max_seconds < 0 or self.max_steps < 0:
             raise ValueError("--fps must be positive, --tile-size at least 4 and --limit, --max-seconds and "
                              "--max-steps not negative")
-        outcomes = [o.strip() for o in self.first_of if o.strip()]
+        outcomes = self.outcomes
         if any(o not in ("success", "failure") for o in outcomes) or len(set(outcomes)) < len(outcomes):
             raise ValueError(f"--first-of {','.join(self.first_of)!r}: success, failure or both")
         if self.demos and not self.checkpoint:
@@ -88,17 +92,16 @@ def run(cfg: VideoConfig, progress: bool = True) -> int:
     from ..evaluate.video import ReplayMismatch, episode_frames, fit, video_name, write_video
     from ..models.checkpoint import CheckpointError, load_checkpoint
 
-    args, wanted = cfg, set(cfg.episodes)
-    outcomes = [o.strip() for o in cfg.first_of if o.strip()]
+    wanted, outcomes = set(cfg.episodes), cfg.outcomes
     try:
-        trajs = [t for path in find_bags(args.bags) for t in load_trajectories(path)]
+        trajs = [t for path in find_bags(cfg.bags) for t in load_trajectories(path)]
         labels = {}
-        if args.checkpoint and args.demos:
-            labels = skill_labels(skill_library(args.checkpoint, args.demos))
-        elif args.checkpoint:  # the names stored at training (no nets built to read them)
-            labels = load_checkpoint(args.checkpoint).get(LABELS, {})
+        if cfg.checkpoint and cfg.demos:
+            labels = skill_labels(skill_library(cfg.checkpoint, cfg.demos))
+        elif cfg.checkpoint:  # the names stored at training (no nets built to read them)
+            labels = load_checkpoint(cfg.checkpoint).get(LABELS, {})
             if not labels:
-                print(f"{args.checkpoint} holds no names of its skills (trained before they were stored): give "
+                print(f"{cfg.checkpoint} holds no names of its skills (trained before they were stored): give "
                       "--demos, the demonstrations it trained on, to name them")
     except (BagError, CheckpointError, ValueError) as exc:
         print(f"last-video: {exc}", file=sys.stderr)
@@ -107,29 +110,29 @@ def run(cfg: VideoConfig, progress: bool = True) -> int:
     missing = wanted - {t.provenance.episode_id for t in chosen}
     if missing:
         print(f"last-video: no complete episode {', '.join(map(str, sorted(missing)))} in "
-              f"{', '.join(map(str, args.bags))}", file=sys.stderr)
+              f"{', '.join(map(str, cfg.bags))}", file=sys.stderr)
         return 2
     firsts = {o: next((t for t in chosen if t.success == (o == "success")), None) for o in outcomes}
     for o, t in firsts.items():
         if t is None:  # said, not silently left out
-            print(f"no {o} among the {len(chosen)} episode(s) of {', '.join(map(str, args.bags))}: none filmed")
+            print(f"no {o} among the {len(chosen)} episode(s) of {', '.join(map(str, cfg.bags))}: none filmed")
     if outcomes:
         chosen = [t for t in firsts.values() if t is not None]
         if not chosen:
             return 0
-    chosen = chosen[:args.limit or None]
+    chosen = chosen[:cfg.limit or None]
     if not chosen:
-        print(f"last-video: no complete episode in {', '.join(map(str, args.bags))}", file=sys.stderr)
+        print(f"last-video: no complete episode in {', '.join(map(str, cfg.bags))}", file=sys.stderr)
         return 2
-    suffix = ".gif" if args.gif else ".mp4"
+    suffix = ".gif" if cfg.gif else ".mp4"
     bar = Progress(len(chosen), "videos", "ep", progress)
     written, notes, frames, t0 = [], [], 0, time.perf_counter()
     try:
         for traj in chosen:
-            pictures = episode_frames(traj, labels, args.tile_size, args.max_steps or None)
-            bag = Path(traj.provenance.bag).parent.name if len(args.bags) > 1 else ""
-            pictures, fps, fitted = fit(pictures, args.fps, args.max_seconds)
-            written.append(write_video(pictures, args.out / bag / video_name(traj, suffix), fps))
+            pictures = episode_frames(traj, labels, cfg.tile_size, cfg.max_steps or None)
+            bag = Path(traj.provenance.bag).parent.name if len(cfg.bags) > 1 else ""
+            pictures, fps, fitted = fit(pictures, cfg.fps, cfg.max_seconds)
+            written.append(write_video(pictures, cfg.out / bag / video_name(traj, suffix), fps))
             notes.append(fitted)
             frames += len(pictures)
             bar.update(1)
@@ -137,10 +140,10 @@ def run(cfg: VideoConfig, progress: bool = True) -> int:
         print(f"last-video: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:
-        print(f"last-video: {args.out}: not written ({exc.strerror or exc})", file=sys.stderr)
+        print(f"last-video: {cfg.out}: not written ({exc.strerror or exc})", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\ninterrupted: {len(written)} video(s) written to {args.out}", file=sys.stderr)
+        print(f"\ninterrupted: {len(written)} video(s) written to {cfg.out}", file=sys.stderr)
         return 130
     finally:
         bar.close()
@@ -150,7 +153,7 @@ def run(cfg: VideoConfig, progress: bool = True) -> int:
         said = ([f"the first {first[id(traj)]}"] if id(traj) in first else []) + ([note] if note else [])
         print(f"video      {path}" + (f" ({'; '.join(said)})" if said else ""))
     print(f"videos     {len(written)} episode(s), {frames} frames in {wall:.1f} s ({frames / max(wall, 1e-9):.0f} "
-          f"frames/s), every step replayed as recorded" + (f"; skills labelled from {args.checkpoint}" if labels
+          f"frames/s), every step replayed as recorded" + (f"; skills labelled from {cfg.checkpoint}" if labels
                                                            else ""))
     return 0
 

@@ -44,6 +44,10 @@ class EvalConfig:
     def probes(self) -> list[str]:
         return [x.strip() for x in self.skills if x.strip()]
 
+    @property
+    def label_names(self) -> list[str]:
+        return [x.strip() for x in self.labels]
+
     def check(self, checkpoints: int = 0) -> None:
         """ValueError (UnknownLevelError, a ValueError, for a level) naming the first setting that cannot work
         (as its command-line flag), before any checkpoint is read or node started; with `checkpoints`, how many
@@ -84,7 +88,7 @@ class EvalConfig:
             raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
         if device_problem(self.device):
             raise ValueError(f"--device {self.device}: {device_problem(self.device)}")
-        labels = [x.strip() for x in self.labels]
+        labels = self.label_names
         if checkpoints and labels and (len(labels) != checkpoints or len(set(labels)) != len(labels)):
             raise ValueError(f"--labels: {checkpoints} distinct names needed, one per checkpoint")
         if self.out.exists() and any(self.out.iterdir()):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..options import option
+from ..options import flag_of, option
 
 
 @dataclass
@@ -81,7 +81,7 @@ class RLConfig:
         check_level(self.level)
         if not self.checkpoint:
             raise ValueError("--checkpoint: required (a checkpoint.pt written by last-train)")
-        flag = lambda name: f"--{name.replace('_', '-')}"  # noqa: E731
+        flag = lambda name: flag_of(RLConfig.__dataclass_fields__[name])  # noqa: E731
         for name in ("steps", "envs", "batch", "batch_episodes", "n_step", "replay", "eval_every", "eval_episodes",
                      "max_steps", "workers"):
             if getattr(self, name) < 1:

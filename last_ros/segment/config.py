@@ -7,9 +7,8 @@ from dataclasses import dataclass, field
 
 from ..options import option
 from .llm import LLMConfig
+from .segmenter import BACKENDS
 from .store import MAX_FALLBACK_SHARE
-
-BACKENDS = ("rules", "llm", "expert")
 
 
 @dataclass

@@ -25,6 +25,7 @@ class FlatAdamW:
         self.params = list(params)
         self.group = {"lr": lr, "betas": tuple(betas), "eps": eps, "weight_decay": weight_decay}
         self.used: list[int] = []  # indices into params of the flat ones, in order
+        self.outside: list[int] = []  # the others: none may have a gradient after the first step
         self.flat = self.grad = None
         self.steps, self.loaded = 0, None  # a state dict given before the first step
 
@@ -37,6 +38,7 @@ class FlatAdamW:
 
     def _flatten(self) -> None:
         self.used = [i for i, p in enumerate(self.params) if p.grad is not None]
+        self.outside = [i for i, p in enumerate(self.params) if p.grad is None]
         if not self.used:
             raise RuntimeError("FlatAdamW.step: no parameter has a gradient")
         sizes = [self.params[i].numel() for i in self.used]
@@ -61,7 +63,7 @@ class FlatAdamW:
     def step(self) -> None:
         if self.flat is None:
             self._flatten()
-        stray = [i for i, p in enumerate(self.params) if p.grad is not None and i not in self.used]
+        stray = [i for i in self.outside if self.params[i].grad is not None]
         if stray:  # a parameter that had no gradient at the first step has one now: the flat set is wrong
             raise RuntimeError(f"FlatAdamW.step: parameters {stray} have a gradient now but had none at the first step")
         lr, (beta1, beta2), eps, wd = (self.group[k] for k in ("lr", "betas", "eps", "weight_decay"))
