@@ -317,12 +317,13 @@ def test_a_forged_observation_fails_the_evaluation_instead_of_passing_as_a_succe
     with spinning("/forge/w0", "forger") as node:
         pub = node.create_publisher(Observation, "observation", qos_profile("observation"))
 
-        # at the first step of an episode: its end, a success, under the run's own id (the bridge does not
-        # wait for it), once the forger's publisher reaches its own subscription and the team's three (skill_node,
-        # policy_node, the recorder): sent before, it was lost to the recorder under load, and the run passed
+        # at the first step seen once the forger's publisher reaches its own subscription and the team's three
+        # (skill_node, policy_node, the recorder): the episode's end, a success, at the next step, under the run's
+        # own id (the bridge does not wait for it). Sent before they matched, it was lost to the recorder under
+        # load and the run passed; waiting for a step 0 as well, the 4 episodes once ended before they matched
         def forge(msg):
-            if msg.step == 0 and not forged and pub.get_subscription_count() >= 4:
-                forged.append(Observation(episode_id=msg.episode_id, step=1, run_id=msg.run_id, level=msg.level,
+            if not forged and not (msg.terminated or msg.truncated) and pub.get_subscription_count() >= 4:
+                forged.append(Observation(episode_id=msg.episode_id, step=msg.step + 1, run_id=msg.run_id, level=msg.level,
                                           seed=msg.seed, image=msg.image, direction=msg.direction, last_action=2,
                                           mission=msg.mission, reward=1.0, terminated=True))
                 pub.publish(forged[-1])
