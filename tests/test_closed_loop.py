@@ -119,6 +119,9 @@ def test_a_forged_episode_far_ahead_costs_the_team_nothing(checkpoints, tmp_path
                       on_line=on_line, watchers=1, run_id="f1", account=tmp_path / "account.jsonl")
     try:
         wait_for(lambda: any(m.episode_id == 0 and m.step >= 1 for m in seen), 180, "step 1 of episode 0", team=team)
+        # once the forger's publisher reaches the team's three subscriptions and its own two: sent before, the
+        # recorder once never saw the second forgery under the suite's load
+        wait_for(lambda: watch.obs_pub.get_subscription_count() >= 5, 60, "the forger's publisher matched", team=team)
         first = next(m for m in seen if m.episode_id == 0)
         forged = watch.obs(999, 0, SimpleNamespace(image=np.asarray(first.image), direction=first.direction,
                                                    mission=first.mission), run="f1")
