@@ -5,7 +5,12 @@ holds a config can run the command that takes it.
 The rule: field `name` is the option `--name` with `_` as `-` (or the field's `flag`); a bool is a switch
 (`--name` / `--no-name`); a list takes comma-separated values; a dict field with `keys` (a dataclass) holds
 overrides of that dataclass's fields named in `names` ({field: (help, choices or None)}), each its own
-option, set only when given.
+option, set only when given. A `positional` field is an argument, not an option (a list: any number of
+them, at least one if `required`), and comes first in `to_argv`.
+
+What a command takes that is about how one sitting runs, not what it computes (a progress bar, resuming,
+a cache), is a `RunFlags` dataclass of the same kind, kept apart from the config so that it is never
+stored with a result, hashed into a cached folder or compared on resume.
 """
 
 from __future__ import annotations
@@ -16,7 +21,8 @@ import dataclasses
 
 def option(default, text: str, **meta):
     """A config field with its help text, and optionally `choices`, `item` (a list's element type), `flag` (its
-    option when not --field-name), or `keys` and `names` (a dict of overrides, see above)."""
+    option when not --field-name), `keys` and `names` (a dict of overrides, see above), or `positional` (an
+    argument; with `required`, a list of at least one, and `metavar`)."""
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata={"help": text, **meta})
     return dataclasses.field(default=default, metadata={"help": text, **meta})
@@ -71,7 +77,12 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
         if f.name in skip:
             continue
         default, flag, text = getattr(defaults, f.name), flag_of(f), _plain(f.metadata.get("help", ""))
-        if isinstance(default, dict):
+        if f.metadata.get("positional"):
+            listed = isinstance(default, list)
+            ap.add_argument(f.name, nargs=("+" if f.metadata.get("required") else "*") if listed else None,
+                            type=f.metadata.get("item", str) if listed else type(default),
+                            metavar=f.metadata.get("metavar"), help=text)
+        elif isinstance(default, dict):
             for name, inner, help_, choices in _overrides(f):
                 kind = _boolean if isinstance(inner, bool) else type(inner)
                 ap.add_argument("--" + name.replace("_", "-"), dest=f"{f.name}.{name}", type=kind,
@@ -108,9 +119,13 @@ def to_argv(obj, skip=()) -> list[str]:
     """The options that make `add_dataclass_options`' parser give back `obj`: every field not at its default
     (the inverse of dataclass_from_args; tests/test_options.py checks the round trip)."""
     defaults, argv = type(obj)(), []
+    for f in dataclasses.fields(obj):  # the arguments first, each given, at its default or not
+        if f.metadata.get("positional") and f.name not in skip:
+            value = getattr(obj, f.name)
+            argv += list(map(str, value)) if isinstance(value, list) else [str(value)]
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
-        if f.name in skip or value == getattr(defaults, f.name):
+        if f.name in skip or f.metadata.get("positional") or value == getattr(defaults, f.name):
             continue
         if isinstance(value, dict):
             if f.metadata.get("keys") is None or set(value) - set(f.metadata["names"]):
@@ -126,6 +141,12 @@ def to_argv(obj, skip=()) -> list[str]:
         else:
             argv += [flag_of(f), str(value)]
     return argv
+
+
+@dataclasses.dataclass
+class RunFlags:
+    """How one sitting of a command runs, not what it computes (see the module's docstring)."""
+    progress: bool = option(True, "a progress bar and lines (--no-progress: none, as in a log)")
 
 
 def differences(there: dict, now: dict, keys=None) -> list[str]:

@@ -27,13 +27,13 @@ def round_trip(cfg, skip=()):
 
 
 @pytest.mark.parametrize("cfg", [
-    TrainConfig(method="bc", lam=0.01, K=12, snapshots=[2, 4], tau_final=0.1, model={"beta_logit_scale": 0.1}),
+    TrainConfig(bags=["data/demos", "more.mcap"], method="bc", lam=0.01, K=12, snapshots=[2, 4], tau_final=0.1, model={"beta_logit_scale": 0.1}),
     TrainConfig(model={"pi_history": "skill", "pi_goal": False}, seed=3, compression="mdl-prior"),
     RLConfig(checkpoint="x/checkpoint.pt", method="flat", graph=True, target_kl=0.5, lr=1e-4, steps=123),
     ExperimentConfig(levels=["BabyAI-GoTo-v0"], methods=["last"], lambdas=[0.1], studies=[], quick=True,
                      rl_tasks=["BabyAI-SynthLoc-v0"]),
     ExperimentConfig(),
-    EvalConfig(levels=["BabyAI-GoTo-v0"], in_process=True, skills=["p", "fixed"], out=Path("x/e"), action_timeout=2.5),
+    EvalConfig(checkpoints=["a/checkpoint.pt", "b"], levels=["BabyAI-GoTo-v0"], in_process=True, skills=["p", "fixed"], out=Path("x/e"), action_timeout=2.5),
     RecordConfig(levels=["BabyAI-GoTo-v0", "BabyAI-Pickup-v0"], workers=2, expert_budget=10),
     DemoConfig(episodes=2, eval_max_steps=0, out=Path("/tmp/d")),
     LLMConfig(base_url="http://127.0.0.1:9/v1", timeout_s=3.0, cache_dir=Path("/tmp/c")),
@@ -68,39 +68,41 @@ def test_the_plan_runs_what_it_hashed(tmp_path):
     runs = plan.runs()
     # the folders of the default experiment as the driver named them before the plan was its own module:
     # what a finished run's cache is found by
-    assert runs[0]["folder"] == tmp_path / "train" / "last-lam0.1-s0-856a97c6"
+    assert runs[0].folder == tmp_path / "train" / "last-lam0.1-s0-856a97c6"
     for r in runs:
         argv = plan.train_argv(r)
         _, args = train.parse_args(argv[3:])  # after python -m last_ros.cli.train; no bags recorded yet
-        got = dataclass_from_args(TrainConfig, args, bags=[])
-        assert got == replace(r["config"], out=str(r["folder"]), device="cuda:1"), r["name"]
+        got = dataclass_from_args(TrainConfig, args)
+        assert argv[-1] == "--no-progress" and not args.progress and args.resume
+        assert got == replace(r.config, out=str(r.folder), device="cuda:1"), r.name
         assert {k: v for k, v in asdict(got).items() if k not in ("bags", "out", "device")}.items() \
-            >= r["settings"].items()
+            >= r.settings.items()
         from last_ros.cli import eval as eval_cli
 
         for kind, levels in (("val", plan.cfg.val_levels), ("eval", list(EvalConfig().levels))):
             _, args = eval_cli.parse_args(plan.eval_argv(kind, r, [20, 40])[3:])
             ec = dataclass_from_args(EvalConfig, args)
             assert ec.out == plan.evaluation(kind, r, [20, 40]) and ec.levels == levels and ec.in_process
-            assert [p.name for p in args.checkpoints] == ["checkpoint_e20.pt", "checkpoint_e40.pt"]
+            assert [Path(p).name for p in ec.checkpoints] == ["checkpoint_e20.pt", "checkpoint_e40.pt"]
+            assert not args.progress
             assert ec.labels == ["e20", "e40"] and ec.device == "cuda:1"
-    studies = {r["name"]: r["config"] for r in runs if r["study"]}
+    studies = {r.name: r.config for r in runs if r.study}
     assert studies["last-lam0.1-warmup0.1-s0"].warmup == 0.1
     assert studies["last-lam0.1-beta-logit-scale0.1-s0"].model == {"beta_logit_scale": 0.1}
-    choice = {"variant": ("mdl", 0.1, ""), "best": {(r["method"], r["variant"]): (40, {}) for r in runs}}
+    choice = {"variant": ("mdl", 0.1, ""), "best": {(r.method, r.variant): (40, {}) for r in runs}}
     rl = plan.rl_runs(runs, choice)
-    before = digest([{"steps": 20_000, "eval_every": 2_000, "eval_episodes": 32}, rl[0]["config"].checkpoint])
-    assert rl[0]["folder"] == tmp_path / f"rl-{before}" / "SynthLoc-v0" / "last-s0"  # named as before --rl-max-steps
+    before = digest([{"steps": 20_000, "eval_every": 2_000, "eval_episodes": 32}, rl[0].config.checkpoint])
+    assert rl[0].folder == tmp_path / f"rl-{before}" / "SynthLoc-v0" / "last-s0"  # named as before --rl-max-steps
     # RL settings name RL's folders only: adding or changing them leaves every evaluation where it is
     without = Plan(replace(plan.cfg, rl_tasks=[], rl_steps=5, rl_seeds=1))
     assert all(without.evaluation(k, r, [40]) == plan.evaluation(k, r, [40]) for r in runs for k in ("val", "eval"))
     capped = Plan(replace(plan.cfg, rl_max_steps=64)).rl_runs(runs, choice)[0]
-    assert capped["config"].max_steps == 64 and capped["folder"] != rl[0]["folder"]
+    assert capped.config.max_steps == 64 and capped.folder != rl[0].folder
     for r in rl:
         ap = argparse.ArgumentParser()
         add_dataclass_options(ap, RLConfig)
-        assert dataclass_from_args(RLConfig, ap.parse_args(plan.rl_argv(r)[3:])) == r["config"]
-        assert Path(r["config"].checkpoint).name == "checkpoint_e40.pt" and r["config"].device == "cuda:1"
+        assert dataclass_from_args(RLConfig, ap.parse_args(plan.rl_argv(r)[3:])) == r.config
+        assert Path(r.config.checkpoint).name == "checkpoint_e40.pt" and r.config.device == "cuda:1"
 
 
 TOOLS = re.findall(r'"(last-[a-z-]+) = last_ros\.cli\.', (ROOT / "setup.py").read_text())

@@ -211,13 +211,14 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
 
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
         shutil.rmtree(out.parent / "videos", ignore_errors=True)  # filmed from its bags
-        cfg = EvalConfig(episodes=episodes, out=out, max_steps=max_steps, labels=list(runs))
+        cfg = EvalConfig(checkpoints=list(map(str, runs.values())), episodes=episodes, out=out, max_steps=max_steps,
+                         labels=list(runs))
         try:
-            cfg.check(checkpoints=len(runs))
+            cfg.check()
         except ValueError as exc:
             print(f"last-demo: {exc}", file=sys.stderr)
             return 2, ""
-        status = eval_.run(cfg, list(runs.values()), progress=False)
+        status = eval_.run(cfg, progress=False)
         if status:
             return status, ""
     return 0, plain_table(summarise(read_jsonl(stored), list(EVAL_LEVELS)), list(EVAL_LEVELS))

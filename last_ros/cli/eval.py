@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from ..evaluate.config import EvalConfig
-from ..options import add_dataclass_options, dataclass_from_args
+from ..options import RunFlags, add_dataclass_options, dataclass_from_args
 from ..progress import Progress
 
 
@@ -34,9 +34,8 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="last-eval", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
-    ap.add_argument("checkpoints", nargs="+", type=Path, help="checkpoint.pt files, or last-train output folders")
     add_dataclass_options(ap, EvalConfig)
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    add_dataclass_options(ap, RunFlags)
     return ap, ap.parse_args(argv)
 
 
@@ -48,13 +47,13 @@ def main(argv=None) -> int:
     ap, parsed = parse_args(argv)
     cfg = dataclass_from_args(EvalConfig, parsed)
     try:
-        cfg.check(checkpoints=len(parsed.checkpoints))
+        cfg.check()
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
-    return run(cfg, parsed.checkpoints, progress=not parsed.no_progress)
+    return run(cfg, progress=dataclass_from_args(RunFlags, parsed).progress)
 
 
-def run(args: EvalConfig, checkpoints: list, progress: bool = True) -> int:
+def run(args: EvalConfig, progress: bool = True) -> int:
     """last-eval after parsing (its settings checked): load every checkpoint, evaluate, write the tables and
     pictures; the exit status, an error said in one line. last-demo's evaluation calls it."""
     from ..agent import Checkpoint
@@ -67,7 +66,7 @@ def run(args: EvalConfig, checkpoints: list, progress: bool = True) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    paths = [checkpoint_file(c) for c in checkpoints]
+    paths = [checkpoint_file(c) for c in args.checkpoints]
     try:  # every checkpoint up front: a bad one is an error before anything runs
         ckpts = [Checkpoint(p, args.device, args.window or None) for p in paths]
     except CheckpointError as exc:

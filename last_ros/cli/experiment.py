@@ -46,7 +46,8 @@ from pathlib import Path
 
 from ..experiment.jobs import Jobs, say
 from ..outputs import try_lock
-from ..experiment.plan import DEFAULT_VARIANT, ExperimentConfig, Plan, log_of, parse_study, quick, results_path, variant_text
+from ..experiment.plan import (DEFAULT_VARIANT, ExperimentConfig, Plan, RLRun, TrainRun, log_of, parse_study, quick,
+                               results_path, variant_text)
 from ..options import add_dataclass_options, dataclass_from_args
 
 
@@ -133,30 +134,30 @@ class Experiment:
         """A job's `done`: its DONE mark, and its time added to the stage's."""
         return lambda dt: ((folder / "DONE").write_text(f"{dt:.0f}\n"), self.timed(stage, dt))
 
-    def train(self, runs: list[dict]) -> None:
+    def train(self, runs: list[TrainRun]) -> None:
         for r in runs:
-            if not (r["folder"] / "DONE").exists():
-                self.jobs.run(f"train {r['name']}", self.plan.train_argv(r), r["folder"] / "train.log",
-                              done=self._finish(r["folder"], "train"), finished=(r["folder"] / "DONE").exists)
+            if not (r.folder / "DONE").exists():
+                self.jobs.run(f"train {r.name}", self.plan.train_argv(r), r.folder / "train.log",
+                              done=self._finish(r.folder, "train"), finished=(r.folder / "DONE").exists)
         self.jobs.wait()
 
-    def evaluate(self, kind: str, todo: list[tuple[dict, list[int]]]) -> None:
+    def evaluate(self, kind: str, todo: list[tuple[TrainRun, list[int]]]) -> None:
         for run, epochs in todo:
             out = self.plan.evaluation(kind, run, epochs)
             if (out / "episodes.jsonl").exists():
                 continue
-            self.jobs.run(f"{kind} {run['name']} (epochs {', '.join(map(str, epochs))})",
+            self.jobs.run(f"{kind} {run.name} (epochs {', '.join(map(str, epochs))})",
                           self.plan.eval_argv(kind, run, epochs), log_of(out),
                           done=lambda dt, kind=kind: self.timed(kind, dt), finished=(out / "episodes.jsonl").exists,
                           # an interrupted evaluation: derived data, made again (under the job's lock)
                           prepare=lambda out=out: out.exists() and shutil.rmtree(out))
         self.jobs.wait()
 
-    def rl(self, todo: list[dict]) -> None:
+    def rl(self, todo: list[RLRun]) -> None:
         for r in todo:
-            if not (r["folder"] / "DONE").exists():
-                self.jobs.run(f"rl {r['name']}", self.plan.rl_argv(r), r["folder"] / "rl.log",
-                              done=self._finish(r["folder"], "rl"), finished=(r["folder"] / "DONE").exists)
+            if not (r.folder / "DONE").exists():
+                self.jobs.run(f"rl {r.name}", self.plan.rl_argv(r), r.folder / "rl.log",
+                              done=self._finish(r.folder, "rl"), finished=(r.folder / "DONE").exists)
         self.jobs.wait()
 
     # -- where it stands ---------------------------------------------------------------------------------
@@ -172,12 +173,12 @@ class Experiment:
                 f.close()
             return f is None
 
-        def epoch(r: dict) -> str:
+        def epoch(r: TrainRun) -> str:
             try:
-                rows = (r["folder"] / "metrics.csv").read_text().strip().splitlines()[1:]
+                rows = (r.folder / "metrics.csv").read_text().strip().splitlines()[1:]
             except OSError:
                 return ""
-            return f"epoch {rows[-1].split(',', 1)[0]} of {r['settings']['epochs']}" if rows else ""
+            return f"epoch {rows[-1].split(',', 1)[0]} of {r.settings['epochs']}" if rows else ""
 
         def show(stage: str, jobs: list[tuple[str, bool, Path, str]]) -> None:
             """jobs: (name, finished, log, progress)."""
@@ -190,10 +191,10 @@ class Experiment:
                     print(f"  {st:<8} {name}" + (f" ({progress})" if progress and st != "to do" else ""))
 
         def trained(rs):
-            return [(r["name"], (r["folder"] / "DONE").exists(), r["folder"] / "train.log", epoch(r)) for r in rs]
+            return [(r.name, (r.folder / "DONE").exists(), r.folder / "train.log", epoch(r)) for r in rs]
 
         def evaluated(pairs):
-            return [(r["name"], (out / "episodes.jsonl").exists(), log_of(out), "")
+            return [(r.name, (out / "episodes.jsonl").exists(), log_of(out), "")
                     for r, out in pairs]
 
         cfg = self.cfg
@@ -211,13 +212,13 @@ class Experiment:
             print(f"chosen    LAST with {variant_text(choice['variant'])}")
             if choice["variant"] != DEFAULT_VARIANT:
                 runs = self.plan.runs(choice["variant"])  # its seeds, trained and validated after the choice
-                seeds = [r for r in runs if r["method"] == "last" and r["variant"] == choice["variant"]]
+                seeds = [r for r in runs if r.method == "last" and r.variant == choice["variant"]]
                 show("train", trained(seeds))
                 show("validate", evaluated([(r, self.plan.evaluation("val", r, cfg.snapshots)) for r in seeds]))
             show("evaluate", evaluated([(r, self.plan.evaluation("eval", r, e)) for r, e in self.plan.chosen(runs, choice)]))
             rl = self.plan.rl_runs(runs, choice) if cfg.rl_tasks else []
             if rl:
-                show("rl", [(r["name"], (r["folder"] / "DONE").exists(), r["folder"] / "rl.log", "") for r in rl])
+                show("rl", [(r.name, (r.folder / "DONE").exists(), r.folder / "rl.log", "") for r in rl])
             else:
                 print("rl        none (no --rl-tasks)")
         results = results_path(cfg)
@@ -239,8 +240,8 @@ class Experiment:
             self.stage("== 1. record"), self.record()
             self.stage("== 2. segment"), self.segment()
         runs = self.plan.runs()
-        table1, study = [r for r in runs if not r["study"]], [r for r in runs if r["study"]]
-        if not all((r["folder"] / "DONE").exists() for r in study):
+        table1, study = [r for r in runs if not r.study], [r for r in runs if r.study]
+        if not all((r.folder / "DONE").exists() for r in study):
             # Table 1 with App. E's LAST first, so a run stopped during the variant study has its table
             # (once the study is trained, the report below follows at once: it is written once, not twice)
             self.stage(f"== 3. train: Table 1's {len(table1)} runs, then the variant study's {len(study)}")
@@ -258,7 +259,7 @@ class Experiment:
         self.table(runs, choice, self.plan.rl_runs(runs, choice))
         return 0
 
-    def table(self, runs: list[dict], choice: dict, rl: list[dict] = (), pending: list[dict] = ()) -> None:
+    def table(self, runs: list[TrainRun], choice: dict, rl: list[RLRun] = (), pending: list[TrainRun] = ()) -> None:
         """Evaluate the chosen snapshots, run RL, write the report (`pending`: runs still to come)."""
         self.stage("== 5. evaluate"), self.evaluate("eval", self.plan.chosen(runs, choice))
         if rl:

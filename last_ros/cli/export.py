@@ -14,43 +14,26 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 
 def main(argv=None) -> int:
-    from ..models.checkpoint import CheckpointError, checkpoint_file, load_checkpoint, save_checkpoint, weights_only
+    from ..evaluate.export import ExportConfig, run
+    from ..models.checkpoint import CheckpointError
+    from ..options import add_dataclass_options, dataclass_from_args
 
     ap = argparse.ArgumentParser(prog="last-export", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
-    ap.add_argument("checkpoint", type=Path, help="a checkpoint.pt, or a last-train / last-rl output folder")
-    ap.add_argument("out", type=Path, help="the weights-only file to write (never overwritten)")
-    ap.add_argument("--demos", nargs="*", type=Path, default=[],
-                    help="the demonstrations it trained on: names its skills where the checkpoint holds none")
-    args = ap.parse_args(argv)
-    if args.out.exists():
-        ap.error(f"{args.out} exists; never overwritten")
-    from ..evaluate.library import LABELS, with_labels
-
+    add_dataclass_options(ap, ExportConfig)
+    cfg = dataclass_from_args(ExportConfig, ap.parse_args(argv))
     try:
-        state = load_checkpoint(args.checkpoint)
-        if args.demos:
-            state = with_labels(state, args.checkpoint, args.demos)
-    except (CheckpointError, ValueError) as exc:
+        cfg.check()
+    except ValueError as exc:
+        ap.error(str(exc))
+    try:
+        print(run(cfg).lines())
+    except (CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
         print(f"last-export: {exc}", file=sys.stderr)
         return 2
-    try:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        save_checkpoint(args.out, weights_only(state))
-    except OSError as exc:
-        print(f"last-export: {exc}", file=sys.stderr)
-        return 2
-    source = checkpoint_file(args.checkpoint)
-    print(f"exported   {source} ({source.stat().st_size / 2**20:.1f} MiB) -> {args.out} "
-          f"({args.out.stat().st_size / 2**20:.1f} MiB, weights only), epoch {state.get('epoch')}")
-    if state.get("kept_skills"):
-        names = state.get(LABELS, {})
-        print("skills     " + ("; ".join(f"{k}: {v}" for k, v in names.items()) if names else
-                               "not named (trained before names were stored): give --demos to name them"))
     return 0
 
 

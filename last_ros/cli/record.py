@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ..envs.expert import PLANNING_BUDGET
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED_START, check_train_seed
-from ..options import add_dataclass_options, dataclass_from_args, differences, option
+from ..options import RunFlags, add_dataclass_options, dataclass_from_args, differences, option
 from ..outputs import hold
 from ..progress import Progress
 
@@ -55,7 +55,7 @@ def parse_args(argv=None):
     ap.add_argument("--demo", action="store_true",
                     help=f"last-demo's recording: {', '.join(DEMO_LEVELS)}, {DEMO_EPISODES} each, {DEMO_WORKERS} "
                          "worker, into runs/demo/bags")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    add_dataclass_options(ap, RunFlags)
     args = ap.parse_args(argv)
     if args.demo:
         given = argv if argv is not None else sys.argv
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
         print(f"last-record: warning: {', '.join(held_out)} {'is' if len(held_out) == 1 else 'are'} held out for "
               "zero-shot evaluation; demonstrations of it in training data leak the test tasks", file=sys.stderr)
     return record(levels, cfg.episodes, cfg.workers, out, cfg.seed_start, cfg.expert_budget,
-                  progress=not args.no_progress)
+                  progress=args.progress)
 
 
 SETTINGS = "record.json"  # what a recording was asked for: a later sitting of the same command resumes it

@@ -17,7 +17,7 @@ from pathlib import Path
 
 def main(argv=None) -> int:
     from ..nodes.processes import stop_on_signals
-    from ..options import add_dataclass_options, dataclass_from_args
+    from ..options import RunFlags, add_dataclass_options, dataclass_from_args
 
     stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
 
@@ -27,8 +27,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     add_dataclass_options(ap, RLConfig)
-    # how this sitting shows itself, not what it learns: not an RLConfig setting (compared on resume)
-    ap.add_argument("--no-progress", action="store_true", help="no progress lines while it evaluates")
+    add_dataclass_options(ap, RunFlags)  # how this sitting shows itself, not what it learns (compared on resume)
     args = ap.parse_args(argv)
     cfg = dataclass_from_args(RLConfig, args)
     from ..envs.babyai import UnknownLevelError
@@ -39,7 +38,7 @@ def main(argv=None) -> int:
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:
-        result = train_rl(cfg, progress=not args.no_progress)
+        result = train_rl(cfg, progress=dataclass_from_args(RunFlags, args).progress)
     except (CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
         print(f"last-rl: {exc}", file=sys.stderr)
         return 2

@@ -15,40 +15,39 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 
 def parse_args(argv=None):
-    from ..options import add_dataclass_options
+    from ..options import RunFlags, add_dataclass_options
     from ..segment.config import SegmentConfig
     from ..segment.llm import LLMConfig
 
     ap = argparse.ArgumentParser(prog="last-segment", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
-    ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
-    add_dataclass_options(ap, SegmentConfig, skip=("bags", "llm"))
+    add_dataclass_options(ap, SegmentConfig, skip=("llm",))
     llm = ap.add_argument_group("llm backend (any OpenAI-compatible chat-completions endpoint)")
     add_dataclass_options(llm, LLMConfig)
+    # the "none" of --cache (a folder): not a setting of its own
     llm.add_argument("--no-cache", action="store_true", help="neither read nor write the reply cache")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    add_dataclass_options(ap, RunFlags)
     return ap, ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
-    from ..options import dataclass_from_args
+    from ..options import RunFlags, dataclass_from_args
     from ..segment.config import SegmentConfig
     from ..segment.llm import LLMConfig
     from ..data.segmenting import SegmentStopped, run
 
     ap, args = parse_args(argv)
     llm = dataclass_from_args(LLMConfig, args, **({"cache_dir": None} if args.no_cache else {}))
-    cfg = dataclass_from_args(SegmentConfig, args, bags=[str(b) for b in args.bags], llm=llm)
+    cfg = dataclass_from_args(SegmentConfig, args, llm=llm)
     try:
         cfg.check()  # before any bag is read or any request sent
     except ValueError as exc:
         ap.error(str(exc))
     try:
-        result = run(cfg, progress=not args.no_progress)
+        result = run(cfg, progress=dataclass_from_args(RunFlags, args).progress)
     except SegmentStopped as exc:
         print(f"\nlast-segment: {exc}", file=sys.stderr)
         return exc.status

@@ -21,19 +21,17 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from ..evaluate.config import SkillsConfig
-from ..options import add_dataclass_options, dataclass_from_args
+from ..options import RunFlags, add_dataclass_options, dataclass_from_args
 
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="last-skills", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
-    ap.add_argument("checkpoint", type=Path, help="a checkpoint.pt of a method with skills, or its last-train folder")
     add_dataclass_options(ap, SkillsConfig)
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    add_dataclass_options(ap, RunFlags)
     return ap, ap.parse_args(argv)
 
 
@@ -48,7 +46,7 @@ def main(argv=None) -> int:
     from ..models.checkpoint import CheckpointError
 
     try:
-        result = run(cfg, parsed.checkpoint, progress=not parsed.no_progress)
+        result = run(cfg, progress=dataclass_from_args(RunFlags, parsed).progress)
     except (CheckpointError, ValueError) as exc:
         print(f"last-skills: {exc}", file=sys.stderr)
         return 2

@@ -18,18 +18,15 @@ from pathlib import Path
 
 
 def parse_args(argv=None):
-    from ..tvi.config import TrainConfig
+    from ..tvi.config import TrainConfig, TrainRunFlags
     from ..options import add_dataclass_options
 
     ap = argparse.ArgumentParser(prog="last-train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog=__doc__.split("\n\n", 1)[1])
-    ap.add_argument("bags", nargs="*", type=Path, help="bag folders, .mcap files or folders of bags")
     ap.add_argument("--list-methods", action="store_true", help="print every method and its flags, and exit")
-    add_dataclass_options(ap, TrainConfig, skip=("bags",))
-    # how this sitting runs, not what it trains: not TrainConfig settings (stored and compared on resume)
-    ap.add_argument("--no-resume", action="store_true", help="start over even if --out holds a checkpoint")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    add_dataclass_options(ap, TrainConfig)
+    add_dataclass_options(ap, TrainRunFlags)
     return ap, ap.parse_args(argv)
 
 
@@ -43,16 +40,16 @@ def main(argv=None) -> int:
         return 0
     if not args.bags:
         ap.error("give at least one bag folder")
-    from ..tvi.config import TrainConfig
+    from ..tvi.config import TrainConfig, TrainRunFlags
     from ..options import dataclass_from_args
 
-    cfg = dataclass_from_args(TrainConfig, args, bags=[str(b) for b in args.bags])
+    cfg, flags = dataclass_from_args(TrainConfig, args), dataclass_from_args(TrainRunFlags, args)
     try:
         cfg.check()
     except ValueError as exc:  # one line, as every refusal of last-train
         print(f"last-train: {exc}", file=sys.stderr)
         return 2
-    return run(cfg, resume=not args.no_resume, progress=not args.no_progress)
+    return run(cfg, resume=flags.resume, progress=flags.progress)
 
 
 def run(cfg, resume: bool = True, progress: bool = True) -> int:

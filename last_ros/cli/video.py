@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..options import add_dataclass_options, dataclass_from_args, option
+from ..options import RunFlags, add_dataclass_options, dataclass_from_args, option
 from ..progress import Progress
 
 
@@ -28,7 +28,7 @@ from ..progress import Progress
 class VideoConfig:
     """last-video's settings: which episodes of the bags, filmed how."""
 
-    bags: list = option([], "bag folders, .mcap files or folders of bags")
+    bags: list[str] = option([], "bag folders, .mcap files or folders of bags", positional=True, required=True)
     out: Path = option(Path("runs/videos"), "where the videos go")
     episodes: list = option([], "only these episode ids, as the recorder numbered them (default: every episode)",
                             item=int)
@@ -68,20 +68,19 @@ class VideoConfig:
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="last-video", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
-    ap.add_argument("bags", nargs="+", type=Path, help="bag folders, .mcap files or folders of bags")
-    add_dataclass_options(ap, VideoConfig, skip=("bags",))
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar or lines")
+    add_dataclass_options(ap, VideoConfig)
+    add_dataclass_options(ap, RunFlags)
     return ap, ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
     ap, parsed = parse_args(argv)
-    cfg = dataclass_from_args(VideoConfig, parsed, bags=list(parsed.bags))
+    cfg = dataclass_from_args(VideoConfig, parsed)
     try:
         cfg.check()
     except ValueError as exc:
         ap.error(str(exc))
-    return run(cfg, progress=not parsed.no_progress)
+    return run(cfg, progress=dataclass_from_args(RunFlags, parsed).progress)
 
 
 def run(cfg: VideoConfig, progress: bool = True) -> int:

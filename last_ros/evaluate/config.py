@@ -11,6 +11,8 @@ from ..options import option
 
 @dataclass
 class EvalConfig:
+    checkpoints: list[str] = option([], "checkpoint.pt files, or last-train output folders", positional=True,
+                                    required=True)
     levels: list[str] = option(list(EVAL_LEVELS), "BabyAI ids (default: Table 1's)")
     episodes: int = option(100, "episodes per level")
     first_episode: int = option(0, "the first episode of each level's seed block (0: the episodes every table "
@@ -48,10 +50,9 @@ class EvalConfig:
     def label_names(self) -> list[str]:
         return [x.strip() for x in self.labels]
 
-    def check(self, checkpoints: int = 0) -> None:
+    def check(self) -> None:
         """ValueError (UnknownLevelError, a ValueError, for a level) naming the first setting that cannot work
-        (as its command-line flag), before any checkpoint is read or node started; with `checkpoints`, how many
-        are to be evaluated, --labels must name each once."""
+        (as its command-line flag), before any checkpoint is read or node started."""
         from ..agent.hierarchy import SKILL_PROBES
         from ..envs.babyai import check_levels
         from ..envs.levels import eval_seeds
@@ -88,8 +89,10 @@ class EvalConfig:
             raise ValueError("--skills: skill probes run in-process only (add --in-process); the nodes act as p chooses")
         if device_problem(self.device):
             raise ValueError(f"--device {self.device}: {device_problem(self.device)}")
-        labels = self.label_names
-        if checkpoints and labels and (len(labels) != checkpoints or len(set(labels)) != len(labels)):
+        labels, checkpoints = self.label_names, len(self.checkpoints)
+        if not checkpoints:
+            raise ValueError("give at least one checkpoint")
+        if labels and (len(labels) != checkpoints or len(set(labels)) != len(labels)):
             raise ValueError(f"--labels: {checkpoints} distinct names needed, one per checkpoint")
         if self.out.exists() and any(self.out.iterdir()):
             raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten")
@@ -99,6 +102,7 @@ class EvalConfig:
 class SkillsConfig:
     """last-skills: two measures of a skill library (evaluate/steer.py, evaluate/oracle.py) and its gallery."""
 
+    checkpoint: str = option("", "a checkpoint.pt of a method with skills, or its last-train folder", positional=True)
     demos: list[str] = option([], "held-out demonstrations on validation levels (bag folders, segmented): the "
                                   "start states, and the gallery's segments")
     segmentation: str = option("", "the stored segmentation q reads (default: the run's own)")
@@ -128,6 +132,8 @@ class SkillsConfig:
         from ..envs.babyai import check_levels
         from ..envs.levels import eval_seeds
 
+        if not self.checkpoint:
+            raise ValueError("give the checkpoint whose skills to measure")
         if not self.demos:
             raise ValueError("--demos: give the held-out demonstrations (bag folders) the start states come from")
         for d in self.demos:

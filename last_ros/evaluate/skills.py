@@ -1,6 +1,6 @@
 """last-skills' work: a checkpoint's skill library measured and shown (ROS-free).
 
-    run(cfg, checkpoint) -> SkillsResult
+    run(cfg) -> SkillsResult
 
 1. q decodes the held-out demonstrations; its segment starts are the start states.
 2. Steerability (steer.py): every kept skill forced from every start state.
@@ -49,9 +49,9 @@ class SkillsResult:
     paths: list[Path] = field(default_factory=list)
 
 
-def run(cfg: SkillsConfig, checkpoint, progress: bool = True, say=print) -> SkillsResult:
+def run(cfg: SkillsConfig, progress: bool = True, say=print) -> SkillsResult:
     cfg.check()
-    ckpt = Checkpoint(checkpoint)
+    ckpt = Checkpoint(cfg.checkpoint)
     if not ckpt.method.skills or not ckpt.kept:
         raise ValueError(f"{ckpt.path}: a {ckpt.name} checkpoint has no kept skills to measure")
     trajs, decoded, segmentation = q_decoded(ckpt, cfg.demos, cfg.segmentation or None)

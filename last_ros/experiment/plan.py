@@ -20,7 +20,7 @@ from ..evaluate.config import EvalConfig
 from ..evaluate.report import read_jsonl
 from ..models import methods as methods_
 from ..models.transformers import ModelConfig
-from ..options import option, to_argv
+from ..options import RunFlags, option, to_argv
 from ..rl.config import RLConfig
 from ..tvi.config import TrainConfig
 
@@ -144,9 +144,33 @@ def log_of(out: Path) -> Path:
     return out.with_name(out.name + ".log")
 
 
+@dataclass(frozen=True)
+class TrainRun:
+    """One training of the experiment (stage 3): what it trains and where its output goes."""
+    method: str
+    seed: int
+    lam: float
+    variant: tuple  # LAST's (compression term, lambda, study); ("", lambda, "") for the other methods
+    name: str  # as the logs and --status say it: "last-lam0.1-s0"
+    folder: Path
+    settings: dict  # the TrainConfig's settings as hashed into the folder's name
+    config: TrainConfig
+    study: bool = False  # a variant of LAST's study, trained once the Table 1 runs are
+
+
+@dataclass(frozen=True)
+class RLRun:
+    """One online RL run (stage 6): a method's chosen checkpoint fine-tuned on a task."""
+    task: str
+    method: str
+    seed: int
+    name: str  # "SynthLoc-v0 last-s0"
+    folder: Path
+    config: RLConfig
+
+
 class Plan:
-    """Every job of an experiment and where its output goes. A run is a dict {method, seed, lam, variant,
-    name, folder, settings (the TrainConfig it trains, as hashed), config (that TrainConfig), study}."""
+    """Every job of an experiment (TrainRun, its evaluations, RLRun) and where its output goes."""
 
     def __init__(self, cfg: ExperimentConfig):
         self.cfg, self.root = cfg, Path(cfg.root)
@@ -160,7 +184,7 @@ class Plan:
         return sorted(p for p in self.demos.glob("part*") if (p / "DONE").exists())
 
     # -- 3. train ----------------------------------------------------------------------------------------
-    def runs(self, chosen: tuple | None = None) -> list[dict]:
+    def runs(self, chosen: tuple | None = None) -> list[TrainRun]:
         """Every training run. LAST has a variant (compression term, lambda, study) per pair of --compressions
         and --lambdas and per --studies setting, seed 0 each; the variant chosen on validation (App. E at
         lambda 0.1 until then) gets every seed."""
@@ -175,10 +199,10 @@ class Plan:
                                   key=lambda v: (v != chosen, *variant_order(v)))
             for variant in variants:
                 for seed in range(n) if method != "last" or variant == chosen else range(1):
-                    out.append(self.run(method, seed, variant) | {"study": method == "last" and variant != chosen})
+                    out.append(self.run(method, seed, variant, study=method == "last" and variant != chosen))
         return out
 
-    def run(self, method: str, seed: int, variant: tuple) -> dict:
+    def run(self, method: str, seed: int, variant: tuple, study: bool = False) -> TrainRun:
         comp, lam, study = variant
         override = "" if comp in ("", "mdl") else comp  # App. E's is LAST's own term: no override
         tc = TrainConfig(method=method, size=self.cfg.size, epochs=self.cfg.epochs, lam=lam, seed=seed,
@@ -199,40 +223,37 @@ class Plan:
                 + (f"-lam{lam:g}" if methods_.get(method).compression or override else "")
                 + (f"-{study.replace('=', '').replace('_', '-')}" if study else "") + f"-s{seed}")
         folder = self.root / "train" / f"{name}-{digest([settings, self.data_id])}"
-        return {"method": method, "seed": seed, "lam": lam, "variant": variant, "name": name, "folder": folder,
-                "settings": settings, "config": tc}
+        return TrainRun(method, seed, lam, variant, name, folder, settings, tc, study)
 
-    def train_argv(self, run: dict) -> list[str]:
+    def train_argv(self, run: TrainRun) -> list[str]:
         """last-train for `run`, on the recorded bags, writing into its folder."""
-        tc = replace(run["config"], out=str(run["folder"]), device=self.cfg.device)
-        return [sys.executable, "-m", "last_ros.cli.train", *map(str, self.bags()),
-                *to_argv(tc, skip=("bags",)), "--no-progress"]
+        tc = replace(run.config, bags=list(map(str, self.bags())), out=str(run.folder), device=self.cfg.device)
+        return [sys.executable, "-m", "last_ros.cli.train", *to_argv(tc), *to_argv(RunFlags(progress=False))]
 
     # -- 4. validate, 5. evaluate --------------------------------------------------------------------------
-    def evaluation(self, kind: str, run: dict, epochs: list[int]) -> Path:
+    def evaluation(self, kind: str, run: TrainRun, epochs: list[int]) -> Path:
         """The folder of `run`'s evaluation (kind "val" or "eval") of the snapshots `epochs`."""
         cfg = self.cfg
         settings = ({"levels": cfg.val_levels, "episodes": cfg.val_episodes, "max_steps": cfg.val_max_steps}
                     if kind == "val" else {"levels": "eval", "episodes": cfg.eval_episodes,
                                            # hashed only when set: the folders of runs from before it existed
                                            **({"max_steps": cfg.eval_max_steps} if cfg.eval_max_steps else {})})
-        return self.root / f"{kind}-{digest(settings)}" / (run["folder"].name + "-e" + "_".join(map(str, epochs)))
+        return self.root / f"{kind}-{digest(settings)}" / (run.folder.name + "-e" + "_".join(map(str, epochs)))
 
-    def eval_argv(self, kind: str, run: dict, epochs: list[int]) -> list[str]:
+    def eval_argv(self, kind: str, run: TrainRun, epochs: list[int]) -> list[str]:
         """last-eval of `run`'s snapshots `epochs`: on the validation levels (kind "val") or the evaluation ones."""
         cfg = self.cfg
-        ec = EvalConfig(in_process=True, out=self.evaluation(kind, run, epochs), labels=[f"e{e}" for e in epochs],
-                        device=cfg.device, **({"levels": cfg.val_levels, "episodes": cfg.val_episodes,
-                                               "max_steps": cfg.val_max_steps} if kind == "val" else
-                                              {"episodes": cfg.eval_episodes, "max_steps": cfg.eval_max_steps}))
-        return [sys.executable, "-m", "last_ros.cli.eval", *(str(run["folder"] / f"checkpoint_e{e}.pt") for e in epochs),
-                *to_argv(ec), "--no-progress"]
+        ec = EvalConfig(checkpoints=[str(run.folder / f"checkpoint_e{e}.pt") for e in epochs], in_process=True,
+                        out=self.evaluation(kind, run, epochs), labels=[f"e{e}" for e in epochs], device=cfg.device,
+                        **({"levels": cfg.val_levels, "episodes": cfg.val_episodes, "max_steps": cfg.val_max_steps}
+                           if kind == "val" else {"episodes": cfg.eval_episodes, "max_steps": cfg.eval_max_steps}))
+        return [sys.executable, "-m", "last_ros.cli.eval", *to_argv(ec), *to_argv(RunFlags(progress=False))]
 
-    def chosen(self, runs: list[dict], choice: dict) -> list[tuple[dict, list[int]]]:
+    def chosen(self, runs: list[TrainRun], choice: dict) -> list[tuple[TrainRun, list[int]]]:
         """Each run with its snapshot chosen on validation: what stage 5 evaluates."""
-        return [(r, [choice["best"][(r["method"], r["variant"])][0]]) for r in runs]
+        return [(r, [choice["best"][(r.method, r.variant)][0]]) for r in runs]
 
-    def choose(self, runs: list[dict]) -> dict:
+    def choose(self, runs: list[TrainRun]) -> dict:
         """Validation success of every snapshot; the best epoch of each method (LAST: of each variant), and
         LAST's variant: the one whose seed-0 run scored best at its best epoch (ties: App. E at 0.1)."""
         score, snapshots = {}, self.cfg.snapshots
@@ -240,28 +261,28 @@ class Plan:
             rows = read_jsonl(self.evaluation("val", r, snapshots) / "episodes.jsonl")
             for e in snapshots:
                 mine = [x for x in rows if x.method == f"e{e}"]
-                score[(r["name"], e)] = sum(x.success for x in mine) / max(len(mine), 1)
+                score[(r.name, e)] = sum(x.success for x in mine) / max(len(mine), 1)
         groups = {}
         for r in runs:
-            groups.setdefault((r["method"], r["variant"]), []).append(r)
+            groups.setdefault((r.method, r.variant), []).append(r)
         best = {}
         for key, members in groups.items():
-            mean = {e: sum(score[(m["name"], e)] for m in members) / len(members) for e in snapshots}
+            mean = {e: sum(score[(m.name, e)] for m in members) / len(members) for e in snapshots}
             best[key] = (max(snapshots, key=lambda e: (mean[e], -e)), mean)  # ties: the shorter
-        seed0 = {r["variant"]: max(score[(r["name"], e)] for e in snapshots)
-                 for r in runs if r["method"] == "last" and r["seed"] == 0}
+        seed0 = {r.variant: max(score[(r.name, e)] for e in snapshots)
+                 for r in runs if r.method == "last" and r.seed == 0}
         variant = max(seed0, key=lambda v: (seed0[v], v == DEFAULT_VARIANT)) if seed0 else DEFAULT_VARIANT
         return {"score": score, "best": best, "variant": variant}
 
     # -- 6. online RL -------------------------------------------------------------------------------------
-    def rl_runs(self, runs: list[dict], choice: dict) -> list[dict]:
+    def rl_runs(self, runs: list[TrainRun], choice: dict) -> list[RLRun]:
         """{task, method, seed, config (its RLConfig), folder} for each RL run: a method's seed-0 checkpoint
         at its chosen length (flat SAC takes BC's only for its shape and goal table)."""
         cfg = self.cfg
         start = {}
         for r in runs:
-            if r["seed"] == 0 and (r["method"] != "last" or r["variant"] == choice["variant"]):
-                start[r["method"]] = r["folder"] / f"checkpoint_e{choice['best'][(r['method'], r['variant'])][0]}.pt"
+            if r.seed == 0 and (r.method != "last" or r.variant == choice["variant"]):
+                start[r.method] = r.folder / f"checkpoint_e{choice['best'][(r.method, r.variant)][0]}.pt"
         settings = {"steps": cfg.rl_steps, "eval_every": cfg.rl_eval_every, "eval_episodes": cfg.rl_eval_episodes}
         if cfg.rl_max_steps != RLConfig.max_steps:  # at the default, the folders of earlier roots stay theirs
             settings["max_steps"] = cfg.rl_max_steps
@@ -278,10 +299,9 @@ class Plan:
                                   level=task, out=str(folder), steps=cfg.rl_steps, eval_every=cfg.rl_eval_every,
                                   eval_episodes=cfg.rl_eval_episodes, max_steps=cfg.rl_max_steps, seed=seed,
                                   device=cfg.device)
-                    out.append({"task": task, "method": m, "seed": seed, "config": rc, "folder": folder,
-                                "name": f"{task.removeprefix('BabyAI-')} {m}-s{seed}"})
+                    out.append(RLRun(task, m, seed, f"{task.removeprefix('BabyAI-')} {m}-s{seed}", folder, rc))
         return out
 
     @staticmethod
-    def rl_argv(run: dict) -> list[str]:
-        return [sys.executable, "-m", "last_ros.cli.rl", *to_argv(run["config"])]
+    def rl_argv(run: RLRun) -> list[str]:
+        return [sys.executable, "-m", "last_ros.cli.rl", *to_argv(run.config)]

@@ -24,7 +24,7 @@ from ..evaluate.results import cell, from_rows, paired_difference, summarise, ta
 from ..models.checkpoint import load_checkpoint
 from ..plots import plot_lambda, plot_rl_curves, plot_success
 from ..tvi.metrics import current_names
-from .plan import Plan, results_path, variant_order, variant_text
+from .plan import Plan, RLRun, TrainRun, results_path, variant_order, variant_text
 
 PAPER_LAST, PAPER_BC = 43, 34
 
@@ -40,16 +40,16 @@ def _rows(path: Path) -> list[dict]:
     return [r.row() for r in read_jsonl(path / "episodes.jsonl")]
 
 
-def _metrics(run: dict, epoch: int) -> dict:
+def _metrics(run: TrainRun, epoch: int) -> dict:
     """The run's metrics.csv row of `epoch`, numbers as floats."""
-    with open(run["folder"] / "metrics.csv") as f:
+    with open(run.folder / "metrics.csv") as f:
         row = next(r for r in csv.DictReader(f) if int(r["epoch"]) == epoch)
     return {k: float(v) for k, v in row.items() if v not in ("", None)}
 
 
-def _final(run: dict, epoch: int) -> dict:
+def _final(run: TrainRun, epoch: int) -> dict:
     """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
-    state = load_checkpoint(run["folder"] / f"checkpoint_e{epoch}.pt")
+    state = load_checkpoint(run.folder / f"checkpoint_e{epoch}.pt")
     return {"kept": len(state.get("kept_skills", {})), **current_names(state.get("final", {}))}
 
 
@@ -115,16 +115,16 @@ def rl_table(curves: dict) -> list[str]:
     return md
 
 
-def rl_section(plan: Plan, rl: list[dict], pics: Path) -> list[str]:
+def rl_section(plan: Plan, rl: list[RLRun], pics: Path) -> list[str]:
     """Online RL: success against environment steps per task, mean and 95% interval over seeds."""
     import torch
 
     cfg = plan.cfg
-    curves = {(r["task"], r["method"]): [] for r in rl}
+    curves = {(r.task, r.method): [] for r in rl}
     for r in rl:
-        curves[r["task"], r["method"]].append(
-            torch.load(r["folder"] / "rl_state.pt", map_location="cpu", weights_only=True)["curve"])
-    cap = rl[0]["config"].max_steps
+        curves[r.task, r.method].append(
+            torch.load(r.folder / "rl_state.pt", map_location="cpu", weights_only=True)["curve"])
+    cap = rl[0].config.max_steps
     steps = [c[-1]["steps"] for seeds in curves.values() for c in seeds]
     md = ["", "## Online RL on downstream tasks (step 4)", "",
           f"`last-rl` from each method's seed-0 checkpoint at its chosen length (a budget of {cfg.rl_steps} "
@@ -157,16 +157,16 @@ def rl_section(plan: Plan, rl: list[dict], pics: Path) -> list[str]:
     return md
 
 
-def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, rl: list[dict] | None = None,
-                  pending: list[dict] | None = None) -> Path:
+def write_results(plan: Plan, sitting: Sitting, runs: list[TrainRun], choice: dict, rl: list[RLRun] | None = None,
+                  pending: list[TrainRun] | None = None) -> Path:
     """The report at the plan's --results, pictures in results/ beside it; `pending`: runs still to come."""
     cfg, levels = plan.cfg, list(EVAL_LEVELS)
     out = results_path(cfg)
     pics = out.parent / "results"
     pics.mkdir(parents=True, exist_ok=True)
     variant, best = choice["variant"], choice["best"]
-    main = {m: [r for r in runs if r["method"] == m and (m != "last" or r["variant"] == variant)] for m in cfg.methods}
-    epoch = {m: best[(m, rs[0]["variant"])][0] for m, rs in main.items() if rs}
+    main = {m: [r for r in runs if r.method == m and (m != "last" or r.variant == variant)] for m in cfg.methods}
+    epoch = {m: best[(m, rs[0].variant)][0] for m, rs in main.items() if rs}
     results = {m: from_rows(m, [_rows(plan.evaluation("eval", r, [epoch[m]])) for r in rs], levels)
                for m, rs in main.items() if rs}
     summary = {m: summarise(res, levels) for m, res in results.items()}
@@ -187,14 +187,14 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
           "block, greedy, " + (f"at most {cfg.eval_max_steps} steps" if cfg.eval_max_steps else
                                "each level's own step limit") + ", in-process (the same episodes as through the nodes: "
           "tests/test_eval_cli.py). Every interval is 95%, a bootstrap over training seeds and evaluation episodes.",
-          *(["", f"**So far.** LAST's variant study ({', '.join(r['name'] for r in pending)}) is still to train "
+          *(["", f"**So far.** LAST's variant study ({', '.join(r.name for r in pending)}) is still to train "
                  "and be validated; until then LAST is App. E's MDL at lambda 0.1, and the online RL runs after "
                  "it."] if pending else []),
           "", "## Table 1", "",
           table1([(m, results[m].seeds, summary[m]) for m in cfg.methods if m in results], levels), "",
           f"Each method at the training length chosen on validation ({', '.join(f'{m}: {e}' for m, e in epoch.items())}"
           f" epochs); LAST with {variant_text(variant)}, chosen on validation among "
-          + ", ".join(variant_text(v) for v in sorted({r["variant"] for r in runs if r["method"] == "last"},
+          + ", ".join(variant_text(v) for v in sorted({r.variant for r in runs if r.method == "last"},
                                                        key=variant_order)) + "."]
     if "last" in results and "bc" in results:
         d = paired_difference(results["last"], results["bc"], levels)
@@ -240,18 +240,18 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
         label = m + (f" ({variant_text(v)})" if m == "last" else "")
         md.append(f"| {label} | " + " | ".join(f"{100 * mean[e]:.1f}" for e in cfg.snapshots) + f" | {e_best} |")
     # LAST's variants: the lambda study (App. E's MDL, as the paper's), any other compression term, the studies
-    last0 = sorted((r for r in runs if r["method"] == "last" and r["seed"] == 0),
-                   key=lambda r: variant_order(r["variant"]))
+    last0 = sorted((r for r in runs if r.method == "last" and r.seed == 0),
+                   key=lambda r: variant_order(r.variant))
     if len(last0) > 1:
         rows = []
         for r in last0:
-            e = best[("last", r["variant"])][0]
+            e = best[("last", r.variant)][0]
             f = _final(r, e)
             ev = summarise(from_rows("last", [_rows(plan.evaluation("eval", r, [e]))], levels), levels)["avg"]
-            rows.append({"variant": r["variant"], "compression": r["variant"][0], "lambda": r["variant"][1],
+            rows.append({"variant": r.variant, "compression": r.variant[0], "lambda": r.variant[1],
                          "kept": f["kept"],
                          "segments": f.get("segments", 0), "segments_initial": f.get("segments_initial", 0),
-                         "val": best[("last", r["variant"])][1][e], "eval": ev})
+                         "val": best[("last", r.variant)][1][e], "eval": ev})
         md += ["", "## LAST's variants: the lambda study, the compression term and the studies (seed 0)", "",
                "| compression | lambda | setting | skills kept | segments per demonstration | validation success | "
                "zero-shot avg |", "|---|---|---|---|---|---|---|"]
@@ -273,7 +273,7 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
     md += ["", "## Pictures", "", "![success per level](results/success.png)", ""]
     for m, rs in main.items():
         for name in ("curves.png", "skill_actions.png"):
-            src = rs[0]["folder"] / name
+            src = rs[0].folder / name
             if src.exists():
                 shutil.copy(src, pics / f"{m}_{name}")
         md.append(f"- {m}: [learning curves](results/{m}_curves.png)")
@@ -283,7 +283,7 @@ def write_results(plan: Plan, sitting: Sitting, runs: list[dict], choice: dict, 
            "`rules` pieces, for a method that trains without them too; the expert's subgoals for last-expert-subgoals), "
            "step numbers dropped.", ""]
     for m in names + [x for x in ("love", "lisa") if x in results]:
-        lib = skill_library(main[m][0]["folder"] / f"checkpoint_e{epoch[m]}.pt", plan.bags())
+        lib = skill_library(main[m][0].folder / f"checkpoint_e{epoch[m]}.pt", plan.bags())
         pic = library_picture(lib, pics / f"{m}_library.png")
         md += [f"### {m}", "", library_markdown(lib), "", f"![{m}'s skills](results/{pic.name})", ""]
     if rl:

@@ -13,7 +13,7 @@ from .store import MAX_FALLBACK_SHARE
 
 @dataclass
 class SegmentConfig:
-    bags: list = option([], "bag folders, .mcap files or folders of bags")
+    bags: list[str] = option([], "bag folders, .mcap files or folders of bags", positional=True, required=True)
     backend: str = option("rules", "rules: offline, an annotator's rules on what the LLM would see (the mission "
                           "and the actions in words); llm: an OpenAI-compatible endpoint (below); expert: the runs "
                           "of actions under each of the bot's recorded subgoals", choices=BACKENDS)

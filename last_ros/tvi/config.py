@@ -9,14 +9,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..models.transformers import ModelConfig
-from ..options import flag_of, option
+from ..options import RunFlags, flag_of, option
 
 MAX_K = 10_000  # skills in the library: more would only allocate (paper: K = 100 at most)
 
 
 @dataclass
 class TrainConfig:
-    bags: list[str] = option([], "bag folders, .mcap files or folders of bags")
+    bags: list[str] = option([], "bag folders, .mcap files or folders of bags", positional=True)
     out: str = option("runs/train", "output folder: checkpoint, metrics.csv, TensorBoard logs, pictures")
     method: str = option("last", "the method (see --list-methods)")
     segmentation: str = option("", "stored initial segmentation to train from (default: the method's, rules or expert)")
@@ -76,3 +76,9 @@ class TrainConfig:
             raise ValueError(f"--method {self.method}: choose from {', '.join(METHODS)}")
         if device_problem(self.device):
             raise ValueError(f"--device {self.device}: {device_problem(self.device)}")
+
+
+@dataclass
+class TrainRunFlags(RunFlags):
+    """How a last-train sitting runs: not TrainConfig settings, which a run stores and compares on resume."""
+    resume: bool = option(True, "resume from --out's checkpoint (--no-resume: start over even if it holds one)")
