@@ -42,6 +42,7 @@ import torch.nn.functional as F
 
 from ..models.transformers import previous_skill
 from ..tvi.objective import categorical_kl
+from ..tvi.optim import FlatAdamW
 from .replay import PRIOR_FIELDS, Replay, Transitions, collate_episodes, collate_spans
 
 
@@ -138,15 +139,16 @@ class HighLevelSAC:
             torch.nn.init.zeros_(last(q).weight)
             torch.nn.init.zeros_(last(q).bias)
         self.targets = [copy.deepcopy(q).eval().requires_grad_(False) for q in self.critics]
-        # fused: one kernel for all the weights (on the CPU too), which matters for small heads
-        self.opt_actor = torch.optim.Adam([w for m in trained for w in m.parameters()], lr=cfg.lr, fused=True)
-        self.opt_critic = torch.optim.Adam([w for q in self.critics for w in q.parameters()], lr=cfg.critic_lr,
-                                           fused=True)
+        # Adam (AdamW without weight decay) on the weights as one flat tensor: a few ops a step for all of them,
+        # which matters for small heads, and torch.optim's first step would import torch._dynamo (1.3 s a process)
+        self.opt_actor = FlatAdamW([w for m in trained for w in m.parameters()], lr=cfg.lr, weight_decay=0.0)
+        self.opt_critic = FlatAdamW([w for q in self.critics for w in q.parameters()], lr=cfg.critic_lr,
+                                    weight_decay=0.0)
         # SAC's automatic entropy tuning with the KL from the prior in place of the entropy: T rises while
         # pi_psi's per-step KL cost is above target_kl and falls while below
         learned = bool(cfg.target_kl)  # 0: T stays fixed
         self.log_temperature = torch.tensor(float(cfg.temperature), device=device).log().requires_grad_(learned)
-        self.opt_temperature = torch.optim.Adam([self.log_temperature], lr=cfg.temperature_lr) if learned else None
+        self.opt_temperature = FlatAdamW([self.log_temperature], lr=cfg.temperature_lr, weight_decay=0.0) if learned else None
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.updates = 0
         # what reaches step t of a causal network: each layer attends to the window - 1 steps before, and one
@@ -322,7 +324,7 @@ class HighLevelSAC:
             y = self._y(t)
         k_t = t["k"].unsqueeze(-1)
         q_loss = sum(((q.gather(-1, k_t).squeeze(-1) - y) ** 2).mean() for q in t["q"])
-        self.opt_critic.zero_grad(set_to_none=True)
+        self.opt_critic.zero_grad()
         q_loss.backward()
         self.opt_critic.step()
 
@@ -331,7 +333,7 @@ class HighLevelSAC:
         j = self.value(t["log_beta"], t["log_k"], t["prior_beta"], t["prior_k"], q, t["k_prev"], t["first"])
         pi_loss = -j.mean()
         if actor:
-            self.opt_actor.zero_grad(set_to_none=True)
+            self.opt_actor.zero_grad()
             pi_loss.backward()
             self.opt_actor.step()
 
@@ -343,7 +345,7 @@ class HighLevelSAC:
             cost = self.kl_cost(t["log_beta"], t["log_k"], t["prior_beta"], t["prior_k"], t["first"]).mean()
         if self.opt_temperature is not None and actor:
             t_loss = -self.log_temperature * (cost - self.coef.target_kl)
-            self.opt_temperature.zero_grad(set_to_none=True)
+            self.opt_temperature.zero_grad()
             t_loss.backward()
             self.opt_temperature.step()
         self.updates += 1
