@@ -85,6 +85,8 @@ def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
     # past the schemas' chunk, one that holds some episodes' observations (preferably not all of them: how
     # messages fall into chunks depends on timing)
     held = [(c, ids) for c in chunks[1:] if (ids := _observed_in(path, c))]
+    # once (3 workers, a loaded machine) no chunk past the first held an observation: say where they were
+    assert held, [(c.chunk_start_offset, c.chunk_length, _observed_in(path, c)) for c in chunks]
     victim, touched = next(((c, ids) for c, ids in held if len(ids) < len(full)), held[0])
     data = bytearray(path.read_bytes())
     middle = victim.chunk_start_offset + victim.chunk_length // 2
