@@ -143,7 +143,7 @@ def test_the_lambda_study_draws_a_line_per_compression_term(tmp_path):
 def test_the_rl_table_is_one_table_a_row_per_method_a_column_per_task():
     """Its rows stay together under one header (a picture between them once cut the table after the first
     task), a missing run leaves its cell and the average empty, and the average is over the per-seed means."""
-    from last_ros.experiment.report import rl_table
+    from last_ros.rl.report import rl_table
 
     def curve(start, end):
         return [{"steps": 0, "success": start}, {"steps": 10_000, "success": end}]
@@ -184,7 +184,7 @@ def test_the_rl_band_aligns_seeds_that_evaluate_at_other_steps():
     """A seed evaluates after its rounds of episodes, so seeds differ in where and how often: the band is
     interpolated to a common grid and ends at every seed's final evaluation, the table's end of the budget
     (it once paired the seeds' i-th evaluations, so a seed's last one met another's second-last)."""
-    from last_ros.experiment.report import rl_band
+    from last_ros.rl.report import rl_band
 
     s0 = [{"steps": 0, "success": 0.4}, {"steps": 1500, "success": 0.2}, {"steps": 3000, "success": 0.6}]
     s1 = [{"steps": 0, "success": 0.2}, {"steps": 2500, "success": 0.4}]

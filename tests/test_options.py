@@ -11,11 +11,13 @@ import pytest
 
 from conftest import ROOT, cli
 from last_ros.cli.demo import DemoConfig
-from last_ros.cli.record import RecordConfig
-from last_ros.evaluate.config import EvalConfig
+from last_ros.nodes.recording import RecordConfig
+from last_ros.evaluate.config import EvalConfig, SkillsConfig, VideoConfig
+from last_ros.evaluate.export import ExportConfig
 from last_ros.experiment.plan import ExperimentConfig, Plan, digest
-from last_ros.options import add_dataclass_options, dataclass_from_args, to_argv
+from last_ros.options import RunFlags, add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.config import RLConfig
+from last_ros.rl.report import ReportConfig
 from last_ros.segment.llm import LLMConfig
 from last_ros.tvi.config import TrainConfig
 
@@ -37,7 +39,13 @@ def round_trip(cfg, skip=()):
     RecordConfig(levels=["BabyAI-GoTo-v0", "BabyAI-Pickup-v0"], workers=2, expert_budget=10),
     DemoConfig(episodes=2, eval_max_steps=0, out=Path("/tmp/d")),
     LLMConfig(base_url="http://127.0.0.1:9/v1", timeout_s=3.0, cache_dir=Path("/tmp/c")),
-], ids=["train", "train-model", "rl", "experiment", "defaults", "eval", "record", "demo", "llm"])
+    ReportConfig(runs=["flat=runs/a,runs/b", "last=runs/last-s*"], target=47.0),
+    ExportConfig(checkpoint="runs/train/last", out="pretrained/last.pt", demos=["data/demos", "more"]),
+    VideoConfig(bags=["runs/eval/bags/last"], episodes=[0, 3], gif=True),
+    SkillsConfig(checkpoint="pretrained/last.pt", demos=["runs/val"], oracle=True),
+    RunFlags(progress=False),
+], ids=["train", "train-model", "rl", "experiment", "defaults", "eval", "record", "demo", "llm", "rl-report", "export",
+        "video", "skills", "flags"])
 def test_options_parse_back_to_the_config(cfg):
     assert round_trip(cfg) == cfg
 

@@ -81,15 +81,24 @@ def _run(argv=None) -> int:
         return 2
 
     print(f"== 1. demonstrations ({len(levels)} levels x {args.episodes}) ==")
-    from .record import SETTINGS, record, summary
+    from ..nodes.recording import SETTINGS, RecordConfig, RecordStopped, run as record, summary
 
     if any(bags.rglob("*.mcap")) and not (bags / SETTINGS).is_file():  # a demo from before record.json
         print(f"reusing the recording in {bags} (delete it to record anew)")
         print(summary(bags, 0.0, [])[0].split("\nspeed")[0])
     else:  # a new recording, or the rest of one a stop cut short (nothing more if it is whole)
-        status = record(levels, args.episodes, args.workers, bags, TRAIN_SEED_START)
-        if status:
-            return status
+        try:
+            done = record(RecordConfig(levels=list(levels), episodes=args.episodes, workers=args.workers, out=str(bags),
+                                       seed_start=TRAIN_SEED_START))
+        except RecordStopped as exc:
+            print(f"last-demo: {exc}", file=sys.stderr)
+            return exc.status
+        print(done.lines())
+        if done.status:  # 130: interrupted, said as it stopped
+            if done.status != 130:
+                logs = bags / "logs"
+                print(f"last-demo: {done.warning() or f'the recording failed (its logs: {logs})'}", file=sys.stderr)
+            return done.status
 
     print("\n== 2. initial segmentation (rules) ==")
     from ..segment.config import SegmentConfig
@@ -134,17 +143,20 @@ def _run(argv=None) -> int:
         return status
     films = []
     if "pretrained-last" in evaluated:
-        from . import video
+        from ..evaluate.config import VideoConfig
+        from ..evaluate.video import FilmStopped, run as make_films
 
         folder = args.out / "videos"  # removed with the evaluation it films
         if not any(folder.glob("*.mp4")):
             # its first success and its first failure, each said as such (never one chosen by outcome silently)
-            status = video.run(video.VideoConfig(
-                bags=[args.out / "eval" / "bags" / "pretrained-last"], first_of=["success", "failure"],
-                max_steps=args.eval_max_steps, out=folder, checkpoint=str(evaluated["pretrained-last"])),
-                progress=False)
-            if status:
-                return status
+            try:
+                print(make_films(VideoConfig(bags=[str(args.out / "eval" / "bags" / "pretrained-last")],
+                                             first_of=["success", "failure"], max_steps=args.eval_max_steps,
+                                             out=folder, checkpoint=str(evaluated["pretrained-last"])),
+                                 progress=False).lines())
+            except FilmStopped as exc:
+                print(f"last-demo: {exc}", file=sys.stderr)
+                return exc.status
         films = sorted(folder.glob("*.mp4"))
 
     print("\n== summary ==")
@@ -207,7 +219,7 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
     if same and stored.stat().st_mtime > newest:
         print(f"reusing the evaluation in {out} (delete it to evaluate anew)")
     else:
-        from . import eval as eval_
+        from ..evaluate.zero_shot import EvalStopped, run as zero_shot
 
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
         shutil.rmtree(out.parent / "videos", ignore_errors=True)  # filmed from its bags
@@ -218,9 +230,15 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
         except ValueError as exc:
             print(f"last-demo: {exc}", file=sys.stderr)
             return 2, ""
-        status = eval_.run(cfg, progress=False)
-        if status:
-            return status, ""
+        try:
+            result = zero_shot(cfg, progress=False)
+        except EvalStopped as exc:
+            print(f"last-demo: {exc}", file=sys.stderr)
+            return exc.status, ""
+        print(result.lines())
+        if result.status:
+            print(f"last-demo: {result.warning() or 'episodes missing (see the logs)'}", file=sys.stderr)
+            return result.status, ""
     return 0, plain_table(summarise(read_jsonl(stored), list(EVAL_LEVELS)), list(EVAL_LEVELS))
 
 

@@ -1,4 +1,6 @@
-"""The settings of a zero-shot evaluation: last-eval's options, and what the experiment's plan runs it with."""
+"""The settings of step 3's commands: a zero-shot evaluation (last-eval's options, and what the experiment's
+plan runs it with), the measures of a skill library (last-skills) and the films of recorded episodes
+(last-video)."""
 
 from __future__ import annotations
 
@@ -155,3 +157,44 @@ class SkillsConfig:
         if self.out.exists() and any(self.out.iterdir()) and not self.resume:
             raise ValueError(f"--out {self.out} exists and is not empty; results are never overwritten (--resume "
                              "goes on with a stopped run there)")
+
+
+@dataclass
+class VideoConfig:
+    """last-video's settings: which episodes of the bags, filmed how."""
+
+    bags: list[str] = option([], "bag folders, .mcap files or folders of bags", positional=True, required=True)
+    out: Path = option(Path("runs/videos"), "where the videos go")
+    episodes: list = option([], "only these episode ids, as the recorder numbered them (default: every episode)",
+                            item=int)
+    limit: int = option(0, "at most this many videos (0: no limit)")
+    first_of: list = option([], "film the first episode (in recording order) of each outcome named, success "
+                            "and/or failure, each said as such; the films are chosen by outcome only when asked")
+    max_seconds: float = option(60.0, "a film lasts at most about this long: a long episode plays faster (up to 30 "
+                                "steps/s), then loses its middle to a marked cut, said in the output (0: no bound)")
+    gif: bool = option(False, "animated GIFs instead of MP4s (for READMEs and issues)")
+    fps: float = option(4.0, "steps per second")
+    tile_size: int = option(16, "pixels per grid cell")
+    max_steps: int = option(0, "the step limit the episodes were played under (last-eval --max-steps), which a "
+                            "success's reward depends on; 0: each level's own")
+    checkpoint: str = option("", "the checkpoint that drove the episodes: names its skills (the names stored at "
+                             "training)")
+    demos: list = option([], "with --checkpoint: name its skills from these demonstrations instead (a checkpoint "
+                         "trained before names were stored)")
+
+    @property
+    def outcomes(self) -> list[str]:
+        return [o.strip() for o in self.first_of if o.strip()]
+
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot work, before any bag is read."""
+        if not self.bags:
+            raise ValueError("give at least one bag folder")
+        if self.fps <= 0 or self.tile_size < 4 or self.limit < 0 or self.max_seconds < 0 or self.max_steps < 0:
+            raise ValueError("--fps must be positive, --tile-size at least 4 and --limit, --max-seconds and "
+                             "--max-steps not negative")
+        outcomes = self.outcomes
+        if any(o not in ("success", "failure") for o in outcomes) or len(set(outcomes)) < len(outcomes):
+            raise ValueError(f"--first-of {','.join(self.first_of)!r}: success, failure or both")
+        if self.demos and not self.checkpoint:
+            raise ValueError("--demos labels a checkpoint's skills: give --checkpoint too")

@@ -10,6 +10,7 @@ drove, the skill in force (with its library label where one is given) and a mark
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ import numpy as np
 from ..data.trajectory import Provenance, Trajectory
 from ..envs import ACTION_NAMES
 from ..envs.babyai import Episode
+from .config import VideoConfig
 
 LINE = 17  # pixels per caption line; the band above the grid holds the mission (up to 2 lines) and 2 more
 NEW_SKILL = (255, 200, 40)  # the colour of a skill that begins at this step (beta = 1)
@@ -208,3 +210,88 @@ def video_name(traj: Trajectory, suffix: str = ".mp4", episode_id: bool = True) 
     outcome = "success" if traj.success else "failure"
     ep = f"_ep{traj.provenance.episode_id}" if episode_id else ""
     return f"{level}_seed{traj.provenance.seed}{ep}_{outcome}{suffix}"
+
+
+class FilmStopped(Exception):
+    """Films that could not be made: bags or a checkpoint that cannot be read, episodes asked for that are not
+    there (status 2), a bag that does not replay (1). The videos written before it stay."""
+
+    def __init__(self, message: str, status: int):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass
+class Filmed:
+    videos: list[tuple[Path, str]]  # each video written, with what to say of it ("the first success", a cut)
+    notes: list[str]  # what was asked and not filmed, said rather than left out
+    frames: int
+    wall: float
+    labelled_from: str  # the checkpoint whose skill names caption the films, or ""
+
+    def lines(self) -> str:
+        return "\n".join([*self.notes, *(f"video      {p}" + (f" ({said})" if said else "") for p, said in self.videos),
+                          f"videos     {len(self.videos)} episode(s), {self.frames} frames in {self.wall:.1f} s "
+                          f"({self.frames / max(self.wall, 1e-9):.0f} frames/s), every step replayed as recorded"
+                          + (f"; skills labelled from {self.labelled_from}" if self.labelled_from else "")])
+
+
+def run(cfg: VideoConfig, progress: bool = True) -> Filmed:
+    """Film the episodes cfg chooses (last-video after parsing, and last-demo's films). FilmStopped says what
+    failed; KeyboardInterrupt comes through with the videos written so far kept."""
+    import time
+
+    from ..data import BagError, find_bags, load_trajectories
+    from ..models.checkpoint import CheckpointError, load_checkpoint
+    from ..progress import Progress
+    from .library import LABELS, skill_labels, skill_library
+
+    wanted, outcomes, notes = set(cfg.episodes), cfg.outcomes, []
+    try:
+        trajs = [t for path in find_bags(cfg.bags) for t in load_trajectories(path)]
+        labels = {}
+        if cfg.checkpoint and cfg.demos:
+            labels = skill_labels(skill_library(cfg.checkpoint, cfg.demos))
+        elif cfg.checkpoint:  # the names stored at training (no nets built to read them)
+            labels = load_checkpoint(cfg.checkpoint).get(LABELS, {})
+            if not labels:
+                notes.append(f"{cfg.checkpoint} holds no names of its skills (trained before they were stored): "
+                             "give --demos, the demonstrations it trained on, to name them")
+    except (BagError, CheckpointError, ValueError) as exc:
+        raise FilmStopped(str(exc), 2) from None
+    bags = ", ".join(map(str, cfg.bags))
+    chosen = [t for t in trajs if not wanted or t.provenance.episode_id in wanted]
+    missing = wanted - {t.provenance.episode_id for t in chosen}
+    if missing:
+        raise FilmStopped(f"no complete episode {', '.join(map(str, sorted(missing)))} in {bags}", 2)
+    firsts = {o: next((t for t in chosen if t.success == (o == "success")), None) for o in outcomes}
+    notes += [f"no {o} among the {len(chosen)} episode(s) of {bags}: none filmed"  # said, not silently left out
+              for o, t in firsts.items() if t is None]
+    if outcomes:
+        chosen = [t for t in firsts.values() if t is not None]
+        if not chosen:
+            return Filmed([], notes, 0, 0.0, "")
+    chosen = chosen[:cfg.limit or None]
+    if not chosen:
+        raise FilmStopped(f"no complete episode in {bags}", 2)
+    suffix = ".gif" if cfg.gif else ".mp4"
+    first = {id(t): o for o, t in firsts.items() if t is not None}
+    bar = Progress(len(chosen), "videos", "ep", progress)
+    videos, frames, t0 = [], 0, time.perf_counter()
+    try:
+        for traj in chosen:
+            pictures = episode_frames(traj, labels, cfg.tile_size, cfg.max_steps or None)
+            bag = Path(traj.provenance.bag).parent.name if len(cfg.bags) > 1 else ""
+            pictures, fps, fitted = fit(pictures, cfg.fps, cfg.max_seconds)
+            path = write_video(pictures, cfg.out / bag / video_name(traj, suffix), fps)
+            said = ([f"the first {first[id(traj)]}"] if id(traj) in first else []) + ([fitted] if fitted else [])
+            videos.append((path, "; ".join(said)))
+            frames += len(pictures)
+            bar.update(1)
+    except ReplayMismatch as exc:
+        raise FilmStopped(str(exc), 1) from None
+    except OSError as exc:
+        raise FilmStopped(f"{cfg.out}: not written ({exc.strerror or exc})", 2) from None
+    finally:
+        bar.close()
+    return Filmed(videos, notes, frames, time.perf_counter() - t0, cfg.checkpoint if labels else "")

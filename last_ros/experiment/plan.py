@@ -86,6 +86,23 @@ class ExperimentConfig:
     status: bool = option(False, "print what is done, running (in another last-experiment) and still to do, "
                                  "stage by stage, and exit: runs nothing")
 
+    def resolved(self) -> ExperimentConfig:
+        """The settings as run: --quick's small ones where not given, and --epochs among the snapshots."""
+        cfg = quick(replace(self)) if self.quick else replace(self)
+        if cfg.epochs not in cfg.snapshots:
+            cfg.snapshots = sorted(set(cfg.snapshots) | {cfg.epochs})
+        return cfg
+
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot work (of resolved() settings), before anything runs."""
+        unknown = [m for m in self.methods if m not in methods_.METHODS]
+        if unknown:
+            raise ValueError(f"--methods: unknown {', '.join(unknown)}; choose from {', '.join(methods_.METHODS)}")
+        for study in self.studies:
+            parse_study(study)
+        if any(e > self.epochs or e < 1 for e in self.snapshots):
+            raise ValueError(f"--snapshots {self.snapshots}: each between 1 and --epochs {self.epochs}")
+
 
 def quick(cfg: ExperimentConfig) -> ExperimentConfig:
     """--quick: the whole pipeline in minutes, for checking it works, not for numbers. Settings given

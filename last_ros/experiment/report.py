@@ -23,6 +23,7 @@ from ..evaluate.report import read_jsonl, short
 from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
 from ..models.checkpoint import load_checkpoint
 from ..plots import plot_lambda, plot_rl_curves, plot_success
+from ..rl.report import rl_band, rl_table
 from ..tvi.metrics import current_names
 from .plan import Plan, RLRun, TrainRun, results_path, variant_order, variant_text
 
@@ -51,68 +52,6 @@ def _final(run: TrainRun, epoch: int) -> dict:
     """A snapshot's kept skills and q's statistics (segments per trajectory) over the demonstrations."""
     state = load_checkpoint(run.folder / f"checkpoint_e{epoch}.pt")
     return {"kept": len(state.get("kept_skills", {})), **current_names(state.get("final", {}))}
-
-
-def _t95(n: int) -> float:
-    """Student's t, 97.5% quantile, for n - 1 degrees of freedom (n seeds)."""
-    table = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
-    return table.get(n, 1.96)
-
-
-def _over_seeds(points: list[dict]) -> dict:
-    """Mean held-out success of one evaluation per seed, with a 95% t-interval, at their mean step."""
-    import numpy as np
-
-    v = np.array([p["success"] for p in points])
-    half = _t95(len(v)) * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
-    return {"steps": float(np.mean([p["steps"] for p in points])), "success": float(v.mean()),
-            "low": max(0.0, v.mean() - half), "high": min(1.0, v.mean() + half)}
-
-
-def _pct(point: dict) -> str:
-    return f"{100 * point['success']:.0f} [{100 * point['low']:.0f}, {100 * point['high']:.0f}]"
-
-
-def _end(seeds: list[list[dict]]) -> dict:
-    """The end of the budget: each seed's final evaluation, mean and 95% t-interval over the seeds."""
-    return _over_seeds([c[-1] for c in seeds])
-
-
-def rl_band(seeds: list[list[dict]], every: int, budget: int) -> list[dict]:
-    """One method's curve on one task, mean and 95% t-interval over the seeds. Each seed evaluates after its
-    rounds of episodes, so at its own steps: those are interpolated linearly to every `every` steps below the
-    budget, and the last point is each seed's final evaluation (the table's end of the budget)."""
-    import numpy as np
-
-    def at(g: int, c: list[dict]) -> dict:
-        return {"steps": g, "success": float(np.interp(g, [p["steps"] for p in c], [p["success"] for p in c]))}
-
-    grid = range(0, min(budget, min(c[-1]["steps"] for c in seeds) + 1), every)  # where every seed has been
-    return [_over_seeds([at(g, c) for c in seeds]) for g in grid] + [_end(seeds)]
-
-
-def rl_table(curves: dict) -> list[str]:
-    """The markdown table of online RL: a row per method, a column per task and their average. A cell is the
-    held-out success at 0 steps, then at the end of the budget with a 95% t-interval over the seeds.
-    `curves[(task, method)]` is the list of the seeds' curves (each a list of evaluations)."""
-    tasks, methods = list(dict.fromkeys(t for t, _ in curves)), list(dict.fromkeys(m for _, m in curves))
-    md = ["| method | " + " | ".join(short(t) for t in tasks) + " | avg |", "|---" * (len(tasks) + 2) + "|"]
-    for m in methods:
-        cells, ends = [], []
-        for t in tasks:
-            seeds = curves.get((t, m))
-            if not seeds:
-                cells.append("")
-                continue
-            start = sum(c[0]["success"] for c in seeds) / len(seeds)
-            cells.append(f"{100 * start:.0f} → {_pct(_end(seeds))}")
-            ends.append([c[-1] for c in seeds])
-        n = min(map(len, ends)) if ends and len(ends) == len(tasks) else 0
-        # the average over the tasks, per seed; its interval is over those per-seed averages
-        avg = _over_seeds([{"steps": 0, "success": sum(e[s]["success"] for e in ends) / len(ends)}
-                           for s in range(n)]) if n else None
-        md.append(f"| {m} | " + " | ".join(cells) + f" | {_pct(avg) if avg else ''} |")
-    return md
 
 
 def rl_section(plan: Plan, rl: list[RLRun], pics: Path) -> list[str]:
