@@ -17,7 +17,8 @@ import sys
 
 
 def main(argv=None) -> int:
-    from ..evaluate.export import ExportConfig, run
+    from ..evaluate.config import ExportConfig
+    from ..evaluate.export import run
     from ..models.checkpoint import CheckpointError
     from ..options import add_dataclass_options, dataclass_from_args
 

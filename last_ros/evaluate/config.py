@@ -1,6 +1,6 @@
 """The settings of step 3's commands: a zero-shot evaluation (last-eval's options, and what the experiment's
 plan runs it with), the measures of a skill library (last-skills) and the films of recorded episodes
-(last-video)."""
+(last-video), and a checkpoint exported as weights only (last-export)."""
 
 from __future__ import annotations
 
@@ -198,3 +198,17 @@ class VideoConfig:
             raise ValueError(f"--first-of {','.join(self.first_of)!r}: success, failure or both")
         if self.demos and not self.checkpoint:
             raise ValueError("--demos labels a checkpoint's skills: give --checkpoint too")
+
+
+@dataclass
+class ExportConfig:
+    checkpoint: str = option("", "a checkpoint.pt, or a last-train / last-rl output folder", positional=True)
+    out: str = option("", "the weights-only file to write (never overwritten)", positional=True)
+    demos: list[str] = option([], "the demonstrations it trained on: names its skills where the checkpoint holds none")
+
+    def check(self) -> None:
+        """ValueError naming what cannot work, before the checkpoint is read."""
+        if not self.checkpoint or not self.out:
+            raise ValueError("give the checkpoint and the file to write")
+        if Path(self.out).exists():
+            raise ValueError(f"{self.out} exists; never overwritten")

@@ -8,21 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..options import option
-
-
-@dataclass
-class ExportConfig:
-    checkpoint: str = option("", "a checkpoint.pt, or a last-train / last-rl output folder", positional=True)
-    out: str = option("", "the weights-only file to write (never overwritten)", positional=True)
-    demos: list[str] = option([], "the demonstrations it trained on: names its skills where the checkpoint holds none")
-
-    def check(self) -> None:
-        """ValueError naming what cannot work, before the checkpoint is read."""
-        if not self.checkpoint or not self.out:
-            raise ValueError("give the checkpoint and the file to write")
-        if Path(self.out).exists():
-            raise ValueError(f"{self.out} exists; never overwritten")
+from .config import ExportConfig
 
 
 @dataclass
