@@ -15,7 +15,7 @@ from conftest import cli
 def test_a_smoke_run_writes_only_under_its_own_root(tmp_path, monkeypatch):
     """--quick from a checkout wrote its 0% tables over docs/RESULTS.md: its root is a temp folder, and
     the report goes to <root>/RESULTS.md unless --results names a file."""
-    from last_ros.experiment.plan import QUICK_ROOT
+    from last_ros.experiment.config import QUICK_ROOT
 
     (tmp_path / "docs").mkdir()
     monkeypatch.chdir(tmp_path)

@@ -38,7 +38,7 @@ import argparse
 import sys
 
 from ..experiment.driver import Experiment
-from ..experiment.plan import ExperimentConfig
+from ..experiment.config import ExperimentConfig
 from ..options import add_dataclass_options, dataclass_from_args
 
 

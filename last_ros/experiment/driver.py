@@ -15,7 +15,8 @@ from pathlib import Path
 
 from ..outputs import try_lock
 from .jobs import Jobs, say
-from .plan import DEFAULT_VARIANT, ExperimentConfig, Plan, RLRun, TrainRun, log_of, results_path, variant_text
+from .config import DEFAULT_VARIANT, ExperimentConfig, results_path
+from .plan import Plan, RLRun, TrainRun, log_of, variant_text
 
 
 class Experiment:

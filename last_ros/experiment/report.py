@@ -25,7 +25,8 @@ from ..models.checkpoint import load_checkpoint
 from ..plots import plot_lambda, plot_rl_curves, plot_success
 from ..rl.report import rl_band, rl_table
 from ..tvi.metrics import current_names
-from .plan import Plan, RLRun, TrainRun, results_path, variant_order, variant_text
+from .config import results_path
+from .plan import Plan, RLRun, TrainRun, variant_order, variant_text
 
 PAPER_LAST, PAPER_BC = 43, 34
 

@@ -70,7 +70,7 @@ def macro_rows(root: Path) -> None:
     """The reference: the same oracle over fixed action macros (last-skills --macros) beside the oracle over
     the library's own skills, paired on the same validation episodes."""
     from last_ros.evaluate.results import cell, from_rows, paired_difference
-    from last_ros.experiment.plan import VAL_LEVELS
+    from last_ros.experiment.config import VAL_LEVELS
 
     def run(path: Path, suffix: str):
         rows = [json.loads(line) for line in path.open()] if path.exists() else []
