@@ -72,11 +72,11 @@ def run(cfg: EvalConfig, progress: bool = True) -> EvalResult:
     except CheckpointError as exc:
         raise EvalStopped(str(exc), 2) from None
     labels = cfg.label_names or _labels(ckpts)
-    return evaluate(ckpts, labels, levels, seeds, cfg, cfg.probes, progress=progress)
+    return evaluate(ckpts, labels, levels, seeds, cfg, progress=progress)
 
 
-def _videos(results, labels, args: EvalConfig, names=None) -> list[Path]:
-    """args.videos episodes per level and row, the lowest seeds (chosen by seed, never by outcome), into
+def _videos(results, labels, cfg: EvalConfig, names=None) -> list[Path]:
+    """cfg.videos episodes per level and row, the lowest seeds (chosen by seed, never by outcome), into
     --out/videos/<row>/, each skill captioned with its name (`names`: row -> the checkpoint's). Through the
     nodes each is replayed from its bag and checked step by step against the recorded observations;
     in-process, from its actions."""
@@ -84,22 +84,22 @@ def _videos(results, labels, args: EvalConfig, names=None) -> list[Path]:
     from .report import file_name
     from .video import episode_frames, fit, result_episode, video_name, write_video
 
-    bags = {} if args.in_process else {
+    bags = {} if cfg.in_process else {
         (label, t.provenance.level, t.provenance.seed): t for label in labels
-        for t in load_trajectories(args.out / "bags" / file_name(label))}
+        for t in load_trajectories(cfg.out / "bags" / file_name(label))}
     chosen = {}
     for r in sorted(results, key=lambda r: r.seed):
         mine = chosen.setdefault((r.method, r.level), [])
-        if len(mine) < args.videos:
+        if len(mine) < cfg.videos:
             mine.append(r)
     written = []
     for (method, _), rs in chosen.items():
         for r in rs:
             key = (method, r.level, r.seed)
             traj = bags[key] if key in bags else result_episode(r)
-            frames, fps, _ = fit(episode_frames(traj, (names or {}).get(method), max_steps=args.max_steps or None),
+            frames, fps, _ = fit(episode_frames(traj, (names or {}).get(method), max_steps=cfg.max_steps or None),
                                  4.0, 60.0)  # <= ~1 min
-            written.append(write_video(frames, args.out / "videos" / file_name(method) /
+            written.append(write_video(frames, cfg.out / "videos" / file_name(method) /
                                        video_name(traj, episode_id=False), fps))
     return written
 
@@ -122,37 +122,40 @@ def probe_runs(ckpt, label: str, probes: list[str]) -> list[tuple[str, str]]:
             for x in probes for k in (kept if x == "fixed" else [None])]
 
 
-def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), progress: bool = True) -> EvalResult:
+def evaluate(ckpts, labels, levels, seeds, cfg: EvalConfig, progress: bool = True) -> EvalResult:
+    """The episodes of every checkpoint (a row per skill probe) on `levels` at `seeds`, in-process or on the
+    graph, and what run() returns."""
     from .graph import GraphRunError, run_on_graph
     from .report import file_name, plain_table, write_report
     from .rollout import in_process_workers, run_shards
 
+    probes = cfg.probes
     runs = {label: probe_runs(ckpt, label, list(probes)) for ckpt, label in zip(ckpts, labels)}
-    total = sum(len(r) for r in runs.values()) * len(levels) * args.episodes
-    workers = in_process_workers(args.workers, total) if args.in_process else (args.workers or 1)
-    mode = (f"in-process ({workers} process{'es' if workers > 1 else ''})" if args.in_process
+    total = sum(len(r) for r in runs.values()) * len(levels) * cfg.episodes
+    workers = in_process_workers(cfg.workers, total) if cfg.in_process else (cfg.workers or 1)
+    mode = (f"in-process ({workers} process{'es' if workers > 1 else ''})" if cfg.in_process
             else f"through the nodes ({workers} worker(s))")
     bar = Progress(total, "evaluating", "ep", progress)
     results, t0, graph, shards = [], time.perf_counter(), [], []
     for ckpt, label in zip(ckpts, labels):
         kept = f"{len(ckpt.kept)} kept skills" if ckpt.kept else ("all skills" if ckpt.method.skills else "no skills")
         bar.write(f"{label}: {ckpt.path} ({kept}), {mode}")
-        if args.in_process:  # every level in one batch of environments (rollout.run_levels), in `workers` shards
-            shards += [dict(checkpoint=ckpt, window=args.window or None, label=row,
-                            max_steps=args.max_steps or None, batch=args.batch, greedy=not args.sample,
-                            skills=skills, min_steps=args.min_skill_steps) for skills, row in runs[label]]
+        if cfg.in_process:  # every level in one batch of environments (rollout.run_levels), in `workers` shards
+            shards += [dict(checkpoint=ckpt, window=cfg.window or None, label=row,
+                            max_steps=cfg.max_steps or None, batch=cfg.batch, greedy=not cfg.sample,
+                            skills=skills, min_steps=cfg.min_skill_steps) for skills, row in runs[label]]
         else:  # one after another on the same model nodes, each checkpoint swapped in through their lifecycle
-            graph.append((ckpt.path, label, ckpt.method.skills, args.out / "bags" / file_name(label)))
+            graph.append((ckpt.path, label, ckpt.method.skills, cfg.out / "bags" / file_name(label)))
     if shards:
-        results += run_shards(shards, {lv: seeds[lv] for lv in levels}, workers, args.threads,
+        results += run_shards(shards, {lv: seeds[lv] for lv in levels}, workers, cfg.threads,
                               on_results=lambda played: bar.update(len(played)))
     if graph:
         try:
-            for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, args.episodes,
-                                       workers=workers, max_steps=args.max_steps, greedy=not args.sample,
-                                       device=args.device, action_timeout_s=args.action_timeout, say=bar.write,
-                                       on_episode=lambda w: bar.update(1), namespace=args.namespace,
-                                       render=args.render, window=args.window):
+            for played in run_on_graph(graph, {lv: seeds[lv].start for lv in levels}, cfg.episodes,
+                                       workers=workers, max_steps=cfg.max_steps, greedy=not cfg.sample,
+                                       device=cfg.device, action_timeout_s=cfg.action_timeout, say=bar.write,
+                                       on_episode=lambda w: bar.update(1), namespace=cfg.namespace,
+                                       render=cfg.render, window=cfg.window):
                 results += played
         except GraphRunError as exc:
             bar.close()
@@ -160,18 +163,18 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
     bar.close()
     wall = time.perf_counter() - t0
     missing = total - len(results)
-    cap = f"episodes capped at {args.max_steps} steps" if args.max_steps else "each level's own step limit"
-    first = f", from its episode {args.first_episode}" if args.first_episode else ""
-    lasting = f", each skill held at least {args.min_skill_steps} steps" if args.min_skill_steps > 1 else ""
-    note = (f"{'Sampled' if args.sample else 'Greedy'}, {mode}, {cap}{lasting}; seeds: each level's own evaluation "
+    cap = f"episodes capped at {cfg.max_steps} steps" if cfg.max_steps else "each level's own step limit"
+    first = f", from its episode {cfg.first_episode}" if cfg.first_episode else ""
+    lasting = f", each skill held at least {cfg.min_skill_steps} steps" if cfg.min_skill_steps > 1 else ""
+    note = (f"{'Sampled' if cfg.sample else 'Greedy'}, {mode}, {cap}{lasting}; seeds: each level's own evaluation "
             f"block{first} (envs/levels.py eval_seeds).")
-    report = write_report(results, levels, args.out, note, args.max_steps or None)
-    if args.videos:
+    report = write_report(results, levels, cfg.out, note, cfg.max_steps or None)
+    if cfg.videos:
         from .video import ReplayMismatch
 
         try:
             names = {row: ckpt.labels for ckpt, label in zip(ckpts, labels) for _, row in runs[label]}
-            report["paths"] += _videos(results, labels, args, names)
+            report["paths"] += _videos(results, labels, cfg, names)
         except ReplayMismatch as exc:  # a bag that does not hold what the simulator does
             raise EvalStopped(str(exc), 1) from None
     tables = [plain_table(report["rows"], levels)]
@@ -179,12 +182,12 @@ def evaluate(ckpts, labels, levels, seeds, args: EvalConfig, probes=("p",), prog
         from .results import probe_table
 
         tables.append(probe_table([r.row() for r in results], levels))
-        (args.out / "probes.md").write_text(tables[-1] + "\n")
-        report["paths"].append(args.out / "probes.md")
+        (cfg.out / "probes.md").write_text(tables[-1] + "\n")
+        report["paths"].append(cfg.out / "probes.md")
     if len(labels) > 1 and list(probes) == ["p"] and not missing:  # did a change (RL, another seed) help?
         from .results import paired_table
 
         tables.append(paired_table([r.row() for r in results], labels, levels))
-        (args.out / "paired.md").write_text(tables[-1] + "\n")
-        report["paths"].append(args.out / "paired.md")
+        (cfg.out / "paired.md").write_text(tables[-1] + "\n")
+        report["paths"].append(cfg.out / "paired.md")
     return EvalResult(results, tables, report["paths"], wall, mode, missing, [r for r in results if r.starved])
