@@ -1,10 +1,21 @@
 """What a long run (last-train, last-rl) keeps as it goes, shared by both: its CSV logs, its TensorBoard writer,
-and the CPU thread count a resumed run must keep to reproduce the uninterrupted one."""
+and the CPU thread count a resumed run must keep to reproduce the uninterrupted one; and how a stage's run(cfg)
+says it could not finish (Stopped)."""
 
 from __future__ import annotations
 
 import csv
 from pathlib import Path
+
+
+class Stopped(Exception):
+    """A stage's run(cfg) that could not finish, what it had kept still kept; `status` is the exit status its
+    command reports. Each stage raises its own subclass (RecordStopped, SegmentStopped, EvalStopped,
+    FilmStopped), saying which statuses it uses."""
+
+    def __init__(self, message: str, status: int):
+        super().__init__(message)
+        self.status = status
 
 
 def restore_threads(threads: int | None, log) -> None:

@@ -51,8 +51,13 @@ PRETRAINED = Path(__file__).resolve().parents[2] / "pretrained"
 
 
 def main(argv=None) -> int:
+    from ..runs import Stopped
+
     try:
         return _run(argv)
+    except Stopped as exc:  # a stage that could not finish (its own subclass), what it kept kept
+        print(f"last-demo: {exc}", file=sys.stderr)
+        return exc.status
     except KeyboardInterrupt:  # every stage has stopped its nodes and kept its work by then
         from ..nodes.processes import interrupted_status
 
@@ -81,18 +86,14 @@ def _run(argv=None) -> int:
         return 2
 
     print(f"== 1. demonstrations ({len(levels)} levels x {args.episodes}) ==")
-    from ..nodes.recording import SETTINGS, RecordConfig, RecordStopped, run as record, summary
+    from ..nodes.recording import SETTINGS, RecordConfig, run as record, summary
 
     if any(bags.rglob("*.mcap")) and not (bags / SETTINGS).is_file():  # a demo from before record.json
         print(f"reusing the recording in {bags} (delete it to record anew)")
         print(summary(bags, 0.0, [])[0].split("\nspeed")[0])
     else:  # a new recording, or the rest of one a stop cut short (nothing more if it is whole)
-        try:
-            done = record(RecordConfig(levels=list(levels), episodes=args.episodes, workers=args.workers, out=str(bags),
-                                       seed_start=TRAIN_SEED_START))
-        except RecordStopped as exc:
-            print(f"last-demo: {exc}", file=sys.stderr)
-            return exc.status
+        done = record(RecordConfig(levels=list(levels), episodes=args.episodes, workers=args.workers, out=str(bags),
+                                   seed_start=TRAIN_SEED_START))
         print(done.lines())
         if done.status:  # 130: interrupted, said as it stopped
             if done.status != 130:
@@ -102,13 +103,9 @@ def _run(argv=None) -> int:
 
     print("\n== 2. initial segmentation (rules) ==")
     from ..segment.config import SegmentConfig
-    from ..data.segmenting import SegmentStopped, run as segment_bags
+    from ..data.segmenting import run as segment_bags
 
-    try:
-        print(segment_bags(SegmentConfig(bags=[str(bags)])).lines())
-    except SegmentStopped as exc:
-        print(f"last-demo: {exc}", file=sys.stderr)
-        return exc.status
+    print(segment_bags(SegmentConfig(bags=[str(bags)])).lines())
     from ..data import load_trajectories
     from ..plots import plot_segments, segment_rows
 
@@ -144,19 +141,15 @@ def _run(argv=None) -> int:
     films = []
     if "pretrained-last" in evaluated:
         from ..evaluate.config import VideoConfig
-        from ..evaluate.video import FilmStopped, run as make_films
+        from ..evaluate.video import run as make_films
 
         folder = args.out / "videos"  # removed with the evaluation it films
         if not any(folder.glob("*.mp4")):
             # its first success and its first failure, each said as such (never one chosen by outcome silently)
-            try:
-                print(make_films(VideoConfig(bags=[str(args.out / "eval" / "bags" / "pretrained-last")],
-                                             first_of=["success", "failure"], max_steps=args.eval_max_steps,
-                                             out=folder, checkpoint=str(evaluated["pretrained-last"])),
-                                 progress=False).lines())
-            except FilmStopped as exc:
-                print(f"last-demo: {exc}", file=sys.stderr)
-                return exc.status
+            print(make_films(VideoConfig(bags=[str(args.out / "eval" / "bags" / "pretrained-last")],
+                                         first_of=["success", "failure"], max_steps=args.eval_max_steps,
+                                         out=folder, checkpoint=str(evaluated["pretrained-last"])),
+                             progress=False).lines())
         films = sorted(folder.glob("*.mp4"))
 
     print("\n== summary ==")
@@ -219,7 +212,7 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
     if same and stored.stat().st_mtime > newest:
         print(f"reusing the evaluation in {out} (delete it to evaluate anew)")
     else:
-        from ..evaluate.zero_shot import EvalStopped, run as zero_shot
+        from ..evaluate.zero_shot import run as zero_shot
 
         shutil.rmtree(out, ignore_errors=True)  # derived from the checkpoints, which are newer
         shutil.rmtree(out.parent / "videos", ignore_errors=True)  # filmed from its bags
@@ -230,11 +223,7 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
         except ValueError as exc:
             print(f"last-demo: {exc}", file=sys.stderr)
             return 2, ""
-        try:
-            result = zero_shot(cfg, progress=False)
-        except EvalStopped as exc:
-            print(f"last-demo: {exc}", file=sys.stderr)
-            return exc.status, ""
+        result = zero_shot(cfg, progress=False)
         print(result.lines())
         if result.status:
             print(f"last-demo: {result.warning() or 'episodes missing (see the logs)'}", file=sys.stderr)

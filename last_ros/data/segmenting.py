@@ -10,16 +10,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..progress import Progress
+from ..runs import Stopped
 from ..segment.config import SegmentConfig
 from ..segment.segmenter import Segmenter, Summary
 
 
-class SegmentStopped(Exception):
+class SegmentStopped(Stopped):
     """A run that stopped early with everything it stored kept; `status` is last-segment's exit status."""
-
-    def __init__(self, message: str, status: int):
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass

@@ -18,6 +18,7 @@ import numpy as np
 from ..data.trajectory import Provenance, Trajectory
 from ..envs import ACTION_NAMES
 from ..envs.babyai import Episode
+from ..runs import Stopped
 from .config import VideoConfig
 
 LINE = 17  # pixels per caption line; the band above the grid holds the mission (up to 2 lines) and 2 more
@@ -212,13 +213,9 @@ def video_name(traj: Trajectory, suffix: str = ".mp4", episode_id: bool = True) 
     return f"{level}_seed{traj.provenance.seed}{ep}_{outcome}{suffix}"
 
 
-class FilmStopped(Exception):
+class FilmStopped(Stopped):
     """Films that could not be made: bags or a checkpoint that cannot be read, episodes asked for that are not
     there (status 2), a bag that does not replay (1). The videos written before it stay."""
-
-    def __init__(self, message: str, status: int):
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass

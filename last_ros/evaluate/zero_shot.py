@@ -11,16 +11,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..progress import Progress
+from ..runs import Stopped
 from .config import EvalConfig
 
 
-class EvalStopped(Exception):
+class EvalStopped(Stopped):
     """An evaluation that could not finish: a bad checkpoint (status 2), the graph failing or a bag that does
     not replay (1). What was recorded is kept; no table is written."""
-
-    def __init__(self, message: str, status: int):
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass

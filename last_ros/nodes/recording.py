@@ -28,6 +28,7 @@ from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS, TRAIN_SEED
 from ..options import differences, option
 from ..outputs import hold
 from ..progress import Progress
+from ..runs import Stopped
 
 
 @dataclass
@@ -169,13 +170,9 @@ def resume_plan(out: Path, levels, episodes, workers, seed_start, expert_budget)
     return plan, sum(map(len, recorded.values())), grown
 
 
-class RecordStopped(Exception):
+class RecordStopped(Stopped):
     """A recording that could not start: its folder held by another sitting, or holding a recording this
     one cannot resume (status 2). Nothing recorded is touched."""
-
-    def __init__(self, message: str, status: int):
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass
