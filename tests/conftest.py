@@ -83,10 +83,11 @@ def pytest_runtest_protocol(item, nextitem):
         os.environ.pop(OUTSIDE_ROS_TIER, None)
 
 
-def wait_for(condition, timeout: float, what: str, interval: float = 0.02, team: dict | None = None):
-    """Poll `condition` until it is truthy; fail the test naming `what` after `timeout` s. With a `team`
-    (name -> NodeProcess) a member that exits first fails it at once, and either failure shows each
-    member's last lines: a timeout on a loaded CI machine must say where the graph stood."""
+def wait_for(condition, timeout: float, what, interval: float = 0.02, team: dict | None = None):
+    """Poll `condition` until it is truthy; fail the test naming `what` (a string, or a function that says
+    where things stood at the failure) after `timeout` s. With a `team` (name -> NodeProcess) a member that
+    exits first fails it at once, and either failure shows each member's last lines: a timeout on a loaded
+    CI machine must say where the graph stood."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = condition()
@@ -94,10 +95,11 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.02, team:
             return value
         dead = [p for p in (team or {}).values() if p.poll() is not None]
         if dead:
-            raise AssertionError(f"{dead[0].name} exited with status {dead[0].poll()} while waiting for {what}"
-                                 + team_tail(team))
+            raise AssertionError(f"{dead[0].name} exited with status {dead[0].poll()} while waiting for "
+                                 f"{what() if callable(what) else what}" + team_tail(team))
         time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}" + team_tail(team or {}))
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what() if callable(what) else what}"
+                         + team_tail(team or {}))
 
 
 def team_tail(team: dict, lines: int = 6) -> str:

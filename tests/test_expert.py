@@ -67,16 +67,19 @@ def test_subgoals_name_objects():
 
 
 def _record(out, hog: bool):
-    """last-record on two levels with a budget that some seeds overrun, optionally beside a CPU hog
-    (twice as many busy processes as cores): (its stdout, the bags read back)."""
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2 * (os.cpu_count() or 1))] \
-        if hog else []
+    """last-record on two levels with a budget that some seeds overrun, optionally loaded: it and its nodes
+    kept to one core, which a busy process shares (half of a core at most, and the suite's other tests
+    besides; a hog per core beside an unpinned recording cost the suite as much again): (its stdout, the
+    bags read back)."""
+    core = {min(os.sched_getaffinity(0))}
+    pin = (lambda: os.sched_setaffinity(0, core)) if hog else None
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=pin)] if hog else []
     try:
         # Budget 25,000 cells: BossLevel seed 1000001 (24,350) is kept and 1000004 (40,772) skipped, on
         # UnlockToUnlock the hanging seeds 1000001, 3, 5 and 6; a wall-clock budget would flip the near ones.
         r = subprocess.run(["last-record", "--levels", "BabyAI-BossLevel-v0,BabyAI-UnlockToUnlock-v0",
                             "--episodes", "5", "--expert-budget", "25000", "--out", str(out), "--no-progress"],
-                           capture_output=True, text=True, timeout=300)
+                           capture_output=True, text=True, timeout=300, preexec_fn=pin)
     finally:
         for h in hogs:
             h.kill()

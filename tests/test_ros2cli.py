@@ -145,7 +145,12 @@ def test_the_image_names_its_frame(tmp_path):
                                  "sensor_msgs/msg/Image", "--field", "header.frame_id"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            wait_for(lambda: seen and node.count_subscribers("/img/image") >= 1, 60, "the echo and a first step")
+            def up():  # both, or the failure says which was missing (once: 60 s without either)
+                if echo.poll() is not None:
+                    raise AssertionError(f"ros2 topic echo exited {echo.returncode}: {echo.communicate()}")
+                return seen and node.count_subscribers("/img/image") >= 1
+            wait_for(up, 60, lambda: f"the echo (subscribers of /img/image: {node.count_subscribers('/img/image')}) "
+                     f"and a first step ({len(seen)} observations)", team={"env_bridge": bridge})
             step = 0
             while echo.poll() is None and step < 8:  # each action makes a frame, until the echo has one
                 act.publish(Action(episode_id=0, step=step, run_id="i1", action=0))
