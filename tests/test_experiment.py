@@ -69,6 +69,9 @@ def test_quick_experiment_reports_and_reruns_only_what_changed(tmp_path):
     # names hold a "."; they once shared "last-lam0.log")
     assert all(p.read_text().startswith("== ") for p in root.glob("train/*/train.log"))
     assert len(list(root.glob("val-*/*.log"))) == 3 and len(list(root.glob("eval-*/*.log"))) == 3
+    # validation is read for its tables: no pictures there, the evaluations' own as last-eval draws them
+    assert not list(root.glob("val-*/*/*.png")) and len(list(root.glob("eval-*/*/success.png"))) == 3
+    assert all((p.parent / "table.md").is_file() for p in root.glob("val-*/*/episodes.jsonl"))
     tau = [float(r["tau"]) for r in csv.DictReader(open(next(root.glob("train/last-lam0.1-tau-final0.5-s0-*"))
                                                             / "metrics.csv"))]
     assert tau == [1.0, 0.5]  # annealed from --tau to --tau-final over the epochs

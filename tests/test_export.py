@@ -44,7 +44,7 @@ def test_export_names_the_skills_of_a_checkpoint_trained_before_names_were_store
                                                                                     capsys):
     """The skill library's names live in the checkpoint (last-train stores them, issue 40 point 6); one
     trained without them is said to be unnamed, and named from --demos, the demonstrations it trained on."""
-    from last_ros.evaluate.library import skill_labels, skill_library
+    from last_ros.tvi.library import skill_labels, skill_library
 
     plain, named = tmp_path / "plain.pt", tmp_path / "named.pt"
     assert export([str(checkpoints["last"]), str(plain)]) == 0

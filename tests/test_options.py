@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT, cli
-from last_ros.cli.demo import DemoConfig
+from last_ros.experiment.config import DemoConfig
 from last_ros.evaluate.config import EvalConfig, ExportConfig, SkillsConfig, VideoConfig
 from last_ros.experiment.config import ExperimentConfig
 from last_ros.experiment.plan import Plan, digest
-from last_ros.nodes.recording import RecordConfig
+from last_ros.nodes.config import RecordConfig
 from last_ros.options import RunFlags, add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.config import RLConfig
 from last_ros.rl.report import ReportConfig

@@ -16,7 +16,7 @@ from last_ros.agent import Checkpoint
 from last_ros.envs import Episode
 from last_ros.envs.events import EventWatch, event_kind
 from last_ros.envs.expert import Expert
-from last_ros.evaluate.library import q_decoded
+from last_ros.tvi.library import q_decoded
 from last_ros.evaluate.oracle import Oracle, planning_bot
 from last_ros.evaluate.steer import (ReplayMismatch, Rollout, Start, demo_macros, forced_rollouts, horizon_for, nmi,
                                      start_states, summarise)

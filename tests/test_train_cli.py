@@ -48,7 +48,7 @@ def test_last_train_writes_checkpoint_logs_and_pictures(segmented, tmp_path):
     assert state["epoch"] == 3 and state["kept_skills"] and state["vocab"]["strings"]
     assert state["provenance"]["segmentation"] == "rules" and state["provenance"]["train_episodes"]
     # each kept skill named in the checkpoint (captions need no training data: issue 40, point 6)
-    from last_ros.evaluate.library import skill_labels, skill_library
+    from last_ros.tvi.library import skill_labels, skill_library
 
     assert state["skill_labels"] == skill_labels(skill_library(out, [segmented])) and \
         sorted(state["skill_labels"]) == sorted(state["kept_skills"])
@@ -308,7 +308,7 @@ def test_the_papers_model_size_trains_and_its_checkpoint_runs(segmented, tmp_pat
 def test_a_skill_library_reads_the_segmentation_its_run_trained_with(segmented, tmp_path):
     """last-expert-subgoals trains q on the expert's subgoals: its library decodes under them (under the
     LLM's pieces q would read boundaries and g it never saw), and says so."""
-    from last_ros.evaluate.library import library_markdown, skill_library
+    from last_ros.tvi.library import library_markdown, skill_library
 
     out = tmp_path / "run"
     r = cli("last-train", segmented, "--out", out, "--method", "last-expert-subgoals", *FAST[2:], "--epochs", "1")

@@ -268,7 +268,7 @@ class Checkpoint:
         # Skills kept after pruning (Sec. 4.3); a checkpoint saved before training ended has none yet: all K.
         self.kept = sorted(int(k) for k in state.get("kept_skills", {})) if self.method.skills else []
         self.epoch = int(state.get("epoch", 0))
-        # each kept skill's name (evaluate.library.label_checkpoint, at training): none in older files
+        # each kept skill's name (tvi.library.label_checkpoint, at training): none in older files
         self.labels = {int(k): str(v) for k, v in state.get("skill_labels", {}).items()}
         self.name = state.get("config", {}).get("method", self.method.name)
         self.device = device

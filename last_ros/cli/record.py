@@ -19,11 +19,9 @@ import argparse
 import sys
 
 from ..envs.levels import EVAL_LEVELS, EXCLUDED_LEVELS, TRAIN_LEVELS
-from ..nodes.recording import RecordConfig, RecordStopped, run
+from ..nodes.config import DEMO_EPISODES, DEMO_LEVELS, DEMO_WORKERS, RecordConfig
+from ..nodes.recording import RecordStopped, run
 from ..options import RunFlags, add_dataclass_options, dataclass_from_args
-
-DEMO_LEVELS = ("BabyAI-GoToLocal-v0", "BabyAI-PickupLoc-v0", "BabyAI-PutNextLocal-v0")
-DEMO_EPISODES, DEMO_WORKERS = 20, 1  # last-demo's recording, which --demo makes
 
 
 def parse_args(argv=None):

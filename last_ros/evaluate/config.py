@@ -42,6 +42,8 @@ class EvalConfig:
     render: bool = option(False, "graph mode: the bridges publish each step's frame on <namespace>/w<i>/image")
     videos: int = option(0, "videos of this many episodes per level and checkpoint into --out/videos: the "
                             "lowest seeds, successes and failures as they come (never chosen by outcome)")
+    pictures: bool = option(True, "success.png and each checkpoint's episode and skill-transition pictures (the "
+                                  "tables and episodes.jsonl are written either way)")
     out: Path = option(Path("runs/eval"), "folder for the results (new or empty)")
 
     @property

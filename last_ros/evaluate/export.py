@@ -34,7 +34,7 @@ def run(cfg: ExportConfig) -> Exported:
     cfg.demos where it holds no names. CheckpointError, ValueError or OSError (a full disk) say what failed;
     nothing is written then."""
     from ..models.checkpoint import checkpoint_file, load_checkpoint, save_checkpoint, weights_only
-    from .library import LABELS, with_labels
+    from ..tvi.library import LABELS, with_labels
 
     cfg.check()
     state = load_checkpoint(cfg.checkpoint)

@@ -15,7 +15,7 @@ import html
 from pathlib import Path
 
 from ..envs import ACTION_NAMES
-from .library import q_segments
+from ..tvi.library import q_segments
 from .video import annotate, replay_frames, write_video
 
 PER_ROW = 4

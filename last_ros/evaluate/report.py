@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..envs.babyai import Episode
 from ..plots import plot_episode, plot_success, plot_transitions
+from ..tvi.library import segments
 from .rollout import EpisodeResult
 
 # Table 1 of the paper (zero-shot success %, BabyAI).
@@ -141,12 +142,6 @@ def transitions(results: list[EpisodeResult]) -> Counter:
     return counts
 
 
-def segments(skills: list[int], betas: list[int]) -> list[tuple[int, int, int]]:
-    """(start, end, skill) of each stretch under one choice of p (a new one at every beta_t = 1)."""
-    starts = [t for t, b in enumerate(betas) if b or t == 0] + [len(skills)]
-    return [(s, e, skills[s]) for s, e in zip(starts, starts[1:])]
-
-
 def episode_picture(result: EpisodeResult, path: Path, max_steps: int | None = None) -> Path:
     """The whole episode's skill segments over time (a new one at every beta_t = 1), and a frame wherever
     the skill changes (the first step only, for a method without skills), replayed in the simulator from
@@ -180,14 +175,16 @@ def pick_episode(results: list[EpisodeResult]) -> EpisodeResult:
 
 
 def write_report(results: list[EpisodeResult], levels: list[str], out: Path, note: str = "",
-                 max_steps: int | None = None) -> dict:
-    """table.md, table.csv, episodes.jsonl, success.png and, per method with skills, episode_<m>.png
-    and transitions_<m>.png. Returns the rows and the paths."""
+                 max_steps: int | None = None, pictures: bool = True) -> dict:
+    """table.md, table.csv, episodes.jsonl and, with `pictures`, success.png and, per method with skills,
+    episode_<m>.png and transitions_<m>.png. Returns the rows and the paths."""
     out.mkdir(parents=True, exist_ok=True)
     rows = summarise(results, levels)
     (out / "table.md").write_text(markdown_table(rows, levels, note) + "\n")
-    paths = [out / "table.md", write_table_csv(rows, levels, out / "table.csv"), write_jsonl(results, out / "episodes.jsonl"),
-             plot_success(rows, levels, out / "success.png")]
+    paths = [out / "table.md", write_table_csv(rows, levels, out / "table.csv"), write_jsonl(results, out / "episodes.jsonl")]
+    if not pictures:
+        return {"rows": rows, "paths": paths}
+    paths.append(plot_success(rows, levels, out / "success.png"))
     for method in dict.fromkeys(r.method for r in results):
         mine = [r for r in results if r.method == method]
         safe = file_name(method)

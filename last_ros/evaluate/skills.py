@@ -32,7 +32,7 @@ from ..plots import plot_skill_events
 from ..progress import Progress
 from .config import SkillsConfig
 from .gallery import PER_ROW, demo_segments, write_gallery
-from .library import q_decoded
+from ..tvi.library import q_decoded
 from .oracle import Oracle, OracleEpisode
 from .report import plain_table, write_report
 from .results import paired_table

@@ -38,7 +38,7 @@ import torch
 
 from ..envs import Episode
 from ..envs.events import EventWatch, event_kind
-from .library import q_segments
+from ..tvi.library import q_segments
 from .video import ReplayMismatch
 
 STEERABLE_NMI = 0.1  # below this, a skill's identity says little about the event it leads to

@@ -241,7 +241,7 @@ def run(cfg: VideoConfig, progress: bool = True) -> Filmed:
     from ..data import BagError, find_bags, load_trajectories
     from ..models.checkpoint import CheckpointError, load_checkpoint
     from ..progress import Progress
-    from .library import LABELS, skill_labels, skill_library
+    from ..tvi.library import LABELS, skill_labels, skill_library
 
     wanted, outcomes, notes = set(cfg.episodes), cfg.outcomes, []
     try:

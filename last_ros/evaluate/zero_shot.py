@@ -165,7 +165,7 @@ def evaluate(ckpts, labels, levels, seeds, cfg: EvalConfig, progress: bool = Tru
     lasting = f", each skill held at least {cfg.min_skill_steps} steps" if cfg.min_skill_steps > 1 else ""
     note = (f"{'Sampled' if cfg.sample else 'Greedy'}, {mode}, {cap}{lasting}; seeds: each level's own evaluation "
             f"block{first} (envs/levels.py eval_seeds).")
-    report = write_report(results, levels, cfg.out, note, cfg.max_steps or None)
+    report = write_report(results, levels, cfg.out, note, cfg.max_steps or None, cfg.pictures)
     if cfg.videos:
         from .video import ReplayMismatch
 

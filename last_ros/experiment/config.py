@@ -1,5 +1,6 @@
 """The experiment's settings: ExperimentConfig (last-experiment's options) with check() and resolved(), the
-methods and validation levels it chooses among, and --quick's smoke settings."""
+methods and validation levels it chooses among, and --quick's smoke settings; and DemoConfig, last-demo's
+(the pipeline on a small default, demo.py)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 from ..models import methods as methods_
 from ..models.transformers import ModelConfig
+from ..nodes.config import DEMO_EPISODES, DEMO_LEVELS, DEMO_WORKERS
 from ..options import option
 from ..tvi.config import TrainConfig
 
@@ -125,3 +127,26 @@ def parse_study(text: str) -> tuple[str, object]:
         return key, type(fields[key])(raw)
     except ValueError:
         raise ValueError(f"--studies {text!r}: {raw!r} is not a {type(fields[key]).__name__}") from None
+
+
+@dataclass
+class DemoConfig:
+    out: Path = option(Path("runs/demo"), "folder of every stage's output (reused by the next run)")
+    levels: list[str] = option(list(DEMO_LEVELS), "training levels")
+    episodes: int = option(DEMO_EPISODES, "demonstrations per level")
+    workers: int = option(DEMO_WORKERS, "bridge+recorder pairs side by side")
+    epochs: int = option(20, "training epochs")
+    lam: float = option(1e-4, "LAST's lambda here: on 60 demonstrations the paper's 0.1, and 0.01, merge every piece "
+                              "into one skill; 1e-4 keeps 2-3 (seeds 0-2)", flag="--lambda")
+    eval_episodes: int = option(5, "evaluation episodes per level")
+    eval_max_steps: int = option(128, "step limit of an evaluation episode (0: each level's own, up to 2,880)")
+    pretrained: bool = option(True, "evaluate pretrained/'s LAST and BC beside the demo's own, and film the LAST's "
+                                    "first success and first failure")
+
+    def check(self) -> None:
+        """ValueError naming a level that is not one, before anything is started or written. (Whether --out
+        can be reused is the run's to say: it reads what the folder holds.)"""
+        from ..envs.babyai import check_levels
+
+        check_levels(self.levels)
+

@@ -63,7 +63,8 @@ class Experiment:
     # -- 1. record ---------------------------------------------------------------------------------------
     def record(self) -> None:
         from ..envs.levels import TRAIN_SEED_START
-        from ..nodes.recording import RecordConfig, RecordStopped, run as record
+        from ..nodes.config import RecordConfig
+        from ..nodes.recording import RecordStopped, run as record
 
         for i, chunk in enumerate(self.plan.chunks):
             part = self.plan.demos / f"part{i}"

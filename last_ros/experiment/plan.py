@@ -148,7 +148,9 @@ class Plan:
         cfg = self.cfg
         ec = EvalConfig(checkpoints=[str(run.folder / f"checkpoint_e{e}.pt") for e in epochs], in_process=True,
                         out=self.evaluation(kind, run, epochs), labels=[f"e{e}" for e in epochs], device=cfg.device,
-                        **({"levels": cfg.val_levels, "episodes": cfg.val_episodes, "max_steps": cfg.val_max_steps}
+                        # validation is read for its table alone: no pictures (a second of CPU each, many jobs)
+                        **({"levels": cfg.val_levels, "episodes": cfg.val_episodes, "max_steps": cfg.val_max_steps,
+                            "pictures": False}
                            if kind == "val" else {"episodes": cfg.eval_episodes, "max_steps": cfg.eval_max_steps}))
         return [sys.executable, "-m", "last_ros.cli.eval", *to_argv(ec), *to_argv(RunFlags(progress=False))]
 

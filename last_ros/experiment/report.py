@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..envs.levels import EVAL_LEVELS
-from ..evaluate.library import library_markdown, library_picture, skill_library
+from ..tvi.library import library_markdown, library_picture, skill_library
 from ..evaluate.report import read_jsonl, short
 from ..evaluate.results import cell, from_rows, paired_difference, summarise, table1
 from ..models.checkpoint import load_checkpoint

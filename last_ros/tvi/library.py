@@ -23,9 +23,8 @@ from ..agent import Checkpoint
 from ..data import load_trajectories
 from ..envs import ACTION_NAMES
 from ..plots import kind, plot_skill_actions
-from .report import segments
-from ..tvi.data import Vocabulary, collate, episodes
-from ..tvi.metrics import q_skills
+from .data import Vocabulary, collate, episodes
+from .metrics import q_skills
 
 
 def q_decoded(ckpt: Checkpoint, bags, segmentation: str | None = None, max_episodes: int = 0):
@@ -52,6 +51,12 @@ def q_decoded(ckpt: Checkpoint, bags, segmentation: str | None = None, max_episo
             _, k = q_skills(ckpt.models, collate(chunk, table, ckpt.device), ckpt.method)
             skills += [k[j, :len(e)].tolist() for j, e in enumerate(chunk)]
     return trajs, skills, segmentation
+
+
+def segments(skills: list[int], betas: list[int]) -> list[tuple[int, int, int]]:
+    """(start, end, skill) of each stretch under one choice of p (a new one at every beta_t = 1)."""
+    starts = [t for t, b in enumerate(betas) if b or t == 0] + [len(skills)]
+    return [(s, e, skills[s]) for s, e in zip(starts, starts[1:])]
 
 
 def q_segments(ks: list[int]) -> list[tuple[int, int, int]]:
