@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
-from pathlib import Path
 
 
 def main(argv=None) -> int:
@@ -22,7 +20,7 @@ def main(argv=None) -> int:
     stop_on_signals()  # SIGTERM and SIGHUP end it as Ctrl-C does, its nodes stopped, from here on
 
     from ..rl.config import RLConfig
-    from ..rl.loop import train_rl
+    from ..rl.loop import RLStopped, interrupted, run
 
     ap = argparse.ArgumentParser(prog="last-rl", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
@@ -31,27 +29,20 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cfg = dataclass_from_args(RLConfig, args)
     from ..envs.babyai import UnknownLevelError
-    from ..models.checkpoint import CheckpointError
 
     try:
         cfg.check()
     except (UnknownLevelError, ValueError) as exc:
         ap.error(str(exc))
     try:
-        result = train_rl(cfg, progress=dataclass_from_args(RunFlags, args).progress)
-    except (CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
+        done = run(cfg, progress=dataclass_from_args(RunFlags, args).progress)
+    except RLStopped as exc:
         print(f"last-rl: {exc}", file=sys.stderr)
-        return 2
+        return exc.status
     except KeyboardInterrupt:  # its nodes, if any, are stopped by then
-        state = Path(cfg.out) / "rl_state.pt"
-        when = "at each evaluation" + (f" and every {cfg.save_every} steps" if cfg.save_every else "")
-        kept = (f"{state}, written at {time.strftime('%H:%M:%S', time.localtime(state.stat().st_mtime))} (it is "
-                f"saved {when}), is kept" if state.exists() else f"nothing was saved yet (the state is written {when})")
-        print(f"\nlast-rl: interrupted; {kept}; the same command resumes from it", file=sys.stderr)
+        print(f"\nlast-rl: interrupted; {interrupted(cfg)}; the same command resumes from it", file=sys.stderr)
         return 130
-    first, last = result["curve"][0], result["curve"][-1]
-    print(f"\n{cfg.level}: held-out success {first['success']:.1%} at 0 steps, {last['success']:.1%} after "
-          f"{last['steps']} steps ({last['updates']} updates); policy {result['checkpoint']}")
+    print(done.lines())
     return 0
 
 

@@ -29,15 +29,13 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    ap, args = parse_args(argv)
+    _, args = parse_args(argv)
     from ..models.methods import METHODS
 
     if args.list_methods:
         for m in METHODS.values():
             print(f"{m.name:<30} {m.to_dict()}")
         return 0
-    if not args.bags:
-        ap.error("give at least one bag folder")
     from ..options import dataclass_from_args
     from ..tvi.config import TrainConfig, TrainRunFlags
     from ..tvi.training import TrainStopped, interrupted, run

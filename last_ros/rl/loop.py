@@ -30,7 +30,7 @@ import math
 import os
 import time
 import uuid
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -45,10 +45,47 @@ from ..options import differences
 from ..outputs import hold
 from ..plots import plot_rl_curves
 from ..progress import Progress
-from ..runs import restore_threads, tensorboard, write_csv
+from ..runs import Stopped, restore_threads, tensorboard, write_csv
 from .config import RLConfig, resolved_tune
 from .replay import episode_record
 from .sac import ActionChoice, HighLevelSAC, UniformChoice
+
+
+class RLStopped(Stopped):
+    """A run that could not start or go on (a bad checkpoint, settings its --out was not made with, a full
+    disk): status 2, the state saved before kept."""
+
+
+@dataclass
+class RLResult:
+    level: str
+    curve: list[dict]  # one row per held-out evaluation: steps, updates, success, return, length
+    train: list[dict]  # one row per round of collected episodes
+    checkpoint: str  # pi_psi, a checkpoint skill_node runs as it is
+
+    def lines(self) -> str:
+        """The closing line last-rl prints."""
+        first, last = self.curve[0], self.curve[-1]
+        return (f"\n{self.level}: held-out success {first['success']:.1%} at 0 steps, {last['success']:.1%} after "
+                f"{last['steps']} steps ({last['updates']} updates); policy {self.checkpoint}")
+
+
+def run(cfg: RLConfig, progress: bool = True) -> RLResult:
+    """last-rl after parsing: train_rl on the task, its failures as RLStopped in one line; KeyboardInterrupt
+    comes through with the last saved state kept (interrupted() says when it was written)."""
+    try:
+        result = train_rl(cfg, progress=progress)
+    except (CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
+        raise RLStopped(str(exc), 2) from None
+    return RLResult(cfg.level, result["curve"], result["train"], result["checkpoint"])
+
+
+def interrupted(cfg: RLConfig) -> str:
+    """What an interrupted run kept: rl_state.pt as last written, or nothing yet."""
+    state = Path(cfg.out) / "rl_state.pt"
+    when = "at each evaluation" + (f" and every {cfg.save_every} steps" if cfg.save_every else "")
+    return (f"{state}, written at {time.strftime('%H:%M:%S', time.localtime(state.stat().st_mtime))} (it is saved "
+            f"{when}), is kept" if state.exists() else f"nothing was saved yet (the state is written {when})")
 
 
 def train_rl(cfg: RLConfig, log=print, make_env=None, progress: bool = True) -> dict:

@@ -51,6 +51,8 @@ class TrainConfig:
 
     def check(self) -> None:
         """ValueError naming the first setting that cannot work (as its command-line flag)."""
+        if not self.bags:
+            raise ValueError("give at least one bag folder")
         flag = lambda name: flag_of(TrainConfig.__dataclass_fields__[name])  # noqa: E731
         rules = [(n, lambda v: v >= 1, "must be >= 1") for n in ("epochs", "batch_size", "K", "eval_episodes")]
         rules += [(n, lambda v: v >= 0, "must be >= 0") for n in ("max_episodes", "lam", "kl_weight", "tau_final")]
