@@ -17,7 +17,7 @@ from last_ros.experiment.plan import Plan, digest
 from last_ros.nodes.config import RecordConfig
 from last_ros.options import RunFlags, add_dataclass_options, dataclass_from_args, to_argv
 from last_ros.rl.config import RLConfig
-from last_ros.rl.report import ReportConfig
+from last_ros.rl.config import ReportConfig
 from last_ros.segment.llm import LLMConfig
 from last_ros.tvi.config import TrainConfig
 

@@ -18,7 +18,8 @@ import argparse
 import sys
 
 from ..options import add_dataclass_options, dataclass_from_args
-from ..rl.report import ReportConfig, run
+from ..rl.config import ReportConfig
+from ..rl.report import run
 
 
 def main(argv=None) -> int:

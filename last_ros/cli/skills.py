@@ -50,19 +50,7 @@ def main(argv=None) -> int:
     except (CheckpointError, ValueError) as exc:
         print(f"last-skills: {exc}", file=sys.stderr)
         return 2
-    s = result.steer
-    print(f"\nsteerability  {s['verdict']}")
-    print(f"              NMI(skill; event kind) {s['nmi_kind']:.3f}; the choice changes the event kind at "
-          f"{s['differs_kind']:.0%} of {s['starts']} start states (H = {s['horizon']}, {s['seconds']:.0f} s)")
-    print(f"              the pose it leaves the agent in (place, heading, what it holds) at {s['differs_pose']:.0%}")
-    for r in s["skills"]:
-        print(f"  skill {r['skill']:>3}: {r['dominant']} {r['dominant_share']:.0%}, no event {r['none_share']:.0%}")
-    if result.oracle_table:
-        print("\n" + result.oracle_table + "\n\n" + result.paired)
-        blind = sum(v["blind"] for v in result.oracle_stats.values())
-        decisions = sum(v["decisions"] for v in result.oracle_stats.values())
-        print(f"\noracle        {decisions} decisions, {blind} without a bot's plan (the skill in force kept)")
-    print(f"written       {', '.join(str(p) for p in result.paths[:3])} and {len(result.paths) - 3} more in {cfg.out}")
+    print(result.lines())
     return 0
 
 

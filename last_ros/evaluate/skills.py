@@ -47,6 +47,26 @@ class SkillsResult:
     paired: str = ""  # the oracle against p (and the baseline) on the same episodes
     oracle_stats: dict = field(default_factory=dict)  # per level: decisions and how each was settled
     paths: list[Path] = field(default_factory=list)
+    out: Path = Path(".")
+
+    def lines(self) -> str:
+        """The closing summary last-skills prints: the verdict, each skill's event, the oracle's table."""
+        s = self.steer
+        lines = ["", f"steerability  {s['verdict']}",
+                 f"              NMI(skill; event kind) {s['nmi_kind']:.3f}; the choice changes the event kind at "
+                 f"{s['differs_kind']:.0%} of {s['starts']} start states (H = {s['horizon']}, {s['seconds']:.0f} s)",
+                 f"              the pose it leaves the agent in (place, heading, what it holds) at "
+                 f"{s['differs_pose']:.0%}"]
+        lines += [f"  skill {r['skill']:>3}: {r['dominant']} {r['dominant_share']:.0%}, no event {r['none_share']:.0%}"
+                  for r in s["skills"]]
+        if self.oracle_table:
+            blind = sum(v["blind"] for v in self.oracle_stats.values())
+            decisions = sum(v["decisions"] for v in self.oracle_stats.values())
+            lines += ["", self.oracle_table, "", self.paired, "",
+                      f"oracle        {decisions} decisions, {blind} without a bot's plan (the skill in force kept)"]
+        lines.append(f"written       {', '.join(str(p) for p in self.paths[:3])} and {len(self.paths) - 3} more in "
+                     f"{self.out}")
+        return "\n".join(lines)
 
 
 def run(cfg: SkillsConfig, progress: bool = True, say=print) -> SkillsResult:
@@ -84,7 +104,7 @@ def run(cfg: SkillsConfig, progress: bool = True, say=print) -> SkillsResult:
     (cfg.out / "steer.json").write_text(json.dumps(summary, indent=1) + "\n")
     (cfg.out / "steer.md").write_text(steer_markdown(summary, name) + "\n")
     result = SkillsResult(summary, paths=[cfg.out / "steer.md", cfg.out / "steer.json",
-                                          plot_skill_events(summary, cfg.out / "skill_events.png")])
+                                          plot_skill_events(summary, cfg.out / "skill_events.png")], out=cfg.out)
     if cfg.gallery:
         segments = {k: demo_segments(trajs, decoded, k) for k in ckpt.kept}
         filmed = {k: [r for r in rollouts if r.skill == k and r.frames is not None] for k in ckpt.kept}

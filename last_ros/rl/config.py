@@ -1,5 +1,5 @@
 """last-rl's settings (step 4, online hierarchical RL): RLConfig, whose check() holds all of their validation,
-and what --tune auto resolves to."""
+and what --tune auto resolves to; and last-rl-report's, ReportConfig (report.py compares the runs)."""
 
 from __future__ import annotations
 
@@ -113,3 +113,22 @@ def resolved_tune(cfg: RLConfig) -> str:
         raise ValueError(f"--update-span {cfg.update_span}: spans of episodes are for --tune all; --tune heads "
                          "replays single transitions")
     return tune
+
+
+@dataclass
+class ReportConfig:
+    runs: list[str] = option([], "a method and its runs (globs allowed)", positional=True, required=True,
+                             metavar="NAME=FOLDER[,FOLDER...]")
+    out: str = option("", "folder for report.md and curves.png (none: the tables are printed only)")
+    target: float = option(0.0, "held-out success (%) whose first crossing each seed's steps are counted to; "
+                                "0: the best start among the methods plus 5 points")
+    budget: int = option(0, "environment steps the comparison ends at (0: the shortest run's last evaluation)")
+    title: str = option("", "the picture's title (none: the runs' level)")
+    draws: int = option(2000, "bootstrap draws of the paired change")
+
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot work, before any run is read."""
+        if not self.runs:
+            raise ValueError("give at least one NAME=FOLDER[,FOLDER...]")
+        if self.target < 0 or self.target > 100 or self.budget < 0 or self.draws < 1:
+            raise ValueError("--target is a success in % (0-100), --budget steps >= 0, --draws >= 1")

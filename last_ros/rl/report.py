@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..evaluate.report import short
-from ..options import option
+from .config import ReportConfig
 
 
 def _t95(n: int) -> float:
@@ -79,25 +79,6 @@ def rl_table(curves: dict) -> list[str]:
                            for s in range(n)]) if n else None
         md.append(f"| {m} | " + " | ".join(cells) + f" | {_pct(avg) if avg else ''} |")
     return md
-
-
-@dataclass
-class ReportConfig:
-    runs: list[str] = option([], "a method and its runs (globs allowed)", positional=True, required=True,
-                             metavar="NAME=FOLDER[,FOLDER...]")
-    out: str = option("", "folder for report.md and curves.png (none: the tables are printed only)")
-    target: float = option(0.0, "held-out success (%) whose first crossing each seed's steps are counted to; "
-                                "0: the best start among the methods plus 5 points")
-    budget: int = option(0, "environment steps the comparison ends at (0: the shortest run's last evaluation)")
-    title: str = option("", "the picture's title (none: the runs' level)")
-    draws: int = option(2000, "bootstrap draws of the paired change")
-
-    def check(self) -> None:
-        """ValueError naming the first setting that cannot work, before any run is read."""
-        if not self.runs:
-            raise ValueError("give at least one NAME=FOLDER[,FOLDER...]")
-        if self.target < 0 or self.target > 100 or self.budget < 0 or self.draws < 1:
-            raise ValueError("--target is a success in % (0-100), --budget steps >= 0, --draws >= 1")
 
 
 def runs_of(spec: str) -> tuple[str, list[Path]]:
