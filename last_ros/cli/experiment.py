@@ -37,7 +37,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..experiment.driver import Experiment
+from ..experiment.driver import run
 from ..experiment.config import ExperimentConfig
 from ..options import add_dataclass_options, dataclass_from_args
 
@@ -61,18 +61,17 @@ def main(argv=None) -> int:
         cfg.check()
     except ValueError as exc:
         ap.error(str(exc))
-    exp = None
     try:
-        exp = Experiment(cfg, argv)
-        return exp.status() if cfg.status else exp.main()
+        run(cfg, argv)
     except (RuntimeError, ValueError) as exc:
         print(f"last-experiment: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        stopped = exp.jobs.stop() if exp is not None else []
-        print(f"last-experiment: interrupted{': stopped ' + ', '.join(stopped) if stopped else ''}; the same "
-              "command resumes (finished jobs are kept)", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # the jobs it was running, stopped
+        stopped = ", ".join(map(str, exc.args))
+        print(f"last-experiment: interrupted{': stopped ' + stopped if stopped else ''}; the same command resumes "
+              "(finished jobs are kept)", file=sys.stderr)
         return 130
+    return 0
 
 
 if __name__ == "__main__":

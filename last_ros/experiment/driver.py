@@ -137,7 +137,7 @@ class Experiment:
         self._each("rl", todo, self.plan.rl_argv)
 
     # -- where it stands ---------------------------------------------------------------------------------
-    def status(self) -> int:
+    def status(self) -> None:
         """--status: each stage's jobs, done, running (their lock held by another last-experiment) or to do,
         in the order main() takes them. Runs nothing; what follows validation is listed once it is done."""
         def running(log: Path) -> bool:
@@ -205,10 +205,10 @@ class Experiment:
         if self.timings:
             print(f"time      {wall_time(self.timings) / 60:.0f} min of wall time so far, over "
                   f"{len(self.timings.get('sittings', {}))} sitting(s)")
-        return 0
 
     # -- the whole ---------------------------------------------------------------------------------------
-    def main(self) -> int:
+    def main(self) -> Path:
+        """Every stage in turn; the report written."""
         say(f"experiment in {self.root}: {len(self.plan.levels)} training levels x {self.cfg.demos_per_level}, "
             f"methods {', '.join(self.cfg.methods)}, {self.cfg.epochs} epochs (snapshots "
             f"{', '.join(map(str, self.cfg.snapshots))}), size {self.cfg.size}, device {self.cfg.device}")
@@ -232,11 +232,10 @@ class Experiment:
             say(f"LAST with {variant_text(choice['variant'])} chosen on validation: training its seeds"), self.train(runs)
             self.evaluate("val", [(r, self.cfg.snapshots) for r in runs])
             choice = self.plan.choose(runs)
-        self.table(runs, choice, self.plan.rl_runs(runs, choice))
-        return 0
+        return self.table(runs, choice, self.plan.rl_runs(runs, choice))
 
-    def table(self, runs: list[TrainRun], choice: dict, rl: list[RLRun] = (), pending: list[TrainRun] = ()) -> None:
-        """Evaluate the chosen snapshots, run RL, write the report (`pending`: runs still to come)."""
+    def table(self, runs: list[TrainRun], choice: dict, rl: list[RLRun] = (), pending: list[TrainRun] = ()) -> Path:
+        """Evaluate the chosen snapshots, run RL, write the report (`pending`: runs still to come); its path."""
         self.stage("== 5. evaluate"), self.evaluate("eval", self.plan.chosen(runs, choice))
         if rl:
             self.stage(f"== 6. online RL: {len(rl)} runs"), self.rl(rl)
@@ -246,3 +245,16 @@ class Experiment:
         path = write_results(self.plan, Sitting(self.argv, self.timings), runs, choice, list(rl), list(pending))
         say(f"written {path}" + (f": Table 1 so far, the {len(pending)} runs of LAST's variant study to come"
                                  if pending else ""))
+        return path
+
+
+def run(cfg: ExperimentConfig, argv: list[str]) -> Path | None:
+    """last-experiment after parsing: every stage, each said as it goes, and the report's path; with
+    cfg.status, where each stage stands (None). RuntimeError or ValueError say why a stage could not go on,
+    every finished job kept; on KeyboardInterrupt the running jobs are stopped first, and the interrupt
+    comes through with their names as its args."""
+    exp = Experiment(cfg, argv)
+    try:
+        return exp.status() if cfg.status else exp.main()
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(*exp.jobs.stop()) from None
