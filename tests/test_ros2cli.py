@@ -145,10 +145,10 @@ def test_the_image_names_its_frame(tmp_path):
                                  "sensor_msgs/msg/Image", "--field", "header.frame_id"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            def up():  # both, or the failure says which was missing (once: 60 s without either)
-                if echo.poll() is not None:
+            def up():  # a first step, and the echo listening or done: the reset's frame may be all it needs
+                if echo.poll() not in (None, 0):
                     raise AssertionError(f"ros2 topic echo exited {echo.returncode}: {echo.communicate()}")
-                return seen and node.count_subscribers("/img/image") >= 1
+                return seen and (node.count_subscribers("/img/image") >= 1 or echo.poll() == 0)
             wait_for(up, 60, lambda: f"the echo (subscribers of /img/image: {node.count_subscribers('/img/image')}) "
                      f"and a first step ({len(seen)} observations)", team={"env_bridge": bridge})
             step = 0
