@@ -21,8 +21,9 @@ import dataclasses
 
 def option(default, text: str, **meta):
     """A config field with its help text, and optionally `choices`, `item` (a list's element type), `flag` (its
-    option when not --field-name), `keys` and `names` (a dict of overrides, see above), or `positional` (an
-    argument; with `required`, a list of at least one, and `metavar`)."""
+    option when not --field-name), `keys` and `names` (a dict of overrides, see above), `positional` (an
+    argument; with `required`, a list of at least one, and `metavar`), or `none` ((flag, help): an option
+    that sets the field to None, as --no-cache is the none of --cache's folder)."""
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata={"help": text, **meta})
     return dataclasses.field(default=default, metadata={"help": text, **meta})
@@ -99,6 +100,9 @@ def add_dataclass_options(ap: argparse.ArgumentParser, cls, skip=()) -> None:
             choices = f.metadata.get("choices")
             ap.add_argument(flag, dest=f.name, type=type(default), default=default, choices=choices,
                             metavar=_choices_metavar(choices), help=_with_default(text, str(default)))
+            if "none" in f.metadata:
+                none_flag, none_text = f.metadata["none"]
+                ap.add_argument(none_flag, dest=f.name, action="store_const", const=None, help=_plain(none_text))
 
 
 def dataclass_from_args(cls, args, **extra):
@@ -134,6 +138,8 @@ def to_argv(obj, skip=()) -> list[str]:
                 argv += ["--" + name.replace("_", "-"), str(inner)]
         elif isinstance(value, bool):
             argv.append(flag_of(f) if value else "--no-" + flag_of(f)[2:])
+        elif value is None and "none" in f.metadata:
+            argv.append(f.metadata["none"][0])
         elif isinstance(value, list):
             if any("," in str(x) for x in value):
                 raise ValueError(f"{type(obj).__name__}.{f.name}: {value!r} has a comma in an item")

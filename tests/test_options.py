@@ -39,13 +39,14 @@ def round_trip(cfg, skip=()):
     RecordConfig(levels=["BabyAI-GoTo-v0", "BabyAI-Pickup-v0"], workers=2, expert_budget=10),
     DemoConfig(episodes=2, eval_max_steps=0, out=Path("/tmp/d")),
     LLMConfig(base_url="http://127.0.0.1:9/v1", timeout_s=3.0, cache_dir=Path("/tmp/c")),
+    LLMConfig(cache_dir=None),  # --no-cache, the none of --cache
     ReportConfig(runs=["flat=runs/a,runs/b", "last=runs/last-s*"], target=47.0),
     ExportConfig(checkpoint="runs/train/last", out="pretrained/last.pt", demos=["data/demos", "more"]),
     VideoConfig(bags=["runs/eval/bags/last"], episodes=[0, 3], gif=True),
     SkillsConfig(checkpoint="pretrained/last.pt", demos=["runs/val"], oracle=True),
     RunFlags(progress=False),
-], ids=["train", "train-model", "rl", "experiment", "defaults", "eval", "record", "demo", "llm", "rl-report", "export",
-        "video", "skills", "flags"])
+], ids=["train", "train-model", "rl", "experiment", "defaults", "eval", "record", "demo", "llm", "llm-no-cache",
+        "rl-report", "export", "video", "skills", "flags"])
 def test_options_parse_back_to_the_config(cfg):
     assert round_trip(cfg) == cfg
 

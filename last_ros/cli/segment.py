@@ -27,8 +27,6 @@ def parse_args(argv=None):
     add_dataclass_options(ap, SegmentConfig, skip=("llm",))
     llm = ap.add_argument_group("llm backend (any OpenAI-compatible chat-completions endpoint)")
     add_dataclass_options(llm, LLMConfig)
-    # the "none" of --cache (a folder): not a setting of its own
-    llm.add_argument("--no-cache", action="store_true", help="neither read nor write the reply cache")
     add_dataclass_options(ap, RunFlags)
     return ap, ap.parse_args(argv)
 
@@ -40,7 +38,7 @@ def main(argv=None) -> int:
     from ..data.segmenting import SegmentStopped, run
 
     ap, args = parse_args(argv)
-    llm = dataclass_from_args(LLMConfig, args, **({"cache_dir": None} if args.no_cache else {}))
+    llm = dataclass_from_args(LLMConfig, args)
     cfg = dataclass_from_args(SegmentConfig, args, llm=llm)
     try:
         cfg.check()  # before any bag is read or any request sent

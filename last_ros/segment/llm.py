@@ -74,7 +74,8 @@ class LLMConfig:
     backoff_s: float = option(1.0, "first wait between retries, doubled each retry, with jitter (a Retry-After "
                                    "header wins)", flag="--backoff")
     temperature: float = option(0.0, "sampling temperature")
-    cache_dir: Path = option(DEFAULT_CACHE, "reply cache folder (--no-cache: none)", flag="--cache")
+    cache_dir: Path | None = option(DEFAULT_CACHE, "reply cache folder", flag="--cache",
+                                    none=("--no-cache", "neither read nor write the reply cache"))
     # a segmentation of a 300-step demonstration is a few KiB
     max_reply_bytes: int = option(1 << 18, "replies longer than this are failures, not read on")
     cache_max_mb: float = option(256.0, "cache size bound; the oldest replies go first")
