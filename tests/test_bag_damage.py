@@ -82,12 +82,12 @@ def test_corrupt_chunk_costs_only_its_episodes(recorded, bag_copy):
     path = _mcap(bag_copy)
     chunks = _chunks(path)
     assert len(chunks) >= len(full)  # a chunk per completed episode
-    # past the schemas' chunk, one that holds some episodes' observations (preferably not all of them: how
-    # messages fall into chunks depends on timing)
-    held = [(c, ids) for c in chunks[1:] if (ids := _observed_in(path, c))]
-    # once (3 workers, a loaded machine) no chunk past the first held an observation: say where they were
-    assert held, [(c.chunk_start_offset, c.chunk_length, _observed_in(path, c)) for c in chunks]
-    victim, touched = next(((c, ids) for c, ids in held if len(ids) < len(full)), held[0])
+    # a chunk that holds some episodes' observations, preferably not all of them and not the first (with the
+    # schemas; the summary repeats them): how messages fall into chunks depends on timing. Under load the
+    # recorder may take every observation before the actions that complete their episodes, and the first
+    # chunk holds them all (seen twice at three workers); the reader then loses that chunk's episodes only
+    held = [(c, ids) for c in chunks if (ids := _observed_in(path, c))]
+    victim, touched = min(held, key=lambda h: (len(h[1]) == len(full), h[0] is chunks[0]))
     data = bytearray(path.read_bytes())
     middle = victim.chunk_start_offset + victim.chunk_length // 2
     data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])
