@@ -489,7 +489,7 @@ def test_lisas_codebook_restarts_codes_no_segment_picks():
     """Segment encodings in 4 clusters that share a large common part, far from the codes' start (as the
     trunk's features are): without restarts one code takes every segment (LISA's codebook collapsed onto
     one skill in the Table 1 run); with them each cluster gets its own code."""
-    from last_ros.models.transformers import SkillCodebook
+    from last_ros.models.codebook import SkillCodebook
 
     torch.manual_seed(0)
     centres = 8 * torch.ones(16) + torch.randn(4, 16)
