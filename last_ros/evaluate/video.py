@@ -245,6 +245,7 @@ def run(cfg: VideoConfig, progress: bool = True) -> Filmed:
 
     wanted, outcomes, notes = set(cfg.episodes), cfg.outcomes, []
     try:
+        cfg.check()
         trajs = [t for path in find_bags(cfg.bags) for t in load_trajectories(path)]
         labels = {}
         if cfg.checkpoint and cfg.demos:

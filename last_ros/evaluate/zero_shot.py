@@ -61,6 +61,10 @@ def run(cfg: EvalConfig, progress: bool = True) -> EvalResult:
     from ..envs.levels import eval_seeds
     from ..models.checkpoint import CheckpointError, checkpoint_file
 
+    try:
+        cfg.check()  # here too: a caller other than last-eval (the demo) need not remember to
+    except ValueError as exc:
+        raise EvalStopped(str(exc), 2) from None
     levels = check_levels(cfg.levels)
     seeds = {lv: eval_seeds(lv, cfg.episodes, cfg.first_episode) for lv in levels}
     torch.set_num_threads(max(1, cfg.threads))

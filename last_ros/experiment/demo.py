@@ -191,7 +191,6 @@ def evaluate(runs: dict, out: Path, episodes: int, max_steps: int, settings: Pat
         shutil.rmtree(out.parent / "videos", ignore_errors=True)  # filmed from its bags
         cfg = EvalConfig(checkpoints=list(map(str, runs.values())), episodes=episodes, out=out, max_steps=max_steps,
                          labels=list(runs))
-        cfg.check()
         result = zero_shot(cfg, progress=False)
         log(result.lines())
         if result.status:

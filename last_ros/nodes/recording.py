@@ -133,13 +133,17 @@ class Recorded:
 
 
 def run(cfg: RecordConfig, progress: bool = True) -> Recorded:
-    """Record cfg (checked) through bridge + recorder pairs, resuming or topping up what an earlier sitting
+    """Record cfg (its check() first: RecordStopped, status 2) through bridge + recorder pairs, resuming or topping up what an earlier sitting
     of the same command recorded in cfg.out; progress and the nodes' errors are printed as they come. A
     signal stops every node with the recorded episodes kept (status 130)."""
     from ..data import load_trajectories
     from ..data.account import audit
     from .processes import RECORDED, NodeProcess, finish_pair, stop_after_interrupt, stop_on_signals
 
+    try:
+        cfg.check()
+    except ValueError as exc:
+        raise RecordStopped(str(exc), 2) from None
     levels, out, seed_start, expert_budget = cfg.levels_to_record(), Path(cfg.out), cfg.seed_start, cfg.expert_budget
     stop_on_signals()  # before the first node starts: a signal from here on stops every one of them
     episodes, workers = cfg.episodes, min(cfg.workers, cfg.episodes)

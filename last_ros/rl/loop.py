@@ -74,6 +74,7 @@ def run(cfg: RLConfig, progress: bool = True) -> RLResult:
     """last-rl after parsing: train_rl on the task, its failures as RLStopped in one line; KeyboardInterrupt
     comes through with the last saved state kept (interrupted() says when it was written)."""
     try:
+        cfg.check()
         result = train_rl(cfg, progress=progress)
     except (CheckpointError, ValueError, OSError) as exc:  # OSError: a full disk
         raise RLStopped(str(exc), 2) from None
