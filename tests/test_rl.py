@@ -238,10 +238,18 @@ def test_a_killed_run_resumes_to_the_same_result_and_skill_node_runs_its_policy(
     proc = subprocess.Popen(base + ["--out", str(cut), "--save-every", "50"], stdout=subprocess.DEVNULL,
                             stderr=log.open("w"))
     saved = lambda: torch.load(cut / "rl_state.pt", weights_only=True)["steps"]  # noqa: E731
-    try:  # Ctrl-C: one line that says what is kept, no traceback
-        wait_for(lambda: (cut / "rl_state.pt").exists() and saved() > 120, 300, "a state saved past the first "
-                 "evaluation", interval=0.05)
+    def frozen_past_the_first_evaluation():
+        """Read while the run is frozen, so that it cannot run on to its end between the read and the freeze
+        (polled, it once did on a quiet machine: the rest of its budget took less than a poll)."""
+        assert proc.poll() is None, f"last-rl ended (status {proc.returncode}) before a state past 120 steps was seen"
         proc.send_signal(signal.SIGSTOP)
+        if (cut / "rl_state.pt").exists() and saved() > 120:
+            return True
+        proc.send_signal(signal.SIGCONT)
+        return False
+
+    try:  # Ctrl-C: one line that says what is kept, no traceback
+        wait_for(frozen_past_the_first_evaluation, 300, "a state saved past the first evaluation", interval=0.01)
         at = saved()  # what the resume starts from: it is written whole, and nothing writes while frozen
         second = cli(*base, "--out", cut)  # a second last-rl on the same --out meanwhile: refused, naming the holder
         assert second.returncode == 2 and f"{cut}: in use by last-rl (pid {proc.pid})" in second.stderr, second.stderr
