@@ -6,10 +6,12 @@ step (q, p and pi forward, the ELBO, KLs and MDL, backward, gradient clipping, A
 for `--steps` steps after 3 warm-up steps, at the default size and at the
 paper's (256/512, 3 layers, 8 heads), three ways from the same initial weights, a step of each in
 turn on every batch (so that the machine's drift falls on all alike):
-  before   the grid encoder written out (GridEncoder.written_out) and torch's AdamW with its
-           per-tensor loop (torch's CPU default): training before issue 41;
-  foreach  the same with AdamW's foreach (bit-identical; issue 41's first change);
-  now      the grid encoder's table and FlatAdamW (tvi/optim.py): what last-train runs.
+  before   the grid encoder written out (GridEncoder.written_out), the skills held a step at a time
+           (objective.held_stepwise), torch's clip_grad_norm_ and torch's AdamW with its per-tensor
+           loop (torch's CPU default): training before issue 41;
+  table    the grid encoder's table and FlatAdamW (tvi/optim.py): the sixth sitting's changes;
+  now      and the skills held in closed form (objective.HeldSkills) and clipped on the flat
+           gradient (FlatAdamW.clip_grad_norm_): what last-train runs.
 Language vectors are random unit vectors: their content does not change the cost, and it spares
 loading the encoder. FLOPs per step are counted by torch's FlopCounterMode on one step of `now`
 (matmuls and attention, forward and backward; the written-out encoder does more of them, so GFLOP/s
@@ -41,6 +43,7 @@ from last_ros.tvi.loss import losses
 from last_ros.tvi.runtime import batches
 from last_ros.tvi.config import TrainConfig
 from last_ros.tvi.optim import FlatAdamW
+from last_ros.tvi import objective
 
 
 def sync(device):
@@ -63,17 +66,24 @@ def matmul_peak(device, n=2048, repeats=5) -> float:
     return statistics.median(rates)
 
 
-VARIANTS = ("before", "foreach", "now")
+VARIANTS = ("before", "table", "now")
+
+
+HELD = objective.HeldSkills
+
+
+class Stepwise:  # the skills held as before issue 41, in HeldSkills' place
+    apply = staticmethod(objective.held_stepwise)
 
 
 def build(variant, models):
     """The optimizer and grid encoder of one variant, on its own copy of the models."""
     models = copy.deepcopy(models)
-    if variant == "now":
+    if variant != "before":
         return models, FlatAdamW(models.parameters(), lr=3e-4)
     for net in models.values():  # the grid encoder as it was computed before its table
         net.grid.forward = net.grid.written_out
-    return models, torch.optim.AdamW(models.parameters(), lr=3e-4, foreach=variant == "foreach")
+    return models, torch.optim.AdamW(models.parameters(), lr=3e-4, foreach=False)
 
 
 def bench_size(size, eps, table, device, steps) -> list[dict]:
@@ -90,12 +100,16 @@ def bench_size(size, eps, table, device, steps) -> list[dict]:
 
     def step(variant, batch) -> float:
         models, opt = runs[variant]
+        objective.HeldSkills = HELD if variant == "now" else Stepwise
         sync(device)
         t = time.perf_counter()
         loss, _ = losses(models, batch, method, cfg, compress=True)
         opt.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_(models.parameters(), 1.0)
+        if variant == "now":
+            opt.clip_grad_norm_(1.0)
+        else:
+            nn.utils.clip_grad_norm_(models.parameters(), 1.0)
         opt.step()
         sync(device)
         return time.perf_counter() - t
@@ -112,13 +126,29 @@ def bench_size(size, eps, table, device, steps) -> list[dict]:
     for i, batch in enumerate(timed):
         for v in VARIANTS[i % 3:] + VARIANTS[:i % 3]:  # each variant first in turn
             seconds[v].append(step(v, batch))
+    kernels = kernel_seconds(lambda: [step("now", batch) for batch in timed])
     real = sum(b["mask"].sum().item() for b in timed)
     padded = sum(b["mask"].numel() for b in timed)
     return [{"size": size, "variant": v, "params_M": sum(p.numel() for p in built.parameters()) / 1e6,
              "steps": len(timed), "seconds": sum(seconds[v]), "timesteps_per_s": real / sum(seconds[v]),
              "padded_per_s": padded / sum(seconds[v]), "gflops": flops_per_token * padded / sum(seconds[v]) / 1e9,
-             "vs_before": statistics.median(b / s for b, s in zip(seconds["before"], seconds[v]))}
+             "vs_before": statistics.median(b / s for b, s in zip(seconds["before"], seconds[v])),
+             "kernel_share": kernels / sum(seconds[v]), "ceiling_vs_before": sum(seconds["before"]) / kernels}
             for v in VARIANTS]
+
+
+KERNELS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::_scaled_dot_product_flash_attention_for_cpu",
+           "aten::_scaled_dot_product_flash_attention_for_cpu_backward")
+
+
+def kernel_seconds(run) -> float:
+    """Seconds of `run` spent in the matmul and attention kernels (the profiler's self time of those ops):
+    what a step would take if every other op were free."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU, *([ProfilerActivity.CUDA] if torch.cuda.is_available() else [])]) as prof:
+        run()
+    return sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in KERNELS) / 1e6
 
 
 def main():
@@ -148,11 +178,16 @@ def main():
     peak = statistics.median(peaks)
     print(f"dense fp32 matmul peak (2048^2, median of {len(peaks)} measurements): {peak:.1f} GFLOP/s")
     print(f"{'size':<8} {'variant':<8} {'params':>8} {'timesteps/s':>12} {'padded/s':>10} {'GFLOP/s':>9} "
-          f"{'of peak':>8} {'vs before (median per step)':>28}")
+          f"{'of peak':>8} {'vs before (median per step)':>28} {'matmul+attention share':>23}")
     for r in rows:
         r["fraction_of_peak"] = r["gflops"] / peak
         print(f"{r['size']:<8} {r['variant']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} "
-              f"{r['padded_per_s']:>10.0f} {r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%} {r['vs_before']:>27.2f}x")
+              f"{r['padded_per_s']:>10.0f} {r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%} {r['vs_before']:>27.2f}x "
+              f"{format(r['kernel_share'], '.1%') if r['variant'] == 'now' else '':>23}")
+    for size in dict.fromkeys(r["size"] for r in rows):
+        r = next(r for r in rows if r["size"] == size)
+        print(f"{size}: with every op but the matmuls and attention free, a step would be "
+              f"{r['ceiling_vs_before']:.2f}x before's (the ceiling of removing small ops)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"peak_gflops": peak, "peaks": peaks, "rows": rows, "device": args.device}, f, indent=1)

@@ -10,7 +10,8 @@ from last_ros.models.transformers import (N_COLOURS, N_OBJECTS, N_STATES, Causal
                                           Policy, VariationalEncoder)
 from last_ros.models import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
-from last_ros.tvi.objective import love_compression, mdl_loss, sample_skills
+from last_ros.tvi import objective
+from last_ros.tvi.objective import held_stepwise, love_compression, mdl_loss, sample_skills
 from last_ros.models.checkpoint import CheckpointError, build_models, load_checkpoint, save_checkpoint
 from last_ros.models.transformers import previous_skill
 from last_ros.tvi.loss import losses
@@ -67,6 +68,42 @@ def test_no_boundary_where_beta_bar_is_zero_for_q(batch_data):
         _check_constrained(beta, k, batch["beta_bar"], batch["mask"])
     free, _ = sample_skills(q_beta, q_k, batch["beta_bar"], batch["mask"], constrained=False)
     assert ((free == 1) & (batch["beta_bar"] == 0) & batch["mask"]).any()  # the ablation lifts it
+
+
+@pytest.mark.parametrize("T", [1, 2, 7, 40, 293])
+@pytest.mark.parametrize("constrained", [True, False])
+def test_the_closed_form_hold_is_the_stepwise_one(T, constrained):
+    """sample_skills' k (HeldSkills) against Eq. 4's hold a step at a time (the form before issue 41), on
+    the same Gumbel draws: k equal, and the gradients of a loss that reads k at every step and through its
+    running sum (so later steps pass gradient back across boundaries) equal within float rounding, to the
+    beta and k logits; padded rows, a given hard_k and an episode of the longest demonstration's length."""
+    g = torch.Generator().manual_seed(T)
+    B, K = 6, 9
+    beta_logits = torch.randn(B, T, 2, generator=g, requires_grad=True)
+    k_logits = torch.randn(B, T, K, generator=g, requires_grad=True)
+    beta_bar = (torch.rand(B, T, generator=g) < 0.4).long()
+    mask = torch.ones(B, T, dtype=torch.bool)
+    mask[:2, T // 2 + 1:] = False
+    w, w_beta = torch.randn(B, T, K, generator=g), torch.randn(B, T, generator=g)
+    hard = F.one_hot(torch.randint(0, K, (B, T), generator=g), K).float()
+    for hard_k in (None, hard):
+        out = {}
+        for name, held in (("closed", objective.HeldSkills), ("stepwise", type("S", (), {"apply": held_stepwise}))):
+            torch.manual_seed(0)
+            original, objective.HeldSkills = objective.HeldSkills, held
+            try:
+                beta, k = sample_skills(beta_logits, k_logits, beta_bar, mask, 0.7, constrained, hard_k)
+            finally:
+                objective.HeldSkills = original
+            loss = (k * w).sum() + (beta * w_beta).sum() + 0.1 * (k.cumsum(1) ** 2 * w).sum()
+            grads = torch.autograd.grad(loss, (beta_logits, k_logits), allow_unused=True)
+            out[name] = (beta, k, *(torch.zeros(1) if x is None else x for x in grads))
+        (b1, k1, gb1, gk1), (b2, k2, gb2, gk2) = out["closed"], out["stepwise"]
+        assert torch.equal(b1, b2) and torch.equal(k1, k2)
+        _check_constrained(b1, k1, beta_bar if constrained else torch.ones_like(beta_bar), mask)
+        for new, old in ((gb1, gb2), (gk1, gk2)):
+            assert torch.allclose(new, old, rtol=1e-5, atol=1e-6 * old.abs().max().item()), (new - old).abs().max()
+        assert (gb2.abs().max() > 0) == (T > 1) and (gk2.abs().max() > 0) == (hard_k is None)
 
 
 # -- padding and masks ---------------------------------------------------------------------
@@ -182,13 +219,20 @@ def test_the_grid_table_is_the_written_out_encoder(size):
         assert torch.allclose(a, b, rtol=1e-4, atol=1e-5 * b.abs().max().item()), (name, (a - b).abs().max())
 
 
-def test_two_epochs_with_the_grid_table_train_as_the_written_out_encoder(segmented, tmp_path, monkeypatch):
-    """A 2-epoch training with the table and with the written-out form: its metrics, epoch by epoch, and its
+def test_two_epochs_train_as_before_issue_41(segmented, tmp_path, monkeypatch):
+    """A 2-epoch training as last-train runs it and as it ran before issue 41 (the grid encoder written out,
+    the skills held a step at a time, torch's gradient clipping): its metrics, epoch by epoch, and its
     weights agree within float rounding (the path the checkpoints before issue 41 were trained on)."""
+    import torch.nn as nn
+
+    from last_ros.tvi.optim import FlatAdamW
+
     quiet = dict(progress=False, log=lambda *_: None)
     cfg = dict(val_fraction=0.3, lam=0.1)
     table = train(_cfg(segmented, tmp_path / "table", **cfg), **quiet)
     monkeypatch.setattr(GridEncoder, "forward", GridEncoder.written_out)
+    monkeypatch.setattr(objective, "HeldSkills", type("Stepwise", (), {"apply": held_stepwise}))
+    monkeypatch.setattr(FlatAdamW, "clip_grad_norm_", lambda opt, m: nn.utils.clip_grad_norm_(opt.params, m))
     ref = train(_cfg(segmented, tmp_path / "written", **cfg), **quiet)
     for a, b in zip(table["history"], ref["history"]):
         for k, v in b.items():
@@ -254,6 +298,39 @@ def test_flat_adamw_is_torchs_adamw_to_the_bit_and_their_states_resume_each_othe
             _steps(theirs, o_theirs, batch, method, range(6, 9))
         final = m.state_dict()
         assert all(torch.equal(final[n], theirs.state_dict()[n]) for n in final), resumed_opt.__name__
+
+
+@pytest.mark.parametrize("max_norm", [1e-3, 1e3])
+def test_clipping_the_flat_gradient_is_torchs_clipping(batch_data, max_norm):
+    """FlatAdamW.clip_grad_norm_ against torch.nn.utils.clip_grad_norm_ on the same gradients, clipping
+    (max_norm 1e-3) and not (1e3): the norm and every parameter's gradient after, and the step that
+    follows, equal within float rounding."""
+    import copy
+
+    import torch.nn as nn
+
+    from last_ros.tvi.optim import FlatAdamW
+
+    eps, table = batch_data
+    method = methods.get("last")
+    batch = collate(eps, table)
+    torch.manual_seed(0)
+    built = build_models(method, ModelConfig(**SMALL))
+    runs = {}
+    for name in ("flat", "torch"):
+        models = copy.deepcopy(built)
+        opt = FlatAdamW(models.parameters(), lr=1e-3)
+        torch.manual_seed(1)
+        loss, _ = losses(models, batch, method, TrainConfig(), compress=True)
+        loss.backward()
+        norm = opt.clip_grad_norm_(max_norm) if name == "flat" else nn.utils.clip_grad_norm_(models.parameters(), max_norm)
+        grads = [p.grad.clone() for p in models.parameters()]
+        opt.step()
+        runs[name] = norm, grads, models.state_dict()
+    (n1, g1, w1), (n2, g2, w2) = runs["flat"], runs["torch"]
+    assert n1.item() == pytest.approx(n2.item(), rel=1e-5) and (n2.item() > max_norm) == (max_norm < 1)
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-7 * max(1.0, b.abs().max().item())) for a, b in zip(g1, g2))
+    assert all(torch.allclose(w1[k], w2[k], rtol=1e-5, atol=1e-6) for k in w2)
 
 
 # -- training -------------------------------------------------------------------------------

@@ -40,26 +40,65 @@ def sample_skills(beta_logits, k_logits, beta_bar, mask, tau: float = 1.0, const
     straight-through gradients to the logits. `hard_k`, if given, replaces the
     Gumbel draw of k (used to decode with argmax).
     """
-    B, T, K = k_logits.shape
     b = gumbel_st(beta_logits, tau)[..., 1]
     if constrained:
         b = b * beta_bar.float()
     b = torch.cat([torch.ones_like(b[:, :1]), b[:, 1:]], 1) * mask.float()
     draw = gumbel_st(k_logits, tau) if hard_k is None else hard_k
-    ks, k = [], torch.zeros(B, K, device=k_logits.device, dtype=k_logits.dtype)
-    for t in range(T):  # k is held between boundaries
+    return b, HeldSkills.apply(b, draw)
+
+
+class HeldSkills(torch.autograd.Function):
+    """k_t = b_t draw_t + (1 - b_t) k_t-1 of Eq. 4, for b in {0, 1} with b_1 = 1 (a hard sample), in closed
+    form: k_t is the draw at the last switch at or before t. Its gradients are the step-by-step form's
+    (`held_stepwise`) within float rounding: with A_t = dL/dk_t + (1 - b_t+1) A_t+1 (the step's own gradient
+    and what the later steps of its skill pass back), dL/ddraw_t = b_t A_t and dL/db_t = <draw_t - k_t-1, A_t>.
+    A_t, the sum of dL/dk over t and the rest of its segment, is a difference of suffix sums, taken in
+    float64 so that a long episode's tail costs no digits."""
+
+    @staticmethod
+    def forward(ctx, b, draw):  # b (B, T), draw (B, T, K) -> k (B, T, K)
+        switch = b > 0.5
+        k = draw.gather(1, last_switch(switch)[..., None].expand_as(draw))
+        ctx.save_for_backward(b, draw, k, switch)
+        return k
+
+    @staticmethod
+    def backward(ctx, grad_k):
+        b, draw, k, switch = ctx.saved_tensors
+        B, T, K = draw.shape
+        at = torch.where(switch, torch.arange(T, device=b.device).expand(B, T), T)  # T: no switch at t
+        after = F.pad(at[:, 1:], (0, 1), value=T)  # the first candidate after t
+        nxt = after.flip(1).cummin(1).values.flip(1)  # the next switch after t (T: none)
+        suffix = F.pad(grad_k.double().flip(1).cumsum(1).flip(1), (0, 0, 0, 1))  # (B, T + 1, K): sum over s >= t
+        A = (suffix[:, :T] - suffix.gather(1, nxt[..., None].expand(-1, -1, K))).to(grad_k.dtype)
+        grad_b = ((draw - F.pad(k[:, :-1], (0, 0, 1, 0))) * A).sum(-1) if ctx.needs_input_grad[0] else None
+        return grad_b, b.unsqueeze(-1) * A if ctx.needs_input_grad[1] else None
+
+
+def held_stepwise(b: torch.Tensor, draw: torch.Tensor) -> torch.Tensor:
+    """k_t = b_t draw_t + (1 - b_t) k_t-1 (Eq. 4) a step at a time, as `sample_skills` computed it before
+    issue 41: for the tests and bench/train_throughput.py, which hold `HeldSkills` to it and time both. Its
+    backward is O(T^2 B K): each step's slice of `draw` gets a gradient the size of all of `draw`."""
+    B, T, K = draw.shape
+    ks, k = [], torch.zeros(B, K, device=draw.device, dtype=draw.dtype)
+    for t in range(T):
         bt = b[:, t:t + 1]
         k = bt * draw[:, t] + (1 - bt) * k
         ks.append(k)
-    return b, torch.stack(ks, 1)
+    return torch.stack(ks, 1)
+
+
+def last_switch(beta: torch.Tensor) -> torch.Tensor:
+    """(B, T): the index of the last step at or before t where beta_t (0 before any)."""
+    B, T = beta.shape
+    steps = torch.arange(T, device=beta.device).expand(B, T)
+    return torch.cummax(torch.where(beta.bool(), steps, torch.zeros_like(steps)), dim=1).values
 
 
 def hold(k_choice: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
     """k_t = k_choice_t where beta_t, else k_t-1 (beta_1 = 1): each step takes its last boundary's choice."""
-    B, T = beta.shape
-    steps = torch.arange(T, device=beta.device).expand(B, T)
-    last = torch.cummax(torch.where(beta.bool(), steps, torch.zeros_like(steps)), dim=1).values
-    return k_choice.gather(1, last)
+    return k_choice.gather(1, last_switch(beta))
 
 
 def decode(beta_logits, k_logits, beta_bar, mask, constrained: bool = True):

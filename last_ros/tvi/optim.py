@@ -3,10 +3,11 @@
 torch.optim.AdamW on CPU runs each of its dozen ops once per parameter tensor (138 at the default size):
 about 4,300 small ops a step, a seventh of a default-size training step. Here the parameters and their
 gradients are views into two buffers, and a step is the same arithmetic on the buffers, element by
-element (tests/test_tvi.py holds it equal to torch's AdamW to the bit). The buffers are made at the first
-step from the parameters that have a gradient then (a network the method never runs, as LISA's q heads,
-stays out and untouched, as torch leaves a parameter whose gradient is None). State dicts are in
-torch.optim.AdamW's per-parameter form, so checkpoints of either resume with the other.
+element (tests/test_tvi.py holds it equal to torch's AdamW to the bit); gradient clipping is one norm of
+the flat gradient. The buffers are made at the first step (or clipping) from the parameters that have a
+gradient then (a network the method never runs, as LISA's q heads, stays out and untouched, as torch
+leaves a parameter whose gradient is None). State dicts are in torch.optim.AdamW's per-parameter form, so
+checkpoints of either resume with the other.
 """
 
 from __future__ import annotations
@@ -58,6 +59,17 @@ class FlatAdamW:
         if self.loaded is not None:
             self._load_moments(self.loaded)
             self.loaded = None
+
+    @torch.no_grad()
+    def clip_grad_norm_(self, max_norm: float) -> torch.Tensor:
+        """torch.nn.utils.clip_grad_norm_ of the parameters, on the flat gradient: one norm and one scaling
+        instead of two ops per tensor (the norm of all gradients at once equals the norm of their norms
+        within float rounding; the gaps between views are zeros). Returns the total norm."""
+        if self.flat is None:
+            self._flatten()
+        norm = torch.linalg.vector_norm(self.grad)
+        self.grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
+        return norm
 
     @torch.no_grad()
     def step(self) -> None:

@@ -28,7 +28,6 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import torch
-import torch.nn as nn
 
 from ..data import load_trajectories
 from ..models import methods as methods_
@@ -177,7 +176,7 @@ def train(cfg: TrainConfig, resume: bool = True, log=print, progress: bool = Tru
                                  f"{'the last checkpoint kept' if ckpt_path.exists() else 'nothing saved'}")
             opt.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(models.parameters(), 1.0)
+            opt.clip_grad_norm_(1.0)
             opt.step()
             sums.update(terms)
             bar.set_postfix({k: f"{v:.3f}" for k, v in terms.items()}, refresh=False)
