@@ -73,7 +73,7 @@ class HeldSkills(torch.autograd.Function):
         suffix = F.pad(grad_k.double().flip(1).cumsum(1).flip(1), (0, 0, 0, 1))  # (B, T + 1, K): sum over s >= t
         A = (suffix[:, :T] - suffix.gather(1, nxt[..., None].expand(-1, -1, K))).to(grad_k.dtype)
         grad_b = ((draw - F.pad(k[:, :-1], (0, 0, 1, 0))) * A).sum(-1) if ctx.needs_input_grad[0] else None
-        return grad_b, b.unsqueeze(-1) * A if ctx.needs_input_grad[1] else None
+        return grad_b, (b.unsqueeze(-1) * A if ctx.needs_input_grad[1] else None)
 
 
 def held_stepwise(b: torch.Tensor, draw: torch.Tensor) -> torch.Tensor:
