@@ -17,7 +17,9 @@ loading the encoder. FLOPs per step are counted by torch's FlopCounterMode on on
 (matmuls and attention, forward and backward; the written-out encoder does more of them, so GFLOP/s
 compares the useful work). The peak is a dense fp32 torch.matmul of 2048x2048 matrices timed in
 the same run, before and after the training steps; the fraction is achieved GFLOP/s over the median
-peak. Per-step ratios against `before` are medians over the batches.
+peak. Per-step ratios against `before` are medians over the batches. On CPU it also gives the
+matmul and attention kernels' share of `now`'s step (the profiler's self time of those ops over one more
+pass, against the unprofiled time): what is left when every other op is counted free.
 
     ./last run python bench/train_throughput.py --bags data/demos [--device cuda] [--json out.json]
 """
@@ -126,14 +128,16 @@ def bench_size(size, eps, table, device, steps) -> list[dict]:
     for i, batch in enumerate(timed):
         for v in VARIANTS[i % 3:] + VARIANTS[:i % 3]:  # each variant first in turn
             seconds[v].append(step(v, batch))
-    kernels = kernel_seconds(lambda: [step("now", batch) for batch in timed])
+    # On a GPU the profiler's CPU self time of a kernel is its launch: the share is measured on CPU only.
+    kernels = None if device.startswith("cuda") else kernel_seconds(lambda: [step("now", batch) for batch in timed])
     real = sum(b["mask"].sum().item() for b in timed)
     padded = sum(b["mask"].numel() for b in timed)
     return [{"size": size, "variant": v, "params_M": sum(p.numel() for p in built.parameters()) / 1e6,
              "steps": len(timed), "seconds": sum(seconds[v]), "timesteps_per_s": real / sum(seconds[v]),
              "padded_per_s": padded / sum(seconds[v]), "gflops": flops_per_token * padded / sum(seconds[v]) / 1e9,
              "vs_before": statistics.median(b / s for b, s in zip(seconds["before"], seconds[v])),
-             "kernel_share": kernels / sum(seconds[v]), "ceiling_vs_before": sum(seconds["before"]) / kernels}
+             "kernel_share": kernels and kernels / sum(seconds[v]),
+             "ceiling_vs_before": kernels and sum(seconds["before"]) / kernels}
             for v in VARIANTS]
 
 
@@ -146,7 +150,7 @@ def kernel_seconds(run) -> float:
     what a step would take if every other op were free."""
     from torch.profiler import ProfilerActivity, profile
 
-    with profile(activities=[ProfilerActivity.CPU, *([ProfilerActivity.CUDA] if torch.cuda.is_available() else [])]) as prof:
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
         run()
     return sum(e.self_cpu_time_total for e in prof.key_averages() if e.key in KERNELS) / 1e6
 
@@ -183,8 +187,8 @@ def main():
         r["fraction_of_peak"] = r["gflops"] / peak
         print(f"{r['size']:<8} {r['variant']:<8} {r['params_M']:>7.2f}M {r['timesteps_per_s']:>12.0f} "
               f"{r['padded_per_s']:>10.0f} {r['gflops']:>9.1f} {r['fraction_of_peak']:>8.1%} {r['vs_before']:>27.2f}x "
-              f"{format(r['kernel_share'], '.1%') if r['variant'] == 'now' else '':>23}")
-    for size in dict.fromkeys(r["size"] for r in rows):
+              f"{format(r['kernel_share'], '.1%') if r['variant'] == 'now' and r['kernel_share'] else '':>23}")
+    for size in dict.fromkeys(r["size"] for r in rows if r["kernel_share"]):
         r = next(r for r in rows if r["size"] == size)
         print(f"{size}: with every op but the matmuls and attention free, a step would be "
               f"{r['ceiling_vs_before']:.2f}x before's (the ceiling of removing small ops)")
