@@ -11,7 +11,7 @@ from last_ros.models.transformers import (N_COLOURS, N_OBJECTS, N_STATES, Causal
 from last_ros.models import methods
 from last_ros.tvi.data import Vocabulary, collate, episodes
 from last_ros.tvi import objective
-from last_ros.tvi.objective import held_stepwise, love_compression, mdl_loss, sample_skills
+from last_ros.tvi.objective import HeldSkills, held_stepwise, love_compression, mdl_loss, sample_skills
 from last_ros.models.checkpoint import CheckpointError, build_models, load_checkpoint, save_checkpoint
 from last_ros.models.transformers import previous_skill
 from last_ros.tvi.loss import losses
@@ -70,9 +70,13 @@ def test_no_boundary_where_beta_bar_is_zero_for_q(batch_data):
     assert ((free == 1) & (batch["beta_bar"] == 0) & batch["mask"]).any()  # the ablation lifts it
 
 
+# Eq. 4's hold a step at a time, in HeldSkills' place (what sample_skills computed before issue 41)
+STEPWISE = type("Stepwise", (), {"apply": staticmethod(held_stepwise)})
+
+
 @pytest.mark.parametrize("T", [1, 2, 7, 40, 293])
 @pytest.mark.parametrize("constrained", [True, False])
-def test_the_closed_form_hold_is_the_stepwise_one(T, constrained):
+def test_the_closed_form_hold_is_the_stepwise_one(T, constrained, monkeypatch):
     """sample_skills' k (HeldSkills) against Eq. 4's hold a step at a time (the form before issue 41), on
     the same Gumbel draws: k equal, and the gradients of a loss that reads k at every step and through its
     running sum (so later steps pass gradient back across boundaries) equal within float rounding, to the
@@ -88,13 +92,10 @@ def test_the_closed_form_hold_is_the_stepwise_one(T, constrained):
     hard = F.one_hot(torch.randint(0, K, (B, T), generator=g), K).float()
     for hard_k in (None, hard):
         out = {}
-        for name, held in (("closed", objective.HeldSkills), ("stepwise", type("S", (), {"apply": held_stepwise}))):
+        for name, held in (("closed", HeldSkills), ("stepwise", STEPWISE)):
+            monkeypatch.setattr(objective, "HeldSkills", held)
             torch.manual_seed(0)
-            original, objective.HeldSkills = objective.HeldSkills, held
-            try:
-                beta, k = sample_skills(beta_logits, k_logits, beta_bar, mask, 0.7, constrained, hard_k)
-            finally:
-                objective.HeldSkills = original
+            beta, k = sample_skills(beta_logits, k_logits, beta_bar, mask, 0.7, constrained, hard_k)
             loss = (k * w).sum() + (beta * w_beta).sum() + 0.1 * (k.cumsum(1) ** 2 * w).sum()
             grads = torch.autograd.grad(loss, (beta_logits, k_logits), allow_unused=True)
             out[name] = (beta, k, *(torch.zeros(1) if x is None else x for x in grads))
@@ -231,7 +232,7 @@ def test_two_epochs_train_as_before_issue_41(segmented, tmp_path, monkeypatch):
     cfg = dict(val_fraction=0.3, lam=0.1)
     table = train(_cfg(segmented, tmp_path / "table", **cfg), **quiet)
     monkeypatch.setattr(GridEncoder, "forward", GridEncoder.written_out)
-    monkeypatch.setattr(objective, "HeldSkills", type("Stepwise", (), {"apply": held_stepwise}))
+    monkeypatch.setattr(objective, "HeldSkills", STEPWISE)
     monkeypatch.setattr(FlatAdamW, "clip_grad_norm_", lambda opt, m: nn.utils.clip_grad_norm_(opt.params, m))
     ref = train(_cfg(segmented, tmp_path / "written", **cfg), **quiet)
     for a, b in zip(table["history"], ref["history"]):
